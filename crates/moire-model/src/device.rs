@@ -1,0 +1,393 @@
+//! Screens and cameras: the published parameters of each device plus the assumed ones.
+//!
+//! Frames: screen pixel columns run along screen +X (right), rows along −Y (top row first);
+//! sensor columns along camera x (right), rows along camera y (down). All lengths carry their unit
+//! in the field name.
+
+use serde::{Deserialize, Serialize};
+
+/// How the light-emitting area of one screen pixel is divided among the R, G and B primaries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SubpixelLayout {
+    /// Three vertical stripes R, G, B from left to right, each `pitch/3` wide including the black
+    /// matrix (LCD).
+    RgbStripe,
+    /// Three vertical stripes B, G, R from left to right (mirrored LCD panels).
+    BgrStripe,
+    /// Three small square emitters R, G, B side by side at the centre of the cell (LED wall).
+    LedCluster,
+}
+
+/// Electro-optical transfer function of the screen: code value → relative luminance.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Transfer {
+    /// The piecewise sRGB curve (IEC 61966-2-1).
+    Srgb,
+    /// A pure power law with exponent 2.2.
+    Gamma22,
+    /// Code values are linear.
+    Linear,
+}
+
+impl Transfer {
+    /// Relative luminance in [0, 1] of a code value in [0, 1].
+    pub fn to_linear(self, v: f64) -> f64 {
+        let v = v.clamp(0.0, 1.0);
+        match self {
+            Transfer::Srgb => {
+                if v <= 0.04045 {
+                    v / 12.92
+                } else {
+                    ((v + 0.055) / 1.055).powf(2.4)
+                }
+            }
+            Transfer::Gamma22 => v.powf(2.2),
+            Transfer::Linear => v,
+        }
+    }
+}
+
+fn default_wavelengths() -> [f64; 3] {
+    [612.0, 545.0, 465.0]
+}
+
+fn no_assumptions() -> Vec<String> {
+    Vec::new()
+}
+
+/// A screen: a rectangular lattice of square pixels, each split into subpixels of the three
+/// primaries.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Screen {
+    /// Catalog id (`S1` … `S4`), or a user-chosen id.
+    #[serde(default)]
+    pub id: String,
+    /// Human-readable model name.
+    #[serde(default)]
+    pub name: String,
+    /// Pixel pitch (distance between pixel centres) in micrometres; Table 1 "pixel size".
+    pub pitch_um: f64,
+    /// Active area in pixels, `[columns, rows]`.
+    pub resolution_px: [u32; 2],
+    /// Subpixel geometry.
+    pub layout: SubpixelLayout,
+    /// Emitting width of one subpixel as a fraction of its slot: `pitch/3` for stripes, the
+    /// pitch for LED emitters.
+    pub subpixel_width_frac: f64,
+    /// Emitting height of one subpixel as a fraction of the pitch.
+    pub subpixel_height_frac: f64,
+    /// Average luminance of full white at brightness 1, in cd/m².
+    pub peak_luminance_nits: f64,
+    /// Code value → luminance curve.
+    pub transfer: Transfer,
+    /// Dominant wavelength of the R, G, B primaries in nanometres (sets the diffraction PSF).
+    #[serde(default = "default_wavelengths")]
+    pub primary_wavelength_nm: [f64; 3],
+    /// Which values are not from the paper, and where they come from.
+    #[serde(default = "no_assumptions")]
+    pub assumptions: Vec<String>,
+}
+
+/// One emitting rectangle inside a screen pixel cell, in cell units: `x` to the right and `y`
+/// downward from the cell's top-left corner, both in [0, 1].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SubpixelRect {
+    /// Primary: 0 = R, 1 = G, 2 = B.
+    pub primary: usize,
+    /// Left edge.
+    pub x0: f64,
+    /// Top edge.
+    pub y0: f64,
+    /// Right edge.
+    pub x1: f64,
+    /// Bottom edge.
+    pub y1: f64,
+}
+
+impl SubpixelRect {
+    /// Area in cell units (fraction of the cell).
+    pub fn area(&self) -> f64 {
+        (self.x1 - self.x0) * (self.y1 - self.y0)
+    }
+}
+
+impl Screen {
+    /// The emitting rectangles of one pixel cell, one per primary, in cell units.
+    pub fn subpixel_rects(&self) -> [SubpixelRect; 3] {
+        let h = self.subpixel_height_frac;
+        let (y0, y1) = (0.5 - h / 2.0, 0.5 + h / 2.0);
+        let stripe = |slot: usize, primary: usize| {
+            let w = self.subpixel_width_frac / 3.0;
+            let c = (slot as f64 + 0.5) / 3.0;
+            SubpixelRect {
+                primary,
+                x0: c - w / 2.0,
+                y0,
+                x1: c + w / 2.0,
+                y1,
+            }
+        };
+        match self.layout {
+            SubpixelLayout::RgbStripe => [stripe(0, 0), stripe(1, 1), stripe(2, 2)],
+            SubpixelLayout::BgrStripe => [stripe(2, 0), stripe(1, 1), stripe(0, 2)],
+            SubpixelLayout::LedCluster => {
+                // Dies of side `w` with a gap of w/4 between them, centred in the cell.
+                let w = self.subpixel_width_frac;
+                let step = 1.25 * w;
+                let rect = |k: usize| {
+                    let c = 0.5 + (k as f64 - 1.0) * step;
+                    SubpixelRect {
+                        primary: k,
+                        x0: c - w / 2.0,
+                        y0,
+                        x1: c + w / 2.0,
+                        y1,
+                    }
+                };
+                [rect(0), rect(1), rect(2)]
+            }
+        }
+    }
+
+    /// Width and height of the active area in millimetres.
+    pub fn size_mm(&self) -> [f64; 2] {
+        [
+            self.resolution_px[0] as f64 * self.pitch_um * 1e-3,
+            self.resolution_px[1] as f64 * self.pitch_um * 1e-3,
+        ]
+    }
+
+    /// Checks physical plausibility; `Err((field, message))` names the offending field.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        positive("pitch_um", self.pitch_um)?;
+        if self.resolution_px[0] == 0 || self.resolution_px[1] == 0 {
+            return Err(("resolution_px", "both entries must be at least 1".into()));
+        }
+        fraction("subpixel_width_frac", self.subpixel_width_frac)?;
+        fraction("subpixel_height_frac", self.subpixel_height_frac)?;
+        if self.layout == SubpixelLayout::LedCluster && self.subpixel_width_frac > 0.3 {
+            return Err((
+                "subpixel_width_frac",
+                format!(
+                    "{} is too wide for three LED dies side by side in one cell (at most 0.3)",
+                    self.subpixel_width_frac
+                ),
+            ));
+        }
+        positive("peak_luminance_nits", self.peak_luminance_nits)?;
+        for w in self.primary_wavelength_nm {
+            if !(300.0..=1100.0).contains(&w) {
+                return Err((
+                    "primary_wavelength_nm",
+                    format!("{w} nm is outside 300–1100 nm"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The 2×2 phase of a Bayer colour filter array, named by its top-left 2×2 block read row by row.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CfaPattern {
+    /// R G / G B.
+    Rggb,
+    /// B G / G R.
+    Bggr,
+    /// G R / B G.
+    Grbg,
+    /// G B / R G.
+    Gbrg,
+}
+
+impl CfaPattern {
+    /// Filter colour (0 = R, 1 = G, 2 = B) of the 2×2 block position `(col % 2, row % 2)`.
+    pub fn color_at(self, col: u32, row: u32) -> usize {
+        let (c, r) = ((col & 1) as usize, (row & 1) as usize);
+        let table: [[usize; 2]; 2] = match self {
+            CfaPattern::Rggb => [[0, 1], [1, 2]],
+            CfaPattern::Bggr => [[2, 1], [1, 0]],
+            CfaPattern::Grbg => [[1, 0], [2, 1]],
+            CfaPattern::Gbrg => [[1, 2], [0, 1]],
+        };
+        table[r][c]
+    }
+
+    /// The four colours of the 2×2 block row by row, as a string such as `"RGGB"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            CfaPattern::Rggb => "RGGB",
+            CfaPattern::Bggr => "BGGR",
+            CfaPattern::Grbg => "GRBG",
+            CfaPattern::Gbrg => "GBRG",
+        }
+    }
+}
+
+/// A phone's main camera: lens and image sensor.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Camera {
+    /// Catalog id (`C1` … `C7`), or a user-chosen id.
+    #[serde(default)]
+    pub id: String,
+    /// Human-readable model name.
+    #[serde(default)]
+    pub name: String,
+    /// Nominal (infinity-focus) focal length in millimetres; Table 2.
+    pub focal_length_mm: f64,
+    /// Photosite pitch in micrometres (native, before binning).
+    pub pixel_pitch_um: f64,
+    /// Native photosite array, `[columns, rows]`.
+    pub resolution_px: [u32; 2],
+    /// Lens f-number N (aperture diameter = f/N).
+    pub f_number: f64,
+    /// Bayer phase of the colour filter array.
+    pub cfa: CfaPattern,
+    /// Photosites per colour cell side: 1 = Bayer, 2 = Quad Bayer (4-cell).
+    pub cfa_cell: u32,
+    /// Side of the same-colour block summed into one delivered pixel: 1 = full resolution.
+    pub binning: u32,
+    /// Fraction of the pixel area that collects light (after microlenses), in (0, 1].
+    pub fill_factor: f64,
+    /// Brown–Conrady distortion `[k1, k2, p1, p2, k3]` on normalised coordinates (OpenCV).
+    pub distortion: [f64; 5],
+    /// Response of the sensor's R, G, B filters (rows) to the screen's R, G, B primaries
+    /// (columns), relative to an ideal filter.
+    pub crosstalk: [[f64; 3]; 3],
+    /// Peak quantum efficiency (electrons per photon) of the filtered photosite.
+    pub quantum_efficiency: f64,
+    /// Full-well capacity of one delivered pixel in electrons.
+    pub full_well_e: f64,
+    /// ADC resolution in bits.
+    pub adc_bits: u32,
+    /// ADC offset in digital numbers.
+    pub black_level_dn: u32,
+    /// Which values are not from the paper, and where they come from.
+    #[serde(default = "no_assumptions")]
+    pub assumptions: Vec<String>,
+}
+
+impl Camera {
+    /// Pitch of one delivered pixel in micrometres (photosite pitch × binning).
+    pub fn output_pitch_um(&self) -> f64 {
+        self.pixel_pitch_um * self.binning as f64
+    }
+
+    /// Delivered image size `[width, height]` in pixels.
+    pub fn output_size_px(&self) -> [u32; 2] {
+        [
+            self.resolution_px[0] / self.binning,
+            self.resolution_px[1] / self.binning,
+        ]
+    }
+
+    /// Side of a colour cell of the delivered mosaic, in delivered pixels (1 = Bayer,
+    /// 2 = Quad Bayer).
+    pub fn output_cfa_cell(&self) -> u32 {
+        (self.cfa_cell / self.binning).max(1)
+    }
+
+    /// Period of the colour lattice of the delivered mosaic, in delivered pixels
+    /// (2 for Bayer, 4 for Quad Bayer): the grating that makes the low-frequency moiré.
+    pub fn cfa_period_px(&self) -> u32 {
+        2 * self.output_cfa_cell()
+    }
+
+    /// Filter colour (0 = R, 1 = G, 2 = B) of delivered pixel `(col, row)`.
+    pub fn color_at(&self, col: u32, row: u32) -> usize {
+        let cell = self.output_cfa_cell();
+        self.cfa.color_at(col / cell, row / cell)
+    }
+
+    /// Image distance in millimetres of a thin lens focused at `focus_distance_mm`:
+    /// `f·s/(s − f)`. This, not `f`, is the pinhole focal length of a focused phone camera.
+    pub fn image_distance_mm(&self, focus_distance_mm: f64) -> f64 {
+        let f = self.focal_length_mm;
+        f * focus_distance_mm / (focus_distance_mm - f)
+    }
+
+    /// Checks physical plausibility; `Err((field, message))` names the offending field.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        positive("focal_length_mm", self.focal_length_mm)?;
+        positive("pixel_pitch_um", self.pixel_pitch_um)?;
+        if self.resolution_px[0] < 2 || self.resolution_px[1] < 2 {
+            return Err(("resolution_px", "both entries must be at least 2".into()));
+        }
+        positive("f_number", self.f_number)?;
+        if !matches!(self.cfa_cell, 1 | 2) {
+            return Err((
+                "cfa_cell",
+                format!("{} is not 1 (Bayer) or 2 (Quad Bayer)", self.cfa_cell),
+            ));
+        }
+        if !(self.binning == 1 || self.binning == self.cfa_cell) {
+            return Err((
+                "binning",
+                format!(
+                    "{} must be 1 or equal to cfa_cell ({}): binning sums one same-colour block",
+                    self.binning, self.cfa_cell
+                ),
+            ));
+        }
+        if self.resolution_px[0] % (2 * self.cfa_cell) != 0
+            || self.resolution_px[1] % (2 * self.cfa_cell) != 0
+        {
+            return Err((
+                "resolution_px",
+                format!(
+                    "must be a multiple of the CFA period ({} photosites)",
+                    2 * self.cfa_cell
+                ),
+            ));
+        }
+        fraction("fill_factor", self.fill_factor)?;
+        for (i, k) in self.distortion.iter().enumerate() {
+            if !k.is_finite() || k.abs() > 10.0 {
+                return Err((
+                    "distortion",
+                    format!("entry {i} = {k} is not a plausible coefficient"),
+                ));
+            }
+        }
+        for row in &self.crosstalk {
+            for v in row {
+                if !v.is_finite() || *v < 0.0 || *v > 2.0 {
+                    return Err(("crosstalk", format!("{v} is outside [0, 2]")));
+                }
+            }
+        }
+        fraction("quantum_efficiency", self.quantum_efficiency)?;
+        positive("full_well_e", self.full_well_e)?;
+        if !(8..=16).contains(&self.adc_bits) {
+            return Err(("adc_bits", format!("{} is outside 8–16", self.adc_bits)));
+        }
+        if self.black_level_dn as f64 >= (1u64 << self.adc_bits) as f64 / 2.0 {
+            return Err((
+                "black_level_dn",
+                "must be below half of the ADC range".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+fn positive(field: &'static str, v: f64) -> Result<(), (&'static str, String)> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err((field, format!("{v} must be a positive finite number")))
+    }
+}
+
+fn fraction(field: &'static str, v: f64) -> Result<(), (&'static str, String)> {
+    if v.is_finite() && v > 0.0 && v <= 1.0 {
+        Ok(())
+    } else {
+        Err((field, format!("{v} must be in (0, 1]")))
+    }
+}

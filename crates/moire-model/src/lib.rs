@@ -1,0 +1,34 @@
+//! # moire-model
+//!
+//! Devices (screens, cameras), scenes, poses, frames and units, and ground-truth types shared by
+//! the moiré simulator (`moire-render`), the estimator (`moire-pose`) and the bench. No
+//! rendering and no estimation happen here.
+//!
+//! Frames and units are documented in `docs/conventions.md`; every length carries its unit in
+//! its name.
+//!
+//! # Example
+//! ```
+//! use moire_model::Catalog;
+//! let c1 = Catalog::builtin().camera("C1").unwrap();
+//! assert_eq!(c1.cfa_period_px(), 2);
+//! ```
+#![deny(missing_docs)]
+
+pub mod catalog;
+pub mod device;
+pub mod errors;
+pub mod pose;
+pub mod scene;
+pub mod span;
+pub mod truth;
+
+pub use catalog::{Catalog, DeviceKind, load_device_file};
+pub use device::{Camera, CfaPattern, Screen, SubpixelLayout, SubpixelRect, Transfer};
+pub use errors::{ModelError, Origin};
+pub use pose::{Axes, Pose};
+pub use scene::{
+    Content, Demosaic, Isp, Optics, Pattern, PsfModel, RelativeIllumination, Render, Scene, Sensor,
+    Tone, WhiteBalance,
+};
+pub use truth::Truth;

@@ -1,0 +1,130 @@
+//! Camera pose relative to the screen, and the frame conversions of `docs/conventions.md`.
+//!
+//! Screen frame: origin at the centre of the active area, X right along pixel rows, Y up along
+//! columns, Z out of the screen toward the viewer, millimetres. Camera frame: OpenCV (x right,
+//! y down, z forward). Paper axes `(u, v, w) = (x_cv, −y_cv, −z_cv)` expressed in screen axes.
+
+use nalgebra::{Matrix3, Rotation3, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// The pose of a scene file: the camera looks at screen point `target_mm` (the virtual origin)
+/// from `distance_mm` along its optical axis.
+///
+/// Rotation convention: the camera axes in screen coordinates are the columns of
+/// `R = R_y(yaw) · R_x(−pitch) · R_z(roll)` applied to the fronto-parallel axes `u = X, v = Y,
+/// w = Z`. Positive yaw moves the camera toward +X (it looks back toward −X); positive pitch moves
+/// it toward +Y (it looks down); positive roll turns `u` toward `v` (counter-clockwise as seen by
+/// a viewer standing in front of the screen).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Pose {
+    /// Screen point `[X, Y]` on the optical axis, in mm, screen frame.
+    #[serde(default)]
+    pub target_mm: [f64; 2],
+    /// Distance from the optical centre to the target along the optical axis, in mm.
+    pub distance_mm: f64,
+    /// Tilt of the optical axis about screen Y, degrees.
+    #[serde(default)]
+    pub yaw_deg: f64,
+    /// Tilt of the optical axis about screen −X, degrees.
+    #[serde(default)]
+    pub pitch_deg: f64,
+    /// Rotation of the camera about its optical axis, degrees.
+    #[serde(default)]
+    pub roll_deg: f64,
+}
+
+/// Camera axes in screen coordinates, unit vectors (paper §7).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Axes {
+    /// Camera right (`x_cv`).
+    pub u: [f64; 3],
+    /// Camera up (`−y_cv`).
+    pub v: [f64; 3],
+    /// From the screen toward the camera (`−z_cv`).
+    pub w: [f64; 3],
+}
+
+impl Pose {
+    /// Rotation whose columns are `u, v, w` in screen axes.
+    pub fn rotation_uvw(&self) -> Matrix3<f64> {
+        let ry = Rotation3::from_axis_angle(&Vector3::y_axis(), self.yaw_deg.to_radians());
+        let rx = Rotation3::from_axis_angle(&Vector3::x_axis(), -self.pitch_deg.to_radians());
+        let rz = Rotation3::from_axis_angle(&Vector3::z_axis(), self.roll_deg.to_radians());
+        (ry * rx * rz).into_inner()
+    }
+
+    /// The camera axes `u, v, w` in screen coordinates.
+    pub fn axes(&self) -> Axes {
+        let r = self.rotation_uvw();
+        let col = |i: usize| [r[(0, i)], r[(1, i)], r[(2, i)]];
+        Axes {
+            u: col(0),
+            v: col(1),
+            w: col(2),
+        }
+    }
+
+    /// Virtual origin `[X, Y, 0]` in the screen frame, mm.
+    pub fn virtual_origin_mm(&self) -> Vector3<f64> {
+        Vector3::new(self.target_mm[0], self.target_mm[1], 0.0)
+    }
+
+    /// Camera optical centre relative to the virtual origin, screen axes, mm.
+    pub fn camera_position_rel_mm(&self) -> Vector3<f64> {
+        self.rotation_uvw().column(2) * self.distance_mm
+    }
+
+    /// Camera optical centre in the screen frame, mm.
+    pub fn camera_center_mm(&self) -> Vector3<f64> {
+        self.virtual_origin_mm() + self.camera_position_rel_mm()
+    }
+
+    /// Rotation from the screen frame to the OpenCV camera frame.
+    pub fn r_w2c(&self) -> Matrix3<f64> {
+        let r = self.rotation_uvw();
+        // OpenCV camera axes in screen coordinates: x = u, y = −v, z = −w.
+        let c2w = Matrix3::from_columns(&[r.column(0).into_owned(), -r.column(1), -r.column(2)]);
+        c2w.transpose()
+    }
+
+    /// Translation of the screen→camera transform, mm: `x_c = R_w2c · X_s + t_w2c`.
+    pub fn t_w2c_mm(&self) -> Vector3<f64> {
+        -(self.r_w2c() * self.camera_center_mm())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn axes_follow_the_documented_convention() {
+        let p = |yaw: f64, pitch: f64, roll: f64| Pose {
+            target_mm: [0.0, 0.0],
+            distance_mm: 100.0,
+            yaw_deg: yaw,
+            pitch_deg: pitch,
+            roll_deg: roll,
+        };
+        let a = p(0.0, 0.0, 0.0).axes();
+        assert_eq!(
+            (a.u, a.v, a.w),
+            ([1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0])
+        );
+        assert!(
+            p(10.0, 0.0, 0.0).camera_position_rel_mm().x > 0.0,
+            "yaw moves the camera to +X"
+        );
+        assert!(
+            p(0.0, 10.0, 0.0).camera_position_rel_mm().y > 0.0,
+            "pitch moves the camera to +Y"
+        );
+        assert!(p(0.0, 0.0, 10.0).axes().u[1] > 0.0, "roll turns u toward v");
+        // The target projects onto the optical axis; R_w2c is a rotation.
+        let q = p(7.0, -4.0, 12.0);
+        let c = q.r_w2c() * q.virtual_origin_mm() + q.t_w2c_mm();
+        assert!(c.x.abs() < 1e-9 && c.y.abs() < 1e-9 && (c.z - 100.0).abs() < 1e-9);
+        assert!((q.r_w2c().determinant() - 1.0).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,679 @@
+//! Scene files: which screen shows what, which camera sees it from where, and how the photo is
+//! made. See `docs/scene-format.md` for every key.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::catalog::{
+    Catalog, DeviceKind, DeviceSource, clean_serde_message, file_origin, path_segments,
+    resolve_device, syntax,
+};
+use crate::device::{Camera, Screen};
+use crate::errors::{ModelError, Origin};
+use crate::pose::Pose;
+
+/// What the screen displays.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Content {
+    /// Every pixel shows this colour (sRGB code values in [0, 1]).
+    Solid([f64; 3]),
+    /// A built-in pattern.
+    Pattern(Pattern),
+    /// An image file mapped 1:1 onto screen pixels, centred; screen pixels it does not cover are
+    /// black.
+    Image(PathBuf),
+}
+
+/// Built-in screen patterns. Sizes are in screen pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Pattern {
+    /// Black and white squares of the given side; the top-left square is white.
+    Checkerboard(u32),
+    /// Horizontal black and white bands of the given height.
+    StripesH(u32),
+    /// Vertical black and white bands of the given width.
+    StripesV(u32),
+    /// A horizontal grey ramp from black (left) to white (right).
+    Gradient,
+}
+
+const COLOURS: &[(&str, [f64; 3])] = &[
+    ("white", [1.0, 1.0, 1.0]),
+    ("black", [0.0, 0.0, 0.0]),
+    ("gray", [0.5, 0.5, 0.5]),
+    ("grey", [0.5, 0.5, 0.5]),
+    ("red", [1.0, 0.0, 0.0]),
+    ("green", [0.0, 1.0, 0.0]),
+    ("blue", [0.0, 0.0, 1.0]),
+    ("cyan", [0.0, 1.0, 1.0]),
+    ("magenta", [1.0, 0.0, 1.0]),
+    ("yellow", [1.0, 1.0, 0.0]),
+];
+
+impl Content {
+    /// Parses a content string: a colour name, `#rrggbb`, a pattern (`checkerboard[:N]`,
+    /// `stripes_h[:N]`, `stripes_v[:N]`, `gradient`), or an image path (relative paths are taken
+    /// from `base_dir`, the scene file's folder).
+    ///
+    /// # Errors
+    /// A message naming what is wrong.
+    pub fn parse(s: &str, base_dir: &Path) -> Result<Content, String> {
+        let t = s.trim();
+        if let Some((_, c)) = COLOURS.iter().find(|(n, _)| n.eq_ignore_ascii_case(t)) {
+            return Ok(Content::Solid(*c));
+        }
+        if let Some(hex) = t.strip_prefix('#') {
+            if hex.len() != 6 || !hex.chars().all(|c| c.is_ascii_hexdigit()) {
+                return Err(format!("`{t}` is not a #rrggbb colour"));
+            }
+            let ch = |i: usize| {
+                u8::from_str_radix(&hex[i..i + 2], 16)
+                    .map(|v| v as f64 / 255.0)
+                    .unwrap_or(0.0)
+            };
+            return Ok(Content::Solid([ch(0), ch(2), ch(4)]));
+        }
+        let (name, arg) = match t.split_once(':') {
+            Some((n, a)) => (n, Some(a)),
+            None => (t, None),
+        };
+        let size = |default: u32| -> Result<u32, String> {
+            match arg {
+                None => Ok(default),
+                Some(a) => match a.parse::<u32>() {
+                    Ok(v) if v > 0 => Ok(v),
+                    _ => Err(format!(
+                        "`{a}` in `{t}` is not a positive whole number of screen pixels"
+                    )),
+                },
+            }
+        };
+        match name {
+            "checkerboard" => return Ok(Content::Pattern(Pattern::Checkerboard(size(64)?))),
+            "stripes_h" => return Ok(Content::Pattern(Pattern::StripesH(size(8)?))),
+            "stripes_v" => return Ok(Content::Pattern(Pattern::StripesV(size(8)?))),
+            "gradient" if arg.is_none() => return Ok(Content::Pattern(Pattern::Gradient)),
+            _ => {}
+        }
+        let lower = t.to_ascii_lowercase();
+        if [".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"]
+            .iter()
+            .any(|e| lower.ends_with(e))
+        {
+            let p = Path::new(t);
+            return Ok(Content::Image(if p.is_absolute() {
+                p.to_path_buf()
+            } else {
+                base_dir.join(p)
+            }));
+        }
+        let names: Vec<&str> = COLOURS.iter().map(|(n, _)| *n).collect();
+        Err(format!(
+            "`{t}` is not a colour ({}, #rrggbb), a pattern (checkerboard[:N], stripes_h[:N], stripes_v[:N], gradient) or an image file (.png, .jpg, .bmp, .tif)",
+            names.join(", ")
+        ))
+    }
+}
+
+/// Point-spread-function model of the lens.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum PsfModel {
+    /// Diffraction-limited for the f-number and each primary's wavelength (Gaussian fit to the
+    /// Airy core), plus defocus where the screen is not at the focus distance.
+    #[default]
+    Diffraction,
+    /// No blur: an ideal pinhole image (for tests and comparisons).
+    None,
+}
+
+/// Relative illumination (vignetting) model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum RelativeIllumination {
+    /// The natural cos⁴ law of the field angle.
+    #[default]
+    Cos4,
+    /// Uniform.
+    None,
+}
+
+/// Lens settings of a scene.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct Optics {
+    /// Distance the lens is focused at, mm along the optical axis; default: `pose.distance_mm`
+    /// (the phone focused on the screen).
+    #[serde(default)]
+    pub focus_distance_mm: Option<f64>,
+    /// Point-spread function.
+    #[serde(default)]
+    pub psf: PsfModel,
+    /// Extra Gaussian blur of an optical low-pass filter, σ in output pixels (phones have none).
+    #[serde(default)]
+    pub olpf_sigma_px: f64,
+    /// Vignetting model.
+    #[serde(default)]
+    pub relative_illumination: RelativeIllumination,
+}
+
+/// Sensor settings of a scene.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Sensor {
+    /// Whether photon shot noise and read noise are drawn (off: the expected signal).
+    #[serde(default)]
+    pub noise: bool,
+    /// Exposure time in milliseconds; absent = auto exposure: the mean of the content, seen
+    /// through the brightest filter, lands at `auto_exposure_target` of full well (headroom for
+    /// the moiré, whose peaks reach several times the mean).
+    #[serde(default)]
+    pub exposure_ms: Option<f64>,
+    /// Fraction of full well that auto exposure aims the brightest channel of full white at.
+    #[serde(default = "default_ae_target")]
+    pub auto_exposure_target: f64,
+    /// Read noise in electrons RMS (used when `noise = true`).
+    #[serde(default = "default_read_noise")]
+    pub read_noise_e: f64,
+}
+
+fn default_ae_target() -> f64 {
+    0.3
+}
+
+fn default_read_noise() -> f64 {
+    2.0
+}
+
+impl Default for Sensor {
+    fn default() -> Self {
+        Sensor {
+            noise: false,
+            exposure_ms: None,
+            auto_exposure_target: default_ae_target(),
+            read_noise_e: default_read_noise(),
+        }
+    }
+}
+
+/// Demosaicing algorithm.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Demosaic {
+    /// Malvar–He–Cutler gradient-corrected bilinear (2004).
+    #[default]
+    Malvar,
+    /// Plain bilinear interpolation of each colour plane.
+    Bilinear,
+}
+
+/// White balance.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum WhiteBalance {
+    /// Gains that map the screen's white to neutral through the camera's crosstalk matrix.
+    #[default]
+    Screen,
+    /// Unit gains.
+    None,
+}
+
+/// Output tone curve.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Tone {
+    /// sRGB encoding.
+    #[default]
+    Srgb,
+    /// Linear values scaled to 8 bits.
+    Linear,
+}
+
+/// Image-signal-processor settings of a scene.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Isp {
+    /// Demosaicing algorithm.
+    #[serde(default)]
+    pub demosaic: Demosaic,
+    /// White balance.
+    #[serde(default)]
+    pub white_balance: WhiteBalance,
+    /// Apply the colour-correction matrix (inverse crosstalk).
+    #[serde(default = "yes")]
+    pub ccm: bool,
+    /// Tone curve.
+    #[serde(default)]
+    pub tone: Tone,
+}
+
+fn yes() -> bool {
+    true
+}
+
+impl Default for Isp {
+    fn default() -> Self {
+        Isp {
+            demosaic: Demosaic::default(),
+            white_balance: WhiteBalance::default(),
+            ccm: true,
+            tone: Tone::default(),
+        }
+    }
+}
+
+/// Numerical settings of the renderer.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Render {
+    /// Gauss–Legendre nodes per axis of the pixel-aperture integral of the PSF-blurred raster
+    /// (the convergence knob; without a PSF the integral is exact and this is unused); 1–16.
+    #[serde(default = "default_nodes")]
+    pub aperture_nodes: u32,
+    /// Render only this window of the delivered image, `[x0, y0, width, height]` in delivered
+    /// pixels; `x0` and `y0` must be multiples of the CFA period. Absent: the whole image.
+    #[serde(default)]
+    pub window_px: Option<[u32; 4]>,
+}
+
+fn default_nodes() -> u32 {
+    4
+}
+
+impl Default for Render {
+    fn default() -> Self {
+        Render {
+            aperture_nodes: default_nodes(),
+            window_px: None,
+        }
+    }
+}
+
+/// The scene file as written: device sections stay raw tables until merged with the catalog.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SceneFile {
+    #[serde(default)]
+    seed: u64,
+    screen: toml::Table,
+    camera: toml::Table,
+    pose: Pose,
+    #[serde(default)]
+    optics: Optics,
+    #[serde(default)]
+    sensor: Sensor,
+    #[serde(default)]
+    isp: Isp,
+    #[serde(default)]
+    render: Render,
+}
+
+/// A fully resolved scene: devices merged with the catalog, defaults filled, values checked.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scene {
+    /// Master seed of every random draw.
+    pub seed: u64,
+    /// The screen.
+    pub screen: Screen,
+    /// What the screen shows.
+    pub content: Content,
+    /// The content string as written (for the truth file).
+    pub content_spec: String,
+    /// Screen brightness as a fraction of its peak luminance, in [0, 1].
+    pub brightness: f64,
+    /// The camera.
+    pub camera: Camera,
+    /// Where the camera is.
+    pub pose: Pose,
+    /// Lens settings.
+    pub optics: Optics,
+    /// Sensor settings.
+    pub sensor: Sensor,
+    /// ISP settings.
+    pub isp: Isp,
+    /// Renderer settings.
+    pub render: Render,
+}
+
+/// Keys of `[screen]` that belong to the scene rather than to the screen device.
+const SCREEN_SCENE_KEYS: &[&str] = &["content", "brightness"];
+
+impl Scene {
+    /// Loads a scene file and applies `--set key=value` overrides.
+    ///
+    /// # Errors
+    /// [`ModelError`] naming the file (or override), key, line and column.
+    pub fn load(path: &Path, overrides: &[String]) -> Result<Scene, ModelError> {
+        let shown = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ModelError::Io {
+            path: shown.clone(),
+            source,
+        })?;
+        let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        Scene::from_toml(&text, &shown, &base, overrides)
+    }
+
+    /// Parses scene text. `path` is only used in messages; relative content paths are taken from
+    /// `base_dir`.
+    ///
+    /// # Errors
+    /// [`ModelError`] naming the file (or override), key, line and column.
+    pub fn from_toml(
+        text: &str,
+        path: &str,
+        base_dir: &Path,
+        overrides: &[String],
+    ) -> Result<Scene, ModelError> {
+        let mut root: toml::Table = toml::from_str(text).map_err(|e| syntax(path, text, &e))?;
+        let mut set_keys = BTreeMap::new();
+        for arg in overrides {
+            let key = apply_override(&mut root, arg)?;
+            set_keys.insert(key, arg.clone());
+        }
+        let origin = |rel: &[String]| -> (Origin, String) {
+            let key = rel.join(".");
+            match set_keys.iter().find(|(k, _)| {
+                key == **k || key.starts_with(&format!("{k}.")) || k.starts_with(&format!("{key}."))
+            }) {
+                Some((_, a)) if !rel.is_empty() => (Origin::Override(a.clone()), key),
+                _ => (file_origin(path, text, rel), key),
+            }
+        };
+        let field = |rel: &[&str], message: String| {
+            let rel: Vec<String> = rel.iter().map(|s| s.to_string()).collect();
+            let (origin, key) = origin(&rel);
+            ModelError::Field {
+                origin,
+                key,
+                message,
+            }
+        };
+
+        let file: SceneFile =
+            serde_path_to_error::deserialize(toml::Value::Table(root)).map_err(|e| {
+                let rel = path_segments(e.path());
+                let (origin, key) = origin(&rel);
+                let key = if key.is_empty() {
+                    "(top level)".into()
+                } else {
+                    key
+                };
+                ModelError::Field {
+                    origin,
+                    key,
+                    message: clean_serde_message(&e.inner().to_string()),
+                }
+            })?;
+
+        // Screen: scene keys first, the rest are device overrides.
+        let mut screen_table = file.screen.clone();
+        let content_spec = match screen_table.remove("content") {
+            None => "white".to_string(),
+            Some(toml::Value::String(s)) => s,
+            Some(_) => return Err(field(&["screen", "content"], "must be a string".into())),
+        };
+        let content = Content::parse(&content_spec, base_dir)
+            .map_err(|m| field(&["screen", "content"], m))?;
+        let brightness = match screen_table.remove("brightness") {
+            None => 1.0,
+            Some(toml::Value::Float(v)) => v,
+            Some(toml::Value::Integer(v)) => v as f64,
+            Some(_) => {
+                return Err(field(
+                    &["screen", "brightness"],
+                    "must be a number in [0, 1]".into(),
+                ));
+            }
+        };
+        debug_assert!(
+            SCREEN_SCENE_KEYS
+                .iter()
+                .all(|k| !screen_table.contains_key(*k))
+        );
+        if !(0.0..=1.0).contains(&brightness) {
+            return Err(field(
+                &["screen", "brightness"],
+                format!("{brightness} is outside [0, 1]"),
+            ));
+        }
+        let cat = Catalog::builtin();
+        let src = |section: &str| DeviceSource {
+            path,
+            text,
+            prefix: vec![section.to_string()],
+            overrides: &set_keys,
+            id: None,
+        };
+        let screen: Screen =
+            resolve_device(cat, DeviceKind::Screen, &screen_table, &src("screen"))?;
+        let camera: Camera = resolve_device(cat, DeviceKind::Camera, &file.camera, &src("camera"))?;
+
+        let scene = Scene {
+            seed: file.seed,
+            screen,
+            content,
+            content_spec,
+            brightness,
+            camera,
+            pose: file.pose,
+            optics: file.optics,
+            sensor: file.sensor,
+            isp: file.isp,
+            render: file.render,
+        };
+        scene.check().map_err(|(k, m)| field(&k, m))?;
+        Ok(scene)
+    }
+
+    /// Cross-field checks: the camera in front of the screen, the target on it, settings in range.
+    fn check(&self) -> Result<(), (Vec<&'static str>, String)> {
+        let p = &self.pose;
+        let f = self.camera.focal_length_mm;
+        let err = |k: &[&'static str], m: String| Err((k.to_vec(), m));
+        for (k, v) in [
+            ("target_mm", p.target_mm[0]),
+            ("target_mm", p.target_mm[1]),
+            ("yaw_deg", p.yaw_deg),
+            ("pitch_deg", p.pitch_deg),
+            ("roll_deg", p.roll_deg),
+            ("distance_mm", p.distance_mm),
+        ] {
+            if !v.is_finite() {
+                return err(&["pose", k], format!("{v} is not a finite number"));
+            }
+        }
+        if p.distance_mm <= 0.0 {
+            return err(
+                &["pose", "distance_mm"],
+                format!("{} mm puts the screen behind the camera", p.distance_mm),
+            );
+        }
+        if p.distance_mm <= 2.0 * f {
+            return err(
+                &["pose", "distance_mm"],
+                format!(
+                    "{} mm is closer than twice the focal length ({} mm): the lens cannot image the screen",
+                    p.distance_mm, f
+                ),
+            );
+        }
+        for (k, v) in [("yaw_deg", p.yaw_deg), ("pitch_deg", p.pitch_deg)] {
+            if v.abs() >= 80.0 {
+                return err(
+                    &["pose", k],
+                    format!(
+                        "{v}° tilts the optical axis almost into the screen plane (|tilt| must be < 80°)"
+                    ),
+                );
+            }
+        }
+        let axes = p.axes();
+        if axes.w[2] < 0.17 {
+            return err(
+                &["pose", "yaw_deg"],
+                "yaw and pitch together tilt the optical axis more than 80° from the screen normal"
+                    .into(),
+            );
+        }
+        let [w, h] = self.screen.size_mm();
+        if p.target_mm[0].abs() > w / 2.0 || p.target_mm[1].abs() > h / 2.0 {
+            return err(
+                &["pose", "target_mm"],
+                format!(
+                    "[{}, {}] mm is off the screen (active area ±{:.1} × ±{:.1} mm): the screen is not in view at the image centre",
+                    p.target_mm[0],
+                    p.target_mm[1],
+                    w / 2.0,
+                    h / 2.0
+                ),
+            );
+        }
+        if let Some(s) = self.optics.focus_distance_mm {
+            if !(s.is_finite() && s > 2.0 * f) {
+                return err(
+                    &["optics", "focus_distance_mm"],
+                    format!("{s} mm must be a finite distance beyond twice the focal length"),
+                );
+            }
+        }
+        if !(self.optics.olpf_sigma_px.is_finite()
+            && (0.0..=5.0).contains(&self.optics.olpf_sigma_px))
+        {
+            return err(
+                &["optics", "olpf_sigma_px"],
+                format!("{} is outside [0, 5] px", self.optics.olpf_sigma_px),
+            );
+        }
+        if let Some(t) = self.sensor.exposure_ms {
+            if !(t.is_finite() && t > 0.0 && t <= 60_000.0) {
+                return err(
+                    &["sensor", "exposure_ms"],
+                    format!("{t} ms must be in (0, 60000]"),
+                );
+            }
+        }
+        if !(self.sensor.auto_exposure_target > 0.0 && self.sensor.auto_exposure_target <= 1.0) {
+            return err(
+                &["sensor", "auto_exposure_target"],
+                format!("{} must be in (0, 1]", self.sensor.auto_exposure_target),
+            );
+        }
+        if !(self.sensor.read_noise_e.is_finite() && self.sensor.read_noise_e >= 0.0) {
+            return err(
+                &["sensor", "read_noise_e"],
+                format!(
+                    "{} must be a non-negative number of electrons",
+                    self.sensor.read_noise_e
+                ),
+            );
+        }
+        if !(1..=16).contains(&self.render.aperture_nodes) {
+            return err(
+                &["render", "aperture_nodes"],
+                format!("{} is outside 1–16", self.render.aperture_nodes),
+            );
+        }
+        if let Some([x0, y0, ww, hh]) = self.render.window_px {
+            let [iw, ih] = self.camera.output_size_px();
+            let period = self.camera.cfa_period_px();
+            if ww == 0
+                || hh == 0
+                || x0 as u64 + ww as u64 > iw as u64
+                || y0 as u64 + hh as u64 > ih as u64
+            {
+                return err(
+                    &["render", "window_px"],
+                    format!(
+                        "[{x0}, {y0}, {ww}, {hh}] is not a non-empty window inside the {iw}×{ih} image"
+                    ),
+                );
+            }
+            if x0 % period != 0 || y0 % period != 0 {
+                return err(
+                    &["render", "window_px"],
+                    format!(
+                        "x0 and y0 must be multiples of the CFA period ({period} px) so the mosaic keeps its phase"
+                    ),
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// Focus distance in mm (the pose distance unless set).
+    pub fn focus_distance_mm(&self) -> f64 {
+        self.optics
+            .focus_distance_mm
+            .unwrap_or(self.pose.distance_mm)
+    }
+
+    /// Delivered window `[x0, y0, width, height]` (the whole image unless set).
+    pub fn window_px(&self) -> [u32; 4] {
+        let [w, h] = self.camera.output_size_px();
+        self.render.window_px.unwrap_or([0, 0, w, h])
+    }
+
+    /// The resolved scene as TOML-like JSON, with devices written out in full.
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "seed": self.seed,
+            "screen": {
+                "device": self.screen,
+                "content": self.content_spec,
+                "brightness": self.brightness,
+            },
+            "camera": self.camera,
+            "pose": self.pose,
+            "optics": self.optics,
+            "sensor": self.sensor,
+            "isp": self.isp,
+            "render": self.render,
+        })
+    }
+}
+
+/// Applies one `key=value` override to the raw table; returns the dotted key.
+fn apply_override(root: &mut toml::Table, arg: &str) -> Result<String, ModelError> {
+    let bad = |m: &str| ModelError::BadOverride {
+        arg: arg.to_string(),
+        message: m.to_string(),
+    };
+    let (key, raw) = arg
+        .split_once('=')
+        .ok_or_else(|| bad("expected key=value, e.g. pose.distance_mm=350"))?;
+    let key = key.trim();
+    let parts: Vec<&str> = key.split('.').collect();
+    if parts
+        .iter()
+        .any(|p| p.is_empty() || !p.chars().all(|c| c.is_ascii_alphanumeric() || c == '_'))
+    {
+        return Err(bad("the key must be dotted words, e.g. camera.f_number"));
+    }
+    // A value is TOML; a bare word that is not TOML is taken as a string (shells eat quotes).
+    let value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
+        Ok(mut t) => t.remove("v").ok_or_else(|| bad("empty value"))?,
+        Err(_) => {
+            let r = raw.trim();
+            if r.is_empty() || r.starts_with('[') || r.starts_with('{') || r.starts_with('"') {
+                return Err(bad(&format!("`{raw}` is not a TOML value")));
+            }
+            toml::Value::String(r.to_string())
+        }
+    };
+    let mut table = root;
+    for p in &parts[..parts.len() - 1] {
+        let entry = table
+            .entry(p.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        table = match entry {
+            toml::Value::Table(t) => t,
+            _ => return Err(bad(&format!("`{p}` is a value, not a table"))),
+        };
+    }
+    if let Some(last) = parts.last() {
+        table.insert(last.to_string(), value);
+    }
+    Ok(key.to_string())
+}

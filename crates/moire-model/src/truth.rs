@@ -1,0 +1,65 @@
+//! Ground truth written beside every synthetic photo (`truth.json`).
+
+use serde::{Deserialize, Serialize};
+
+use crate::pose::Axes;
+
+/// Exact pose and camera model of one rendered photo. Conventions: `docs/conventions.md`.
+#[allow(non_snake_case)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Truth {
+    /// Program that wrote the file.
+    pub program: String,
+    /// Its version.
+    pub version: String,
+    /// Catalog id of the screen.
+    pub screen_id: String,
+    /// Catalog id of the camera.
+    pub camera_id: String,
+    /// Size of the photo `[width, height]` in pixels.
+    pub image_size: [u32; 2],
+    /// Where the photo sits in the full delivered image, `[x0, y0, width, height]` pixels.
+    pub window_px: [u32; 4],
+    /// Effective intrinsics (3×3, row-major, pixels, OpenCV; pixel centres at integers) of the
+    /// photo, i.e. with the focused image distance and the window's offset applied.
+    pub K: [[f64; 3]; 3],
+    /// Brown–Conrady `[k1, k2, p1, p2, k3]`.
+    pub distortion: [f64; 5],
+    /// Rotation screen frame → OpenCV camera frame (row-major).
+    pub R_w2c: [[f64; 3]; 3],
+    /// Translation screen frame → camera frame, mm.
+    pub t_w2c_mm: [f64; 3],
+    /// Virtual origin (optical axis ∩ screen plane) in the screen frame, mm.
+    pub virtual_origin_mm: [f64; 3],
+    /// Camera optical centre relative to the virtual origin, screen axes, mm.
+    pub camera_position_mm: [f64; 3],
+    /// Camera axes in screen axes (paper §7).
+    pub axes: Axes,
+    /// Optical centre to virtual origin, mm.
+    pub distance_mm: f64,
+    /// Camera roll about its optical axis, degrees (the scene's `pose.roll_deg`).
+    pub roll_deg: f64,
+    /// Nominal (infinity-focus) focal length, mm.
+    pub focal_length_nominal_mm: f64,
+    /// Lens-to-sensor distance for the focus distance, mm: `f·s/(s − f)`.
+    pub image_distance_mm: f64,
+    /// Focus distance, mm.
+    pub focus_distance_mm: f64,
+    /// Pitch of one delivered pixel, µm.
+    pub pixel_pitch_um: f64,
+    /// CFA phase of the delivered mosaic at photo pixel (0, 0), e.g. `"RGGB"`.
+    pub cfa_pattern: String,
+    /// Colour period of the delivered mosaic in pixels (2 Bayer, 4 Quad Bayer).
+    pub cfa_period_px: u32,
+    /// Screen pixel pitch, µm.
+    pub screen_pitch_um: f64,
+    /// Distance at which the projected raster matches the CFA colour period at the image centre
+    /// (zero moiré frequency), mm, for this focus setting.
+    pub critical_distance_mm: f64,
+    /// Analytic moiré frequency at the image centre, cycles per pixel, `|s_z/(T_s·f_x) − 1/P|`.
+    pub moire_frequency_cpp: f64,
+    /// Exposure time used, ms.
+    pub exposure_ms: f64,
+    /// The fully resolved scene.
+    pub scene: serde_json::Value,
+}

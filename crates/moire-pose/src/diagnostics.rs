@@ -1,0 +1,187 @@
+//! What the estimator measured and decided, for reports and debugging (serde `Serialize`).
+//!
+//! Frequency vectors are `[k_col, k_row]` in cycles/px (row axis down); angles in degrees.
+
+use serde::Serialize;
+
+use crate::geometry::Side;
+use crate::image_ops::{Channel, Rect};
+use crate::thumbnail::{ThumbnailPeak, ThumbnailRatio};
+
+/// One measured moiré peak.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PeakReport {
+    /// Frequency vector, cycles/px, as signed after branch resolution where applicable.
+    pub k: [f64; 2],
+    /// Magnitude `f` (Eq. 5), cycles/px.
+    pub f_cyc_per_px: f64,
+    /// Direction `θ = atan2(−k_row, k_col)` (Eq. 5 with the image y axis up), degrees.
+    pub theta_deg: f64,
+    /// Peak power over the band's median power.
+    pub snr: f64,
+    /// Cramér–Rao-style standard error of each frequency component, cycles/px.
+    pub sigma_f_cyc_per_px: f64,
+}
+
+/// The colour-phase measurement (B moiré relative to R moiré) and what it implies.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ColourPhaseReport {
+    /// Measured phase at the chosen X-raster moiré vector, degrees.
+    pub measured_x_deg: f64,
+    /// Measured phase at the chosen Y-raster moiré vector, degrees.
+    pub measured_y_deg: f64,
+    /// `|F_B|/|F_R|` at the X-raster vector.
+    pub amplitude_ratio_x: f64,
+    /// Expected X-raster phase on the near side (the far side is its negative), degrees.
+    pub expected_near_x_deg: f64,
+    /// Expected Y-raster phase (either side), degrees.
+    pub expected_y_deg: f64,
+    /// Whether the layout makes the phase informative and the measurement fits a hypothesis.
+    pub conclusive: bool,
+    /// The side the phase alone indicates (if conclusive).
+    pub indicated_side: Option<Side>,
+}
+
+/// One hypothesis of the branch resolution (which cluster is the X raster, and its sign).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct BranchCandidate {
+    /// Signed X-raster moiré vector.
+    pub k_x: [f64; 2],
+    /// Signed Y-raster moiré vector.
+    pub k_y: [f64; 2],
+    /// Side of the critical distance implied.
+    pub side: Side,
+    /// Roll implied, degrees.
+    pub roll_deg: f64,
+    /// Distance to the virtual origin implied (centre, lens model applied), mm.
+    pub distance_mm: f64,
+    /// Sum of the absolute colour-phase errors of both rasters, degrees.
+    pub phase_error_deg: f64,
+}
+
+/// How the ambiguity of Eq. 14 (and the X/Y identity of the clusters) was resolved.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct BranchReport {
+    /// The rule in force.
+    pub rule: String,
+    /// Side chosen.
+    pub side: Side,
+    /// What decided: `working range`, `colour phase`, `minimum roll`.
+    pub decided_by: String,
+    /// All hypotheses considered.
+    pub candidates: Vec<BranchCandidate>,
+    /// Index of the chosen one in `candidates`.
+    pub chosen: usize,
+}
+
+/// One point of interest (§6.2.1).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PoiReport {
+    /// `I_U`, `I_D`, `I_L`, `I_R`.
+    pub name: String,
+    /// Pixel position `(col, row)` of the ROI centre actually used.
+    pub pixel: [f64; 2],
+    /// ROI rectangle.
+    pub roi: Rect,
+    /// Which cluster gave the distance: `C_h` (Y raster, horizontal splines) or `C_v`.
+    pub cluster: String,
+    /// Local moiré peak.
+    pub peak: PeakReport,
+    /// Depth of the screen patch along the optical axis (Eq. 8–9), mm.
+    pub depth_mm: f64,
+    /// Distance used in the multilateration, mm (depth × ray factor if ray correction is on).
+    pub distance_mm: f64,
+    /// Standard error of the distance from the frequency error, mm.
+    pub sigma_distance_mm: f64,
+    /// The POI's assumed screen position `S_i` relative to the virtual origin, mm.
+    pub screen_point_mm: [f64; 3],
+}
+
+/// One ROI of the full-model fit.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FullRoiReport {
+    /// Pixel of the ROI centre.
+    pub pixel: [f64; 2],
+    /// Measured X-raster moiré vector.
+    pub k_x: [f64; 2],
+    /// Measured Y-raster moiré vector.
+    pub k_y: [f64; 2],
+    /// Model minus measurement after the fit, X raster.
+    pub residual_x: [f64; 2],
+    /// Model minus measurement after the fit, Y raster.
+    pub residual_y: [f64; 2],
+    /// Smaller of the two peak SNRs.
+    pub snr: f64,
+}
+
+/// Result of the full-model fit (distance, two tilts and roll).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FullReport {
+    /// ROIs used.
+    pub rois: Vec<FullRoiReport>,
+    /// RMS of the frequency residuals over all vectors and components, cycles/px.
+    pub residual_rms_cyc_per_px: f64,
+    /// Fitted distance to the virtual origin, mm.
+    pub distance_mm: f64,
+    /// Fitted yaw (moire_model::Pose convention), degrees.
+    pub yaw_deg: f64,
+    /// Fitted pitch, degrees.
+    pub pitch_deg: f64,
+    /// Fitted roll, degrees.
+    pub roll_deg: f64,
+    /// Optimiser iterations.
+    pub iterations: u64,
+}
+
+/// Everything the estimator measured and decided.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Diagnostics {
+    /// Image size `[width, height]`, px.
+    pub image_size_px: [u32; 2],
+    /// The centre part (§5.1).
+    pub centre_part: Rect,
+    /// Channel used.
+    pub channel: Channel,
+    /// Peak SNR of each candidate channel (when chosen automatically).
+    pub channel_scores: Vec<(Channel, f64)>,
+    /// Whether the paper's enhancement chain was applied.
+    pub enhanced: bool,
+    /// Frequency band searched, cycles/px.
+    pub band_cyc_per_px: [f64; 2],
+    /// The X-raster moiré at the centre (cluster `C_v`, vertical splines), signed.
+    pub centre_x: PeakReport,
+    /// The Y-raster moiré at the centre (cluster `C_h`, horizontal splines), signed.
+    pub centre_y: PeakReport,
+    /// All clusters found in the centre spectrum (canonical half-plane), strongest first.
+    pub centre_clusters: Vec<crate::spectrum::Cluster>,
+    /// Thumbnail ratio and recovered peaks, when the thumbnail path ran.
+    pub thumbnail: Option<(ThumbnailRatio, Vec<ThumbnailPeak>)>,
+    /// Colour-phase measurement.
+    pub colour_phase: ColourPhaseReport,
+    /// Branch resolution.
+    pub branch: BranchReport,
+    /// Image distance used for all depth conversions, mm.
+    pub image_distance_mm: f64,
+    /// Critical distance `d_c` for this camera–screen pair and lens model, mm.
+    pub critical_distance_mm: f64,
+    /// Distance to the virtual origin from the centre alone (smaller singular value), mm.
+    pub centre_distance_mm: f64,
+    /// Its standard error from the frequency error, mm.
+    pub centre_sigma_distance_mm: f64,
+    /// Tilt of the optical axis from the screen normal implied at the centre, degrees.
+    pub centre_tilt_deg: f64,
+    /// Points of interest.
+    pub pois: Vec<PoiReport>,
+    /// Mean absolute residual of the multilateration (Eq. 10), mm.
+    pub multilateration_residual_mm: f64,
+    /// Roll by Eq. 12 (closed form, from `θ_m` and the distance), degrees.
+    pub roll_eq12_deg: Option<f64>,
+    /// Roll from the X- and Y-raster moiré vectors, degrees.
+    pub roll_vectors_deg: [f64; 2],
+    /// Full-model fit, in [`crate::Mode::Full`].
+    pub full: Option<FullReport>,
+    /// Heuristic confidence in [0, 1] (see the crate docs).
+    pub confidence: f64,
+    /// Notes on fallbacks taken.
+    pub notes: Vec<String>,
+}

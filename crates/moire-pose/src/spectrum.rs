@@ -1,0 +1,608 @@
+//! Frequency analysis (§5.2, §6.2.2): Hann-windowed 2-D FFT, adaptive binarisation of the
+//! spectrum into impulse clusters, sub-bin peak refinement on the continuous DTFT, the relative
+//! phase of the B and R moiré, and a Cramér–Rao-style frequency error.
+//!
+//! Frequencies are vectors `[k_col, k_row]` in cycles per pixel along image columns (right) and
+//! rows (down). A real image's spectrum is symmetric, so each physical cluster is reported once,
+//! by its member in the canonical half-plane (`k_col > 0`, or `k_col = 0` and `k_row > 0`).
+
+use std::f64::consts::PI;
+
+use rustfft::FftPlanner;
+use rustfft::num_complex::Complex64;
+use serde::Serialize;
+
+use crate::image_ops::{Plane, gaussian_blur};
+
+/// Windowed, mean-removed analysis planes of one region, ready for FFT and DTFT evaluation.
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// One windowed zero-mean sample vector per plane, row-major.
+    pub planes: Vec<Vec<f64>>,
+    /// Sum of the 2-D window weights.
+    pub window_sum: f64,
+    /// Sum of the squared window weights.
+    pub window_sq_sum: f64,
+}
+
+/// Periodic-symmetric Hann window of length `n` (symmetric about `(n−1)/2`, so that the DTFT
+/// phase refers to the region's centre).
+fn hann(n: usize) -> Vec<f64> {
+    (0..n)
+        .map(|i| 0.5 - 0.5 * (2.0 * PI * (i as f64 + 0.5) / n as f64).cos())
+        .collect()
+}
+
+/// Applies a 2-D Hann window to each plane after removing its window-weighted mean (so the DC
+/// impulse and its leakage vanish).
+pub fn prepare(planes: &[Plane]) -> Prepared {
+    let (w, h) = planes
+        .first()
+        .map(|p| (p.width, p.height))
+        .unwrap_or((0, 0));
+    let (hx, hy) = (hann(w), hann(h));
+    let mut window_sum = 0.0;
+    let mut window_sq_sum = 0.0;
+    for wy in &hy {
+        for wx in &hx {
+            let v = wx * wy;
+            window_sum += v;
+            window_sq_sum += v * v;
+        }
+    }
+    let planes = planes
+        .iter()
+        .map(|p| {
+            let mut acc = 0.0;
+            for (row, wy) in p.data.chunks_exact(w.max(1)).zip(&hy) {
+                for (v, wx) in row.iter().zip(&hx) {
+                    acc += wx * wy * v;
+                }
+            }
+            let mean = if window_sum > 0.0 {
+                acc / window_sum
+            } else {
+                0.0
+            };
+            let mut out = vec![0.0; w * h];
+            for ((o_row, row), wy) in out
+                .chunks_exact_mut(w.max(1))
+                .zip(p.data.chunks_exact(w.max(1)))
+                .zip(&hy)
+            {
+                for ((o, v), wx) in o_row.iter_mut().zip(row).zip(&hx) {
+                    *o = (v - mean) * wx * wy;
+                }
+            }
+            out
+        })
+        .collect();
+    Prepared {
+        width: w,
+        height: h,
+        planes,
+        window_sum,
+        window_sq_sum,
+    }
+}
+
+/// A power spectrum on the FFT grid, summed over planes.
+#[derive(Debug, Clone)]
+pub struct PowerGrid {
+    /// Columns of the grid (= region width).
+    pub nx: usize,
+    /// Rows of the grid (= region height).
+    pub ny: usize,
+    /// `|F|²` per bin, row-major in unshifted FFT order.
+    pub power: Vec<f64>,
+    /// Smallest background power SNRs are taken against: white noise of [`NOISE_FLOOR_RMS`]
+    /// per sample. Keeps float round-off on a flat image from looking like a clean peak.
+    pub noise_floor: f64,
+}
+
+/// RMS noise per sample (linear intensity) assumed at least present in any photo; far below
+/// 8-bit quantisation noise (≈ 3·10⁻⁴ linear at mid-grey), far above float round-off.
+pub const NOISE_FLOOR_RMS: f64 = 1e-6;
+
+impl Prepared {
+    /// Expected `Σ_planes |F|²` of white noise with [`NOISE_FLOOR_RMS`] per sample.
+    pub fn noise_floor_power(&self) -> f64 {
+        NOISE_FLOOR_RMS * NOISE_FLOOR_RMS * self.window_sq_sum * self.planes.len() as f64
+    }
+}
+
+/// Signed frequency in cycles per sample of FFT bin `i` of `n`.
+pub fn bin_frequency(i: usize, n: usize) -> f64 {
+    let i = i as f64;
+    let n_f = n as f64;
+    if i >= n_f / 2.0 {
+        (i - n_f) / n_f
+    } else {
+        i / n_f
+    }
+}
+
+/// 2-D FFT of a real row-major array: rows, then columns.
+pub fn fft2(data: &[f64], nx: usize, ny: usize) -> Vec<Complex64> {
+    let mut planner = FftPlanner::<f64>::new();
+    let mut buf: Vec<Complex64> = data.iter().map(|&v| Complex64::new(v, 0.0)).collect();
+    if nx == 0 || ny == 0 {
+        return buf;
+    }
+    let row_fft = planner.plan_fft_forward(nx);
+    row_fft.process(&mut buf);
+    let col_fft = planner.plan_fft_forward(ny);
+    let mut col = vec![Complex64::new(0.0, 0.0); ny];
+    for x in 0..nx {
+        for y in 0..ny {
+            col[y] = buf[y * nx + x];
+        }
+        col_fft.process(&mut col);
+        for y in 0..ny {
+            buf[y * nx + x] = col[y];
+        }
+    }
+    buf
+}
+
+/// Power spectrum of prepared planes (sum of `|F|²` over planes).
+pub fn power_grid(prep: &Prepared) -> PowerGrid {
+    let mut power = vec![0.0; prep.width * prep.height];
+    for p in &prep.planes {
+        let f = fft2(p, prep.width, prep.height);
+        for (a, c) in power.iter_mut().zip(&f) {
+            *a += c.norm_sqr();
+        }
+    }
+    PowerGrid {
+        nx: prep.width,
+        ny: prep.height,
+        power,
+        noise_floor: prep.noise_floor_power(),
+    }
+}
+
+/// One impulse cluster of the binarised spectrum.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Cluster {
+    /// Peak location, cycles/px `[k_col, k_row]`, parabolic sub-bin estimate on the grid.
+    pub k: [f64; 2],
+    /// Peak bin power `|F|²`.
+    pub peak_power: f64,
+    /// Peak power over the median power of the band (the background).
+    pub snr: f64,
+    /// Number of foreground bins in the cluster and its mirror.
+    pub n_bins: usize,
+}
+
+/// Result of the spectrum analysis of one region.
+#[derive(Debug, Clone)]
+pub struct ClusterSearch {
+    /// Clusters in the canonical half-plane, strongest first.
+    pub clusters: Vec<Cluster>,
+    /// Median power over the band: the background level SNRs refer to.
+    pub background_power: f64,
+}
+
+/// Adaptive binarisation of the spectrum and its impulse clusters (§6.2.2).
+///
+/// The log power is compared with its local mean (a Gaussian of σ = n/40 bins): bins more than
+/// `ln 4` above it (4× the local background) *and* above `min_bin_snr` × the band median are
+/// foreground, following the principle that impulses are brighter than their surroundings.
+/// Foreground bins are grouped into 8-connected clusters; only frequencies with magnitude in
+/// `[band_lo, band_hi]` cycles/px take part (this masks DC, screen content and the first alias).
+pub fn find_clusters(
+    grid: &PowerGrid,
+    band_lo: f64,
+    band_hi: f64,
+    min_bin_snr: f64,
+) -> ClusterSearch {
+    let (nx, ny) = (grid.nx, grid.ny);
+    // Shift so that DC is at (nx/2, ny/2) and the band is contiguous.
+    let sx = |i: usize| (i + nx - nx / 2) % nx;
+    let sy = |j: usize| (j + ny - ny / 2) % ny;
+    let freq =
+        |i: usize, j: usize| -> [f64; 2] { [bin_frequency(sx(i), nx), bin_frequency(sy(j), ny)] };
+    let mut in_band = vec![false; nx * ny];
+    let mut band_powers = Vec::new();
+    let mut logp = Plane::zeros(nx, ny);
+    for j in 0..ny {
+        for i in 0..nx {
+            let k = freq(i, j);
+            let m = (k[0] * k[0] + k[1] * k[1]).sqrt();
+            let p = grid.power[sy(j) * nx + sx(i)];
+            logp.data[j * nx + i] = (p + 1e-300).ln();
+            if m >= band_lo && m <= band_hi {
+                in_band[j * nx + i] = true;
+                band_powers.push(p);
+            }
+        }
+    }
+    if band_powers.is_empty() {
+        return ClusterSearch {
+            clusters: Vec::new(),
+            background_power: 0.0,
+        };
+    }
+    band_powers.sort_by(f64::total_cmp);
+    let median = band_powers[band_powers.len() / 2]
+        .max(grid.noise_floor)
+        .max(1e-300);
+    let local = gaussian_blur(&logp, (nx.min(ny) as f64 / 40.0).max(2.0));
+    let gate = (median * min_bin_snr).ln();
+    let fg: Vec<bool> = (0..nx * ny)
+        .map(|b| in_band[b] && logp.data[b] > local.data[b] + 4f64.ln() && logp.data[b] > gate)
+        .collect();
+    // 8-connected components by flood fill.
+    let mut label = vec![usize::MAX; nx * ny];
+    let mut clusters = Vec::new();
+    let mut stack = Vec::new();
+    for start in 0..nx * ny {
+        if !fg[start] || label[start] != usize::MAX {
+            continue;
+        }
+        let id = clusters.len();
+        label[start] = id;
+        stack.push(start);
+        let (mut best, mut best_b, mut count) = (f64::NEG_INFINITY, start, 0usize);
+        while let Some(b) = stack.pop() {
+            count += 1;
+            if logp.data[b] > best {
+                best = logp.data[b];
+                best_b = b;
+            }
+            let (i, j) = ((b % nx) as isize, (b / nx) as isize);
+            for dj in -1..=1 {
+                for di in -1..=1 {
+                    let (ii, jj) = (i + di, j + dj);
+                    if ii < 0 || jj < 0 || ii >= nx as isize || jj >= ny as isize {
+                        continue;
+                    }
+                    let nb = jj as usize * nx + ii as usize;
+                    if fg[nb] && label[nb] == usize::MAX {
+                        label[nb] = id;
+                        stack.push(nb);
+                    }
+                }
+            }
+        }
+        let (i, j) = (best_b % nx, best_b / nx);
+        // A cluster whose peak is not a local maximum of the unmasked spectrum is the shoulder
+        // of a peak outside the band (e.g. a moiré too coarse to resolve leaking over the low
+        // band edge): not an impulse of its own.
+        let is_local_max = (-1isize..=1).all(|dj| {
+            (-1isize..=1).all(|di| {
+                let (ii, jj) = (i as isize + di, j as isize + dj);
+                ii < 0
+                    || jj < 0
+                    || ii >= nx as isize
+                    || jj >= ny as isize
+                    || logp.data[jj as usize * nx + ii as usize] <= best
+            })
+        });
+        if !is_local_max {
+            continue;
+        }
+        // Parabolic interpolation of the log power across the peak bin, per axis.
+        let lp = |ii: isize, jj: isize| -> f64 {
+            let ii = ii.clamp(0, nx as isize - 1) as usize;
+            let jj = jj.clamp(0, ny as isize - 1) as usize;
+            logp.data[jj * nx + ii]
+        };
+        let para = |a: f64, b: f64, c: f64| {
+            let den = a - 2.0 * b + c;
+            if den < 0.0 {
+                (0.5 * (a - c) / den).clamp(-0.5, 0.5)
+            } else {
+                0.0
+            }
+        };
+        let (ii, jj) = (i as isize, j as isize);
+        let dx = para(lp(ii - 1, jj), lp(ii, jj), lp(ii + 1, jj));
+        let dy = para(lp(ii, jj - 1), lp(ii, jj), lp(ii, jj + 1));
+        let k0 = freq(i, j);
+        let k = [k0[0] + dx / nx as f64, k0[1] + dy / ny as f64];
+        let peak_power = best.exp();
+        clusters.push(Cluster {
+            k,
+            peak_power,
+            snr: peak_power / median,
+            n_bins: count,
+        });
+    }
+    // Keep one member of each mirror pair, mapped to the canonical half-plane (the two members
+    // can also be one component, joined through the window's leakage cross).
+    clusters.sort_by(|a, b| b.peak_power.total_cmp(&a.peak_power));
+    let bin = 1.5 / nx.min(ny) as f64;
+    let mut out: Vec<Cluster> = Vec::new();
+    for mut c in clusters {
+        if !(c.k[0] > 1e-12 || (c.k[0].abs() <= 1e-12 && c.k[1] > 0.0)) {
+            c.k = [-c.k[0], -c.k[1]];
+        }
+        if let Some(o) = out
+            .iter_mut()
+            .find(|o| (o.k[0] - c.k[0]).hypot(o.k[1] - c.k[1]) < bin)
+        {
+            o.n_bins += c.n_bins;
+        } else {
+            out.push(c);
+        }
+    }
+
+    ClusterSearch {
+        clusters: out,
+        background_power: median,
+    }
+}
+
+/// The DTFT of prepared plane `plane` at continuous frequency `k` and its first and second
+/// derivatives with respect to `k`: `(F, [∂F/∂k_col, ∂F/∂k_row], [∂²/∂col², ∂²/∂col∂row,
+/// ∂²/∂row²])`. Phases refer to the region's centre.
+pub fn dtft_derivs(
+    prep: &Prepared,
+    plane: usize,
+    k: [f64; 2],
+) -> (Complex64, [Complex64; 2], [Complex64; 3]) {
+    let (w, h) = (prep.width, prep.height);
+    let (xc, yc) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+    let ex: Vec<Complex64> = (0..w)
+        .map(|x| Complex64::from_polar(1.0, -2.0 * PI * k[0] * (x as f64 - xc)))
+        .collect();
+    let data = &prep.planes[plane];
+    let zero = Complex64::new(0.0, 0.0);
+    let (mut f, mut fx, mut fy, mut fxx, mut fxy, mut fyy) = (zero, zero, zero, zero, zero, zero);
+    for y in 0..h {
+        let row = &data[y * w..(y + 1) * w];
+        let (mut s0, mut s1, mut s2) = (zero, zero, zero);
+        for x in 0..w {
+            let v = row[x];
+            if v == 0.0 {
+                continue;
+            }
+            let xp = x as f64 - xc;
+            let e = ex[x] * v;
+            s0 += e;
+            s1 += e * xp;
+            s2 += e * (xp * xp);
+        }
+        let yp = y as f64 - yc;
+        let ey = Complex64::from_polar(1.0, -2.0 * PI * k[1] * yp);
+        f += ey * s0;
+        fx += ey * s1;
+        fy += ey * s0 * yp;
+        fxx += ey * s2;
+        fxy += ey * s1 * yp;
+        fyy += ey * s0 * (yp * yp);
+    }
+    let m1 = Complex64::new(0.0, -2.0 * PI);
+    let m2 = -4.0 * PI * PI;
+    (f, [fx * m1, fy * m1], [fxx * m2, fxy * m2, fyy * m2])
+}
+
+/// DTFT of one prepared plane at `k` (phase relative to the region's centre).
+pub fn dtft(prep: &Prepared, plane: usize, k: [f64; 2]) -> Complex64 {
+    dtft_derivs(prep, plane, k).0
+}
+
+/// Summed DTFT power `Σ |F|²` over planes at `k`, with gradient and Hessian.
+fn power_derivs(prep: &Prepared, k: [f64; 2]) -> (f64, [f64; 2], [[f64; 2]; 2]) {
+    let (mut p, mut g, mut hm) = (0.0, [0.0; 2], [[0.0; 2]; 2]);
+    for i in 0..prep.planes.len() {
+        let (f, d1, d2) = dtft_derivs(prep, i, k);
+        let fc = f.conj();
+        p += f.norm_sqr();
+        g[0] += 2.0 * (fc * d1[0]).re;
+        g[1] += 2.0 * (fc * d1[1]).re;
+        hm[0][0] += 2.0 * (d1[0].conj() * d1[0] + fc * d2[0]).re;
+        hm[0][1] += 2.0 * (d1[0].conj() * d1[1] + fc * d2[1]).re;
+        hm[1][1] += 2.0 * (d1[1].conj() * d1[1] + fc * d2[2]).re;
+    }
+    hm[1][0] = hm[0][1];
+    (p, g, hm)
+}
+
+/// Summed DTFT power `Σ |F|²` over planes at `k`.
+pub fn power_at(prep: &Prepared, k: [f64; 2]) -> f64 {
+    (0..prep.planes.len())
+        .map(|i| dtft(prep, i, k).norm_sqr())
+        .sum()
+}
+
+/// A peak refined to sub-bin precision.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RefinedPeak {
+    /// Frequency at the maximum of the windowed DTFT power, cycles/px `[k_col, k_row]`.
+    pub k: [f64; 2],
+    /// Summed DTFT power there.
+    pub power: f64,
+    /// Newton iterations used.
+    pub iterations: usize,
+    /// Whether the step size fell below the tolerance.
+    pub converged: bool,
+}
+
+/// Sub-bin refinement: maximises the windowed DTFT power `Σ_planes |F(k)|²` over continuous
+/// `k` by a safeguarded Newton iteration with analytic gradient and Hessian (one pass over
+/// the region per iteration). Steps are limited to a quarter of a bin and are halved until the
+/// power increases; a non-concave point falls back to a gradient step. Starting within about
+/// half a bin of the peak (which the parabolic grid estimate gives) it converges in a few
+/// iterations to the estimator whose error for a clean windowed cosine is ≪ 10⁻³ relative.
+pub fn refine_peak(prep: &Prepared, k0: [f64; 2]) -> RefinedPeak {
+    let n_min = prep.width.min(prep.height).max(1) as f64;
+    let max_step = 0.25 / n_min;
+    let tol = 1e-9 / n_min;
+    let mut k = k0;
+    let (mut p, mut g, mut hm) = power_derivs(prep, k);
+    let mut iterations = 0;
+    let mut converged = false;
+    while iterations < 30 {
+        iterations += 1;
+        let det = hm[0][0] * hm[1][1] - hm[0][1] * hm[1][0];
+        let mut step = if hm[0][0] < 0.0 && det > 0.0 {
+            // Newton: solve H·s = −g.
+            [
+                (-g[0] * hm[1][1] + g[1] * hm[0][1]) / det,
+                (-g[1] * hm[0][0] + g[0] * hm[1][0]) / det,
+            ]
+        } else {
+            let gn = (g[0] * g[0] + g[1] * g[1]).sqrt();
+            if gn == 0.0 || !gn.is_finite() {
+                converged = true;
+                break;
+            }
+            [g[0] / gn * max_step * 0.5, g[1] / gn * max_step * 0.5]
+        };
+        let sn = (step[0] * step[0] + step[1] * step[1]).sqrt();
+        if !sn.is_finite() {
+            break;
+        }
+        if sn > max_step {
+            step = [step[0] * max_step / sn, step[1] * max_step / sn];
+        }
+        let mut accepted = false;
+        for _ in 0..12 {
+            let kn = [k[0] + step[0], k[1] + step[1]];
+            let (pn, gn, hn) = power_derivs(prep, kn);
+            if pn >= p {
+                k = kn;
+                p = pn;
+                g = gn;
+                hm = hn;
+                accepted = true;
+                break;
+            }
+            step = [step[0] * 0.5, step[1] * 0.5];
+        }
+        let sn = (step[0] * step[0] + step[1] * step[1]).sqrt();
+        if !accepted || sn < tol {
+            converged = true;
+            break;
+        }
+    }
+    RefinedPeak {
+        k,
+        power: p,
+        iterations,
+        converged,
+    }
+}
+
+/// Relative phase, in degrees in (−180, 180], of the B moiré with respect to the R moiré at
+/// frequency `k`: `arg(F_B(k)·conj(F_R(k)))`, with `prep` holding the R plane at index 0 and
+/// the B plane at index 1. Evaluating at `−k` negates it. Also returns `|F_B|/|F_R|`.
+pub fn relative_phase_deg(prep: &Prepared, k: [f64; 2]) -> (f64, f64) {
+    let fr = dtft(prep, 0, k);
+    let fb = dtft(prep, 1, k);
+    let d = fb * fr.conj();
+    let ratio = if fr.norm() > 0.0 {
+        fb.norm() / fr.norm()
+    } else {
+        f64::INFINITY
+    };
+    (d.im.atan2(d.re).to_degrees(), ratio)
+}
+
+/// Cramér–Rao-style standard error (cycles/px, per axis) of a sinusoid's frequency measured in
+/// a region of `prep`'s size, from the spectral peak-to-background ratio `snr` (peak power over
+/// the band's median power).
+///
+/// The per-pixel SNR is `η = A²/(2σ²) = 2·snr_mean·Σw²/(Σw)²`, with `snr_mean = snr·ln 2` since
+/// the median of an exponential (noise) power is `ln 2` times its mean. The bound for a real
+/// sinusoid on an `N_x × N_y` grid is `var(f_x) = 12 / ((2π)²·η·N_x·N_y·(N_x² − 1))`; the window
+/// and a non-white background make the true error larger, so treat this as a floor.
+pub fn crb_sigma_frequency(prep: &Prepared, snr: f64) -> f64 {
+    let (nx, ny) = (prep.width as f64, prep.height as f64);
+    let n = nx.min(ny);
+    if prep.window_sum <= 0.0 || snr <= 0.0 || n < 2.0 {
+        return f64::INFINITY;
+    }
+    let eta = 2.0 * snr * std::f64::consts::LN_2 * prep.window_sq_sum
+        / (prep.window_sum * prep.window_sum);
+    (12.0 / ((2.0 * PI).powi(2) * eta * nx * ny * (n * n - 1.0))).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cosine_plane(w: usize, h: usize, k: [f64; 2], phase: f64) -> Plane {
+        let mut p = Plane::zeros(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                p.data[y * w + x] =
+                    0.5 + 0.3 * (2.0 * PI * (k[0] * x as f64 + k[1] * y as f64) + phase).cos();
+            }
+        }
+        p
+    }
+
+    #[test]
+    fn subbin_frequency_accuracy_on_clean_cosine() {
+        // Off-grid frequencies in different directions; relative error must be ≲ 1e-3.
+        for (k, n) in [
+            ([0.0731, 0.0123], 160usize),
+            ([-0.0417, 0.1189], 200),
+            ([0.1913, -0.0311], 128),
+            ([0.031, 0.0], 256),
+        ] {
+            let prep = prepare(&[cosine_plane(n, n, k, 0.7)]);
+            let grid = power_grid(&prep);
+            let search = find_clusters(&grid, 0.01, 0.24, 8.0);
+            let c = search.clusters.first().copied().expect("a cluster");
+            let r = refine_peak(&prep, c.k);
+            // The canonical member may be −k.
+            let s = if r.k[0] * k[0] + r.k[1] * k[1] < 0.0 {
+                -1.0
+            } else {
+                1.0
+            };
+            let err = ((r.k[0] * s - k[0]).powi(2) + (r.k[1] * s - k[1]).powi(2)).sqrt();
+            let mag = (k[0] * k[0] + k[1] * k[1]).sqrt();
+            eprintln!(
+                "sub-bin: k {k:?} n {n}: relative error {:.2e} (grid estimate {:.2e})",
+                err / mag,
+                {
+                    let s0 = if c.k[0] * k[0] + c.k[1] * k[1] < 0.0 {
+                        -1.0
+                    } else {
+                        1.0
+                    };
+                    ((c.k[0] * s0 - k[0]).powi(2) + (c.k[1] * s0 - k[1]).powi(2)).sqrt() / mag
+                }
+            );
+            assert!(
+                err / mag < 2e-4,
+                "k {k:?}: got {:?}, rel err {}",
+                r.k,
+                err / mag
+            );
+            assert!(r.converged);
+        }
+    }
+
+    #[test]
+    fn relative_phase_sign_flips_with_k() {
+        let k = [0.08, 0.02];
+        let n = 128;
+        let r = cosine_plane(n, n, k, 0.0);
+        let b = cosine_plane(n, n, k, 60f64.to_radians());
+        let prep = prepare(&[r, b]);
+        let (d, ratio) = relative_phase_deg(&prep, k);
+        assert!((d - 60.0).abs() < 0.5, "{d}");
+        assert!((ratio - 1.0).abs() < 1e-2);
+        let (dm, _) = relative_phase_deg(&prep, [-k[0], -k[1]]);
+        assert!((dm + 60.0).abs() < 0.5, "{dm}");
+    }
+
+    #[test]
+    fn crb_decreases_with_snr_and_size() {
+        let small = prepare(&[Plane::zeros(64, 64)]);
+        let large = prepare(&[Plane::zeros(256, 256)]);
+        assert!(crb_sigma_frequency(&small, 100.0) > crb_sigma_frequency(&small, 1000.0));
+        assert!(crb_sigma_frequency(&small, 100.0) > crb_sigma_frequency(&large, 100.0));
+    }
+}

@@ -1,0 +1,210 @@
+//! Thumbnail-based range extension (§6.3, Eq. 11).
+//!
+//! A thumbnail of ratio `δ` point-samples the region every `1/δ` pixels; that is the
+//! superposition of a sampling grating of frequency `δ` (cycles per original pixel), which
+//! aliases a high moiré frequency `f_m` to `f_t = f_m − m·δ` (the paper takes `m = 1`, Eq. 11:
+//! `f_m = f_t + δ·R_m` in cycles per side). The ratio is chosen where the Brenner gradient of the
+//! thumbnail has a local maximum — for a sinusoid the Brenner gradient `Σ (I(x+2) − I(x))²` is
+//! `∝ sin²(2π q)` with `q` the thumbnail frequency in cycles per thumbnail pixel, maximal at
+//! `|q| = 1/4`, i.e. where the aliased moiré sits mid-band, well clear of DC and of Nyquist.
+//!
+//! The alias order `m` is a 2-D integer vector the thumbnail cannot tell; it is resolved by
+//! evaluating the full-resolution DTFT power at each candidate `(q + m)·δ`, `m ∈ {−1, 0, 1}²`.
+
+use serde::Serialize;
+
+use crate::image_ops::Plane;
+use crate::spectrum::{Prepared, find_clusters, power_at, power_grid, prepare};
+
+/// Thumbnail of ratio `delta` (0 < δ ≤ 1) by bilinear point sampling every `1/δ` pixels.
+/// Bilinear (not area) sampling keeps the aliasing that the method relies on while making the
+/// Brenner gradient a smooth function of `δ` for the Newton iteration.
+pub fn thumbnail(p: &Plane, delta: f64) -> Plane {
+    let step = 1.0 / delta;
+    let w = ((p.width as f64 - 1.0) / step).floor() as usize + 1;
+    let h = ((p.height as f64 - 1.0) / step).floor() as usize + 1;
+    let mut out = Plane::zeros(w, h);
+    for j in 0..h {
+        for i in 0..w {
+            out.data[j * w + i] = p.bilinear(i as f64 * step, j as f64 * step);
+        }
+    }
+    out
+}
+
+/// Brenner gradient, normalised per sample: mean of `(I(x+2, y) − I(x, y))²` plus the same
+/// along rows (the moiré is 2-D; the paper's 1-D form would miss a vertical moiré).
+pub fn brenner(p: &Plane) -> f64 {
+    let (w, h) = (p.width, p.height);
+    let (mut s, mut n) = (0.0, 0usize);
+    for y in 0..h {
+        for x in 0..w {
+            if x + 2 < w {
+                s += (p.at(x + 2, y) - p.at(x, y)).powi(2);
+                n += 1;
+            }
+            if y + 2 < h {
+                s += (p.at(x, y + 2) - p.at(x, y)).powi(2);
+                n += 1;
+            }
+        }
+    }
+    if n == 0 { 0.0 } else { s / n as f64 }
+}
+
+fn brenner_planes(planes: &[Plane], delta: f64) -> f64 {
+    planes.iter().map(|p| brenner(&thumbnail(p, delta))).sum()
+}
+
+/// The chosen thumbnail ratio.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ThumbnailRatio {
+    /// Ratio `δ` (thumbnail side / original side).
+    pub delta: f64,
+    /// Brenner gradient at `δ`.
+    pub brenner: f64,
+    /// Inexact-Newton iterations after the coarse scan.
+    pub newton_iterations: usize,
+}
+
+/// Finds the thumbnail ratio: a coarse scan of `δ ∈ [delta_min, delta_max]` in steps of 0.02
+/// brackets the best local maximum of the Brenner gradient; an inexact Newton iteration (first
+/// and second derivatives by central differences, step clamped to the bracket) refines it.
+pub fn thumbnail_ratio(planes: &[Plane], delta_min: f64, delta_max: f64) -> ThumbnailRatio {
+    let mut best = (delta_min, f64::NEG_INFINITY);
+    let mut d = delta_min;
+    while d <= delta_max + 1e-12 {
+        let b = brenner_planes(planes, d);
+        if b > best.1 {
+            best = (d, b);
+        }
+        d += 0.02;
+    }
+    let (lo, hi) = (
+        (best.0 - 0.02).max(delta_min),
+        (best.0 + 0.02).min(delta_max),
+    );
+    let mut delta = best.0;
+    let mut b = best.1;
+    let h = 0.002;
+    let mut it = 0;
+    while it < 8 {
+        it += 1;
+        let bp = brenner_planes(planes, (delta + h).min(1.0));
+        let bm = brenner_planes(planes, delta - h);
+        let g = (bp - bm) / (2.0 * h);
+        let c = (bp - 2.0 * b + bm) / (h * h);
+        if c.is_nan() || c >= 0.0 || !g.is_finite() {
+            break;
+        }
+        let next = (delta - g / c).clamp(lo, hi);
+        let bn = brenner_planes(planes, next);
+        if bn < b || (next - delta).abs() < 1e-5 {
+            if bn >= b {
+                delta = next;
+                b = bn;
+            }
+            break;
+        }
+        delta = next;
+        b = bn;
+    }
+    ThumbnailRatio {
+        delta,
+        brenner: b,
+        newton_iterations: it,
+    }
+}
+
+/// A full-resolution frequency recovered through the thumbnail (Eq. 11).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ThumbnailPeak {
+    /// Thumbnail frequency `f_t`, cycles per **original** pixel (`q·δ`).
+    pub f_t: [f64; 2],
+    /// Alias order `m` chosen.
+    pub order: [i32; 2],
+    /// Recovered `f_m = f_t + m·δ`, cycles/px.
+    pub k: [f64; 2],
+    /// Full-resolution DTFT power at `k`.
+    pub power: f64,
+}
+
+/// Detects up to `max_peaks` thumbnail clusters and maps each back to full resolution by Eq. 11,
+/// choosing the alias order whose frequency lies in `[band_lo, band_hi]` and has the largest
+/// full-resolution DTFT power in `full` (the prepared full-resolution region).
+pub fn recover_peaks(
+    planes: &[Plane],
+    ratio: &ThumbnailRatio,
+    full: &Prepared,
+    band_lo: f64,
+    band_hi: f64,
+    max_peaks: usize,
+) -> Vec<ThumbnailPeak> {
+    let thumbs: Vec<Plane> = planes.iter().map(|p| thumbnail(p, ratio.delta)).collect();
+    let prep = prepare(&thumbs);
+    let grid = power_grid(&prep);
+    // Thumbnail band in cycles per thumbnail pixel: exclude DC and the content near it.
+    let search = find_clusters(&grid, (band_lo / ratio.delta).min(0.05), 0.5, 4.0);
+    let mut out = Vec::new();
+    for c in search.clusters.iter().take(max_peaks) {
+        let mut best: Option<ThumbnailPeak> = None;
+        for mx in -1..=1 {
+            for my in -1..=1 {
+                let k = [
+                    (c.k[0] + mx as f64) * ratio.delta,
+                    (c.k[1] + my as f64) * ratio.delta,
+                ];
+                let m = (k[0] * k[0] + k[1] * k[1]).sqrt();
+                if m < band_lo || m > band_hi {
+                    continue;
+                }
+                let p = power_at(full, k);
+                if best.is_none_or(|b| p > b.power) {
+                    best = Some(ThumbnailPeak {
+                        f_t: [c.k[0] * ratio.delta, c.k[1] * ratio.delta],
+                        order: [mx, my],
+                        k,
+                        power: p,
+                    });
+                }
+            }
+        }
+        if let Some(b) = best {
+            out.push(b);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::spectrum::refine_peak;
+    use std::f64::consts::PI;
+
+    #[test]
+    fn brenner_peaks_where_the_thumbnail_frequency_is_a_quarter() {
+        let k = 0.2;
+        let n = 240;
+        let mut p = Plane::zeros(n, n);
+        for y in 0..n {
+            for x in 0..n {
+                p.data[y * n + x] = (2.0 * PI * k * x as f64).cos();
+            }
+        }
+        let r = thumbnail_ratio(std::slice::from_ref(&p), 0.2, 0.95);
+        // |k/δ − m| = 1/4 at δ = 0.8 (m = 0) or δ ≈ 0.267 (m = 1).
+        assert!(
+            (r.delta - 0.8).abs() < 0.02 || (r.delta - 0.2667).abs() < 0.02,
+            "{r:?}"
+        );
+        let full = prepare(std::slice::from_ref(&p));
+        let peaks = recover_peaks(std::slice::from_ref(&p), &r, &full, 0.02, 0.24, 2);
+        let first = peaks.first().copied().expect("peak");
+        let refined = refine_peak(&full, first.k);
+        assert!(
+            (refined.k[0].abs() - k).abs() < 1e-5 && refined.k[1].abs() < 1e-5,
+            "{refined:?}"
+        );
+    }
+}

@@ -1,0 +1,174 @@
+//! # moire-render
+//!
+//! A physically based renderer of phone photos of screens, one module per stage in the order
+//! light travels: [`screen`] (subpixel raster, content, brightness) → [`geometry`] (pose,
+//! focused pinhole, distortion) → [`optics`] (PSF, relative illumination) → [`sensor`] (exact
+//! pixel-aperture integral, CFA, exposure, noise, ADC) → [`isp`] (demosaic, WB, CCM, tone) →
+//! [`output`] (PNG, truth JSON).
+//!
+//! The CPU path is the f64 reference. Library use needs no files:
+//!
+//! # Example
+//! ```
+//! use moire_model::Scene;
+//! let text = r#"
+//! [screen]
+//! id = "S1"
+//! [camera]
+//! id = "C1"
+//! [pose]
+//! distance_mm = 400.0
+//! [render]
+//! window_px = [2000, 1500, 32, 32]
+//! "#;
+//! let scene = Scene::from_toml(text, "inline.toml", std::path::Path::new("."), &[]).unwrap();
+//! let photo = moire_render::render(&scene, moire_render::Backend::Cpu).unwrap();
+//! assert_eq!(photo.truth.image_size, [32, 32]);
+//! ```
+#![deny(missing_docs)]
+
+pub mod errors;
+pub mod geometry;
+pub mod gpu;
+pub mod isp;
+pub mod optics;
+pub mod output;
+pub mod screen;
+pub mod sensor;
+
+pub use errors::RenderError;
+pub use gpu::GpuContext;
+pub use output::{Written, write_photo};
+pub use sensor::Setup;
+
+use moire_model::{Scene, Truth};
+
+/// Which implementation integrates the per-pixel irradiance.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Backend {
+    /// The f64 CPU reference (rayon).
+    Cpu,
+    /// The wgpu compute twin (any Vulkan adapter, e.g. Mesa lavapipe); see [`gpu`].
+    Gpu,
+    /// [`Backend::Gpu`] when a Vulkan adapter exists, else [`Backend::Cpu`] with a one-line
+    /// note on stderr.
+    Auto,
+}
+
+/// A rendered photo with its ground truth, in memory.
+#[derive(Debug, Clone)]
+pub struct Photo {
+    /// 8-bit sRGB photo, row-major RGB, `truth.image_size`.
+    pub rgb: Vec<u8>,
+    /// CFA mosaic in DN, row-major.
+    pub raw_dn: Vec<u16>,
+    /// Expected photo-electrons per pixel before clipping, noise and quantisation.
+    pub electrons: Vec<f32>,
+    /// Ground truth.
+    pub truth: Truth,
+}
+
+/// Renders a scene.
+///
+/// # Errors
+/// [`RenderError`] when the content cannot be read or a pixel misses the screen plane.
+pub fn render(scene: &Scene, backend: Backend) -> Result<Photo, RenderError> {
+    let setup = Setup::new(scene)?;
+    let electrons = match backend {
+        Backend::Cpu => setup.expected_electrons_cpu()?,
+        Backend::Gpu => GpuContext::new()?.expected_electrons(&setup)?,
+        Backend::Auto => match GpuContext::new() {
+            Ok(ctx) => ctx.expected_electrons(&setup)?,
+            Err(RenderError::NoGpu(_)) => {
+                eprintln!("note: no Vulkan adapter found, rendering on the CPU reference backend");
+                setup.expected_electrons_cpu()?
+            }
+            Err(e) => return Err(e),
+        },
+    };
+    finish(scene, &setup, electrons)
+}
+
+/// Renders a scene on an existing [`GpuContext`] (create it once for many renders).
+///
+/// # Errors
+/// As [`render`].
+pub fn render_with(scene: &Scene, ctx: &GpuContext) -> Result<Photo, RenderError> {
+    let setup = Setup::new(scene)?;
+    let electrons = ctx.expected_electrons(&setup)?;
+    finish(scene, &setup, electrons)
+}
+
+/// The stages after the irradiance integral, shared by every backend: ADC, ISP, truth.
+pub fn finish(scene: &Scene, setup: &Setup, electrons: Vec<f32>) -> Result<Photo, RenderError> {
+    let [x0, y0, w, h] = setup.window_px;
+    let adc = sensor::Adc::new(scene);
+    let full_w = scene.camera.output_size_px()[0];
+    let raw_dn = adc.convert(&electrons, setup.window_px, full_w);
+    let isp = isp::Isp::new(scene, setup.electrons_per_unit, adc.gain_dn_per_e);
+    let color = |x: usize, y: usize| setup.color_at(x0 + x as u32, y0 + y as u32);
+    let rgb = isp.process(
+        &raw_dn,
+        w as usize,
+        h as usize,
+        &color,
+        setup.cfa_cell as usize,
+    );
+    let truth = truth(scene, setup);
+    Ok(Photo {
+        rgb,
+        raw_dn,
+        electrons,
+        truth,
+    })
+}
+
+/// Ground truth of a scene as rendered by `setup`.
+pub fn truth(scene: &Scene, setup: &Setup) -> Truth {
+    let [x0, y0, w, h] = setup.window_px;
+    let p = &setup.proj;
+    let mut k = p.k_matrix();
+    k[(0, 2)] -= x0 as f64;
+    k[(1, 2)] -= y0 as f64;
+    let m3 = |m: nalgebra::Matrix3<f64>| [0, 1, 2].map(|r| [0, 1, 2].map(|c| m[(r, c)]));
+    let pose = &scene.pose;
+    let cam = &scene.camera;
+    let period = cam.cfa_period_px() as f64;
+    let ts_mm = scene.screen.pitch_um * 1e-3;
+    let critical = p.f_px[0] * ts_mm / period;
+    let v3 = |v: nalgebra::Vector3<f64>| [v.x, v.y, v.z];
+    let cfa_at_origin = {
+        let cell = setup.cfa_cell;
+        let names = ['R', 'G', 'B'];
+        let c = |dx: u32, dy: u32| names[setup.color_at(x0 + dx * cell, y0 + dy * cell)];
+        format!("{}{}{}{}", c(0, 0), c(1, 0), c(0, 1), c(1, 1))
+    };
+    Truth {
+        program: "moire".into(),
+        version: env!("CARGO_PKG_VERSION").into(),
+        screen_id: scene.screen.id.clone(),
+        camera_id: cam.id.clone(),
+        image_size: [w, h],
+        window_px: setup.window_px,
+        K: m3(k),
+        distortion: cam.distortion,
+        R_w2c: m3(pose.r_w2c()),
+        t_w2c_mm: v3(pose.t_w2c_mm()),
+        virtual_origin_mm: v3(pose.virtual_origin_mm()),
+        camera_position_mm: v3(pose.camera_position_rel_mm()),
+        axes: pose.axes(),
+        distance_mm: pose.distance_mm,
+        roll_deg: pose.roll_deg,
+        focal_length_nominal_mm: cam.focal_length_mm,
+        image_distance_mm: setup.optics.sensor_distance_mm,
+        focus_distance_mm: scene.focus_distance_mm(),
+        pixel_pitch_um: cam.output_pitch_um(),
+        cfa_pattern: cfa_at_origin,
+        cfa_period_px: cam.cfa_period_px(),
+        screen_pitch_um: scene.screen.pitch_um,
+        critical_distance_mm: critical,
+        moire_frequency_cpp: (pose.distance_mm / (ts_mm * p.f_px[0]) - 1.0 / period).abs(),
+        exposure_ms: setup.exposure_ms,
+        scene: scene.to_json(),
+    }
+}

@@ -1,0 +1,301 @@
+//! Parity of the wgpu kernel with the f64 CPU reference: expected electrons (noise off) within
+//! 10⁻³ of full well (max) and 10⁻⁴ (RMS), and the same moiré peak frequency to 0.1 %, across
+//! the device matrix. Skips, with a printed reason, when no Vulkan adapter exists.
+
+use std::path::Path;
+use std::sync::OnceLock;
+
+use moire_model::Scene;
+use moire_render::gpu::GpuContext;
+use moire_render::{RenderError, Setup};
+use rustfft::FftPlanner;
+use rustfft::num_complex::Complex;
+
+fn context() -> Option<&'static GpuContext> {
+    static CTX: OnceLock<Option<GpuContext>> = OnceLock::new();
+    CTX.get_or_init(|| match GpuContext::new() {
+        Ok(c) => {
+            eprintln!(
+                "GPU adapter: {} (init {:.2} s, compile {:.2} s)",
+                c.adapter, c.init_s, c.compile_s
+            );
+            Some(c)
+        }
+        Err(RenderError::NoGpu(msg)) => {
+            eprintln!("SKIPPED GPU test: {msg}");
+            None
+        }
+        Err(e) => panic!("GPU context failed: {e}"),
+    })
+    .as_ref()
+}
+
+fn scene(text: &str, overrides: &[&str]) -> Scene {
+    let ov: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    Scene::from_toml(text, "inline", Path::new("."), &ov).expect("scene parses")
+}
+
+fn default_text() -> String {
+    std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../scenes/default.toml"
+    ))
+    .expect("scenes/default.toml")
+}
+
+/// The moiré peak of the R sub-lattice (cycles per delivered pixel, `[fx, fy]`), from a 2-D FFT
+/// with parabolic sub-bin refinement.
+fn moire_peak(setup: &Setup, e: &[f32]) -> [f64; 2] {
+    let [x0, y0, w, h] = setup.window_px;
+    let period = 2 * setup.cfa_cell;
+    let (ox, oy) = (0..period * period)
+        .map(|k| (k % period, k / period))
+        .find(|&(dx, dy)| setup.color_at(x0 + dx, y0 + dy) == 0)
+        .expect("an R pixel");
+    let (n, m) = (((w - ox) / period) as usize, ((h - oy) / period) as usize);
+    let mut img: Vec<f64> = Vec::with_capacity(n * m);
+    for j in 0..m {
+        for i in 0..n {
+            img.push(
+                e[(oy as usize + j * period as usize) * w as usize
+                    + ox as usize
+                    + i * period as usize] as f64,
+            );
+        }
+    }
+    let mean = img.iter().sum::<f64>() / img.len() as f64;
+    // Hann window against leakage.
+    let hann = |k: usize, len: usize| {
+        0.5 - 0.5 * (2.0 * std::f64::consts::PI * k as f64 / len as f64).cos()
+    };
+    let mut data: Vec<Complex<f64>> = (0..n * m)
+        .map(|k| Complex::new((img[k] - mean) * hann(k % n, n) * hann(k / n, m), 0.0))
+        .collect();
+    let mut planner = FftPlanner::new();
+    let (fr, fc) = (planner.plan_fft_forward(n), planner.plan_fft_forward(m));
+    for row in data.chunks_mut(n) {
+        fr.process(row);
+    }
+    let mut col = vec![Complex::new(0.0, 0.0); m];
+    for i in 0..n {
+        for j in 0..m {
+            col[j] = data[j * n + i];
+        }
+        fc.process(&mut col);
+        for j in 0..m {
+            data[j * n + i] = col[j];
+        }
+    }
+    let mag = |i: isize, j: isize| {
+        data[(j.rem_euclid(m as isize) as usize) * n + i.rem_euclid(n as isize) as usize].norm()
+    };
+    let (mut best, mut bi, mut bj) = (-1.0, 0isize, 0isize);
+    for j in 0..m as isize {
+        for i in 0..n as isize {
+            // Skip DC and its immediate neighbours (window leakage of the mean/vignetting).
+            let (si, sj) = (
+                if i > n as isize / 2 {
+                    i - n as isize
+                } else {
+                    i
+                },
+                if j > m as isize / 2 {
+                    j - m as isize
+                } else {
+                    j
+                },
+            );
+            if si.abs() <= 1 && sj.abs() <= 1 {
+                continue;
+            }
+            let v = mag(i, j);
+            if v > best {
+                (best, bi, bj) = (v, si, sj);
+            }
+        }
+    }
+    let refine = |a: f64, b: f64, c: f64| {
+        let d = a - 2.0 * b + c;
+        if d.abs() > 0.0 {
+            0.5 * (a - c) / d
+        } else {
+            0.0
+        }
+    };
+    let di = refine(mag(bi - 1, bj), mag(bi, bj), mag(bi + 1, bj));
+    let dj = refine(mag(bi, bj - 1), mag(bi, bj), mag(bi, bj + 1));
+    [
+        (bi as f64 + di) / (n as f64 * period as f64),
+        (bj as f64 + dj) / (m as f64 * period as f64),
+    ]
+}
+
+struct Case {
+    name: &'static str,
+    text: String,
+    overrides: Vec<&'static str>,
+}
+
+fn check(ctx: &GpuContext, case: &Case) -> (f64, f64) {
+    let sc = scene(&case.text, &case.overrides);
+    let setup = Setup::new(&sc).expect("setup");
+    let cpu = setup.expected_electrons_cpu().expect("cpu");
+    let (gpu, tm) = ctx.expected_electrons_timed(&setup).expect("gpu");
+    assert_eq!(cpu.len(), gpu.len());
+    let fw = setup.full_well_e;
+    let (mut max, mut ss, mut mean) = (0.0f64, 0.0f64, 0.0f64);
+    for (a, b) in cpu.iter().zip(&gpu) {
+        let d = (*a as f64 - *b as f64).abs();
+        max = max.max(d);
+        ss += d * d;
+        mean += *a as f64;
+    }
+    let rms = (ss / cpu.len() as f64).sqrt();
+    mean /= cpu.len() as f64;
+    let (pc, pg) = (moire_peak(&setup, &cpu), moire_peak(&setup, &gpu));
+    let (fc, fg) = (pc[0].hypot(pc[1]), pg[0].hypot(pg[1]));
+    let rel = (fg - fc).abs() / fc;
+    eprintln!(
+        "{:<28} {}x{} mean {:8.1} e  max|Δ| {:.2e} FW  RMS {:.2e} FW  peak cpu [{:+.5}, {:+.5}] gpu [{:+.5}, {:+.5}] cyc/px (Δ {:.1e})  gpu kernel {:.3} s",
+        case.name,
+        setup.window_px[2],
+        setup.window_px[3],
+        mean,
+        max / fw,
+        rms / fw,
+        pc[0],
+        pc[1],
+        pg[0],
+        pg[1],
+        rel,
+        tm.kernel_s
+    );
+    assert!(
+        mean > 0.01 * fw,
+        "{}: scene too dark to test ({mean} e)",
+        case.name
+    );
+    assert!(
+        max <= 1e-3 * fw,
+        "{}: max |GPU − CPU| = {max} e > 1e-3 of full well {fw}",
+        case.name
+    );
+    assert!(
+        rms <= 1e-4 * fw,
+        "{}: RMS |GPU − CPU| = {rms} e > 1e-4 of full well {fw}",
+        case.name
+    );
+    assert!(
+        rel <= 1e-3,
+        "{}: moiré peak {fg} vs CPU {fc} cycles/px",
+        case.name
+    );
+    (max / fw, rms / fw)
+}
+
+fn inline(screen: &str, camera: &str, distance: f64, extra: &str) -> String {
+    format!(
+        "seed = 1\n[screen]\nid = \"{screen}\"\n{extra}\n[camera]\nid = \"{camera}\"\n[pose]\ndistance_mm = {distance}\nyaw_deg = 3.0\npitch_deg = -2.0\nroll_deg = 4.0\n[sensor]\nnoise = false\n"
+    )
+}
+
+#[test]
+fn default_scene_window_matches_cpu() {
+    let Some(ctx) = context() else { return };
+    let case = Case {
+        name: "default S1/C1 350 mm",
+        text: default_text(),
+        overrides: vec!["render.window_px=[1888, 1384, 256, 256]"],
+    };
+    check(ctx, &case);
+}
+
+#[test]
+fn device_matrix_matches_cpu() {
+    let Some(ctx) = context() else { return };
+    let cases = [
+        Case {
+            name: "S4 LED wall 3 m / C1",
+            text: inline("S4", "C1", 3000.0, ""),
+            overrides: vec!["render.window_px=[1888, 1384, 256, 256]"],
+        },
+        Case {
+            name: "S2 checkerboard:8 / C2",
+            text: inline("S2", "C2", 300.0, "content = \"checkerboard:8\""),
+            overrides: vec!["render.window_px=[1600, 1000, 256, 256]"],
+        },
+        Case {
+            name: "S3 / C5 4-cell binned",
+            text: inline("S3", "C5", 420.0, ""),
+            overrides: vec!["render.window_px=[2880, 2128, 256, 256]"],
+        },
+        Case {
+            name: "S1 / C6 4-cell full res",
+            text: inline("S1", "C6", 600.0, ""),
+            overrides: vec!["render.window_px=[3872, 2872, 256, 256]"],
+        },
+        Case {
+            name: "S1 / C3 tilted + rolled",
+            text: default_text(),
+            overrides: vec![
+                "camera.id=\"C3\"",
+                "pose.yaw_deg=28.0",
+                "pose.pitch_deg=-17.0",
+                "pose.roll_deg=33.0",
+                "render.window_px=[1888, 1384, 256, 256]",
+            ],
+        },
+        Case {
+            name: "S1 / C4 distortion corner",
+            text: default_text(),
+            overrides: vec![
+                "camera.id=\"C4\"",
+                "camera.distortion=[0.05,-0.02,0.001,0.0005,0.0]",
+                "pose.distance_mm=300.0",
+                "render.window_px=[2800, 2000, 256, 256]",
+            ],
+        },
+        Case {
+            name: "S2 / C7 19 MP 5 nodes",
+            text: inline("S2", "C7", 280.0, "content = \"stripes_v:3\""),
+            overrides: vec![
+                "render.aperture_nodes=5",
+                "render.window_px=[2400, 1800, 256, 256]",
+            ],
+        },
+        Case {
+            name: "S2 / C1 psf none (exact box)",
+            text: inline("S2", "C1", 330.0, "content = \"checkerboard:8\""),
+            overrides: vec![
+                "optics.psf=\"none\"",
+                "pose.roll_deg=17.0",
+                "render.window_px=[1000, 800, 256, 256]",
+            ],
+        },
+    ];
+    let mut failures = Vec::new();
+    for case in &cases {
+        if let Err(e) = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| check(ctx, case)))
+        {
+            failures.push(format!("{}: {:?}", case.name, e.downcast_ref::<String>()));
+        }
+    }
+    assert!(
+        failures.is_empty(),
+        "parity failures:\n{}",
+        failures.join("\n")
+    );
+}
+
+/// A band boundary and ragged tiles: a window whose width and height are not multiples of the
+/// tile, rendered whole (several bands on a 12 MP-wide sensor is covered by the bench).
+#[test]
+fn ragged_window_matches_cpu() {
+    let Some(ctx) = context() else { return };
+    let case = Case {
+        name: "default ragged 250x90",
+        text: default_text(),
+        overrides: vec!["render.window_px=[1900, 1400, 250, 90]"],
+    };
+    check(ctx, &case);
+}

@@ -1,0 +1,125 @@
+//! Project tasks, run as `cargo xtask <task>`:
+//! - `demo`: render the built-in default scene (full 12 MP) and print where photo and truth are;
+//! - `test`: install what the tests need (Mesa lavapipe, when run as root on Debian) and run the
+//!   whole test suite in release mode (one shared build);
+//! - `bench`: the renderer's convergence and speed figures of `docs/performance.md`.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use anyhow::{Context, Result, bail};
+
+fn main() -> Result<()> {
+    let task = std::env::args().nth(1).unwrap_or_default();
+    let root = repo_root();
+    std::env::set_current_dir(&root).with_context(|| format!("cannot enter {}", root.display()))?;
+    match task.as_str() {
+        "demo" => demo(),
+        "test" => test(),
+        "bench" => bench(),
+        _ => {
+            eprintln!("usage: cargo xtask <demo|test|bench>");
+            bail!("unknown task `{task}`")
+        }
+    }
+}
+
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| PathBuf::from("."))
+}
+
+fn run(cmd: &mut Command) -> Result<()> {
+    eprintln!("+ {cmd:?}");
+    let status = cmd
+        .status()
+        .with_context(|| format!("cannot start {cmd:?}"))?;
+    if !status.success() {
+        bail!("{cmd:?} failed with {status}");
+    }
+    Ok(())
+}
+
+/// Installs Mesa's lavapipe Vulkan driver when it is missing and we may (root on Debian/Ubuntu).
+fn ensure_lavapipe() -> Result<()> {
+    let icd = Path::new("/usr/share/vulkan/icd.d/lvp_icd.json").exists()
+        || std::fs::read_dir("/usr/share/vulkan/icd.d")
+            .map(|d| {
+                d.flatten()
+                    .any(|e| e.file_name().to_string_lossy().starts_with("lvp"))
+            })
+            .unwrap_or(false);
+    if icd {
+        return Ok(());
+    }
+    let is_root = Command::new("id")
+        .arg("-u")
+        .output()
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim() == "0")
+        .unwrap_or(false);
+    if is_root && Path::new("/usr/bin/apt-get").exists() {
+        eprintln!("lavapipe (mesa-vulkan-drivers) is missing: installing it");
+        run(Command::new("apt-get").arg("update").arg("-qq"))?;
+        run(Command::new("apt-get")
+            .args(["install", "-y", "-qq", "mesa-vulkan-drivers"])
+            .env("DEBIAN_FRONTEND", "noninteractive"))?;
+    } else {
+        eprintln!(
+            "note: no lavapipe Vulkan driver found; GPU tests will skip. Install it with `sudo apt-get install mesa-vulkan-drivers`."
+        );
+    }
+    Ok(())
+}
+
+fn cargo() -> Command {
+    Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
+}
+
+fn demo() -> Result<()> {
+    ensure_lavapipe()?;
+    run(cargo().args(["build", "--release", "-p", "moire-cli"]))?;
+    let out = Path::new("out/demo");
+    run(Command::new("target/release/moire")
+        .args(["render", "scenes/default.toml", "--out"])
+        .arg(out))?;
+    println!(
+        "\ndemo done: the photo, raw mosaic and ground truth of scenes/default.toml are in {}/",
+        out.display()
+    );
+    Ok(())
+}
+
+fn test() -> Result<()> {
+    ensure_lavapipe()?;
+    run(cargo().args(["test", "--workspace", "--release"]))?;
+    Ok(())
+}
+
+fn bench() -> Result<()> {
+    ensure_lavapipe()?;
+    run(cargo().args([
+        "run",
+        "--release",
+        "-p",
+        "moire-render",
+        "--example",
+        "convergence",
+    ]))?;
+    run(cargo().args(["build", "--release", "-p", "moire-cli"]))?;
+    let t = std::time::Instant::now();
+    run(Command::new("target/release/moire").args([
+        "render",
+        "scenes/default.toml",
+        "--out",
+        "out/bench",
+        "--backend",
+        "cpu",
+    ]))?;
+    println!(
+        "default 12 MP scene, CPU reference, wall time incl. start-up and PNG writing: {:.1} s",
+        t.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
