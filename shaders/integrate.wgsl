@@ -8,7 +8,10 @@
 //
 // Same method as the CPU: with a PSF (σ > 0) the subpixel raster blurred by the pulled-back
 // Gaussian (diagonal of σ² J Jᵀ) is a sum of erf-step products, integrated over the aperture by
-// an n × n Gauss–Legendre rule; without a PSF the aperture integral is exact: the area of
+// an n × n Gauss–Legendre rule; where the drive is locally one value it separates per axis, and
+// away from the screen border each axis is the closed-form Fourier series of its 1-periodic
+// blurred subpixel row (`prim_setup`, `sep_block`; erf steps near the border and for tiny σ).
+// Without a PSF the aperture integral is exact: the area of
 // (aperture parallelogram ∩ subpixel rectangle), summed over cells with the drive as weight.
 // That area is computed with Green's theorem:
 // area(P ∩ R) = |∮_{∂P} (clamp(x, x0, x1) − x0) · 1[y0 ≤ y ≤ y1] dy|, edge by edge, in closed
@@ -37,6 +40,11 @@ struct Params {
     xtalk: array<vec4<f32>, 3>,
     // Gauss–Legendre nodes on [−1/2, 1/2]: (t, w)
     nodes: array<vec4<f32>, 16>,
+    // Fourier path: per primary p and axis a (x 0, y 1), the harmonic amplitudes 2 sin(πkw)/(πk)
+    // of the subpixel width w, k = 1..K_MAX, at flat index (p * 2 + a) * K_MAX + k − 1
+    harm: array<vec4<f32>, 36>,
+    // per primary: e^{−2πi c} of the subpixel centre c along x (cos, sin) and along y (cos, sin)
+    rot: array<vec4<f32>, 3>,
 }
 
 // Per-tile record, TILE_STRIDE floats:
@@ -94,6 +102,44 @@ fn step(lo: f32, hi: f32, t: f32, k: f32) -> f32 {
 
 const MAX_CACHE: i32 = 48;
 
+// Fourier path (the CPU's `Harmonics`): highest harmonic, and the cut exp(−2π²σ²k²) < e^−20.7.
+const K_MAX: i32 = 24;
+const FOURIER_CUT: f32 = 20.7;
+const TWO_PI_SQ: f32 = 19.7392088;
+const TAU: f32 = 6.28318531;
+// Erf steps beyond this many σ are dropped (tails below 1e-9).
+const REACH: f32 = 6.0;
+
+// e^{2πi x} as (cos, sin), reduced to one turn first.
+fn cis_turns(x: f32) -> vec2<f32> {
+    let r = TAU * (x - round(x));
+    return vec2<f32>(cos(r), sin(r));
+}
+
+fn cmul(a: vec2<f32>, b: vec2<f32>) -> vec2<f32> {
+    return vec2<f32>(a.x * b.x - a.y * b.y, a.x * b.y + a.y * b.x);
+}
+
+// Harmonics needed for a blur of s cells; −1 when more than K_MAX.
+fn fourier_terms(s: f32) -> i32 {
+    let k = sqrt(FOURIER_CUT / (TWO_PI_SQ * s * s));
+    return select(-1, i32(k), k <= f32(K_MAX));
+}
+
+// Σ_i step(i + lo, i + hi; t) over the cells of the screen within reach (i relative to the
+// origin, on screen when −o ≤ i ≤ n − 1 − o).
+fn clamped_step_sum(t: f32, s: f32, lo: f32, hi: f32, o: i32, n: i32) -> f32 {
+    let reach = REACH * s;
+    let i0 = max(i32(floor(t - reach - hi)), -o);
+    let i1 = min(i32(floor(t + reach - lo)), n - 1 - o);
+    let k = 0.70710678 / s;
+    var sum = 0.0;
+    for (var i = i0; i <= i1; i++) {
+        sum += step(f32(i) + lo, f32(i) + hi, t, k);
+    }
+    return sum;
+}
+
 // Σ_cells drive · (Gaussian-blurred subpixel rectangle)(c), c relative to the cell origin (oi, oj).
 fn blurred_raster(c: vec2<f32>, sx: f32, sy: f32, rect: vec4<f32>, p: u32, oi: i32, oj: i32) -> f32 {
     let reach_x = 6.0 * sx;
@@ -146,6 +192,211 @@ fn blurred_raster(c: vec2<f32>, sx: f32, sy: f32, rect: vec4<f32>, p: u32, oi: i
                 }
                 acc += d * vx * vy;
             }
+        }
+    }
+    return acc;
+}
+
+// Per primary, what the PSF aperture rule needs (the CPU's `Setup::psf_aperture`): where the
+// drive is one value d over every cell any node's blur reaches (solid content up to the screen
+// border), the raster separates into d · Sx · Sy (mode 1), each axis from the Fourier series of
+// the 1-periodic S(t) = Σ_i step(i + x0, i + x1; t, σ) away from the border while at most K_MAX
+// harmonics are needed (kx, ky ≥ 0), else from the erf steps clamped to the screen (−1);
+// otherwise (mode 2) the erf double sum node by node. Mode 0: no PSF.
+struct Prim {
+    mode: i32,
+    kx: i32,
+    ky: i32,
+    d: f32,
+    s: vec2<f32>,
+    // e^{2πi (q − c)} along x (xy) and y (zw)
+    z: vec4<f32>,
+    // Clenshaw's descending damping factors: exp(−βK²), exp(β(2K − 1)), exp(−2β), β = 2π²σ²
+    gx: vec3<f32>,
+    gy: vec3<f32>,
+}
+
+fn damping(s: f32, k: i32) -> vec3<f32> {
+    let beta = TWO_PI_SQ * s * s;
+    let kf = f32(k);
+    return vec3<f32>(exp(-beta * kf * kf), exp(beta * (2.0 * kf - 1.0)), exp(-2.0 * beta));
+}
+
+fn prim_setup(p: u32, q: vec2<f32>, jm: vec4<f32>, sigma: f32, oi: i32, oj: i32) -> Prim {
+    var pr: Prim;
+    pr.kx = -1;
+    pr.ky = -1;
+    if (sigma <= 0.0) {
+        pr.mode = 0;
+        return pr;
+    }
+    let rect = P.rects[p];
+    // PSF pulled back to the screen: diagonal of σ² J Jᵀ (cells).
+    pr.s = sigma * vec2<f32>(sqrt(jm.x * jm.x + jm.y * jm.y), sqrt(jm.z * jm.z + jm.w * jm.w));
+    // Cells the erf sum of any node can touch, and whether they all lie on the screen.
+    let tm = P.aper.z * abs(P.nodes[0].x);
+    let bx = tm * (abs(jm.x) + abs(jm.y));
+    let by = tm * (abs(jm.z) + abs(jm.w));
+    let i0 = i32(floor(q.x - bx - REACH * pr.s.x - rect.z));
+    let i1 = i32(floor(q.x + bx + REACH * pr.s.x - rect.x));
+    let j0 = i32(floor(q.y - by - REACH * pr.s.y - rect.w));
+    let j1 = i32(floor(q.y + by + REACH * pr.s.y - rect.y));
+    let in_x = i0 >= -oi && i1 <= P.screen.x - 1 - oi;
+    let in_y = j0 >= -oj && j1 <= P.screen.y - 1 - oj;
+    pr.mode = 2;
+    if (P.screen.z != 0) {
+        pr.d = P.uni[p];
+        pr.mode = 1;
+    } else if (in_x && in_y) {
+        // Patterned content: separable where it is locally one value.
+        pr.d = drive[(u32(oj + j0) * u32(P.screen.x) + u32(oi + i0)) * 3u + p];
+        pr.mode = 1;
+        for (var j = j0; j <= j1 && pr.mode == 1; j++) {
+            let row = u32(oj + j) * u32(P.screen.x);
+            for (var i = i0; i <= i1; i++) {
+                if (drive[(row + u32(oi + i)) * 3u + p] != pr.d) {
+                    pr.mode = 2;
+                    break;
+                }
+            }
+        }
+    }
+    if (pr.mode == 1) {
+        if (in_x) {
+            pr.kx = fourier_terms(pr.s.x);
+        }
+        if (in_y) {
+            pr.ky = fourier_terms(pr.s.y);
+        }
+        pr.gx = damping(pr.s.x, pr.kx);
+        pr.gy = damping(pr.s.y, pr.ky);
+        let rot = P.rot[p];
+        pr.z = vec4<f32>(cmul(cis_turns(q.x), rot.xy), cmul(cis_turns(q.y), rot.zw));
+    }
+    return pr;
+}
+
+// 16 aperture nodes at a time, node m0 + 4c + r in column c, row r (padding: weight 0).
+struct NodeBlock {
+    w: mat4x4<f32>,
+    du: mat4x4<f32>,
+    dv: mat4x4<f32>,
+    // e^{2πi (J[·][0] du + J[·][1] dv)}: x axis real, imaginary; y axis real, imaginary
+    xr: mat4x4<f32>,
+    xi: mat4x4<f32>,
+    yr: mat4x4<f32>,
+    yi: mat4x4<f32>,
+}
+
+fn node_block(m0: u32, n: u32, jm: vec4<f32>) -> NodeBlock {
+    var nb: NodeBlock;
+    let a_px = P.aper.z;
+    for (var c = 0u; c < 4u; c++) {
+        let m = vec4<u32>(m0 + 4u * c) + vec4<u32>(0u, 1u, 2u, 3u);
+        let u = m % n;
+        let v = m / n;
+        let valid = m < vec4<u32>(n * n);
+        let n0 = P.nodes[u.x];
+        let n1 = P.nodes[u.y];
+        let n2 = P.nodes[u.z];
+        let n3 = P.nodes[u.w];
+        let v0 = P.nodes[min(v.x, 15u)];
+        let v1 = P.nodes[min(v.y, 15u)];
+        let v2 = P.nodes[min(v.z, 15u)];
+        let v3 = P.nodes[min(v.w, 15u)];
+        let du = a_px * vec4<f32>(n0.x, n1.x, n2.x, n3.x);
+        let dv = a_px * vec4<f32>(v0.x, v1.x, v2.x, v3.x);
+        nb.w[c] = select(vec4<f32>(0.0), vec4<f32>(n0.y * v0.y, n1.y * v1.y, n2.y * v2.y, n3.y * v3.y), valid);
+        nb.du[c] = du;
+        nb.dv[c] = dv;
+        let tx = jm.x * du + jm.y * dv;
+        let ty = jm.z * du + jm.w * dv;
+        let ax = TAU * (tx - round(tx));
+        let ay = TAU * (ty - round(ty));
+        nb.xr[c] = cos(ax);
+        nb.xi[c] = sin(ax);
+        nb.yr[c] = cos(ay);
+        nb.yi[c] = sin(ay);
+    }
+    return nb;
+}
+
+// w + Σ_{k=1..terms} c_k T_k(x) for 16 nodes (Clenshaw), c_k = amplitude_k · exp(−βk²) generated
+// downwards from g = (exp(−βK²), exp(β(2K − 1)), exp(−2β)).
+fn clenshaw16(base: u32, terms: i32, g: vec3<f32>, w: f32, x: mat4x4<f32>) -> mat4x4<f32> {
+    var b1 = mat4x4<f32>();
+    var b2 = mat4x4<f32>();
+    let x2 = 2.0 * x;
+    var gk = g.x;
+    var r = g.y;
+    for (var k = terms; k >= 1; k--) {
+        let idx = base + u32(k - 1);
+        let c = vec4<f32>(P.harm[idx / 4u][idx % 4u] * gk);
+        gk *= r;
+        r *= g.z;
+        let b00 = c + x2[0] * b1[0] - b2[0];
+        let b01 = c + x2[1] * b1[1] - b2[1];
+        let b02 = c + x2[2] * b1[2] - b2[2];
+        let b03 = c + x2[3] * b1[3] - b2[3];
+        b2 = b1;
+        b1 = mat4x4<f32>(b00, b01, b02, b03);
+    }
+    let wv = vec4<f32>(w);
+    return mat4x4<f32>(wv + x[0] * b1[0] - b2[0], wv + x[1] * b1[1] - b2[1],
+                       wv + x[2] * b1[2] - b2[2], wv + x[3] * b1[3] - b2[3]);
+}
+
+// One block's contribution Σ w · Sx · Sy of a separable primary (without d).
+fn sep_block(pr: Prim, p: u32, nb: NodeBlock, q: vec2<f32>, jm: vec4<f32>, oi: i32, oj: i32) -> f32 {
+    let rect = P.rects[p];
+    var vx: mat4x4<f32>;
+    var vy: mat4x4<f32>;
+    if (pr.kx >= 0) {
+        // cos θ = Re(z · e^{2πi(...)})
+        let x = mat4x4<f32>(pr.z.x * nb.xr[0] - pr.z.y * nb.xi[0], pr.z.x * nb.xr[1] - pr.z.y * nb.xi[1],
+                            pr.z.x * nb.xr[2] - pr.z.y * nb.xi[2], pr.z.x * nb.xr[3] - pr.z.y * nb.xi[3]);
+        vx = clenshaw16(p * 2u * u32(K_MAX), pr.kx, pr.gx, rect.z - rect.x, x);
+    } else {
+        for (var l = 0u; l < 16u; l++) {
+            let c = l / 4u;
+            let r = l % 4u;
+            if (nb.w[c][r] != 0.0) {
+                let t = q.x + jm.x * nb.du[c][r] + jm.y * nb.dv[c][r];
+                vx[c][r] = clamped_step_sum(t, pr.s.x, rect.x, rect.z, oi, P.screen.x);
+            }
+        }
+    }
+    if (pr.ky >= 0) {
+        let y = mat4x4<f32>(pr.z.z * nb.yr[0] - pr.z.w * nb.yi[0], pr.z.z * nb.yr[1] - pr.z.w * nb.yi[1],
+                            pr.z.z * nb.yr[2] - pr.z.w * nb.yi[2], pr.z.z * nb.yr[3] - pr.z.w * nb.yi[3]);
+        vy = clenshaw16((p * 2u + 1u) * u32(K_MAX), pr.ky, pr.gy, rect.w - rect.y, y);
+    } else {
+        for (var l = 0u; l < 16u; l++) {
+            let c = l / 4u;
+            let r = l % 4u;
+            if (nb.w[c][r] != 0.0) {
+                let t = q.y + jm.z * nb.du[c][r] + jm.w * nb.dv[c][r];
+                vy[c][r] = clamped_step_sum(t, pr.s.y, rect.y, rect.w, oj, P.screen.y);
+            }
+        }
+    }
+    return dot(nb.w[0], vx[0] * vy[0]) + dot(nb.w[1], vx[1] * vy[1])
+        + dot(nb.w[2], vx[2] * vy[2]) + dot(nb.w[3], vx[3] * vy[3]);
+}
+
+// The erf double sum node by node (mode 2).
+fn general_aperture(q: vec2<f32>, jm: vec4<f32>, s: vec2<f32>, p: u32, oi: i32, oj: i32) -> f32 {
+    let n = u32(P.screen.w);
+    let a_px = P.aper.z;
+    var acc = 0.0;
+    for (var iv = 0u; iv < n; iv++) {
+        let nv = P.nodes[iv];
+        for (var iu = 0u; iu < n; iu++) {
+            let nu = P.nodes[iu];
+            let du = a_px * nu.x;
+            let dv = a_px * nv.x;
+            let c = q + vec2<f32>(jm.x * du + jm.y * dv, jm.z * du + jm.w * dv);
+            acc += nu.y * nv.y * blurred_raster(c, s.x, s.y, P.rects[p], p, oi, oj);
         }
     }
     return acc;
@@ -233,26 +484,27 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let wx = lagrange((u - mx) / mx);
     let wy = lagrange((v - my) / my);
 
-    // Interpolated footprint.
-    var f: array<f32, 10>;
-    for (var c = 0u; c < 10u; c++) {
-        f[c] = 0.0;
-    }
+    // Interpolated footprint (vector accumulators: no dynamically indexed private arrays,
+    // which lavapipe lowers to per-lane memory traffic).
+    var f0 = vec4<f32>(0.0); // q0, q1, j00, j01
+    var f1 = vec4<f32>(0.0); // j10, j11, σ_R, σ_G
+    var f2 = vec2<f32>(0.0); // σ_B, relative illumination
     for (var b = 0u; b < 3u; b++) {
         for (var a = 0u; a < 3u; a++) {
             let w = wx[a] * wy[b];
             let nb = base + 4u + (b * 3u + a) * 10u;
-            for (var c = 0u; c < 10u; c++) {
-                f[c] += w * tiles[nb + c];
-            }
+            f0 += w * vec4<f32>(tiles[nb], tiles[nb + 1u], tiles[nb + 2u], tiles[nb + 3u]);
+            f1 += w * vec4<f32>(tiles[nb + 4u], tiles[nb + 5u], tiles[nb + 6u], tiles[nb + 7u]);
+            f2 += w * vec2<f32>(tiles[nb + 8u], tiles[nb + 9u]);
         }
     }
-    let q = vec2<f32>(f[0], f[1]);
-    let j00 = f[2];
-    let j01 = f[3];
-    let j10 = f[4];
-    let j11 = f[5];
-    let ri = f[9];
+    let q = f0.xy;
+    let j00 = f0.z;
+    let j01 = f0.w;
+    let j10 = f1.x;
+    let j11 = f1.y;
+    let sig = vec3<f32>(f1.z, f1.w, f2.x);
+    let ri = f2.y;
 
     let half = P.aper.x;
     let area_par = abs(j00 * j11 - j01 * j10) * P.aper.y;
@@ -265,30 +517,43 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let n_nodes = u32(P.screen.w);
     let a_px = P.aper.z;
 
+    let jm = vec4<f32>(j00, j01, j10, j11);
+    let pr0 = prim_setup(0u, q, jm, sig.x, oi, oj);
+    let pr1 = prim_setup(1u, q, jm, sig.y, oi, oj);
+    let pr2 = prim_setup(2u, q, jm, sig.z, oi, oj);
+    let mode = vec3<i32>(pr0.mode, pr1.mode, pr2.mode);
     var prim = vec3<f32>(0.0);
-    for (var p = 0u; p < 3u; p++) {
-        let rect = P.rects[p];
-        let sigma = f[6u + p];
-        if (sigma > 0.0) {
-            // PSF pulled back to the screen: diagonal of σ² J Jᵀ (cells).
-            let sx = sigma * sqrt(j00 * j00 + j01 * j01);
-            let sy = sigma * sqrt(j10 * j10 + j11 * j11);
-            var acc = 0.0;
-            for (var iv = 0u; iv < n_nodes; iv++) {
-                let nv = P.nodes[iv];
-                for (var iu = 0u; iu < n_nodes; iu++) {
-                    let nu = P.nodes[iu];
-                    let du = a_px * nu.x;
-                    let dv = a_px * nv.x;
-                    let c = q + vec2<f32>(j00 * du + j01 * dv, j10 * du + j11 * dv);
-                    acc += nu.y * nv.y * blurred_raster(c, sx, sy, rect, p, oi, oj);
-                }
+    // Separable primaries: the nodes in blocks of 16, their phases shared by the primaries.
+    if (any(mode == vec3<i32>(1))) {
+        var acc = vec3<f32>(0.0);
+        for (var m0 = 0u; m0 < n_nodes * n_nodes; m0 += 16u) {
+            let nb = node_block(m0, n_nodes, jm);
+            if (pr0.mode == 1) {
+                acc.x += sep_block(pr0, 0u, nb, q, jm, oi, oj);
             }
-            prim[p] = acc / P.rect_area[p];
-        } else {
-            prim[p] = box_integral(q, ex, ey, rx, ry, rect, p, oi, oj) / (area_par * P.rect_area[p]);
+            if (pr1.mode == 1) {
+                acc.y += sep_block(pr1, 1u, nb, q, jm, oi, oj);
+            }
+            if (pr2.mode == 1) {
+                acc.z += sep_block(pr2, 2u, nb, q, jm, oi, oj);
+            }
+        }
+        prim = acc * vec3<f32>(pr0.d, pr1.d, pr2.d);
+    }
+    for (var p = 0u; p < 3u; p++) {
+        if (mode[p] == 2) {
+            var s: vec2<f32>;
+            switch p {
+                case 0u: { s = pr0.s; }
+                case 1u: { s = pr1.s; }
+                default: { s = pr2.s; }
+            }
+            prim[p] = general_aperture(q, jm, s, p, oi, oj);
+        } else if (mode[p] == 0) {
+            prim[p] = box_integral(q, ex, ey, rx, ry, P.rects[p], p, oi, oj) / area_par;
         }
     }
+    prim = prim / P.rect_area.xyz;
     let gx = P.cfa2.y + px;
     let gy = P.cfa2.z + py;
     let cell = P.cfa2.x;

@@ -6,6 +6,9 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
 
+mod bench;
+mod estimate;
+
 /// Moiré-based camera-to-screen pose: simulator and tools.
 #[derive(Debug, Parser)]
 #[command(name = "moire", version, about)]
@@ -16,7 +19,8 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Render a scene file into DIR: photo.png, raw.png, truth.json.
+    /// Render a scene file into DIR: photo.png (or photo.jpg), raw.png, raw.dng, truth.json,
+    /// scene_camera.json, scene_gt.json (BOP).
     Render {
         /// Scene file (TOML).
         scene: PathBuf,
@@ -30,8 +34,64 @@ enum Command {
         #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
         backend: BackendArg,
     },
+    /// Estimate the camera pose from one photo of a screen.
+    Estimate {
+        /// The photo (PNG or JPEG).
+        photo: PathBuf,
+        /// Camera: catalog id (C1…C7) or a TOML device file.
+        #[arg(long)]
+        camera: String,
+        /// Screen: catalog id (S1…S4) or a TOML device file.
+        #[arg(long)]
+        screen: String,
+        /// `paper` (the paper's pipeline) or `full` (full-model fit).
+        #[arg(long, default_value = "paper")]
+        mode: String,
+        /// Near/far side of the critical distance: `near` (the paper's assumption), `far`, or
+        /// `colour` (decided from the photo's colour phase).
+        #[arg(long, default_value = "colour")]
+        branch: String,
+        /// The paper as printed: pinhole focal length, depth as distance, no sub-bin peaks.
+        #[arg(long)]
+        literal: bool,
+        /// Print the estimate and its diagnostics as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Score the estimators across the device matrix and write a report.
+    Bench {
+        /// Output folder (a killed run resumes from it).
+        #[arg(long)]
+        out: PathBuf,
+        /// Every pair with fewer photos.
+        #[arg(long)]
+        quick: bool,
+        /// Pairs `S1:C1,S2:C3` (default: all 28).
+        #[arg(long)]
+        pairs: Option<String>,
+        /// Photos rendered concurrently.
+        #[arg(long, default_value_t = 1)]
+        jobs: usize,
+        /// Recompute a stored baseline's plan and fail when a metric is worse than its tolerance.
+        #[arg(long)]
+        check: Option<PathBuf>,
+        /// Render on the CPU reference even when a GPU adapter exists.
+        #[arg(long)]
+        cpu: bool,
+        /// Store this run's plan and metrics as a baseline file for `--check`.
+        #[arg(long)]
+        write_baseline: Option<PathBuf>,
+        /// Photos per swept distance and side (overrides the plan).
+        #[arg(long)]
+        distances_per_side: Option<usize>,
+        /// Photos per factor level (overrides the plan; 0 skips the factor sweeps).
+        #[arg(long)]
+        photos_per_factor: Option<usize>,
+    },
     /// List the catalog's screens and cameras.
     Catalog,
+    /// Render a dataset from a spec (BOP layout, manifest, resume, shards); merge; verify.
+    Dataset(moire_dataset::cli::DatasetArgs),
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -85,10 +145,25 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 t.critical_distance_mm
             );
             println!("photo: {}", written.photo.display());
-            println!("raw:   {}", written.raw.display());
-            println!("truth: {}", written.truth.display());
+            println!("raw:   {} (DNG: {})", written.raw.display(), written.dng.display());
+            println!("truth: {} (BOP: {}, {})", written.truth.display(), written.bop_camera.display(), written.bop_gt.display());
             Ok(())
         }
+        Command::Estimate { photo, camera, screen, mode, branch, literal, json } => {
+            estimate::run(&photo, &camera, &screen, &mode, &branch, literal, json)
+        }
+        Command::Bench { out, quick, pairs, jobs, check, cpu, write_baseline, distances_per_side, photos_per_factor } => bench::run(bench::Args {
+            out: &out,
+            quick,
+            pairs: pairs.as_deref(),
+            jobs,
+            check: check.as_deref(),
+            cpu,
+            write_baseline: write_baseline.as_deref(),
+            distances_per_side,
+            photos_per_factor,
+        }),
+        Command::Dataset(args) => Ok(moire_dataset::cli::run(args)?),
         Command::Catalog => {
             let cat = moire_model::Catalog::builtin();
             for id in cat.screen_ids() {

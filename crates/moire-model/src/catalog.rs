@@ -389,7 +389,7 @@ mod tests {
     #[test]
     fn every_catalog_device_resolves_and_validates() {
         let cat = Catalog::builtin();
-        assert_eq!(cat.screen_ids(), ["S1", "S2", "S3", "S4"]);
+        assert_eq!(cat.screen_ids(), ["S1", "S2", "S3", "S4", "S5"]);
         assert_eq!(cat.camera_ids(), ["C1", "C2", "C3", "C4", "C5", "C6", "C7"]);
         for id in cat.screen_ids() {
             let s = cat.screen(&id).expect("screen");

@@ -49,6 +49,67 @@ impl Transfer {
     }
 }
 
+/// How the screen sets its brightness.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Dimming {
+    /// DC dimming: the emission is constant in time (most LCDs, LED walls driven at high
+    /// refresh).
+    #[default]
+    Dc,
+    /// Pulse-width modulation: the panel is fully on for a fraction `duty` of each period
+    /// `1/pwm_frequency_hz` and off otherwise (OLED); the time average equals the brightness.
+    Pwm,
+}
+
+/// Sensor shutter type.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Shutter {
+    /// Electronic rolling shutter: row `y` starts its exposure `y · row_time_us` after row 0.
+    #[default]
+    Rolling,
+    /// Every row is exposed over the same interval.
+    Global,
+}
+
+fn default_dimming() -> Dimming {
+    Dimming::Dc
+}
+fn default_pwm_hz() -> f64 {
+    240.0
+}
+fn default_surface_reflectance() -> f64 {
+    0.02
+}
+fn default_dark_current() -> f64 {
+    5.0
+}
+fn default_prnu() -> f64 {
+    0.006
+}
+fn default_dsnu() -> f64 {
+    0.5
+}
+fn default_base_iso() -> f64 {
+    50.0
+}
+fn default_max_iso() -> f64 {
+    3200.0
+}
+fn default_min_exposure() -> f64 {
+    0.1
+}
+fn default_max_exposure() -> f64 {
+    33.3
+}
+fn default_row_time() -> f64 {
+    10.0
+}
+fn default_glare() -> f64 {
+    0.01
+}
+
 fn default_wavelengths() -> [f64; 3] {
     [612.0, 545.0, 465.0]
 }
@@ -86,6 +147,16 @@ pub struct Screen {
     /// Dominant wavelength of the R, G, B primaries in nanometres (sets the diffraction PSF).
     #[serde(default = "default_wavelengths")]
     pub primary_wavelength_nm: [f64; 3],
+    /// How brightness is set: `dc` (constant emission) or `pwm` (on/off at `pwm_frequency_hz`).
+    #[serde(default = "default_dimming")]
+    pub dimming: Dimming,
+    /// PWM frequency in Hz (used when `dimming = "pwm"`).
+    #[serde(default = "default_pwm_hz")]
+    pub pwm_frequency_hz: f64,
+    /// Diffuse (Lambertian) reflectance of the screen surface, in [0, 1): ambient illuminance
+    /// `E` lux adds a luminance `ρ·E/π` cd/m² over the active area.
+    #[serde(default = "default_surface_reflectance")]
+    pub surface_reflectance: f64,
     /// Which values are not from the paper, and where they come from.
     #[serde(default = "no_assumptions")]
     pub assumptions: Vec<String>,
@@ -178,6 +249,14 @@ impl Screen {
             ));
         }
         positive("peak_luminance_nits", self.peak_luminance_nits)?;
+        positive("pwm_frequency_hz", self.pwm_frequency_hz)?;
+        if !(self.surface_reflectance.is_finite() && (0.0..1.0).contains(&self.surface_reflectance))
+        {
+            return Err((
+                "surface_reflectance",
+                format!("{} is outside [0, 1)", self.surface_reflectance),
+            ));
+        }
         for w in self.primary_wavelength_nm {
             if !(300.0..=1100.0).contains(&w) {
                 return Err((
@@ -267,6 +346,40 @@ pub struct Camera {
     pub adc_bits: u32,
     /// ADC offset in digital numbers.
     pub black_level_dn: u32,
+    /// Mean dark current of one delivered pixel, electrons per second (it accumulates over the
+    /// exposure and adds its shot noise).
+    #[serde(default = "default_dark_current")]
+    pub dark_current_e_per_s: f64,
+    /// Photo-response non-uniformity: RMS of the per-pixel gain deviation, fraction (fixed per
+    /// camera: keyed by `sensor.fpn_seed`).
+    #[serde(default = "default_prnu")]
+    pub prnu_frac: f64,
+    /// Dark-signal non-uniformity: RMS of the per-pixel fixed offset, electrons.
+    #[serde(default = "default_dsnu")]
+    pub dsnu_e: f64,
+    /// ISO at unit analog gain, where the full well maps to the top ADC code.
+    #[serde(default = "default_base_iso")]
+    pub base_iso: f64,
+    /// Highest ISO auto exposure may choose (analog gain `max_iso / base_iso`).
+    #[serde(default = "default_max_iso")]
+    pub max_iso: f64,
+    /// Shortest exposure time, ms.
+    #[serde(default = "default_min_exposure")]
+    pub min_exposure_ms: f64,
+    /// Longest exposure time auto exposure chooses (hand-held limit), ms; beyond it the ISO rises.
+    #[serde(default = "default_max_exposure")]
+    pub max_exposure_ms: f64,
+    /// Rolling-shutter line time: delay between the exposure starts of consecutive delivered
+    /// rows, µs.
+    #[serde(default = "default_row_time")]
+    pub row_time_us: f64,
+    /// Shutter type.
+    #[serde(default)]
+    pub shutter: Shutter,
+    /// Veiling glare: fraction of the mean image-plane irradiance that stray light in the lens
+    /// spreads uniformly over the sensor.
+    #[serde(default = "default_glare")]
+    pub veiling_glare: f64,
     /// Which values are not from the paper, and where they come from.
     #[serde(default = "no_assumptions")]
     pub assumptions: Vec<String>,
@@ -372,6 +485,40 @@ impl Camera {
                 "must be below half of the ADC range".into(),
             ));
         }
+        non_negative("dark_current_e_per_s", self.dark_current_e_per_s)?;
+        non_negative("dsnu_e", self.dsnu_e)?;
+        if !(self.prnu_frac.is_finite() && (0.0..0.5).contains(&self.prnu_frac)) {
+            return Err((
+                "prnu_frac",
+                format!("{} is outside [0, 0.5)", self.prnu_frac),
+            ));
+        }
+        positive("base_iso", self.base_iso)?;
+        positive("max_iso", self.max_iso)?;
+        if self.max_iso < self.base_iso {
+            return Err((
+                "max_iso",
+                format!("{} is below base_iso ({})", self.max_iso, self.base_iso),
+            ));
+        }
+        positive("min_exposure_ms", self.min_exposure_ms)?;
+        positive("max_exposure_ms", self.max_exposure_ms)?;
+        if self.max_exposure_ms < self.min_exposure_ms {
+            return Err((
+                "max_exposure_ms",
+                format!(
+                    "{} ms is below min_exposure_ms ({} ms)",
+                    self.max_exposure_ms, self.min_exposure_ms
+                ),
+            ));
+        }
+        non_negative("row_time_us", self.row_time_us)?;
+        if !(self.veiling_glare.is_finite() && (0.0..0.5).contains(&self.veiling_glare)) {
+            return Err((
+                "veiling_glare",
+                format!("{} is outside [0, 0.5)", self.veiling_glare),
+            ));
+        }
         Ok(())
     }
 }
@@ -381,6 +528,14 @@ fn positive(field: &'static str, v: f64) -> Result<(), (&'static str, String)> {
         Ok(())
     } else {
         Err((field, format!("{v} must be a positive finite number")))
+    }
+}
+
+fn non_negative(field: &'static str, v: f64) -> Result<(), (&'static str, String)> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err((field, format!("{v} must be a non-negative finite number")))
     }
 }
 

@@ -21,14 +21,17 @@ pub mod errors;
 pub mod pose;
 pub mod scene;
 pub mod span;
+pub mod targets;
 pub mod truth;
 
 pub use catalog::{Catalog, DeviceKind, load_device_file};
-pub use device::{Camera, CfaPattern, Screen, SubpixelLayout, SubpixelRect, Transfer};
+pub use device::{
+    Camera, CfaPattern, Dimming, Screen, Shutter, SubpixelLayout, SubpixelRect, Transfer,
+};
 pub use errors::{ModelError, Origin};
 pub use pose::{Axes, Pose};
 pub use scene::{
-    Content, Demosaic, Isp, Optics, Pattern, PsfModel, RelativeIllumination, Render, Scene, Sensor,
+    ChromaSubsampling, Content, Demosaic, Isp, Light, Optics, Pattern, PsfModel, RelativeIllumination, Render, Scene, Sensor,
     Tone, WhiteBalance,
 };
 pub use truth::Truth;

@@ -37,6 +37,17 @@ pub enum Pattern {
     StripesV(u32),
     /// A horizontal grey ramp from black (left) to white (right).
     Gradient,
+    /// A procedurally generated game-like picture (sky, sun, hills, platforms, coins, a
+    /// character): the paper's "GM" content of Fig. 10(d). Deterministic; no files.
+    Game,
+    /// A 4×4 ArUco marker (`DICT_4X4_50`, see [`crate::targets`]) of `module_px` screen pixels
+    /// per module, centred on a white screen.
+    Aruco {
+        /// Marker id, 0–7.
+        id: u32,
+        /// Screen pixels per module (the marker is 6 modules wide, border included).
+        module_px: u32,
+    },
 }
 
 const COLOURS: &[(&str, [f64; 3])] = &[
@@ -90,7 +101,27 @@ impl Content {
                 },
             }
         };
+        if name == "aruco" {
+            let mut it = arg.map(|a| a.split(':')).into_iter().flatten();
+            let num =
+                |v: Option<&str>, default: u32, what: &str, max: u32| -> Result<u32, String> {
+                    match v {
+                        None => Ok(default),
+                        Some(a) => match a.parse::<u32>() {
+                            Ok(v) if v <= max => Ok(v),
+                            _ => Err(format!("`{a}` in `{t}` is not a valid {what}")),
+                        },
+                    }
+                };
+            let id = num(it.next(), 0, "marker id (0–7 of DICT_4X4_50)", 7)?;
+            let module_px = num(it.next(), 48, "module size (screen pixels, ≥ 1)", u32::MAX)?;
+            if module_px == 0 || it.next().is_some() {
+                return Err(format!("`{t}` is not aruco[:ID[:MODULE_PX]]"));
+            }
+            return Ok(Content::Pattern(Pattern::Aruco { id, module_px }));
+        }
         match name {
+            "game" if arg.is_none() => return Ok(Content::Pattern(Pattern::Game)),
             "checkerboard" => return Ok(Content::Pattern(Pattern::Checkerboard(size(64)?))),
             "stripes_h" => return Ok(Content::Pattern(Pattern::StripesH(size(8)?))),
             "stripes_v" => return Ok(Content::Pattern(Pattern::StripesV(size(8)?))),
@@ -111,7 +142,7 @@ impl Content {
         }
         let names: Vec<&str> = COLOURS.iter().map(|(n, _)| *n).collect();
         Err(format!(
-            "`{t}` is not a colour ({}, #rrggbb), a pattern (checkerboard[:N], stripes_h[:N], stripes_v[:N], gradient) or an image file (.png, .jpg, .bmp, .tif)",
+            "`{t}` is not a colour ({}, #rrggbb), a pattern (checkerboard[:N], stripes_h[:N], stripes_v[:N], gradient, game, aruco[:ID[:M]]) or an image file (.png, .jpg, .bmp, .tif)",
             names.join(", ")
         ))
     }
@@ -177,6 +208,13 @@ pub struct Sensor {
     /// Read noise in electrons RMS (used when `noise = true`).
     #[serde(default = "default_read_noise")]
     pub read_noise_e: f64,
+    /// ISO (analog gain × the camera's `base_iso`); absent = chosen by auto exposure.
+    #[serde(default)]
+    pub iso: Option<f64>,
+    /// Seed of the fixed-pattern noise (PRNU, DSNU): a property of the camera, not of the shot.
+    /// Absent: derived from the camera id, so every scene with one camera shares its pattern.
+    #[serde(default)]
+    pub fpn_seed: Option<u64>,
 }
 
 fn default_ae_target() -> f64 {
@@ -194,6 +232,8 @@ impl Default for Sensor {
             exposure_ms: None,
             auto_exposure_target: default_ae_target(),
             read_noise_e: default_read_noise(),
+            iso: None,
+            fpn_seed: None,
         }
     }
 }
@@ -207,6 +247,10 @@ pub enum Demosaic {
     Malvar,
     /// Plain bilinear interpolation of each colour plane.
     Bilinear,
+    /// Hamilton–Adams (1997) edge-directed: green interpolated along the direction of the
+    /// smaller gradient (with a second-order colour correction), then R and B as colour
+    /// differences. Quad Bayer falls back to bilinear.
+    HamiltonAdams,
 }
 
 /// White balance.
@@ -218,6 +262,23 @@ pub enum WhiteBalance {
     Screen,
     /// Unit gains.
     None,
+    /// Grey world: gains that make the mean of each colour of the rendered mosaic equal.
+    GreyWorld,
+}
+
+/// Chroma subsampling of the JPEG photo.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub enum ChromaSubsampling {
+    /// 4:2:0 (chroma at half resolution in x and y): what phones save.
+    #[default]
+    #[serde(rename = "420")]
+    S420,
+    /// 4:2:2 (half resolution in x).
+    #[serde(rename = "422")]
+    S422,
+    /// 4:4:4 (no subsampling).
+    #[serde(rename = "444")]
+    S444,
 }
 
 /// Output tone curve.
@@ -247,6 +308,26 @@ pub struct Isp {
     /// Tone curve.
     #[serde(default)]
     pub tone: Tone,
+    /// Subtract the black level before everything else (off: the pedestal stays in the photo).
+    #[serde(default = "yes")]
+    pub black_level: bool,
+    /// Unsharp-mask amount on luma after the tone curve (0 = off; phones use ~0.5–1).
+    #[serde(default)]
+    pub sharpen: f64,
+    /// Save the photo as `photo.jpg` (baseline JPEG) instead of `photo.png`; the in-memory photo
+    /// is then the decoded JPEG.
+    #[serde(default)]
+    pub jpeg: bool,
+    /// JPEG quality, 1–100 (IJG scaling of the Annex K tables).
+    #[serde(default = "default_jpeg_quality")]
+    pub jpeg_quality: u32,
+    /// JPEG chroma subsampling: `"420"`, `"422"` or `"444"`.
+    #[serde(default)]
+    pub chroma_subsampling: ChromaSubsampling,
+}
+
+fn default_jpeg_quality() -> u32 {
+    92
 }
 
 fn yes() -> bool {
@@ -260,6 +341,38 @@ impl Default for Isp {
             white_balance: WhiteBalance::default(),
             ccm: true,
             tone: Tone::default(),
+            black_level: true,
+            sharpen: 0.0,
+            jpeg: false,
+            jpeg_quality: default_jpeg_quality(),
+            chroma_subsampling: ChromaSubsampling::default(),
+        }
+    }
+}
+
+/// Light in the room besides the screen.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Light {
+    /// Ambient illuminance on the screen surface, lux (0 = dark room; a dim room ≈ 20, a
+    /// well-lit office ≈ 500).
+    #[serde(default)]
+    pub ambient_lux: f64,
+    /// Mean diffuse reflectance of the room seen around the screen (sets the stray light that
+    /// the surroundings add as veiling glare).
+    #[serde(default = "default_room_reflectance")]
+    pub room_reflectance: f64,
+}
+
+fn default_room_reflectance() -> f64 {
+    0.3
+}
+
+impl Default for Light {
+    fn default() -> Self {
+        Light {
+            ambient_lux: 0.0,
+            room_reflectance: default_room_reflectance(),
         }
     }
 }
@@ -307,6 +420,8 @@ struct SceneFile {
     #[serde(default)]
     isp: Isp,
     #[serde(default)]
+    light: Light,
+    #[serde(default)]
     render: Render,
 }
 
@@ -323,6 +438,11 @@ pub struct Scene {
     pub content_spec: String,
     /// Screen brightness as a fraction of its peak luminance, in [0, 1].
     pub brightness: f64,
+    /// PWM duty cycle in (0, 1] when the screen dims by PWM; default = `brightness` (pure PWM
+    /// dimming: full luminance while on). The time-averaged luminance is always peak × brightness.
+    pub pwm_duty: Option<f64>,
+    /// PWM phase at the start of row 0's exposure, fraction of a period in [0, 1).
+    pub pwm_phase: f64,
     /// The camera.
     pub camera: Camera,
     /// Where the camera is.
@@ -333,12 +453,14 @@ pub struct Scene {
     pub sensor: Sensor,
     /// ISP settings.
     pub isp: Isp,
+    /// Ambient light.
+    pub light: Light,
     /// Renderer settings.
     pub render: Render,
 }
 
 /// Keys of `[screen]` that belong to the scene rather than to the screen device.
-const SCREEN_SCENE_KEYS: &[&str] = &["content", "brightness"];
+const SCREEN_SCENE_KEYS: &[&str] = &["content", "brightness", "pwm_duty", "pwm_phase"];
 
 impl Scene {
     /// Loads a scene file and applies `--set key=value` overrides.
@@ -416,17 +538,17 @@ impl Scene {
         };
         let content = Content::parse(&content_spec, base_dir)
             .map_err(|m| field(&["screen", "content"], m))?;
-        let brightness = match screen_table.remove("brightness") {
-            None => 1.0,
-            Some(toml::Value::Float(v)) => v,
-            Some(toml::Value::Integer(v)) => v as f64,
-            Some(_) => {
-                return Err(field(
-                    &["screen", "brightness"],
-                    "must be a number in [0, 1]".into(),
-                ));
+        let mut number = |key: &'static str, what: &str| -> Result<Option<f64>, ModelError> {
+            match screen_table.remove(key) {
+                None => Ok(None),
+                Some(toml::Value::Float(v)) => Ok(Some(v)),
+                Some(toml::Value::Integer(v)) => Ok(Some(v as f64)),
+                Some(_) => Err(field(&["screen", key], format!("must be a number {what}"))),
             }
         };
+        let brightness = number("brightness", "in [0, 1]")?.unwrap_or(1.0);
+        let pwm_duty = number("pwm_duty", "in (0, 1]")?;
+        let pwm_phase = number("pwm_phase", "in [0, 1)")?.unwrap_or(0.0);
         debug_assert!(
             SCREEN_SCENE_KEYS
                 .iter()
@@ -456,11 +578,14 @@ impl Scene {
             content,
             content_spec,
             brightness,
+            pwm_duty,
+            pwm_phase,
             camera,
             pose: file.pose,
             optics: file.optics,
             sensor: file.sensor,
             isp: file.isp,
+            light: file.light,
             render: file.render,
         };
         scene.check().map_err(|(k, m)| field(&k, m))?;
@@ -550,7 +675,9 @@ impl Scene {
             if !(t.is_finite() && t > 0.0 && t <= 60_000.0) {
                 return err(
                     &["sensor", "exposure_ms"],
-                    format!("{t} ms must be in (0, 60000]"),
+                    format!(
+                        "{t} ms must be in (0, 60000] (a fixed exposure turns auto exposure off; leave the key out for auto exposure)"
+                    ),
                 );
             }
         }
@@ -568,6 +695,72 @@ impl Scene {
                     self.sensor.read_noise_e
                 ),
             );
+        }
+        if let Some(iso) = self.sensor.iso {
+            let c = &self.camera;
+            if !(iso.is_finite() && iso >= c.base_iso && iso <= 16.0 * c.max_iso) {
+                return err(
+                    &["sensor", "iso"],
+                    format!(
+                        "{iso} is outside the camera's ISO range [{}, {}] (base ISO to 16 × max_iso)",
+                        c.base_iso,
+                        16.0 * c.max_iso
+                    ),
+                );
+            }
+        }
+        if let Some(d) = self.pwm_duty {
+            if !(d.is_finite() && d > 0.0 && d <= 1.0) {
+                return err(
+                    &["screen", "pwm_duty"],
+                    format!("{d} is not a duty cycle in (0, 1]"),
+                );
+            }
+        }
+        if !(self.pwm_phase.is_finite() && (0.0..1.0).contains(&self.pwm_phase)) {
+            return err(
+                &["screen", "pwm_phase"],
+                format!("{} is not a phase in [0, 1) periods", self.pwm_phase),
+            );
+        }
+        if !(1..=100).contains(&self.isp.jpeg_quality) {
+            return err(
+                &["isp", "jpeg_quality"],
+                format!("{} is outside 1–100", self.isp.jpeg_quality),
+            );
+        }
+        if !(self.isp.sharpen.is_finite() && (0.0..=5.0).contains(&self.isp.sharpen)) {
+            return err(
+                &["isp", "sharpen"],
+                format!("{} is outside [0, 5]", self.isp.sharpen),
+            );
+        }
+        if !(self.light.ambient_lux.is_finite()
+            && (0.0..=200_000.0).contains(&self.light.ambient_lux))
+        {
+            return err(
+                &["light", "ambient_lux"],
+                format!(
+                    "{} lux is outside [0, 200000] (0 dark room, ~20 dim, ~500 office, ~100000 sunlight)",
+                    self.light.ambient_lux
+                ),
+            );
+        }
+        if !(self.light.room_reflectance.is_finite()
+            && (0.0..=1.0).contains(&self.light.room_reflectance))
+        {
+            return err(
+                &["light", "room_reflectance"],
+                format!("{} is outside [0, 1]", self.light.room_reflectance),
+            );
+        }
+        if let Some([x0, y0, ww, hh]) = self.render.window_px {
+            if self.isp.jpeg && (ww > 65_535 || hh > 65_535) {
+                return err(
+                    &["isp", "jpeg"],
+                    format!("JPEG cannot hold {ww}×{hh} (≤ 65535) — window at ({x0}, {y0})"),
+                );
+            }
         }
         if !(1..=16).contains(&self.render.aperture_nodes) {
             return err(
@@ -609,6 +802,29 @@ impl Scene {
             .unwrap_or(self.pose.distance_mm)
     }
 
+    /// Seed of the camera's fixed-pattern noise: `sensor.fpn_seed`, else a hash (FNV-1a) of the
+    /// camera id.
+    pub fn fpn_seed(&self) -> u64 {
+        self.sensor.fpn_seed.unwrap_or_else(|| {
+            self.camera
+                .id
+                .bytes()
+                .fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+                    (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3)
+                })
+        })
+    }
+
+    /// The PWM duty cycle actually used: `screen.pwm_duty`, else the brightness (1 for a black
+    /// screen, whose duty does not matter).
+    pub fn pwm_duty(&self) -> f64 {
+        self.pwm_duty.unwrap_or(if self.brightness > 0.0 {
+            self.brightness
+        } else {
+            1.0
+        })
+    }
+
     /// Delivered window `[x0, y0, width, height]` (the whole image unless set).
     pub fn window_px(&self) -> [u32; 4] {
         let [w, h] = self.camera.output_size_px();
@@ -623,12 +839,15 @@ impl Scene {
                 "device": self.screen,
                 "content": self.content_spec,
                 "brightness": self.brightness,
+                "pwm_duty": self.pwm_duty,
+                "pwm_phase": self.pwm_phase,
             },
             "camera": self.camera,
             "pose": self.pose,
             "optics": self.optics,
             "sensor": self.sensor,
             "isp": self.isp,
+            "light": self.light,
             "render": self.render,
         })
     }

@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::pose::Axes;
+use crate::targets::{ArucoTruth, CheckerboardTruth};
 
 /// Exact pose and camera model of one rendered photo. Conventions: `docs/conventions.md`.
 #[allow(non_snake_case)]
@@ -60,6 +61,24 @@ pub struct Truth {
     pub moire_frequency_cpp: f64,
     /// Exposure time used, ms.
     pub exposure_ms: f64,
+    /// ISO used (analog gain × the camera's base ISO).
+    #[serde(default)]
+    pub iso: f64,
+    /// ADC conversion gain at that ISO, DN per electron.
+    #[serde(default)]
+    pub conversion_gain_dn_per_e: f64,
+    /// Black level of the raw mosaic, DN.
+    #[serde(default)]
+    pub black_level_dn: u32,
+    /// Largest raw code, DN.
+    #[serde(default)]
+    pub white_level_dn: u32,
+    /// The ArUco marker on the screen, when the content is `aruco`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub aruco: Option<ArucoTruth>,
+    /// The checkerboard's inner corners, when the content is `checkerboard`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checkerboard: Option<CheckerboardTruth>,
     /// The fully resolved scene.
     pub scene: serde_json::Value,
 }

@@ -32,7 +32,7 @@ pub struct ColourPhaseReport {
     pub measured_y_deg: f64,
     /// `|F_B|/|F_R|` at the X-raster vector.
     pub amplitude_ratio_x: f64,
-    /// Expected X-raster phase on the near side (the far side is its negative), degrees.
+    /// Expected phase at the chosen X-raster feature under the chosen hypothesis, degrees.
     pub expected_near_x_deg: f64,
     /// Expected Y-raster phase (either side), degrees.
     pub expected_y_deg: f64,
@@ -160,6 +160,9 @@ pub struct Diagnostics {
     pub colour_phase: ColourPhaseReport,
     /// Branch resolution.
     pub branch: BranchReport,
+    /// The chosen raster hypothesis: projected fundamentals `f_pX`, `f_pY` at the centre and
+    /// the labelled peaks (raster harmonics' aliases) it explains ([`crate::lattice`]).
+    pub raster: crate::lattice::Hypothesis,
     /// Image distance used for all depth conversions, mm.
     pub image_distance_mm: f64,
     /// Critical distance `d_c` for this camera–screen pair and lens model, mm.
@@ -174,6 +177,9 @@ pub struct Diagnostics {
     pub pois: Vec<PoiReport>,
     /// Mean absolute residual of the multilateration (Eq. 10), mm.
     pub multilateration_residual_mm: f64,
+    /// Distance `|P|` of the multilateration (Eq. 10), mm (the reported distance is the
+    /// centre's, refined by the centre pose fit).
+    pub multilateration_distance_mm: f64,
     /// Roll by Eq. 12 (closed form, from `θ_m` and the distance), degrees.
     pub roll_eq12_deg: Option<f64>,
     /// Roll from the X- and Y-raster moiré vectors, degrees.

@@ -14,14 +14,14 @@ use crate::diagnostics::{FullReport, FullRoiReport};
 use crate::errors::EstimateError;
 use crate::geometry::{Optics, PinholeModel};
 use crate::image_ops::{Channel, Rect};
-use crate::{EstimateOptions, measure_local, roi_side_px};
+use crate::lattice::Feature;
+use crate::{EstimateOptions, measure_features, roi_side_px};
 
-/// One ROI's measurement.
-#[derive(Debug, Clone, Copy)]
+/// One ROI's measurement: the labelled raster features found there.
+#[derive(Debug, Clone)]
 struct RoiMeas {
     pixel: [f64; 2],
-    k_x: [f64; 2],
-    k_y: [f64; 2],
+    features: Vec<Feature>,
     snr: f64,
 }
 
@@ -64,16 +64,23 @@ impl FitProblem<'_> {
         }
     }
 
-    fn residuals(&self, pose: Pose) -> Option<Vec<([f64; 2], [f64; 2])>> {
+    /// Per ROI, the residual (model − measured) of each feature's signed alias, weighted by
+    /// `w = ln SNR` (returned alongside).
+    fn residuals(&self, pose: Pose) -> Option<Vec<Vec<([f64; 2], f64)>>> {
         let m = self.model(pose);
         self.rois
             .iter()
             .map(|r| {
-                let (kx, ky) = m.moire_vectors(r.pixel, &self.optics)?;
-                Some((
-                    [kx[0] - r.k_x[0], kx[1] - r.k_x[1]],
-                    [ky[0] - r.k_y[0], ky[1] - r.k_y[1]],
-                ))
+                let (fx, fy) = m.raster_frequencies(r.pixel, self.optics.screen_pitch_mm)?;
+                Some(
+                    r.features
+                        .iter()
+                        .map(|f| {
+                            let p = f.predict(fx, fy);
+                            ([p[0] - f.k[0], p[1] - f.k[1]], f.snr.max(1.0).ln())
+                        })
+                        .collect(),
+                )
             })
             .collect()
     }
@@ -91,7 +98,8 @@ impl CostFunction for FitProblem<'_> {
         };
         let s: f64 = res
             .iter()
-            .map(|(a, b)| a[0] * a[0] + a[1] * a[1] + b[0] * b[0] + b[1] * b[1])
+            .flatten()
+            .map(|(a, w)| w * (a[0] * a[0] + a[1] * a[1]))
             .sum();
         Ok(if s.is_finite() {
             s / (SIGMA_K * SIGMA_K)
@@ -101,11 +109,11 @@ impl CostFunction for FitProblem<'_> {
     }
 }
 
-fn nelder_mead(
-    problem: FitProblem<'_>,
+fn nelder_mead<P: CostFunction<Param = Vec<f64>, Output = f64>>(
+    problem: P,
     start: Vec<f64>,
     steps: [f64; 4],
-) -> Result<(Vec<f64>, u64, FitProblem<'_>), EstimateError> {
+) -> Result<(Vec<f64>, u64, P), EstimateError> {
     let mut simplex = vec![start.clone()];
     for (i, s) in steps.iter().enumerate() {
         let mut p = start.clone();
@@ -151,6 +159,7 @@ pub fn fit(
     optics: &Optics,
     options: &EstimateOptions,
     channel: Channel,
+    track: &[Feature],
     init: Pose,
 ) -> Result<(Pose, FullReport), EstimateError> {
     let (w, h) = image.dimensions();
@@ -159,7 +168,7 @@ pub fn fit(
     let extent = options.full_extent_frac * short;
     let n = options.full_grid;
     let centre_side = w.min(h) / 3;
-    let band_hi = options.max_thumbnail_frac * optics.cfa_frequency();
+    let fc = optics.cfa_frequency();
     let problem0 = FitProblem {
         rois: &[],
         optics: *optics,
@@ -176,27 +185,35 @@ pub fn fit(
                 principal_px[0] + extent * (i as f64 / (n - 1) as f64 - 0.5),
                 principal_px[1] + extent * (j as f64 / (n - 1) as f64 - 0.5),
             ];
-            let Some((kx, ky)) = model0.moire_vectors(px, optics) else {
+            let Some((fx, fy)) = model0.raster_frequencies(px, optics.screen_pitch_mm) else {
                 continue;
             };
-            let side =
-                roi_side_px(kx, options, centre_side).min(roi_side_px(ky, options, centre_side));
+            let side = track
+                .iter()
+                .map(|f| {
+                    let (_, k) = crate::lattice::alias(fx, fy, f.n, f.m, fc);
+                    roi_side_px(k, options, centre_side)
+                })
+                .min()
+                .unwrap_or(centre_side);
             let Some(rect) = Rect::centred_clipped(px[0], px[1], side, w, h) else {
                 continue;
             };
             let c = rect.centre();
-            let region = format!("full ROI {i},{j}");
-            let (Ok(mx), Ok(my)) = (
-                measure_local(image, rect, channel, options, kx, band_hi, &region),
-                measure_local(image, rect, channel, options, ky, band_hi, &region),
-            ) else {
+            let Some((fx, fy)) = model0.raster_frequencies(c, optics.screen_pitch_mm) else {
                 continue;
             };
+            let region = format!("full ROI {i},{j}");
+            let Ok(local) =
+                measure_features(image, rect, channel, options, track, fx, fy, fc, &region)
+            else {
+                continue;
+            };
+            let snr = local.features.iter().map(|f| f.snr).fold(0.0, f64::max);
             rois.push(RoiMeas {
                 pixel: c,
-                k_x: mx.k,
-                k_y: my.k,
-                snr: mx.snr.min(my.snr),
+                features: local.features,
+                snr,
             });
         }
     }
@@ -234,19 +251,32 @@ pub fn fit(
         .residuals(pose)
         .ok_or(EstimateError::NonFinite("full-model residuals"))?;
     let mut sq = 0.0;
+    let mut count = 0usize;
     let mut reports = Vec::new();
-    for (r, (a, b)) in rois.iter().zip(&res) {
-        sq += a[0] * a[0] + a[1] * a[1] + b[0] * b[0] + b[1] * b[1];
+    for (r, rr) in rois.iter().zip(&res) {
+        for (a, _) in rr {
+            sq += a[0] * a[0] + a[1] * a[1];
+            count += 2;
+        }
+        let pick = |x: bool| {
+            r.features
+                .iter()
+                .zip(rr)
+                .find(|(f, _)| if x { f.m == 0 } else { f.n == 0 })
+                .map_or(([f64::NAN; 2], [f64::NAN; 2]), |(f, (a, _))| (f.k, *a))
+        };
+        let (kx, ax) = pick(true);
+        let (ky, ay) = pick(false);
         reports.push(FullRoiReport {
             pixel: r.pixel,
-            k_x: r.k_x,
-            k_y: r.k_y,
-            residual_x: *a,
-            residual_y: *b,
+            k_x: kx,
+            k_y: ky,
+            residual_x: ax,
+            residual_y: ay,
             snr: r.snr,
         });
     }
-    let rms = (sq / (4 * rois.len()) as f64).sqrt();
+    let rms = (sq / count.max(1) as f64).sqrt();
     let report = FullReport {
         rois: reports,
         residual_rms_cyc_per_px: rms,
@@ -257,4 +287,75 @@ pub fn fit(
         iterations: it1 + it2,
     };
     Ok((pose, report))
+}
+
+/// Fit of distance, yaw, pitch and roll to the centre's projected raster `M = [f_pX f_pY]`
+/// (4 numbers, 4 unknowns). `M` fixes the distance, the roll and the tilt's magnitude and
+/// axis exactly; the sign of the tilt is not observable at the centre, so the fit starts from
+/// (and stays on the side of) `init`, whose tilt comes from the multilateration.
+///
+/// # Errors
+/// [`EstimateError::Solver`] if Nelder–Mead fails.
+pub fn fit_centre(
+    camera: &Camera,
+    optics: &Optics,
+    options: &EstimateOptions,
+    principal_px: [f64; 2],
+    fpx: [f64; 2],
+    fpy: [f64; 2],
+    init: Pose,
+) -> Result<Pose, EstimateError> {
+    struct Centre<'a> {
+        base: FitProblem<'a>,
+        fpx: [f64; 2],
+        fpy: [f64; 2],
+    }
+    impl CostFunction for Centre<'_> {
+        type Param = Vec<f64>;
+        type Output = f64;
+        fn cost(&self, p: &Vec<f64>) -> Result<f64, argmin::core::Error> {
+            if !(p[0] > -0.9 && p[1].abs() < 1.4 && p[2].abs() < 1.4) {
+                return Ok(1e30);
+            }
+            let m = self.base.model(self.base.pose(p));
+            let Some((fx, fy)) =
+                m.raster_frequencies(self.base.principal_px, self.base.optics.screen_pitch_mm)
+            else {
+                return Ok(1e30);
+            };
+            let s = (fx[0] - self.fpx[0]).powi(2)
+                + (fx[1] - self.fpx[1]).powi(2)
+                + (fy[0] - self.fpy[0]).powi(2)
+                + (fy[1] - self.fpy[1]).powi(2);
+            Ok(if s.is_finite() { s / (SIGMA_K * SIGMA_K) } else { 1e30 })
+        }
+    }
+    let problem = Centre {
+        base: FitProblem {
+            rois: &[],
+            optics: *optics,
+            camera,
+            lens_correction: options.lens_correction,
+            d_init_mm: init.distance_mm,
+            principal_px,
+        },
+        fpx,
+        fpy,
+    };
+    // Keep a tilt away from zero so that its direction (from `init`) is not lost.
+    let (mut yaw, mut pitch) = (init.yaw_deg.to_radians(), init.pitch_deg.to_radians());
+    let t = yaw.hypot(pitch);
+    if t < 0.02 {
+        let (c, s) = if t > 0.0 { (yaw / t, pitch / t) } else { (1.0, 0.0) };
+        yaw = 0.02 * c;
+        pitch = 0.02 * s;
+    }
+    let start = vec![0.0, yaw, pitch, init.roll_deg.to_radians()];
+    let (p1, _, problem) = nelder_mead(problem, start, [0.005, 0.03, 0.03, 0.01])?;
+    let (p2, _, problem) = nelder_mead(problem, p1, [1e-4, 3e-3, 3e-3, 1e-4])?;
+    let pose = problem.base.pose(&p2);
+    for v in [pose.distance_mm, pose.yaw_deg, pose.pitch_deg, pose.roll_deg] {
+        crate::errors::finite(v, "centre fit")?;
+    }
+    Ok(pose)
 }

@@ -37,6 +37,7 @@ pub mod errors;
 pub mod full;
 pub mod geometry;
 pub mod image_ops;
+pub mod lattice;
 pub mod spectrum;
 pub mod thumbnail;
 
@@ -155,7 +156,7 @@ impl Default for EstimateOptions {
             roi_min_side_px: 128,
             min_cycles: 6.0,
             max_direct_frac: 0.3,
-            max_thumbnail_frac: 0.45,
+            max_thumbnail_frac: 0.49,
             full_grid: 5,
             full_extent_frac: 0.6,
         }
@@ -287,25 +288,62 @@ pub fn estimate(
     let (channel, channel_scores) = select_channel(&rgb, options.channel, band_lo, band_hi);
     let planes = analysis_planes(&rgb, channel, options.enhance);
 
-    // Step 2–3: spectrum of the centre part, the two clusters.
+    // Step 2–3: spectrum of the centre part, its peaks, and the raster hypothesis explaining them.
     let centre_meas = measure_centre(&planes, options, band_lo, fc, &mut notes)?;
     let prep_rb = spectrum::prepare(&[rgb[0].clone(), rgb[2].clone()]);
+    let layout = lattice::PhaseLayout::new(camera, screen);
     let expected = geometry::expected_phases_deg(camera, screen);
-    let (branch, colour) = resolve_branch(&centre_meas, &prep_rb, expected, &optics, options)?;
-    let chosen = branch.candidates[branch.chosen];
-    let (k_x, k_y) = (chosen.k_x, chosen.k_y);
-
-    // Distance at the centre (smaller singular value of the projected raster frequencies).
-    let gx = optics.lattice_x();
-    let gy = optics.lattice_y();
-    let fpx = [gx[0] - k_x[0], gx[1] - k_x[1]];
-    let fpy = [gy[0] - k_y[0], gy[1] - k_y[1]];
+    let bin = 1.0 / centre.width as f64;
+    let prior = lattice::Prior {
+        fc,
+        fp_range: [0.35 * fc, 1.9 * fc],
+        max_roll: 40f64.to_radians(),
+        min_sv_ratio: 30f64.to_radians().cos(),
+        tol: 3.0 * bin,
+        penalty_band: [options.min_cycles * bin, 0.9 * centre_meas.band_used],
+    };
+    let hyps = lattice::search(&centre_meas.peaks, &prior);
+    if std::env::var("MOIRE_DEBUG").is_ok() {
+        eprintln!("peaks {:?}", centre_meas.peaks);
+    }
+    if hyps.is_empty() {
+        return Err(EstimateError::Inconsistent(format!(
+            "no raster hypothesis explains the centre peaks {:?}",
+            centre_meas.peaks.iter().take(4).map(|p| p.k).collect::<Vec<_>>()
+        )));
+    }
+    let (mut hyp, branch, colour) = resolve_branch(
+        &hyps, &prior, &prep_rb, &layout, expected, &optics, options,
+    )?;
+    // Sub-bin refinement of the explained peaks, then M again by least squares.
+    refine_features(&mut hyp, &centre_meas.prep, options.subbin);
+    if let Some((x, y)) = lattice::solve_features(&hyp.features, 1e-3) {
+        hyp.fpx = x;
+        hyp.fpy = y;
+    }
+    let fx = hyp
+        .best_pure(true)
+        .or_else(|| hyp.features.first().copied())
+        .ok_or_else(|| EstimateError::Inconsistent("no X-raster feature".into()))?;
+    let fy = hyp.best_pure(false);
+    if hyp.features.len() < 2 && fy.is_none() {
+        notes.push("only one raster feature: Y raster assumed a quarter turn of X".into());
+    }
+    let k_x = fx.k;
+    let k_y = fy.map_or_else(|| lattice::alias(hyp.fpx, hyp.fpy, 0, 1, fc).1, |f| f.k);
+    let (fpx, fpy) = (hyp.fpx, hyp.fpy);
     let (smin, smax) = geometry::centre_singular_values(fpx, fpy);
     let (d0, v) = optics.focused_distance_mm(smin, options.lens_correction);
     finite(d0, "centre distance")?;
     finite(v, "image distance")?;
     let f_px = optics.focal_px(v);
-    let sigma_f0 = centre_meas.sigma_f_a.max(centre_meas.sigma_f_b);
+    let snr_x = fx.snr;
+    let snr_y = fy.map_or(snr_x, |f| f.snr);
+    let sigma_fx = spectrum::crb_sigma_frequency(&centre_meas.prep, snr_x) / fx.order().max(1) as f64;
+    let sigma_fy = fy.map_or(sigma_fx, |f| {
+        spectrum::crb_sigma_frequency(&centre_meas.prep, f.snr) / f.order().max(1) as f64
+    });
+    let sigma_f0 = sigma_fx.max(sigma_fy);
     let k_to_mm = v * optics.screen_pitch_mm / optics.pixel_pitch_mm;
     let centre_sigma = if options.lens_correction {
         optics.focal_length_mm * optics.screen_pitch_mm / optics.pixel_pitch_mm * sigma_f0
@@ -314,12 +352,12 @@ pub fn estimate(
     };
     let centre_tilt_deg = (smin / smax).clamp(-1.0, 1.0).acos().to_degrees();
 
-    // Roll from both vectors (Eq. 12 in vector form), SNR-weighted circular mean.
-    let roll_x = geometry::roll_from_moire_x(k_x, fc);
-    let roll_y = geometry::roll_from_moire_y(k_y, fc);
-    let (wa, wb) = (centre_meas.snr_for(k_x), centre_meas.snr_for(k_y));
-    let roll = (wa * roll_x.sin() + wb * roll_y.sin()).atan2(wa * roll_x.cos() + wb * roll_y.cos());
-    finite(roll, "roll")?;
+    // Roll from both raster vectors: angle of f_pX, of the quarter-turned f_pY, and the
+    // polar rotation of M (refined under tilt below).
+    let roll_x = fpx[1].atan2(fpx[0]);
+    let roll_y = (-fpy[0]).atan2(-fpy[1]);
+    let roll_polar = hyp.polar_roll();
+    finite(roll_polar, "roll")?;
 
     // Step 4: POIs and their distances.
     let side_c = centre.width as f64;
@@ -330,17 +368,15 @@ pub fn estimate(
         ("I_L", [principal[0] - rho, principal[1]], true),
         ("I_R", [principal[0] + rho, principal[1]], true),
     ];
+    let track = tracked_features(&hyp);
+    let has_y = hyp.features.iter().any(|f| f.m != 0);
     let mut pois = Vec::new();
     let mut screen_pts = Vec::new();
     let mut dists = Vec::new();
     for (name, px, horizontal) in pois_px {
-        // I_L, I_R: C_h (Y raster, unaffected by left/right perspective); I_U, I_D: C_v.
-        let (k_pred, lattice, cluster) = if horizontal {
-            (k_y, gy, "C_h")
-        } else {
-            (k_x, gx, "C_v")
-        };
-        let roi_side = roi_side_px(k_pred, options, centre.width);
+        // I_L, I_R: the Y raster (unaffected by left/right perspective); I_U, I_D: the X raster.
+        let use_y = horizontal && has_y;
+        let roi_side = roi_side_px(if use_y { k_y } else { k_x }, options, centre.width);
         let rect = Rect::centred_clipped(px[0], px[1], roi_side, w, h).ok_or(
             EstimateError::ImageTooSmall {
                 width_px: w,
@@ -348,16 +384,25 @@ pub fn estimate(
                 min_side_px: MIN_IMAGE_SIDE_PX,
             },
         )?;
-        let peak = measure_local(
+        let local = measure_features(
             image,
             rect,
             channel,
             options,
-            k_pred,
-            band_hi,
+            &track,
+            fpx,
+            fpy,
+            fc,
             &format!("ROI {name}"),
         )?;
-        let f_p = geometry::projected_from_moire(peak.k, lattice);
+        let (lx, ly) = lattice::solve_local(&local.features, fpx, fpy, 1e-3)
+            .ok_or(EstimateError::NonFinite("local raster"))?;
+        let f_p = if use_y {
+            ly[0].hypot(ly[1])
+        } else {
+            lx[0].hypot(lx[1])
+        };
+        let peak = local.primary(use_y);
         let depth = optics.depth_mm(f_p, v);
         let c = rect.centre();
         let rho_i = ((c[0] - principal[0]).powi(2) + (c[1] - principal[1]).powi(2)).sqrt();
@@ -375,7 +420,7 @@ pub fn estimate(
             (c[1] - principal[1]) / rho_i.max(1e-9),
         ];
         // Image (col, row) direction → screen (X, Y) for roll θ: col → (cos θ, sin θ), row → (sin θ, −cos θ).
-        let (s, co) = roll.sin_cos();
+        let (s, co) = roll_polar.sin_cos();
         let sx = dir_img[0] * co + dir_img[1] * s;
         let sy = dir_img[0] * s - dir_img[1] * co;
         let sp = [a * sx, a * sy, 0.0];
@@ -385,7 +430,7 @@ pub fn estimate(
             name: name.into(),
             pixel: c,
             roi: rect,
-            cluster: cluster.into(),
+            cluster: if use_y { "C_h" } else { "C_v" }.into(),
             peak,
             depth_mm: depth,
             distance_mm: dist,
@@ -393,17 +438,32 @@ pub fn estimate(
             screen_point_mm: sp,
         });
     }
-    let (p, ml_residual) = geometry::multilaterate(&screen_pts, &dists, [0.0, 0.0, d0])?;
-    let dist = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
-    finite(dist, "camera distance")?;
-    let wv = [p[0] / dist, p[1] / dist, p[2] / dist];
+    let (p_ml, ml_residual) = geometry::multilaterate(&screen_pts, &dists, [0.0, 0.0, d0])?;
+    let dist_ml = (p_ml[0] * p_ml[0] + p_ml[1] * p_ml[1] + p_ml[2] * p_ml[2]).sqrt();
+    finite(dist_ml, "camera distance")?;
+    let wv = [p_ml[0] / dist_ml, p_ml[1] / dist_ml, p_ml[2] / dist_ml];
 
-    // Step 5: posture.
-    let axes = geometry::axes_from_w_and_roll(wv, roll)?;
+    // Step 5: posture. The centre's M determines distance, |tilt| and roll exactly (up to the
+    // sign of the tilt, which the multilateration gives): fit the pinhole model to it.
+    let ml_pose = moire_model::Pose {
+        target_mm: [0.0, 0.0],
+        distance_mm: d0,
+        yaw_deg: wv[0].atan2(wv[2]).to_degrees(),
+        pitch_deg: wv[1].clamp(-1.0, 1.0).asin().to_degrees(),
+        roll_deg: roll_polar.to_degrees(),
+    };
+    let centre_pose = full::fit_centre(camera, &optics, options, principal, fpx, fpy, ml_pose)
+        .unwrap_or(ml_pose);
+    let roll = centre_pose.roll_deg.to_radians();
+    let axes = centre_pose.axes();
     let theta_m = (-k_x[1]).atan2(k_x[0]);
-    let roll_eq12 = geometry::roll_from_eq12(theta_m, optics.projected_frequency(dist, v), fc)
-        .ok()
-        .map(f64::to_degrees);
+    let roll_eq12 = if fx.n == 1 && fx.m == 0 {
+        geometry::roll_from_eq12(theta_m, optics.projected_frequency(d0, v), fc)
+            .ok()
+            .map(f64::to_degrees)
+    } else {
+        None
+    };
 
     let mut diag = Diagnostics {
         image_size_px: [w, h],
@@ -419,12 +479,13 @@ pub fn estimate(
                 options.max_direct_frac * fc
             },
         ],
-        centre_x: centre_meas.report(k_x),
-        centre_y: centre_meas.report(k_y),
+        centre_x: peak_report(k_x, snr_x, sigma_fx),
+        centre_y: peak_report(k_y, snr_y, sigma_fy),
         centre_clusters: centre_meas.clusters.clone(),
         thumbnail: centre_meas.thumbnail.clone(),
         colour_phase: colour,
         branch,
+        raster: hyp.clone(),
         image_distance_mm: v,
         critical_distance_mm: optics.critical_distance_mm(options.lens_correction),
         centre_distance_mm: d0,
@@ -432,6 +493,7 @@ pub fn estimate(
         centre_tilt_deg,
         pois,
         multilateration_residual_mm: ml_residual,
+        multilateration_distance_mm: dist_ml,
         roll_eq12_deg: roll_eq12,
         roll_vectors_deg: [roll_x.to_degrees(), roll_y.to_degrees()],
         full: None,
@@ -441,19 +503,19 @@ pub fn estimate(
 
     let (position_mm, axes, distance_mm, roll_deg, yaw_deg, pitch_deg) = match options.mode {
         Mode::Paper => {
-            let pitch = wv[1].clamp(-1.0, 1.0).asin().to_degrees();
-            let yaw = wv[0].atan2(wv[2]).to_degrees();
-            (p, axes, dist, roll.to_degrees(), yaw, pitch)
+            let p = centre_pose.camera_position_rel_mm();
+            (
+                p.into(),
+                axes,
+                centre_pose.distance_mm,
+                roll.to_degrees(),
+                centre_pose.yaw_deg,
+                centre_pose.pitch_deg,
+            )
         }
         Mode::Full => {
-            let init = moire_model::Pose {
-                target_mm: [0.0, 0.0],
-                distance_mm: dist,
-                yaw_deg: wv[0].atan2(wv[2]).to_degrees(),
-                pitch_deg: wv[1].clamp(-1.0, 1.0).asin().to_degrees(),
-                roll_deg: roll.to_degrees(),
-            };
-            let (pose, report) = full::fit(image, camera, &optics, options, channel, init)?;
+            let (pose, report) =
+                full::fit(image, camera, &optics, options, channel, &track, centre_pose)?;
             diag.full = Some(report);
             let pos = pose.camera_position_rel_mm();
             (
@@ -600,35 +662,15 @@ fn canonical(k: [f64; 2]) -> [f64; 2] {
     }
 }
 
-/// The two refined centre clusters.
+/// The centre part's spectrum and its peaks.
 struct CentreMeasurement {
-    k_a: [f64; 2],
-    k_b: [f64; 2],
-    snr_a: f64,
-    snr_b: f64,
-    sigma_f_a: f64,
-    sigma_f_b: f64,
+    /// Peaks (canonical, grid/parabolic estimates), strongest first, for the hypothesis search.
+    peaks: Vec<lattice::Peak>,
     clusters: Vec<Cluster>,
     thumbnail: Option<(thumbnail::ThumbnailRatio, Vec<thumbnail::ThumbnailPeak>)>,
-}
-
-impl CentreMeasurement {
-    fn is_a(&self, k: [f64; 2]) -> bool {
-        let da = geometry::dist2(canonical(k), self.k_a);
-        let db = geometry::dist2(canonical(k), self.k_b);
-        da <= db
-    }
-    fn snr_for(&self, k: [f64; 2]) -> f64 {
-        if self.is_a(k) { self.snr_a } else { self.snr_b }
-    }
-    fn report(&self, k: [f64; 2]) -> PeakReport {
-        let (snr, sigma) = if self.is_a(k) {
-            (self.snr_a, self.sigma_f_a)
-        } else {
-            (self.snr_b, self.sigma_f_b)
-        };
-        peak_report(k, snr, sigma)
-    }
+    prep: Prepared,
+    /// Upper band edge the peaks were searched up to, cycles/px.
+    band_used: f64,
 }
 
 fn peak_report(k: [f64; 2], snr: f64, sigma: f64) -> PeakReport {
@@ -648,7 +690,11 @@ fn line_angle_deg(a: [f64; 2], b: [f64; 2]) -> f64 {
     d.clamp(0.0, 1.0).acos().to_degrees()
 }
 
-/// Spectrum of the centre part, its two moiré clusters, thumbnail path if needed.
+/// Most peaks handed to the hypothesis search.
+const MAX_PEAKS: usize = 12;
+
+/// Spectrum of the centre part and its peaks; the thumbnail path when the strongest peak is
+/// above the direct band.
 fn measure_centre(
     planes: &[Plane],
     options: &EstimateOptions,
@@ -662,7 +708,7 @@ fn measure_centre(
     let prep = spectrum::prepare(planes);
     let grid = spectrum::power_grid(&prep);
     let search = spectrum::find_clusters(&grid, band_lo, band_ext, 4.0);
-    let bg = search.background_power;
+    let bg = search.background_power.max(1e-300);
     let best_snr = search.clusters.first().map_or(0.0, |c| c.snr);
     if best_snr < options.min_snr {
         // Is there a strong peak below the band (too close to the critical distance)?
@@ -683,118 +729,177 @@ fn measure_centre(
         });
     }
     let a = search.clusters[0];
-    let mut candidates: Vec<[f64; 2]> = search.clusters.iter().map(|c| c.k).collect();
-    let mut thumb = None;
     let fa = a.k[0].hypot(a.k[1]);
-    if fa > band_direct {
-        if !options.thumbnail {
-            return Err(EstimateError::OutOfBand {
-                frequency_cyc_per_px: fa,
-                min_cyc_per_px: band_lo,
-                max_cyc_per_px: band_direct,
-            });
-        }
+    let mag = |k: [f64; 2]| k[0].hypot(k[1]);
+    let mut peaks: Vec<lattice::Peak> = search
+        .clusters
+        .iter()
+        .filter(|c| mag(c.k) <= band_direct)
+        .map(|c| lattice::Peak { k: c.k, snr: c.snr })
+        .collect();
+    let mut thumb = None;
+    let mut band_used = band_direct;
+    // Peaks weaker than this are likely noise: the band's median-normalised power is
+    // exponential, so about N·2^(−t) of N bins exceed t by chance.
+    let n_bins = (side * side).max(16) as f64;
+    let floor = (options.min_snr / 2.0).max(n_bins.log2() + 4.0);
+    let above = search
+        .clusters
+        .iter()
+        .any(|c| mag(c.k) > band_direct && c.snr >= floor);
+    if fa > band_direct && !options.thumbnail {
+        return Err(EstimateError::OutOfBand {
+            frequency_cyc_per_px: fa,
+            min_cyc_per_px: band_lo,
+            max_cyc_per_px: band_direct,
+        });
+    }
+    if options.thumbnail && above {
+        // §6.3: the peaks above the direct band are recovered through the thumbnail (Eq. 11).
         let ratio = thumbnail::thumbnail_ratio(planes, 0.2, 0.95);
-        let peaks = thumbnail::recover_peaks(planes, &ratio, &prep, band_lo, band_ext, 4);
-        if peaks.is_empty() {
+        let recovered = thumbnail::recover_peaks(planes, &ratio, &prep, band_lo, band_ext, 8);
+        if recovered.is_empty() && fa > band_direct {
             return Err(EstimateError::OutOfBand {
                 frequency_cyc_per_px: fa,
                 min_cyc_per_px: band_lo,
                 max_cyc_per_px: band_direct,
             });
         }
-        notes.push(format!("moiré at {fa:.4} cycles/px is above the direct band ({band_direct:.4}); thumbnail δ = {:.3}", ratio.delta));
-        candidates = peaks.iter().map(|p| canonical(p.k)).collect();
-        thumb = Some((ratio, peaks));
-    }
-    let refine = |k: [f64; 2]| {
-        if options.subbin {
-            spectrum::refine_peak(&prep, k).k
+        if fa > band_direct {
+            notes.push(format!("moiré at {fa:.4} cycles/px is above the direct band ({band_direct:.4}); thumbnail δ = {:.3}", ratio.delta));
         } else {
-            k
+            notes.push(format!("peaks above the direct band ({band_direct:.4}) recovered by the thumbnail, δ = {:.3}", ratio.delta));
         }
-    };
-    let k_a = canonical(refine(candidates[0]));
-    // Partner: the strongest other cluster about 90° away with a similar magnitude.
-    let fa = k_a[0].hypot(k_a[1]);
-    let partner = candidates.iter().skip(1).copied().find(|k| {
-        let f = k[0].hypot(k[1]);
-        let ang = line_angle_deg(*k, k_a);
-        ang > 60.0 && f > 0.6 * fa && f < 1.0 / 0.6 * fa
-    });
-    let start_b = match partner {
-        Some(k) => k,
-        None => {
-            notes.push("second cluster predicted from the first (partner reflection)".into());
-            canonical(geometry::partner(k_a))
+        let tol = 1.5 / side.max(1) as f64;
+        for t in &recovered {
+            let k = canonical(t.k);
+            if mag(k) <= band_direct
+                || peaks
+                    .iter()
+                    .any(|p| geometry::dist2(p.k, k) < tol)
+            {
+                continue;
+            }
+            peaks.push(lattice::Peak {
+                k,
+                snr: spectrum::power_at(&prep, k) / bg,
+            });
         }
-    };
-    let k_b = canonical(if options.subbin {
-        spectrum::refine_peak(&prep, start_b).k
-    } else {
-        start_b
-    });
-    let (pa, pb) = (
-        spectrum::power_at(&prep, k_a),
-        spectrum::power_at(&prep, k_b),
-    );
-    let (snr_a, snr_b) = (pa / bg.max(1e-300), pb / bg.max(1e-300));
-    if snr_b < options.min_snr / 4.0
-        || geometry::dist2(k_a, k_b) < 1e-9
-        || line_angle_deg(k_a, k_b) < 45.0
-    {
-        return Err(EstimateError::Inconsistent(format!(
-            "no second moiré cluster ~90° from {k_a:?} (SNR {snr_b:.1})"
-        )));
+        band_used = band_ext;
+        thumb = Some((ratio, recovered));
     }
+    peaks.sort_by(|a, b| b.snr.total_cmp(&a.snr));
+    // Weak peaks explain little and cost matches by chance.
+    peaks.retain(|p| p.snr >= floor);
+    peaks.truncate(MAX_PEAKS);
     Ok(CentreMeasurement {
-        k_a,
-        k_b,
-        snr_a,
-        snr_b,
-        sigma_f_a: spectrum::crb_sigma_frequency(&prep, snr_a),
-        sigma_f_b: spectrum::crb_sigma_frequency(&prep, snr_b),
+        peaks,
         clusters: search.clusters,
         thumbnail: thumb,
+        prep,
+        band_used,
     })
 }
 
-/// Measures the moiré vector near `k_pred` in the ROI `rect`: FFT, the strongest bin within
-/// `0.4·|k_pred| + 4 bins` of the prediction, then sub-bin refinement.
-/// A moiré coarser than `options.min_cycles` across the ROI is [`EstimateError::OutOfBand`]
-/// (`band_hi` is only reported).
-pub(crate) fn measure_local(
+/// Sub-bin refinement of each explained feature on the centre's DTFT (the sign is kept).
+fn refine_features(h: &mut lattice::Hypothesis, prep: &Prepared, subbin: bool) {
+    let bg_free = |k: [f64; 2]| spectrum::power_at(prep, k);
+    for f in &mut h.features {
+        if !subbin {
+            continue;
+        }
+        let r = spectrum::refine_peak(prep, f.k);
+        if geometry::dist2(r.k, f.k) < 2.0 / prep.width.min(prep.height).max(1) as f64 {
+            let p0 = bg_free(f.k);
+            if p0 > 0.0 {
+                f.snr *= r.power / p0;
+            }
+            f.k = r.k;
+        }
+    }
+}
+
+/// The features followed into the ROIs: the best of each pure raster, then the strongest
+/// others (at most 4 in all).
+fn tracked_features(h: &lattice::Hypothesis) -> Vec<lattice::Feature> {
+    let mut v: Vec<lattice::Feature> = Vec::new();
+    for f in [h.best_pure(true), h.best_pure(false)].into_iter().flatten() {
+        v.push(f);
+    }
+    let mut rest: Vec<lattice::Feature> = h
+        .features
+        .iter()
+        .filter(|f| !v.iter().any(|g| g.n == f.n && g.m == f.m))
+        .copied()
+        .collect();
+    rest.sort_by(|a, b| b.snr.total_cmp(&a.snr));
+    for f in rest {
+        if v.len() >= 4 {
+            break;
+        }
+        if !v.iter().any(|g| g.n == f.n && g.m == f.m) {
+            v.push(f);
+        }
+    }
+    v
+}
+
+/// Features measured in one ROI.
+pub(crate) struct LocalFeatures {
+    /// Measured features (label, lattice point and signed `k`), those above the SNR floor.
+    pub features: Vec<lattice::Feature>,
+    /// Reports in the order measured, `None` where too weak.
+    pub reports: Vec<Option<PeakReport>>,
+}
+
+impl LocalFeatures {
+    /// The report of the best measured pure-raster feature (X or Y), else the first one.
+    pub fn primary(&self, y_raster: bool) -> PeakReport {
+        let pick = self
+            .features
+            .iter()
+            .zip(self.reports.iter().flatten())
+            .filter(|(f, _)| if y_raster { f.n == 0 } else { f.m == 0 })
+            .max_by(|a, b| a.0.snr.total_cmp(&b.0.snr))
+            .map(|(_, r)| *r);
+        pick.or_else(|| self.reports.iter().flatten().next().copied())
+            .unwrap_or(peak_report([0.0; 2], 0.0, f64::INFINITY))
+    }
+}
+
+/// Measures the labelled features `labels` in the ROI `rect`, predicted from the local
+/// projected raster `(fpx, fpy)`: for each, the strongest FFT bin within a search radius of its
+/// predicted alias that is nearer to it than to any other low-order alias of the raster (so a
+/// weak Y-raster peak is not replaced by a strong harmonic), then sub-bin refinement.
+///
+/// # Errors
+/// [`EstimateError::NoMoire`] when no feature reaches `options.min_snr`;
+/// [`EstimateError::OutOfBand`] when the best one is coarser than `min_cycles` across the ROI.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn measure_features(
     image: &RgbImage,
     rect: Rect,
     channel: Channel,
     options: &EstimateOptions,
-    k_pred: [f64; 2],
-    band_hi: f64,
+    labels: &[lattice::Feature],
+    fpx: [f64; 2],
+    fpy: [f64; 2],
+    fc: f64,
     region: &str,
-) -> Result<PeakReport, EstimateError> {
+) -> Result<LocalFeatures, EstimateError> {
     let rgb = image_ops::rgb_planes(image, rect);
     let planes = analysis_planes(&rgb, channel, options.enhance);
     let prep = spectrum::prepare(&planes);
     let grid = spectrum::power_grid(&prep);
     let (nx, ny) = (grid.nx, grid.ny);
-    let f_pred = k_pred[0].hypot(k_pred[1]);
-    let radius = 0.4 * f_pred + 4.0 / nx.min(ny) as f64;
-    let mut best = (f64::NEG_INFINITY, k_pred);
-    let mut band = Vec::new();
-    let lo = 2.0 / nx.min(ny) as f64;
+    let nmin = nx.min(ny) as f64;
+    let lo = 2.0 / nmin;
+    let mut band: Vec<f64> = Vec::with_capacity(nx * ny);
     for j in 0..ny {
         for i in 0..nx {
-            let k = [
-                spectrum::bin_frequency(i, nx),
-                spectrum::bin_frequency(j, ny),
-            ];
-            let p = grid.power[j * nx + i];
-            let m = k[0].hypot(k[1]);
-            if m >= lo {
-                band.push(p);
-            }
-            if geometry::dist2(k, k_pred) <= radius && m >= lo && p > best.0 {
-                best = (p, k);
+            let k = [spectrum::bin_frequency(i, nx), spectrum::bin_frequency(j, ny)];
+            if k[0].hypot(k[1]) >= lo {
+                band.push(grid.power[j * nx + i]);
             }
         }
     }
@@ -805,109 +910,221 @@ pub(crate) fn measure_local(
         .unwrap_or(0.0)
         .max(grid.noise_floor)
         .max(1e-300);
-    let k = if options.subbin {
-        spectrum::refine_peak(&prep, best.1).k
-    } else {
-        best.1
+    // Every low-order alias of the predicted raster (both signs): the Voronoi competitors.
+    let mut all = Vec::new();
+    for n in 0..=3i32 {
+        for m in -3..=3i32 {
+            if n == 0 && m == 0 {
+                continue;
+            }
+            let (_, k) = lattice::alias(fpx, fpy, n, m, fc);
+            all.push((n, m, k));
+            all.push((n, m, [-k[0], -k[1]]));
+        }
+    }
+    let f_p = fpx[0].hypot(fpx[1]);
+    let mut out = LocalFeatures {
+        features: Vec::new(),
+        reports: Vec::new(),
     };
-    let power = spectrum::power_at(&prep, k);
-    let snr = power / bg;
-    let f = k[0].hypot(k[1]);
-    let f_lo = options.min_cycles / nx.min(ny) as f64;
-    if f < f_lo && snr >= options.min_snr {
+    let mut best_snr = 0.0f64;
+    let mut best_f = 0.0;
+    for lab in labels {
+        let (g, k_pred) = lattice::alias(fpx, fpy, lab.n, lab.m, fc);
+        let radius = 0.05 * f_p * lab.order() as f64 + 4.0 / nmin;
+        let mut best = (f64::NEG_INFINITY, k_pred);
+        // Only the bins within the radius (frequencies wrap modulo 1 cycle/px).
+        let (ri, rj) = (
+            (radius * nx as f64).ceil() as isize + 1,
+            (radius * ny as f64).ceil() as isize + 1,
+        );
+        let (ci, cj) = (
+            (k_pred[0] * nx as f64).round() as isize,
+            (k_pred[1] * ny as f64).round() as isize,
+        );
+        for dj in -rj..=rj {
+            for di in -ri..=ri {
+                let (ii, jj) = (ci + di, cj + dj);
+                let k = [ii as f64 / nx as f64, jj as f64 / ny as f64];
+                if k[0].abs() >= 0.5 || k[1].abs() >= 0.5 {
+                    continue;
+                }
+                let d = geometry::dist2(k, k_pred);
+                if d > radius || k[0].hypot(k[1]) < lo {
+                    continue;
+                }
+                let i = ii.rem_euclid(nx as isize) as usize;
+                let j = jj.rem_euclid(ny as isize) as usize;
+                let p = grid.power[j * nx + i];
+                if p <= best.0 {
+                    continue;
+                }
+                let nearer_other = all.iter().any(|&(n, m, ka)| {
+                    !(n == lab.n && m == lab.m) && geometry::dist2(k, ka) < d
+                });
+                if nearer_other {
+                    continue;
+                }
+                best = (p, k);
+            }
+        }
+        let k = if options.subbin {
+            spectrum::refine_peak(&prep, best.1).k
+        } else {
+            best.1
+        };
+        let snr = spectrum::power_at(&prep, k) / bg;
+        if !(snr.is_finite() && snr >= options.min_snr / 4.0) {
+            out.reports.push(None);
+            continue;
+        }
+        if snr > best_snr {
+            best_snr = snr;
+            best_f = k[0].hypot(k[1]);
+        }
+        out.features.push(lattice::Feature {
+            n: lab.n,
+            m: lab.m,
+            g,
+            k,
+            snr,
+        });
+        out.reports.push(Some(peak_report(
+            k,
+            snr,
+            spectrum::crb_sigma_frequency(&prep, snr) / lab.order().max(1) as f64,
+        )));
+    }
+    let f_lo = options.min_cycles / nmin;
+    if best_snr >= options.min_snr && best_f < f_lo && out.features.len() == 1 {
         return Err(EstimateError::OutOfBand {
-            frequency_cyc_per_px: f,
+            frequency_cyc_per_px: best_f,
             min_cyc_per_px: f_lo,
-            max_cyc_per_px: band_hi,
+            max_cyc_per_px: options.max_thumbnail_frac * fc,
         });
     }
-    if snr.is_nan() || snr < options.min_snr {
+    if best_snr < options.min_snr {
         return Err(EstimateError::NoMoire {
             region: region.into(),
-            best_snr: snr,
+            best_snr,
             min_snr: options.min_snr,
         });
     }
-    Ok(peak_report(
-        k,
-        snr,
-        spectrum::crb_sigma_frequency(&prep, snr),
-    ))
+    Ok(out)
 }
 
-/// Resolves which centre cluster is the X raster (`C_v`) and the signs of both moiré vectors
-/// (Eq. 14's near/far ambiguity), and reports the colour-phase evidence.
-///
-/// Hypotheses: the X-raster vector is `±k_a` or `±k_b`; the Y-raster vector is the other cluster
-/// with the sign that matches the partner reflection. Each implies a side, a roll and a
-/// distance. The working-range rule filters them; among the survivors the colour phase decides
-/// when conclusive (expected B−R phase: `±Δ₀` for the X raster, `Δ_Y` for the Y raster), else the
-/// smallest `|roll|`. For [`BranchRule::ColourPhase`] the phase chooses among all hypotheses.
-fn resolve_branch(
-    m: &CentreMeasurement,
+/// Mean absolute colour-phase error (degrees) of a hypothesis' features, weighted by
+/// `ln SNR`, over the features whose expected phase tells the side (`|sin Δ₀| > 0.3`), and the
+/// phase measured at its best X feature.
+fn phase_error(
+    h: &lattice::Hypothesis,
     prep_rb: &Prepared,
+    layout: &lattice::PhaseLayout,
+) -> (Option<f64>, f64, f64) {
+    let (mut se, mut sw) = (0.0, 0.0);
+    for f in &h.features {
+        let exp = lattice::expected_phase_deg(layout, f.n, f.m, f.g);
+        if exp.to_radians().sin().abs() <= 0.3 {
+            continue;
+        }
+        let (meas, _) = spectrum::relative_phase_deg(prep_rb, f.k);
+        let e = geometry::wrap_pi((meas - exp).to_radians()).to_degrees().abs();
+        let w = f.snr.max(1.0).ln();
+        se += w * e;
+        sw += w;
+    }
+    let fx = h.best_pure(true).or_else(|| h.features.first().copied());
+    let (mx, rx) = fx.map_or((f64::NAN, f64::NAN), |f| spectrum::relative_phase_deg(prep_rb, f.k));
+    (if sw > 0.0 { Some(se / sw) } else { None }, mx, rx)
+}
+
+/// Resolves the near/far ambiguity (Eq. 14): the best-scoring raster hypothesis and its mirror
+/// explain the same peaks; the working-range rule or the colour phase picks one.
+fn resolve_branch(
+    hyps: &[lattice::Hypothesis],
+    prior: &lattice::Prior,
+    prep_rb: &Prepared,
+    layout: &lattice::PhaseLayout,
     expected: (f64, f64),
     optics: &Optics,
     options: &EstimateOptions,
-) -> Result<(BranchReport, ColourPhaseReport), EstimateError> {
+) -> Result<(lattice::Hypothesis, BranchReport, ColourPhaseReport), EstimateError> {
     let fc = optics.cfa_frequency();
-    let (gx, gy) = (optics.lattice_x(), optics.lattice_y());
-    let (ph_a, ratio_a) = spectrum::relative_phase_deg(prep_rb, m.k_a);
-    let (ph_b, ratio_b) = spectrum::relative_phase_deg(prep_rb, m.k_b);
-    let wrap = |d: f64| geometry::wrap_pi(d.to_radians()).to_degrees();
-    let mut cands = Vec::new();
-    for x_is_a in [true, false] {
-        for s in [1.0, -1.0] {
-            let (kx0, ky0, phx0, phy0) = if x_is_a {
-                (m.k_a, m.k_b, ph_a, ph_b)
-            } else {
-                (m.k_b, m.k_a, ph_b, ph_a)
-            };
-            let k_x = [s * kx0[0], s * kx0[1]];
-            let p = geometry::partner(k_x);
-            let t = if p[0] * ky0[0] + p[1] * ky0[1] >= 0.0 {
-                1.0
-            } else {
-                -1.0
-            };
-            let k_y = [t * ky0[0], t * ky0[1]];
-            let fpx = [gx[0] - k_x[0], gx[1] - k_x[1]];
-            let fpy = [gy[0] - k_y[0], gy[1] - k_y[1]];
-            let mean_fp = (fpx[0].hypot(fpx[1]) + fpy[0].hypot(fpy[1])) / 2.0;
-            let side = if mean_fp < fc { Side::Near } else { Side::Far };
-            let (smin, _) = geometry::centre_singular_values(fpx, fpy);
-            let distance_mm = optics.focused_distance_mm(smin, options.lens_correction).0;
-            let rx = geometry::roll_from_moire_x(k_x, fc);
-            let ry = geometry::roll_from_moire_y(k_y, fc);
-            let roll_deg = ((rx.sin() + ry.sin()).atan2(rx.cos() + ry.cos())).to_degrees();
-            let phase_error_deg =
-                wrap(s * phx0 - expected.0).abs() + wrap(t * phy0 - expected.1).abs();
-            cands.push(BranchCandidate {
-                k_x,
-                k_y,
-                side,
-                roll_deg,
-                distance_mm,
-                phase_error_deg,
+    let side_of = |h: &lattice::Hypothesis| {
+        let mean_fp = (h.fpx[0].hypot(h.fpx[1]) + h.fpy[0].hypot(h.fpy[1])) / 2.0;
+        if mean_fp < fc { Side::Near } else { Side::Far }
+    };
+    let dist_of = |h: &lattice::Hypothesis| {
+        let (smin, _) = geometry::centre_singular_values(h.fpx, h.fpy);
+        optics.focused_distance_mm(smin, options.lens_correction).0
+    };
+    // Candidates: every plausible hypothesis equivalent to the best-scoring one (same
+    // predicted peaks: lattice shifts of f_pX, f_pY and the near/far mirror).
+    let top = hyps[0].score;
+    let mut variants: Vec<lattice::Hypothesis> = Vec::new();
+    for h in hyps.iter().filter(|h| h.score >= top - 1e-6 * top.abs().max(1.0)) {
+        for v in lattice::equivalents(h, prior) {
+            let dup = variants.iter().any(|u| {
+                geometry::dist2(u.fpx, v.fpx) < 1e-6 && geometry::dist2(u.fpy, v.fpy) < 1e-6
             });
+            if !dup {
+                variants.push(v);
+            }
         }
     }
-    // Is the colour phase informative for this layout, and does some hypothesis fit it?
-    let layout_tells_xy = wrap(expected.0 - expected.1).abs() > 30.0;
+    if variants.is_empty() {
+        variants.push(hyps[0].clone());
+    }
+    if std::env::var("MOIRE_DEBUG").is_ok() {
+        for h in hyps.iter().take(12) {
+            eprintln!("hyp score {:.2} fpx {:?} fpy {:?} roll {:.2} d {:.1} feats {:?}", h.score, h.fpx, h.fpy, h.polar_roll().to_degrees(), dist_of(h), h.features.iter().map(|f| (f.n, f.m)).collect::<Vec<_>>());
+        }
+    }
+    let mut cands = Vec::new();
+    for h in &variants {
+        let (err, _, _) = phase_error(h, prep_rb, layout);
+        let fx = h.best_pure(true).or_else(|| h.features.first().copied());
+        let fy = h.best_pure(false);
+        cands.push(BranchCandidate {
+            k_x: fx.map_or([f64::NAN; 2], |f| f.k),
+            k_y: fy.map_or(lattice::alias(h.fpx, h.fpy, 0, 1, fc).1, |f| f.k),
+            side: side_of(h),
+            roll_deg: h.polar_roll().to_degrees(),
+            distance_mm: dist_of(h),
+            phase_error_deg: err.unwrap_or(f64::NAN),
+        });
+    }
+    let hyp_of = variants;
+    // Colour phase among a pool: conclusive when the best candidate fits (< 60°) and every
+    // other one fits clearly worse (by > 35°).
     let layout_tells_side = expected.0.to_radians().sin().abs() > 0.3;
-    let best_phase = (0..cands.len())
-        .min_by(|&i, &j| {
-            cands[i]
-                .phase_error_deg
-                .total_cmp(&cands[j].phase_error_deg)
-        })
-        .unwrap_or(0);
-    let fits = cands[best_phase].phase_error_deg < 70.0;
-    let conclusive = layout_tells_xy && layout_tells_side && fits;
+    let by_phase = |pool: &[usize]| -> (Option<usize>, bool) {
+        let mut v: Vec<usize> = pool
+            .iter()
+            .copied()
+            .filter(|&i| cands[i].phase_error_deg.is_finite())
+            .collect();
+        v.sort_by(|&i, &j| cands[i].phase_error_deg.total_cmp(&cands[j].phase_error_deg));
+        let Some(&best) = v.first() else {
+            return (None, false);
+        };
+        let e0 = cands[best].phase_error_deg;
+        let ok = layout_tells_side
+            && e0 < 60.0
+            && v.get(1).is_none_or(|&j| cands[j].phase_error_deg - e0 > 35.0);
+        (Some(best), ok)
+    };
+    let all: Vec<usize> = (0..cands.len()).collect();
+    let (phase_pick, conclusive) = by_phase(&all);
     let indicated_side = if conclusive {
-        Some(cands[best_phase].side)
+        phase_pick.map(|i| cands[i].side)
     } else {
         None
+    };
+    let min_roll = |pool: &[usize]| {
+        pool.iter()
+            .copied()
+            .min_by(|&i, &j| cands[i].roll_deg.abs().total_cmp(&cands[j].roll_deg.abs()))
     };
 
     let allowed = |c: &BranchCandidate, rule: BranchRule| match rule {
@@ -918,66 +1135,113 @@ fn resolve_branch(
         }
         BranchRule::ColourPhase => true,
     };
-    let mut rule = options.branch;
+    // The paper's model: the X fundamental aliases against g_X and the Y one against g_Y
+    // (`natural`); a variant whose fundamental lies just across the alias cell (roll ≈ ±25°
+    // near d_c) stays a contender, decided by the colour phase.
+    let excess = |h: &lattice::Hypothesis| {
+        let kx = [fc - h.fpx[0], -h.fpx[1]];
+        let ky = [-h.fpy[0], -fc - h.fpy[1]];
+        [kx[0], kx[1], ky[0], ky[1]]
+            .iter()
+            .map(|v| (v.abs() - fc / 2.0).max(0.0))
+            .fold(0.0, f64::max)
+    };
     let mut decided_by = "working range";
-    if rule == BranchRule::ColourPhase && !conclusive {
-        rule = BranchRule::Near;
-        decided_by = "working range (colour phase inconclusive, near side assumed)";
-    }
-    let pool: Vec<usize> = (0..cands.len())
+    let rule = match options.branch {
+        BranchRule::ColourPhase if conclusive => BranchRule::ColourPhase,
+        BranchRule::ColourPhase => {
+            decided_by = "working range (colour phase inconclusive, near side assumed)";
+            BranchRule::Near
+        }
+        r => r,
+    };
+    let mut pool: Vec<usize> = (0..cands.len())
         .filter(|&i| allowed(&cands[i], rule))
         .collect();
-    if pool.is_empty() {
+    if pool.is_empty() && options.branch == BranchRule::ColourPhase {
+        // Nothing on the near side (large roll): any side.
+        pool = (0..cands.len()).collect();
+    }
+    let near_cell: Vec<usize> = pool
+        .iter()
+        .copied()
+        .filter(|&i| excess(&hyp_of[i]) < 0.06 * fc)
+        .collect();
+    if !near_cell.is_empty() {
+        pool = near_cell;
+    }
+    // Within the paper-model (natural) variants a smaller colour margin decides.
+    let natural_pool: Vec<usize> = pool
+        .iter()
+        .copied()
+        .filter(|&i| excess(&hyp_of[i]) == 0.0)
+        .collect();
+    let natural_pick = {
+        let mut v: Vec<usize> = natural_pool
+            .iter()
+            .copied()
+            .filter(|&i| cands[i].phase_error_deg.is_finite())
+            .collect();
+        v.sort_by(|&i, &j| cands[i].phase_error_deg.total_cmp(&cands[j].phase_error_deg));
+        match (v.first(), v.get(1)) {
+            (Some(&a), b) if layout_tells_side
+                && cands[a].phase_error_deg < 60.0
+                && b.is_none_or(|&b| cands[b].phase_error_deg - cands[a].phase_error_deg > 15.0) =>
+            {
+                Some(a)
+            }
+            _ => None,
+        }
+    };
+    let chosen = match by_phase(&pool) {
+        _ if natural_pick.is_some()
+            && options.branch == BranchRule::ColourPhase
+            && !conclusive =>
+        {
+            decided_by = "colour phase among the paper-model variants";
+            natural_pick
+        }
+        (Some(i), true)
+            if options.colour_identification || options.branch == BranchRule::ColourPhase =>
+        {
+            if options.branch == BranchRule::ColourPhase {
+                decided_by = "colour phase";
+            }
+            Some(i)
+        }
+        _ => {
+            let natural: Vec<usize> = pool
+                .iter()
+                .copied()
+                .filter(|&i| excess(&hyp_of[i]) == 0.0)
+                .collect();
+            let p = if natural.is_empty() { &pool } else { &natural };
+            if p.len() > 1 {
+                decided_by = "working range + minimum roll";
+            }
+            min_roll(p)
+        }
+    };
+    let Some(chosen) = chosen else {
         return Err(EstimateError::Inconsistent(format!(
             "no hypothesis satisfies the working-range rule {:?}",
             options.branch
         )));
-    }
-    let use_colour = conclusive
-        && (options.colour_identification || options.branch == BranchRule::ColourPhase)
-        && layout_tells_xy;
-    let chosen = if use_colour {
-        if options.branch == BranchRule::ColourPhase {
-            decided_by = "colour phase";
-        }
-        pool.iter().copied().min_by(|&i, &j| {
-            cands[i]
-                .phase_error_deg
-                .total_cmp(&cands[j].phase_error_deg)
-        })
-    } else {
-        if pool.len() > 1 {
-            decided_by = "working range + minimum roll";
-        }
-        pool.iter()
-            .copied()
-            .min_by(|&i, &j| cands[i].roll_deg.abs().total_cmp(&cands[j].roll_deg.abs()))
-    }
-    .unwrap_or(pool[0]);
+    };
+    let h = hyp_of[chosen].clone();
     let c = cands[chosen];
-    let same_as_a =
-        geometry::dist2(canonical(c.k_x), m.k_a) < geometry::dist2(canonical(c.k_x), m.k_b);
-    let (mx, my, rx) = if same_as_a {
-        (ph_a, ph_b, ratio_a)
-    } else {
-        (ph_b, ph_a, ratio_b)
-    };
-    let sx = if geometry::dist2(c.k_x, canonical(c.k_x)) < 1e-15 {
-        1.0
-    } else {
-        -1.0
-    };
-    let sy = if geometry::dist2(c.k_y, canonical(c.k_y)) < 1e-15 {
-        1.0
-    } else {
-        -1.0
-    };
+    let fx = h.best_pure(true).or_else(|| h.features.first().copied());
+    let fy = h.best_pure(false);
+    let (mx, rx) = fx.map_or((f64::NAN, f64::NAN), |f| spectrum::relative_phase_deg(prep_rb, f.k));
+    let my = fy.map_or(f64::NAN, |f| spectrum::relative_phase_deg(prep_rb, f.k).0);
     let colour = ColourPhaseReport {
-        measured_x_deg: wrap(sx * mx),
-        measured_y_deg: wrap(sy * my),
+        measured_x_deg: mx,
+        measured_y_deg: my,
         amplitude_ratio_x: rx,
-        expected_near_x_deg: expected.0,
-        expected_y_deg: expected.1,
+        expected_near_x_deg: fx.map_or(expected.0, |f| {
+            lattice::expected_phase_deg(layout, f.n, f.m, f.g)
+        }),
+        expected_y_deg: fy.map_or(expected.1, |f| lattice::expected_phase_deg(layout, f.n, f.m, f.g)),
         conclusive,
         indicated_side,
     };
@@ -988,5 +1252,5 @@ fn resolve_branch(
         candidates: cands,
         chosen,
     };
-    Ok((report, colour))
+    Ok((h, report, colour))
 }

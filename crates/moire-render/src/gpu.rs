@@ -21,7 +21,7 @@
 use std::time::Instant;
 
 use crate::errors::RenderError;
-use crate::sensor::Setup;
+use crate::sensor::{FOURIER_K_MAX, Harmonics, Setup};
 
 /// Tile side in pixels: one f64 footprint record per tile.
 pub const TILE: u32 = 8;
@@ -33,8 +33,8 @@ pub const SHADER: &str = include_str!("../../../shaders/integrate.wgsl");
 const MAX_BINDING: u64 = 128 << 20;
 /// Target size of one band's output, bytes.
 const BAND_BYTES: u64 = 32 << 20;
-/// Words of the uniform block (29 vec4).
-const PARAM_WORDS: usize = 29 * 4;
+/// Words of the uniform block (68 vec4).
+const PARAM_WORDS: usize = 68 * 4;
 
 /// Where the time of one GPU render went, seconds.
 #[derive(Debug, Clone, Copy, Default)]
@@ -416,6 +416,16 @@ fn params(setup: &Setup, row0: u32, rows: u32, tiles_x: u32) -> Vec<u32> {
     for k in 0..16 {
         let (t, wt) = nodes.get(k).copied().unwrap_or((0.0, 0.0));
         v.extend([f(t), f(wt), 0, 0]);
+    }
+    // Fourier path: harmonic amplitudes per primary and axis, then e^{−2πi c} per primary.
+    let h = Harmonics::new(&s.rects);
+    for p in 0..3 {
+        for ax in 0..2 {
+            v.extend(h.amp[p][ax][1..=FOURIER_K_MAX].iter().map(|&a| f(a)));
+        }
+    }
+    for r in &h.rot {
+        v.extend([f(r[0][0]), f(r[0][1]), f(r[1][0]), f(r[1][1])]);
     }
     debug_assert_eq!(v.len(), PARAM_WORDS);
     v

@@ -1,5 +1,7 @@
-//! Stage 5 — ISP: black level, exposure normalisation, demosaic, white balance, colour
-//! correction, tone curve, 8-bit quantisation.
+//! Stage 5 — ISP, every stage switchable: black-level subtraction, exposure normalisation,
+//! white balance (screen white, grey world or none), demosaic (bilinear, Malvar–He–Cutler,
+//! Hamilton–Adams), colour correction, tone curve, optional unsharp mask, 8-bit quantisation.
+//! (JPEG encoding follows in [`crate::jpeg`].)
 
 use moire_model::{Demosaic, Scene, Tone, WhiteBalance};
 use nalgebra::Matrix3;
@@ -30,24 +32,36 @@ pub struct Mosaic<'a> {
     pub cell: usize,
 }
 
+/// Folds a coordinate into `[0, n)` by whole CFA periods `p`, so the colour at the folded site is
+/// unchanged.
+#[inline]
+fn fold(v: isize, n: isize, p: isize) -> usize {
+    let mut v = v;
+    while v < 0 {
+        v += p;
+    }
+    while v >= n {
+        v -= p;
+    }
+    v.clamp(0, n - 1) as usize
+}
+
 impl Mosaic<'_> {
-    /// Value at `(x, y)` with a mirror that keeps the CFA phase at the borders.
+    /// Value at `(x, y)` with a shift by whole CFA periods that keeps the CFA phase at the borders.
     #[inline]
     fn at(&self, x: isize, y: isize) -> f32 {
+        self.plane_at(self.values, x, y)
+    }
+
+    /// Value of a full-size plane at `(x, y)`, folded like [`Mosaic::at`].
+    #[inline]
+    fn plane_at(&self, plane: &[f32], x: isize, y: isize) -> f32 {
         let p = 2 * self.cell as isize;
-        let fold = |v: isize, n: isize| -> usize {
-            let mut v = v;
-            // Reflect by whole CFA periods so the colour at the mirrored site is unchanged.
-            while v < 0 {
-                v += p;
-            }
-            while v >= n {
-                v -= p;
-            }
-            v.clamp(0, n - 1) as usize
-        };
-        let (x, y) = (fold(x, self.width as isize), fold(y, self.height as isize));
-        self.values[y * self.width + x]
+        let (x, y) = (
+            fold(x, self.width as isize, p),
+            fold(y, self.height as isize, p),
+        );
+        plane[y * self.width + x]
     }
 
     #[inline]
@@ -152,6 +166,82 @@ pub fn demosaic_malvar(m: &Mosaic<'_>) -> Planes {
     to_planes(m.width, m.height, &px)
 }
 
+/// Hamilton–Adams edge-directed demosaic (US patent 5,629,734, 1997) for Bayer mosaics: green at
+/// R/B sites is interpolated along the direction (horizontal or vertical) of the smaller
+/// gradient `|ΔG| + |Δ²C|`, with the Laplacian correction `Δ²C/4` of the site's own colour; R and B
+/// are then interpolated as colour differences `C − G` (at G sites from the two neighbours of
+/// that colour, at B/R sites along the diagonal of the smaller gradient). Exact on signals that
+/// are linear in every channel. Quad Bayer mosaics fall back to [`demosaic_bilinear`].
+pub fn demosaic_hamilton_adams(m: &Mosaic<'_>) -> Planes {
+    if m.cell != 1 {
+        return demosaic_bilinear(m);
+    }
+    let w = m.width;
+    let green: Vec<f32> = (0..w * m.height)
+        .into_par_iter()
+        .map(|i| {
+            let (x, y) = ((i % w) as isize, (i / w) as isize);
+            let v = m.at(x, y);
+            if m.color_wrapped(x, y) == 1 {
+                return v;
+            }
+            let lap_h = 2.0 * v - m.at(x - 2, y) - m.at(x + 2, y);
+            let lap_v = 2.0 * v - m.at(x, y - 2) - m.at(x, y + 2);
+            let (gl, gr, gu, gd) = (
+                m.at(x - 1, y),
+                m.at(x + 1, y),
+                m.at(x, y - 1),
+                m.at(x, y + 1),
+            );
+            let dh = (gl - gr).abs() + lap_h.abs();
+            let dv = (gu - gd).abs() + lap_v.abs();
+            let eh = (gl + gr) / 2.0 + lap_h / 4.0;
+            let ev = (gu + gd) / 2.0 + lap_v / 4.0;
+            if dh < dv {
+                eh
+            } else if dv < dh {
+                ev
+            } else {
+                (eh + ev) / 2.0
+            }
+        })
+        .collect();
+    let g = |x: isize, y: isize| m.plane_at(&green, x, y);
+    let diff = |x: isize, y: isize| m.at(x, y) - g(x, y);
+    let px: Vec<[f32; 3]> = (0..w * m.height)
+        .into_par_iter()
+        .map(|i| {
+            let (x, y) = ((i % w) as isize, (i / w) as isize);
+            let c = m.color_wrapped(x, y);
+            let gv = g(x, y);
+            let mut out = [0.0; 3];
+            out[1] = gv;
+            if c == 1 {
+                let row_c = m.color_wrapped(x + 1, y);
+                out[row_c] = gv + (diff(x - 1, y) + diff(x + 1, y)) / 2.0;
+                out[2 - row_c] = gv + (diff(x, y - 1) + diff(x, y + 1)) / 2.0;
+            } else {
+                out[c] = m.at(x, y);
+                let d1 = (m.at(x - 1, y - 1) - m.at(x + 1, y + 1)).abs()
+                    + (2.0 * gv - g(x - 1, y - 1) - g(x + 1, y + 1)).abs();
+                let d2 = (m.at(x + 1, y - 1) - m.at(x - 1, y + 1)).abs()
+                    + (2.0 * gv - g(x + 1, y - 1) - g(x - 1, y + 1)).abs();
+                let e1 = gv + (diff(x - 1, y - 1) + diff(x + 1, y + 1)) / 2.0;
+                let e2 = gv + (diff(x + 1, y - 1) + diff(x - 1, y + 1)) / 2.0;
+                out[2 - c] = if d1 < d2 {
+                    e1
+                } else if d2 < d1 {
+                    e2
+                } else {
+                    (e1 + e2) / 2.0
+                };
+            }
+            out
+        })
+        .collect();
+    to_planes(w, m.height, &px)
+}
+
 fn to_planes(width: usize, height: usize, px: &[[f32; 3]]) -> Planes {
     let plane = |c: usize| px.iter().map(|p| p[c]).collect::<Vec<f32>>();
     Planes {
@@ -180,30 +270,30 @@ pub const MEAN_WHITE_LINEAR: f64 = 0.5;
 pub struct Isp {
     /// Settings.
     pub settings: moire_model::Isp,
-    /// Black level, DN.
+    /// Black level, DN (subtracted when `settings.black_level`).
     pub black_dn: f32,
     /// DN that maps to linear 1.0: the brightest channel's mean response to full white maps to
     /// [`MEAN_WHITE_LINEAR`].
     pub white_dn: f32,
-    /// White-balance gains per filter.
+    /// White-balance gains per filter for [`WhiteBalance::Screen`] (the calibration the CCM
+    /// assumes); [`WhiteBalance::GreyWorld`] replaces them per image.
     pub wb: [f32; 3],
-    /// Colour-correction matrix (camera RGB after WB → screen primaries).
+    /// Colour-correction matrix (white-balanced camera RGB → screen primaries), calibrated for
+    /// the screen-white balance.
     pub ccm: Matrix3<f64>,
 }
 
 impl Isp {
-    /// Builds the ISP for a scene whose full white yields `white_e` electrons per unit drive.
+    /// Builds the ISP for a scene whose full white yields `electrons_per_unit` electrons per unit
+    /// drive, read out at `gain_dn_per_e`.
     pub fn new(scene: &Scene, electrons_per_unit: f64, gain_dn_per_e: f64) -> Isp {
         let m = Matrix3::from_fn(|r, c| scene.camera.crosstalk[r][c]);
         let white = m * nalgebra::Vector3::new(1.0, 1.0, 1.0);
         let max = white.max();
-        let wb = match scene.isp.white_balance {
-            WhiteBalance::Screen => [0, 1, 2].map(|k| (max / white[k]) as f32),
-            WhiteBalance::None => [1.0; 3],
-        };
+        let wb_ref = [0, 1, 2].map(|k| (max / white[k]) as f32);
         let ccm = if scene.isp.ccm {
             let g_inv =
-                Matrix3::from_diagonal(&nalgebra::Vector3::from_fn(|k, _| 1.0 / wb[k] as f64));
+                Matrix3::from_diagonal(&nalgebra::Vector3::from_fn(|k, _| 1.0 / wb_ref[k] as f64));
             m.try_inverse()
                 .map(|mi| mi * g_inv * max)
                 .unwrap_or_else(Matrix3::identity)
@@ -214,12 +304,136 @@ impl Isp {
             settings: scene.isp,
             black_dn: scene.camera.black_level_dn as f32,
             white_dn: (electrons_per_unit * max * gain_dn_per_e / MEAN_WHITE_LINEAR) as f32,
-            wb,
+            wb: wb_ref,
             ccm,
         }
     }
 
-    /// DN mosaic → 8-bit sRGB photo (row-major RGB).
+    /// White-balance gains for this mosaic (linear values, colours given by `color`).
+    fn gains(
+        &self,
+        lin: &[f32],
+        width: usize,
+        color: &(dyn Fn(usize, usize) -> usize + Sync),
+    ) -> [f32; 3] {
+        match self.settings.white_balance {
+            WhiteBalance::Screen => self.wb,
+            WhiteBalance::None => [1.0; 3],
+            WhiteBalance::GreyWorld => {
+                let mut sum = [0.0f64; 3];
+                let mut n = [0u64; 3];
+                for (i, &v) in lin.iter().enumerate() {
+                    let c = color(i % width, i / width);
+                    sum[c] += v as f64;
+                    n[c] += 1;
+                }
+                let mean = [0, 1, 2].map(|c| sum[c] / n[c].max(1) as f64);
+                let top = mean.iter().cloned().fold(0.0, f64::max);
+                [0, 1, 2].map(|c| {
+                    if mean[c] > 0.0 {
+                        (top / mean[c]) as f32
+                    } else {
+                        1.0
+                    }
+                })
+            }
+        }
+    }
+
+    /// DN mosaic → linear RGB planes after black level, normalisation, demosaic, WB and CCM.
+    pub fn linear(
+        &self,
+        dn: &[u16],
+        width: usize,
+        height: usize,
+        color: &(dyn Fn(usize, usize) -> usize + Sync),
+        cell: usize,
+    ) -> Planes {
+        let scale = 1.0 / self.white_dn.max(1e-6);
+        let black = if self.settings.black_level {
+            self.black_dn
+        } else {
+            0.0
+        };
+        let lin: Vec<f32> = dn.iter().map(|&v| (v as f32 - black) * scale).collect();
+        let wb = self.gains(&lin, width, color);
+        let mosaic = Mosaic {
+            width,
+            height,
+            values: &lin,
+            color,
+            cell,
+        };
+        let mut planes = match self.settings.demosaic {
+            Demosaic::Malvar => demosaic_malvar(&mosaic),
+            Demosaic::Bilinear => demosaic_bilinear(&mosaic),
+            Demosaic::HamiltonAdams => demosaic_hamilton_adams(&mosaic),
+        };
+        let ccm = self.ccm.cast::<f32>();
+        let [r, g, b] = &mut planes.rgb;
+        r.par_iter_mut()
+            .zip(g.par_iter_mut())
+            .zip(b.par_iter_mut())
+            .for_each(|((r, g), b)| {
+                let cam = nalgebra::Vector3::new(*r * wb[0], *g * wb[1], *b * wb[2]);
+                let o = ccm * cam;
+                (*r, *g, *b) = (o[0], o[1], o[2]);
+            });
+        planes
+    }
+
+    /// Linear planes → 8-bit RGB (row-major): tone curve, optional unsharp mask on luma,
+    /// rounding.
+    pub fn encode(&self, planes: &Planes) -> Vec<u8> {
+        let (w, h) = (planes.width, planes.height);
+        let tone = self.settings.tone;
+        let toned: Vec<[f32; 3]> = (0..w * h)
+            .into_par_iter()
+            .map(|i| {
+                [0, 1, 2].map(|k| {
+                    let v = planes.rgb[k][i] as f64;
+                    (match tone {
+                        Tone::Srgb => srgb_encode(v),
+                        Tone::Linear => v.clamp(0.0, 1.0),
+                    }) as f32
+                })
+            })
+            .collect();
+        let amount = self.settings.sharpen as f32;
+        let luma = |p: &[f32; 3]| 0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2];
+        let detail: Option<Vec<f32>> = (amount > 0.0).then(|| {
+            let y: Vec<f32> = toned.iter().map(luma).collect();
+            let at = |x: isize, yy: isize| {
+                let x = x.clamp(0, w as isize - 1) as usize;
+                let yy = yy.clamp(0, h as isize - 1) as usize;
+                y[yy * w + x]
+            };
+            (0..w * h)
+                .into_par_iter()
+                .map(|i| {
+                    let (x, yy) = ((i % w) as isize, (i / w) as isize);
+                    // 3×3 binomial blur: [1 2 1]ᵀ[1 2 1]/16.
+                    let mut b = 0.0;
+                    for (dy, wy) in [(-1, 1.0), (0, 2.0), (1, 1.0)] {
+                        for (dx, wx) in [(-1, 1.0), (0, 2.0), (1, 1.0)] {
+                            b += wx * wy * at(x + dx, yy + dy);
+                        }
+                    }
+                    y[i] - b / 16.0
+                })
+                .collect()
+        });
+        let mut out = vec![0u8; w * h * 3];
+        out.par_chunks_mut(3).enumerate().for_each(|(i, px)| {
+            let d = detail.as_ref().map_or(0.0, |d| amount * d[i]);
+            for k in 0..3 {
+                px[k] = ((toned[i][k] + d).clamp(0.0, 1.0) * 255.0).round() as u8;
+            }
+        });
+        out
+    }
+
+    /// DN mosaic → 8-bit RGB photo (row-major): [`Isp::linear`] then [`Isp::encode`].
     pub fn process(
         &self,
         dn: &[u16],
@@ -228,38 +442,7 @@ impl Isp {
         color: &(dyn Fn(usize, usize) -> usize + Sync),
         cell: usize,
     ) -> Vec<u8> {
-        let scale = 1.0 / self.white_dn.max(1e-6);
-        let lin: Vec<f32> = dn
-            .iter()
-            .map(|&v| (v as f32 - self.black_dn) * scale)
-            .collect();
-        let mosaic = Mosaic {
-            width,
-            height,
-            values: &lin,
-            color,
-            cell,
-        };
-        let planes = match self.settings.demosaic {
-            Demosaic::Malvar => demosaic_malvar(&mosaic),
-            Demosaic::Bilinear => demosaic_bilinear(&mosaic),
-        };
-        let ccm = self.ccm;
-        let tone = self.settings.tone;
-        let wb = self.wb;
-        let mut out = vec![0u8; width * height * 3];
-        out.par_chunks_mut(3).enumerate().for_each(|(i, px)| {
-            let cam = nalgebra::Vector3::from_fn(|k, _| (planes.rgb[k][i] * wb[k]) as f64);
-            let rgb = ccm * cam;
-            for k in 0..3 {
-                let v = match tone {
-                    Tone::Srgb => srgb_encode(rgb[k]),
-                    Tone::Linear => rgb[k].clamp(0.0, 1.0),
-                };
-                px[k] = (v * 255.0).round() as u8;
-            }
-        });
-        out
+        self.encode(&self.linear(dn, width, height, color, cell))
     }
 }
 
@@ -297,9 +480,17 @@ mod tests {
                 color: &rggb,
                 cell: 1,
             }),
+            demosaic_hamilton_adams(&Mosaic {
+                width: w,
+                height: h,
+                values: &vals,
+                color: &rggb,
+                cell: 1,
+            }),
         ] {
-            for y in 2..h - 2 {
-                for x in 2..w - 2 {
+            // Beyond each kernel's reach of the border (Hamilton–Adams: 3 px).
+            for y in 3..h - 3 {
+                for x in 3..w - 3 {
                     for c in 0..3 {
                         let got = planes.rgb[c][y * w + x];
                         assert!(
@@ -310,6 +501,66 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    /// Mean false-colour energy `(R − G)² + (B − G)²` of a demosaiced grey zone plate
+    /// `0.5 + 0.4·cos(π r²/(2R))` (local frequency rising to 0.5 cycles/px at radius R), away from
+    /// the border (all of it: up to 0.5 cycles/px), and restricted to local frequencies below
+    /// `f_max` cycles/px.
+    fn zone_plate_false_colour(demosaic: fn(&Mosaic<'_>) -> Planes, f_max: f64) -> (f64, f64) {
+        let n = 128usize;
+        let r_max = 64.0;
+        let c = (n as f64 - 1.0) / 2.0;
+        let f = |x: usize, y: usize| {
+            let r2 = (x as f64 - c).powi(2) + (y as f64 - c).powi(2);
+            (0.5 + 0.4 * (std::f64::consts::PI * r2 / (2.0 * r_max)).cos()) as f32
+        };
+        let vals: Vec<f32> = (0..n * n).map(|i| f(i % n, i / n)).collect();
+        let p = demosaic(&Mosaic {
+            width: n,
+            height: n,
+            values: &vals,
+            color: &rggb,
+            cell: 1,
+        });
+        let (mut all, mut low, mut n_all, mut n_low) = (0.0, 0.0, 0usize, 0usize);
+        for y in 4..n - 4 {
+            for x in 4..n - 4 {
+                let i = y * n + x;
+                let e = ((p.rgb[0][i] - p.rgb[1][i]) as f64).powi(2)
+                    + ((p.rgb[2][i] - p.rgb[1][i]) as f64).powi(2);
+                let r = ((x as f64 - c).powi(2) + (y as f64 - c).powi(2)).sqrt();
+                // Local frequency of cos(π r²/(2R)): r/(2R) cycles/px.
+                all += e;
+                n_all += 1;
+                if r / (2.0 * r_max) < f_max {
+                    low += e;
+                    n_low += 1;
+                }
+            }
+        }
+        (all / n_all as f64, low / n_low as f64)
+    }
+
+    #[test]
+    fn zone_plate_false_colour_ranks_the_demosaics() {
+        for f_max in [0.15, 0.25] {
+            let (bil, bil_low) = zone_plate_false_colour(demosaic_bilinear, f_max);
+            let (mal, mal_low) = zone_plate_false_colour(demosaic_malvar, f_max);
+            let (ha, ha_low) = zone_plate_false_colour(demosaic_hamilton_adams, f_max);
+            eprintln!(
+                "zone plate false colour (all / below {f_max} c/px): bilinear {bil:.2e} / {bil_low:.2e}, \
+                 malvar {mal:.2e} / {mal_low:.2e}, hamilton-adams {ha:.2e} / {ha_low:.2e}"
+            );
+            // Bilinear aliases the most colour; near Nyquist every method aliases, but below it
+            // the gradient-corrected and edge-directed methods make several times less.
+            assert!(bil_low > 1e-3, "bilinear false colour {bil_low}");
+            assert!(ha < 0.9 * bil && mal < 0.9 * bil, "{bil} {mal} {ha}");
+            assert!(
+                ha_low < 0.5 * bil_low && mal_low < 0.5 * bil_low,
+                "{bil_low} {mal_low} {ha_low}"
+            );
         }
     }
 }

@@ -3,8 +3,10 @@
 //! A physically based renderer of phone photos of screens, one module per stage in the order
 //! light travels: [`screen`] (subpixel raster, content, brightness) → [`geometry`] (pose,
 //! focused pinhole, distortion) → [`optics`] (PSF, relative illumination) → [`sensor`] (exact
-//! pixel-aperture integral, CFA, exposure, noise, ADC) → [`isp`] (demosaic, WB, CCM, tone) →
-//! [`output`] (PNG, truth JSON).
+//! pixel-aperture integral, CFA, [`exposure`]) → [`light`] (PWM × rolling-shutter temporal gain,
+//! ambient reflection, veiling glare) → [`sensor::Adc`] (PRNU, dark current, shot noise, DSNU,
+//! full well, read noise, ISO gain, ADC) → [`isp`] (black level, WB, demosaic, CCM, tone,
+//! sharpening) → [`jpeg`] → [`output`] (PNG or JPEG, raw PNG, [`dng`], truth JSON, BOP JSON).
 //!
 //! The CPU path is the f64 reference. Library use needs no files:
 //!
@@ -27,10 +29,14 @@
 //! ```
 #![deny(missing_docs)]
 
+pub mod dng;
 pub mod errors;
+pub mod exposure;
 pub mod geometry;
 pub mod gpu;
 pub mod isp;
+pub mod jpeg;
+pub mod light;
 pub mod optics;
 pub mod output;
 pub mod screen;
@@ -58,12 +64,19 @@ pub enum Backend {
 /// A rendered photo with its ground truth, in memory.
 #[derive(Debug, Clone)]
 pub struct Photo {
-    /// 8-bit sRGB photo, row-major RGB, `truth.image_size`.
+    /// 8-bit sRGB photo, row-major RGB, `truth.image_size` (with `isp.jpeg`, the decoded JPEG:
+    /// what a reader of `photo.jpg` sees).
     pub rgb: Vec<u8>,
+    /// The JPEG file's bytes when `isp.jpeg` is on.
+    pub jpeg: Option<Vec<u8>>,
     /// CFA mosaic in DN, row-major.
     pub raw_dn: Vec<u16>,
-    /// Expected photo-electrons per pixel before clipping, noise and quantisation.
+    /// Expected photo-electrons per pixel from the screen's time-averaged emission (the
+    /// backend's output), before the temporal gain, ambient light, noise and quantisation.
     pub electrons: Vec<f32>,
+    /// Expected signal electrons per pixel entering the noise chain: `electrons` × the row's
+    /// PWM/shutter gain + ambient reflection + veiling glare.
+    pub signal_e: Vec<f32>,
     /// Ground truth.
     pub truth: Truth,
 }
@@ -99,26 +112,53 @@ pub fn render_with(scene: &Scene, ctx: &GpuContext) -> Result<Photo, RenderError
     finish(scene, &setup, electrons)
 }
 
-/// The stages after the irradiance integral, shared by every backend: ADC, ISP, truth.
+/// The stages after the irradiance integral, shared by every backend, in data-path order:
+/// display/shutter temporal gain and ambient light ([`light::apply`]) → noise and ADC
+/// ([`sensor::Adc`]) → ISP ([`isp::Isp`]) → JPEG ([`jpeg`]) → truth.
+///
+/// # Errors
+/// [`RenderError::Encode`] when the JPEG cannot be encoded or decoded.
 pub fn finish(scene: &Scene, setup: &Setup, electrons: Vec<f32>) -> Result<Photo, RenderError> {
     let [x0, y0, w, h] = setup.window_px;
-    let adc = sensor::Adc::new(scene);
+    let signal_e = light::apply(scene, setup, &electrons);
+    let adc = sensor::Adc::new(scene, setup);
     let full_w = scene.camera.output_size_px()[0];
-    let raw_dn = adc.convert(&electrons, setup.window_px, full_w);
+    let raw_dn = adc.convert(&signal_e, setup.window_px, full_w);
     let isp = isp::Isp::new(scene, setup.electrons_per_unit, adc.gain_dn_per_e);
     let color = |x: usize, y: usize| setup.color_at(x0 + x as u32, y0 + y as u32);
-    let rgb = isp.process(
+    let mut rgb = isp.process(
         &raw_dn,
         w as usize,
         h as usize,
         &color,
         setup.cfa_cell as usize,
     );
-    let truth = truth(scene, setup);
+    let jpeg = if scene.isp.jpeg {
+        let enc = |reason: String| RenderError::Encode {
+            path: "photo.jpg".into(),
+            reason,
+        };
+        let bytes = jpeg::encode_rgb8(
+            &rgb,
+            w,
+            h,
+            scene.isp.jpeg_quality,
+            scene.isp.chroma_subsampling,
+        )
+        .map_err(enc)?;
+        rgb = jpeg::decode_rgb8(&bytes).map_err(enc)?;
+        Some(bytes)
+    } else {
+        None
+    };
+    let mut truth = truth(scene, setup);
+    truth.conversion_gain_dn_per_e = adc.gain_dn_per_e;
     Ok(Photo {
         rgb,
+        jpeg,
         raw_dn,
         electrons,
+        signal_e,
         truth,
     })
 }
@@ -169,6 +209,22 @@ pub fn truth(scene: &Scene, setup: &Setup) -> Truth {
         critical_distance_mm: critical,
         moire_frequency_cpp: (pose.distance_mm / (ts_mm * p.f_px[0]) - 1.0 / period).abs(),
         exposure_ms: setup.exposure_ms,
+        iso: setup.iso,
+        conversion_gain_dn_per_e: sensor::Adc::new(scene, setup).gain_dn_per_e,
+        black_level_dn: cam.black_level_dn,
+        white_level_dn: ((1u64 << cam.adc_bits) - 1) as u32,
+        aruco: match scene.content {
+            moire_model::Content::Pattern(moire_model::Pattern::Aruco { id, module_px }) => Some(
+                moire_model::targets::ArucoTruth::new(id, module_px, ts_mm, scene.screen.resolution_px),
+            ),
+            _ => None,
+        },
+        checkerboard: match scene.content {
+            moire_model::Content::Pattern(moire_model::Pattern::Checkerboard(n)) => Some(
+                moire_model::targets::CheckerboardTruth::new(n, ts_mm, scene.screen.resolution_px),
+            ),
+            _ => None,
+        },
         scene: scene.to_json(),
     }
 }

@@ -42,6 +42,25 @@ impl ScreenRadiance {
                 for j in 0..h {
                     for i in 0..w {
                         let on = match *p {
+                            Pattern::Game => {
+                                v.push(lin(game_pixel(i, j, w, h)));
+                                continue;
+                            }
+                            Pattern::Aruco { id, module_px } => {
+                                let (i0, j0) =
+                                    moire_model::targets::aruco_origin_px([w, h], module_px);
+                                let side = (moire_model::targets::ARUCO_MODULES * module_px) as i64;
+                                let (di, dj) = (i as i64 - i0, j as i64 - j0);
+                                if di < 0 || dj < 0 || di >= side || dj >= side {
+                                    true
+                                } else {
+                                    moire_model::targets::aruco_module_white(
+                                        id,
+                                        (di / module_px as i64) as u32,
+                                        (dj / module_px as i64) as u32,
+                                    )
+                                }
+                            }
                             Pattern::Checkerboard(n) => ((i / n) + (j / n)) % 2 == 0,
                             Pattern::StripesH(n) => (j / n) % 2 == 0,
                             Pattern::StripesV(n) => (i / n) % 2 == 0,
@@ -89,6 +108,100 @@ impl ScreenRadiance {
             h as f64 / 2.0 - y_mm / self.pitch_mm,
         ]
     }
+}
+
+/// sRGB code values of pixel `(i, j)` of the procedural game picture on a `w × h` screen: a sky
+/// gradient, a sun, clouds, two layers of hills, brick ground, floating platforms, a row of coins
+/// and a blocky character. Everything is placed in fractions of the screen, so every resolution
+/// shows the same picture.
+pub fn game_pixel(i: u32, j: u32, w: u32, h: u32) -> [f64; 3] {
+    let (u, v) = ((i as f64 + 0.5) / w as f64, (j as f64 + 0.5) / h as f64);
+    let aspect = w as f64 / h as f64;
+    let tau = std::f64::consts::TAU;
+    let disc = |cu: f64, cv: f64, r: f64| ((u - cu) * aspect).powi(2) + (v - cv).powi(2) < r * r;
+    let in_rect = |u0: f64, v0: f64, u1: f64, v1: f64| u >= u0 && u < u1 && v >= v0 && v < v1;
+    // Character: a 6 × 8 block sprite standing on the ground.
+    const SPRITE: [&str; 8] = [
+        "..RRR.", ".RRRRR", ".SSKS.", "SSSSSS", ".BBBB.", "BBRRBB", "BB..BB", "KK..KK",
+    ];
+    let (su, sv, cell) = (0.22, 0.70, 0.012);
+    let (cu, cv) = (((u - su) * aspect) / cell, (v - sv) / cell);
+    if (0.0..6.0).contains(&cu) && (0.0..8.0).contains(&cv) {
+        let c = SPRITE[cv as usize].as_bytes()[cu as usize];
+        match c {
+            b'R' => return [0.85, 0.1, 0.1],
+            b'S' => return [0.98, 0.78, 0.6],
+            b'K' => return [0.15, 0.1, 0.05],
+            b'B' => return [0.15, 0.25, 0.85],
+            _ => {}
+        }
+    }
+    // Coins along an arc.
+    for k in 0..7 {
+        let cu = 0.40 + 0.06 * k as f64;
+        let cv = 0.42 + 0.10 * ((k as f64 - 3.0) / 3.0).powi(2);
+        if disc(cu, cv, 0.022) {
+            return if disc(cu, cv, 0.012) {
+                [1.0, 0.95, 0.45]
+            } else {
+                [0.95, 0.7, 0.05]
+            };
+        }
+    }
+    // Floating brick platforms.
+    for (u0, v0, u1) in [(0.35, 0.55, 0.55), (0.62, 0.40, 0.80), (0.05, 0.45, 0.18)] {
+        if in_rect(u0, v0, u1, v0 + 0.04) {
+            let brick =
+                ((u - u0) * aspect / 0.03).floor() as i64 + ((v - v0) / 0.02).floor() as i64;
+            let mortar = ((v - v0) / 0.02).fract() < 0.15;
+            return if mortar {
+                [0.35, 0.2, 0.1]
+            } else if brick % 2 == 0 {
+                [0.75, 0.42, 0.2]
+            } else {
+                [0.68, 0.36, 0.16]
+            };
+        }
+    }
+    // Ground: grass then bricks.
+    let grass = 0.80 + 0.01 * (tau * 5.0 * u).sin();
+    if v > grass + 0.03 {
+        let row = ((v - grass) / 0.04).floor() as i64;
+        let col = ((u * aspect + 0.5 * (row % 2) as f64 * 0.06) / 0.06).floor() as i64;
+        let edge = ((v - grass) / 0.04).fract() < 0.1
+            || ((u * aspect + 0.5 * (row % 2) as f64 * 0.06) / 0.06).fract() < 0.06;
+        return if edge {
+            [0.3, 0.17, 0.08]
+        } else if (row + col) % 3 == 0 {
+            [0.62, 0.35, 0.18]
+        } else {
+            [0.55, 0.31, 0.15]
+        };
+    }
+    if v > grass {
+        return [0.2, 0.72, 0.18];
+    }
+    // Hills: near and far.
+    if v > 0.66 + 0.06 * (tau * 2.0 * u + 0.7).sin() {
+        return [0.12, 0.55, 0.22];
+    }
+    if v > 0.58 + 0.08 * (tau * 1.3 * u + 2.0).sin() {
+        return [0.45, 0.7, 0.5];
+    }
+    // Sun, clouds, sky.
+    if disc(0.82, 0.16, 0.07) {
+        return [1.0, 0.92, 0.35];
+    }
+    for (cu, cv) in [(0.15, 0.15), (0.5, 0.1), (0.62, 0.25)] {
+        if disc(cu, cv, 0.04)
+            || disc(cu + 0.04, cv + 0.01, 0.035)
+            || disc(cu - 0.04, cv + 0.01, 0.03)
+        {
+            return [0.97, 0.98, 1.0];
+        }
+    }
+    let t = (v / 0.6).clamp(0.0, 1.0);
+    [0.30 + 0.40 * t, 0.55 + 0.30 * t, 0.95 + 0.05 * t]
 }
 
 /// Loads an image and centres it on a `w × h` screen (cropping or padding with black).

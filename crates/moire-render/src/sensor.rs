@@ -8,7 +8,10 @@
 //! - the PSF, pulled back to the screen, is a Gaussian of covariance `σ² J Jᵀ`; its diagonal
 //!   (exact for any roll and for tilt about one screen axis, a sub-percent approximation of σ
 //!   otherwise) blurs each axis-aligned subpixel rectangle into a product of two erf steps, in
-//!   closed form;
+//!   closed form. Where the drive is one value over every cell the blur reaches (solid
+//!   content away from the screen's border; patterned content where it is locally flat), the
+//!   sum over cells separates per axis into a 1-periodic function with a closed-form Fourier
+//!   series (see [`Harmonics`]), evaluated with a handful of harmonics instead of erf calls;
 //! - that blurred raster is smooth (scale σ), so the aperture integral converges fast under an
 //!   `n × n` Gauss–Legendre rule over the box (`render.aperture_nodes = n`, the convergence
 //!   knob; see `docs/physics.md` for the measured convergence);
@@ -47,8 +50,15 @@ pub struct Setup {
     pub crosstalk: [[f64; 3]; 3],
     /// Expected electrons for relative radiance 1 through an ideal filter at the image centre.
     pub electrons_per_unit: f64,
+    /// Expected electrons per cd/m² of scene luminance through an ideal filter at the image
+    /// centre, over the exposure (ambient light and glare are scaled by it).
+    pub electrons_per_nit: f64,
+    /// Mean linear drive per primary over the screen (what the meter reads).
+    pub mean_drive: [f64; 3],
     /// Exposure time used, ms.
     pub exposure_ms: f64,
+    /// ISO used: analog gain = `iso / camera.base_iso`.
+    pub iso: f64,
     /// Full-well capacity, electrons.
     pub full_well_e: f64,
     /// Delivered mosaic colour at `(x, y)` of the full image: `(x / cell, y / cell)` into the
@@ -73,30 +83,28 @@ impl Setup {
         let working_n = cam.f_number * optics.sensor_distance_mm / cam.focal_length_mm;
         let luminance = scene.screen.peak_luminance_nits * scene.brightness;
         let pitch_m = cam.output_pitch_um() * 1e-6;
-        let per_ms = std::f64::consts::PI * luminance / (4.0 * working_n * working_n)
+        // Electrons per ms per cd/m² of scene luminance through an ideal filter.
+        let per_ms_per_nit = std::f64::consts::PI / (4.0 * working_n * working_n)
             * PHOTONS_PER_LUX_S_M2
             * pitch_m
             * pitch_m
             * cam.fill_factor
             * cam.quantum_efficiency
             * 1e-3;
-        let exposure_ms = match scene.sensor.exposure_ms {
-            Some(t) => t,
-            None => {
-                // Meter the mean drive of the content through each filter; the brightest
-                // channel lands at the target fraction of full well.
-                let mean = mean_drive(&screen);
-                let brightest = (0..3)
-                    .map(|k| (0..3).map(|p| cam.crosstalk[k][p] * mean[p]).sum::<f64>())
-                    .fold(0.0, f64::max);
-                if brightest * per_ms > 0.0 {
-                    (scene.sensor.auto_exposure_target * cam.full_well_e / (brightest * per_ms))
-                        .clamp(0.01, 1000.0)
-                } else {
-                    1000.0
-                }
-            }
-        };
+        let per_ms = per_ms_per_nit * luminance;
+        // Meter the screen: the mean drive of the content through each filter, plus the ambient
+        // light its surface reflects; the brightest channel is what auto exposure aims.
+        let mean = mean_drive(&screen);
+        let reflected_nits = crate::light::reflected_nits(scene);
+        let metered_e_per_ms = (0..3)
+            .map(|k| {
+                let row = cam.crosstalk[k];
+                per_ms * (0..3).map(|p| row[p] * mean[p]).sum::<f64>()
+                    + per_ms_per_nit * reflected_nits * row.iter().sum::<f64>()
+            })
+            .fold(0.0, f64::max);
+        let choice = crate::exposure::choose(scene, metered_e_per_ms);
+        let exposure_ms = choice.exposure_ms;
         Ok(Setup {
             screen,
             proj,
@@ -106,7 +114,10 @@ impl Setup {
             window_px: scene.window_px(),
             crosstalk: cam.crosstalk,
             electrons_per_unit: per_ms * exposure_ms,
+            electrons_per_nit: per_ms_per_nit * exposure_ms,
+            mean_drive: mean,
             exposure_ms,
+            iso: choice.iso,
             full_well_e: cam.full_well_e,
             cfa: cam.cfa,
             cfa_cell: cam.output_cfa_cell(),
@@ -123,6 +134,23 @@ impl Setup {
     /// `(x, y)`, and the relative illumination there. `None` when the pixel misses the screen
     /// plane.
     pub fn primaries_at(&self, x: u32, y: u32) -> Option<([f64; 3], f64)> {
+        self.primaries_with(&Harmonics::new(&self.screen.rects), x, y, false)
+    }
+
+    /// [`Setup::primaries_at`] by the original method, erf steps everywhere (no Fourier path):
+    /// the reference the fast path is tested against.
+    #[doc(hidden)]
+    pub fn primaries_at_erf(&self, x: u32, y: u32) -> Option<([f64; 3], f64)> {
+        self.primaries_with(&Harmonics::new(&self.screen.rects), x, y, true)
+    }
+
+    fn primaries_with(
+        &self,
+        h: &Harmonics,
+        x: u32,
+        y: u32,
+        erf_only: bool,
+    ) -> Option<([f64; 3], f64)> {
         let fp = self.proj.footprint(x as f64, y as f64)?;
         let t = self.screen.pitch_mm;
         let jm = fp.jacobian_mm_per_px;
@@ -133,6 +161,7 @@ impl Setup {
         ];
         let q0 = self.screen.to_cell(fp.point_mm[0], fp.point_mm[1]);
         let a = self.aperture_px;
+        let mut phases = None;
         let mut out = [0.0; 3];
         for (p, value) in out.iter_mut().enumerate() {
             let rect = self.screen.rects[p];
@@ -141,18 +170,11 @@ impl Setup {
                 // PSF covariance pulled back to the screen: σ² J Jᵀ (cells²); its diagonal.
                 let sx = sigma * (jq[0][0].powi(2) + jq[0][1].powi(2)).sqrt();
                 let sy = sigma * (jq[1][0].powi(2) + jq[1][1].powi(2)).sqrt();
-                let mut acc = 0.0;
-                for &(v, wv) in &self.nodes {
-                    for &(u, wu) in &self.nodes {
-                        let (du, dv) = (a * u, a * v);
-                        let q = [
-                            q0[0] + jq[0][0] * du + jq[0][1] * dv,
-                            q0[1] + jq[1][0] * du + jq[1][1] * dv,
-                        ];
-                        acc += wu * wv * self.blurred_raster(q, sx, sy, rect, p);
-                    }
+                if erf_only {
+                    self.psf_aperture_general(q0, jq, sx, sy, p)
+                } else {
+                    self.psf_aperture(h, &mut phases, q0, jq, [sx, sy], p)
                 }
-                acc
             } else {
                 let area_par = (jq[0][0] * jq[1][1] - jq[0][1] * jq[1][0]).abs() * a * a;
                 self.box_integral(q0, jq, a / 2.0, rect, p) / area_par
@@ -162,44 +184,220 @@ impl Setup {
         Some((out, self.optics.relative_illumination(fp.cos_field)))
     }
 
+    /// `Σ_nodes w_u w_v · (blurred raster of primary p)(q(u, v))`, the aperture rule with a PSF.
+    ///
+    /// Where the drive is constant over every cell any node's blur reaches (always for solid
+    /// content, up to the screen border), the raster separates: `d · Sx(q_x) · Sy(q_y)` with
+    /// `S(t) = Σ_i step(i + x0, i + x1; t, σ)`. Away from the border that sum is 1-periodic and
+    /// each axis is evaluated from its Fourier series (see [`Harmonics`]); near the border, or
+    /// when σ is so small that more than [`FOURIER_K_MAX`] harmonics would be needed, from the
+    /// erf steps clamped to the screen. Otherwise (patterned content) the erf double sum.
+    fn psf_aperture(
+        &self,
+        h: &Harmonics,
+        phases: &mut Option<NodePhases>,
+        q0: [f64; 2],
+        jq: [[f64; 2]; 2],
+        s: [f64; 2],
+        p: usize,
+    ) -> f64 {
+        let rect = self.screen.rects[p];
+        let n = self.nodes.len();
+        let a = self.aperture_px;
+        let tm = a * self.nodes[0].0.abs();
+        let lo = [rect.x0, rect.y0];
+        let hi = [rect.x1, rect.y1];
+        let res = self.screen.resolution_px.map(i64::from);
+        // Cells the erf sum of any node can touch, and whether they all lie on the screen.
+        let mut range = [[0i64; 2]; 2];
+        let mut inside = [false; 2];
+        for ax in 0..2 {
+            let b = tm * (jq[ax][0].abs() + jq[ax][1].abs());
+            let reach = REACH_SIGMAS * s[ax];
+            let c0 = (q0[ax] - b - reach - hi[ax]).floor() as i64;
+            let c1 = (q0[ax] + b + reach - lo[ax]).floor() as i64;
+            range[ax] = [c0, c1];
+            inside[ax] = c0 >= 0 && c1 < res[ax];
+        }
+        let drive = match &self.screen.drive {
+            None => Some(self.screen.uniform[p]),
+            Some(v) if inside[0] && inside[1] => local_drive(v, res[0] as usize, range, p),
+            Some(_) => None,
+        };
+        let Some(d) = drive else {
+            return self.psf_aperture_general(q0, jq, s[0], s[1], p);
+        };
+        if d == 0.0 {
+            return 0.0;
+        }
+        // Per axis: the Gaussian-damped harmonic amplitudes, or None for the erf steps.
+        let mut coef = [[0.0f64; FOURIER_K_MAX + 1]; 2];
+        let mut terms = [None; 2];
+        for ax in 0..2 {
+            if inside[ax] {
+                terms[ax] = fourier_terms(s[ax]);
+                if let Some(k) = terms[ax] {
+                    damped_amplitudes(&h.amp[p][ax], s[ax], k, &mut coef[ax]);
+                }
+            }
+        }
+        let ph = if terms.iter().any(Option::is_some) {
+            Some(&*phases.get_or_insert_with(|| self.node_phases(q0, jq)))
+        } else {
+            None
+        };
+        // Node-row phase factors of the Fourier axes, e^{2πi (q0 − c)} · e^{2πi jq[ax][1] a t_v}.
+        let mut zv = [[[0.0f64; 2]; MAX_NODES]; 2];
+        if let Some(ph) = ph {
+            for ax in 0..2 {
+                if terms[ax].is_some() {
+                    let z0 = cmul(ph.z[ax], h.rot[p][ax]);
+                    for v in 0..n {
+                        zv[ax][v] = cmul(z0, ph.b[ax][v]);
+                    }
+                }
+            }
+        }
+        // Nodes in blocks of BLOCK, row-major (u fastest).
+        let nn = n * n;
+        let mut acc = 0.0;
+        let (mut m0, mut u0, mut v0) = (0, 0, 0);
+        while m0 < nn {
+            let len = (nn - m0).min(BLOCK);
+            // Padding entries: node (0, 0) with weight 0.
+            let mut uv = [(0usize, 0usize); BLOCK];
+            let mut wm = [0.0f64; BLOCK];
+            for (e, wl) in uv.iter_mut().zip(wm.iter_mut()).take(len) {
+                *e = (u0, v0);
+                *wl = self.nodes[u0].1 * self.nodes[v0].1;
+                u0 += 1;
+                if u0 == n {
+                    (u0, v0) = (0, v0 + 1);
+                }
+            }
+            let mut vals = [[0.0f64; BLOCK]; 2];
+            for ax in 0..2 {
+                match (terms[ax], ph) {
+                    (Some(k), Some(ph)) => {
+                        let mut x = [0.0f64; BLOCK];
+                        for (xl, &(u, v)) in x.iter_mut().zip(&uv) {
+                            let (zb, za) = (zv[ax][v], ph.a[ax][u]);
+                            *xl = zb[0] * za[0] - zb[1] * za[1];
+                        }
+                        clenshaw_block(&coef[ax], k, h.width[p][ax], &x, &mut vals[ax]);
+                    }
+                    _ => {
+                        for (val, &(u, v)) in vals[ax].iter_mut().zip(&uv).take(len) {
+                            let (du, dv) = (a * self.nodes[u].0, a * self.nodes[v].0);
+                            let t = q0[ax] + jq[ax][0] * du + jq[ax][1] * dv;
+                            *val = clamped_step_sum(t, s[ax], lo[ax], hi[ax], res[ax]);
+                        }
+                    }
+                }
+            }
+            for l in 0..BLOCK {
+                acc += wm[l] * vals[0][l] * vals[1][l];
+            }
+            m0 += len;
+        }
+        d as f64 * acc
+    }
+
+    /// The per-pixel phase factors shared by every primary of the Fourier path.
+    fn node_phases(&self, q0: [f64; 2], jq: [[f64; 2]; 2]) -> NodePhases {
+        let n = self.nodes.len();
+        let a = self.aperture_px;
+        let mut ph = NodePhases {
+            z: [cis_turns(q0[0]), cis_turns(q0[1])],
+            a: [[[0.0; 2]; MAX_NODES]; 2],
+            b: [[[0.0; 2]; MAX_NODES]; 2],
+        };
+        // The nodes are symmetric about 0: the mirrored node's factor is the conjugate.
+        for u in 0..n.div_ceil(2) {
+            let t = a * self.nodes[u].0;
+            for ax in 0..2 {
+                let fa = cis_turns(jq[ax][0] * t);
+                let fb = cis_turns(jq[ax][1] * t);
+                ph.a[ax][u] = fa;
+                ph.b[ax][u] = fb;
+                ph.a[ax][n - 1 - u] = [fa[0], -fa[1]];
+                ph.b[ax][n - 1 - u] = [fb[0], -fb[1]];
+            }
+        }
+        ph
+    }
+
+    /// The aperture rule over the erf-blurred raster, node by node (the original method; any
+    /// content).
+    fn psf_aperture_general(
+        &self,
+        q0: [f64; 2],
+        jq: [[f64; 2]; 2],
+        sx: f64,
+        sy: f64,
+        p: usize,
+    ) -> f64 {
+        let rect = self.screen.rects[p];
+        let a = self.aperture_px;
+        let mut acc = 0.0;
+        for &(v, wv) in &self.nodes {
+            for &(u, wu) in &self.nodes {
+                let (du, dv) = (a * u, a * v);
+                let q = [
+                    q0[0] + jq[0][0] * du + jq[0][1] * dv,
+                    q0[1] + jq[1][0] * du + jq[1][1] * dv,
+                ];
+                acc += wu * wv * self.blurred_raster(q, sx, sy, rect, p);
+            }
+        }
+        acc
+    }
+
     /// Radiance of primary `p` at cell point `q` after a Gaussian blur of σ = (`sx`, `sy`)
     /// cells: each axis-aligned subpixel rectangle blurs to a product of two erf steps.
     fn blurred_raster(&self, q: [f64; 2], sx: f64, sy: f64, rect: SubpixelRect, p: usize) -> f64 {
-        // Beyond 6σ the erf tails are below 1e-9.
-        let reach_x = 6.0 * sx;
-        let reach_y = 6.0 * sy;
-        let (i0, i1) = (
-            (q[0] - reach_x - rect.x1).floor() as i64,
-            (q[0] + reach_x - rect.x0).floor() as i64,
-        );
-        let (j0, j1) = (
-            (q[1] - reach_y - rect.y1).floor() as i64,
-            (q[1] + reach_y - rect.y0).floor() as i64,
-        );
-        let step = |lo: f64, hi: f64, t: f64, s: f64| {
-            let k = std::f64::consts::FRAC_1_SQRT_2 / s;
-            0.5 * (libm::erf((hi - t) * k) - libm::erf((lo - t) * k))
-        };
-        let hx = |i: i64| step(i as f64 + rect.x0, i as f64 + rect.x1, q[0], sx);
-        let hy = |j: i64| step(j as f64 + rect.y0, j as f64 + rect.y1, q[1], sy);
-        if self.screen.drive.is_none() {
+        let [w, h] = self.screen.resolution_px.map(i64::from);
+        let Some(drive) = &self.screen.drive else {
             // Uniform drive: the double sum separates, except at the screen's border.
-            let [w, h] = self.screen.resolution_px;
-            let sum_x: f64 = (i0.max(0)..=i1.min(w as i64 - 1)).map(hx).sum();
-            let sum_y: f64 = (j0.max(0)..=j1.min(h as i64 - 1)).map(hy).sum();
-            return self.screen.uniform[p] as f64 * sum_x * sum_y;
+            return self.screen.uniform[p] as f64
+                * clamped_step_sum(q[0], sx, rect.x0, rect.x1, w)
+                * clamped_step_sum(q[1], sy, rect.y0, rect.y1, h);
+        };
+        // Beyond 6σ the erf tails are below 1e-9.
+        let reach_x = REACH_SIGMAS * sx;
+        let reach_y = REACH_SIGMAS * sy;
+        // Off-screen cells have zero drive: clamp the ranges.
+        let i0 = ((q[0] - reach_x - rect.x1).floor() as i64).max(0);
+        let i1 = ((q[0] + reach_x - rect.x0).floor() as i64).min(w - 1);
+        let j0 = ((q[1] - reach_y - rect.y1).floor() as i64).max(0);
+        let j1 = ((q[1] + reach_y - rect.y0).floor() as i64).min(h - 1);
+        if i1 < i0 || j1 < j0 {
+            return 0.0;
         }
-        let hxs: Vec<f64> = (i0..=i1).map(hx).collect();
+        let nx = (i1 - i0 + 1) as usize;
+        let mut stack = [0.0f64; 64];
+        let mut heap = Vec::new();
+        let hxs: &mut [f64] = if nx <= stack.len() {
+            &mut stack[..nx]
+        } else {
+            heap.resize(nx, 0.0);
+            &mut heap
+        };
+        for (k, hx) in hxs.iter_mut().enumerate() {
+            let i = i0 + k as i64;
+            *hx = step(i as f64 + rect.x0, i as f64 + rect.x1, q[0], sx);
+        }
         let mut acc = 0.0;
         for j in j0..=j1 {
-            let vy = hy(j);
+            let vy = step(j as f64 + rect.y0, j as f64 + rect.y1, q[1], sy);
             if vy == 0.0 {
                 continue;
             }
-            for (k, i) in (i0..=i1).enumerate() {
-                let d = self.screen.drive_at(i, j)[p] as f64;
+            let row = &drive[(j * w + i0) as usize..][..nx];
+            for (d, hx) in row.iter().zip(hxs.iter()) {
+                let d = d[p] as f64;
                 if d != 0.0 {
-                    acc += d * hxs[k] * vy;
+                    acc += d * hx * vy;
                 }
             }
         }
@@ -256,6 +454,7 @@ impl Setup {
     /// [`RenderError::NotInView`] when a pixel misses the screen plane.
     pub fn expected_electrons_cpu(&self) -> Result<Vec<f32>, RenderError> {
         let [x0, y0, w, h] = self.window_px;
+        let harmonics = Harmonics::new(&self.screen.rects);
         let mut out = vec![0.0f32; w as usize * h as usize];
         out.par_chunks_mut(w as usize)
             .enumerate()
@@ -264,7 +463,7 @@ impl Setup {
                 for (i, v) in row.iter_mut().enumerate() {
                     let x = x0 + i as u32;
                     let (prim, ri) = self
-                        .primaries_at(x, y)
+                        .primaries_with(&harmonics, x, y, false)
                         .ok_or(RenderError::NotInView { x, y })?;
                     let k = self.color_at(x, y);
                     let m = self.crosstalk[k];
@@ -305,6 +504,158 @@ pub fn gauss_legendre(n: usize) -> Vec<(f64, f64)> {
     }
     let total: f64 = nodes.iter().map(|x| x.1).sum();
     nodes.iter().map(|&(t, w)| (t, w / total)).collect()
+}
+
+/// Erf steps beyond this many σ are dropped (tails below 1e-9).
+const REACH_SIGMAS: f64 = 6.0;
+/// Highest harmonic the Fourier path evaluates; a blur that would need more (σ below
+/// ≈ 0.043 cell) uses the erf steps instead.
+pub const FOURIER_K_MAX: usize = 24;
+/// Harmonics whose Gaussian factor `exp(−2π²σ²k²)` is below `exp(−FOURIER_CUT)` ≈ 1e-9 are
+/// dropped.
+pub const FOURIER_CUT: f64 = 20.7;
+/// Largest number of Gauss–Legendre nodes per axis (`render.aperture_nodes` ≤ 16).
+const MAX_NODES: usize = 16;
+/// Aperture nodes evaluated together by the Fourier path.
+const BLOCK: usize = 16;
+
+/// Per-render constants of the Fourier path of the blurred raster.
+///
+/// Away from the screen's border the uniform-content raster along one axis is the 1-periodic
+/// `S(t) = Σ_i step(i + x0, i + x1; t, σ)` (a box of width `w = x1 − x0` centred at `c`, repeated
+/// every cell, blurred by a Gaussian of σ cells), whose Fourier series is, in closed form,
+/// `S(t) = w + Σ_{k≥1} (2 sin(πkw)/(πk)) · exp(−2π²σ²k²) · cos(2πk(t − c))`.
+#[derive(Debug, Clone)]
+pub struct Harmonics {
+    /// Per primary and axis (x, y): `2 sin(πkw)/(πk)` at index `k` (index 0 unused).
+    pub amp: [[[f64; FOURIER_K_MAX + 1]; 2]; 3],
+    /// Per primary and axis: the subpixel width `w` (cells).
+    pub width: [[f64; 2]; 3],
+    /// Per primary and axis: `e^{−2πi c}` as `[cos, sin]`, `c` the subpixel centre (cells).
+    pub rot: [[[f64; 2]; 2]; 3],
+}
+
+impl Harmonics {
+    /// The constants of the three subpixel rectangles.
+    pub fn new(rects: &[SubpixelRect; 3]) -> Harmonics {
+        let mut h = Harmonics {
+            amp: [[[0.0; FOURIER_K_MAX + 1]; 2]; 3],
+            width: [[0.0; 2]; 3],
+            rot: [[[0.0; 2]; 2]; 3],
+        };
+        for (p, r) in rects.iter().enumerate() {
+            for (ax, (lo, hi)) in [(r.x0, r.x1), (r.y0, r.y1)].into_iter().enumerate() {
+                let w = hi - lo;
+                h.width[p][ax] = w;
+                let z = cis_turns(-0.5 * (lo + hi));
+                h.rot[p][ax] = z;
+                for k in 1..=FOURIER_K_MAX {
+                    let pk = std::f64::consts::PI * k as f64;
+                    h.amp[p][ax][k] = 2.0 * (pk * w).sin() / pk;
+                }
+            }
+        }
+        h
+    }
+}
+
+/// Per-pixel phase factors of the Fourier path, shared by the three primaries: per axis
+/// `e^{2πi q0}` and, per node offset `a t`, `e^{2πi J[ax][0] a t}` (`a`) and
+/// `e^{2πi J[ax][1] a t}` (`b`), so that the phase at node `(u, v)` is `z · a[u] · b[v]`.
+struct NodePhases {
+    z: [[f64; 2]; 2],
+    a: [[[f64; 2]; MAX_NODES]; 2],
+    b: [[[f64; 2]; MAX_NODES]; 2],
+}
+
+/// `e^{2πi x}` as `[cos, sin]`, reduced to one turn first.
+#[inline]
+fn cis_turns(x: f64) -> [f64; 2] {
+    let (s, c) = (std::f64::consts::TAU * (x - x.round())).sin_cos();
+    [c, s]
+}
+
+#[inline]
+fn cmul(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
+    [a[0] * b[0] - a[1] * b[1], a[0] * b[1] + a[1] * b[0]]
+}
+
+/// Number of harmonics of the Fourier path for a blur of `s` cells, `None` when more than
+/// [`FOURIER_K_MAX`] would be needed.
+#[inline]
+fn fourier_terms(s: f64) -> Option<usize> {
+    let beta = 2.0 * std::f64::consts::PI.powi(2) * s * s;
+    let k = (FOURIER_CUT / beta).sqrt();
+    (k <= FOURIER_K_MAX as f64).then_some(k as usize)
+}
+
+/// `amp[k] · exp(−2π²s²k²)` for `k = 1..=terms` (one exp, then the ratio recurrence).
+#[inline]
+fn damped_amplitudes(amp: &[f64; FOURIER_K_MAX + 1], s: f64, terms: usize, out: &mut [f64]) {
+    let beta = 2.0 * std::f64::consts::PI.powi(2) * s * s;
+    let e = (-beta).exp();
+    let e2 = e * e;
+    let (mut g, mut r) = (1.0, e);
+    for k in 1..=terms {
+        g *= r;
+        r *= e2;
+        out[k] = amp[k] * g;
+    }
+}
+
+/// `out[l] = w + Σ_{k=1..terms} coef[k] T_k(x[l])` (Clenshaw), with `x = cos θ`.
+#[inline]
+fn clenshaw_block(
+    coef: &[f64; FOURIER_K_MAX + 1],
+    terms: usize,
+    w: f64,
+    x: &[f64; BLOCK],
+    out: &mut [f64; BLOCK],
+) {
+    let mut b1 = [0.0f64; BLOCK];
+    let mut b2 = [0.0f64; BLOCK];
+    let x2 = x.map(|v| 2.0 * v);
+    for &c in coef[1..=terms].iter().rev() {
+        for l in 0..BLOCK {
+            let b0 = c + x2[l] * b1[l] - b2[l];
+            b2[l] = b1[l];
+            b1[l] = b0;
+        }
+    }
+    for l in 0..BLOCK {
+        out[l] = w + x[l] * b1[l] - b2[l];
+    }
+}
+
+/// Gaussian-blurred box `[lo, hi]` at `t`: `½ (erf((hi − t)/(√2 s)) − erf((lo − t)/(√2 s)))`.
+#[inline]
+fn step(lo: f64, hi: f64, t: f64, s: f64) -> f64 {
+    let k = std::f64::consts::FRAC_1_SQRT_2 / s;
+    0.5 * (libm::erf((hi - t) * k) - libm::erf((lo - t) * k))
+}
+
+/// `Σ_i step(i + lo, i + hi; t, s)` over the cells `0 ≤ i < n` within reach (the screen's
+/// cells along one axis).
+#[inline]
+fn clamped_step_sum(t: f64, s: f64, lo: f64, hi: f64, n: i64) -> f64 {
+    let reach = REACH_SIGMAS * s;
+    let i0 = ((t - reach - hi).floor() as i64).max(0);
+    let i1 = ((t + reach - lo).floor() as i64).min(n - 1);
+    (i0..=i1)
+        .map(|i| step(i as f64 + lo, i as f64 + hi, t, s))
+        .sum()
+}
+
+/// The drive of primary `p` when it is the same over every cell of `range` (all on screen).
+fn local_drive(drive: &[[f32; 3]], w: usize, range: [[i64; 2]; 2], p: usize) -> Option<f32> {
+    let [[i0, i1], [j0, j1]] = range.map(|r| r.map(|c| c as usize));
+    let d = drive[j0 * w + i0][p];
+    for j in j0..=j1 {
+        if drive[j * w + i0..=j * w + i1].iter().any(|c| c[p] != d) {
+            return None;
+        }
+    }
+    Some(d)
 }
 
 /// Mean linear drive per primary over the screen.
@@ -420,10 +771,28 @@ pub fn poisson(lambda: f64, seed: u64, index: u64) -> f64 {
     }
 }
 
-/// Sensor read-out settings of a scene.
+/// Draw numbers of the counter-based generator (per pixel); the temporal draws are keyed by
+/// the scene seed, the fixed-pattern draws by the camera's `fpn_seed`.
+mod draw {
+    /// Read noise (normal).
+    pub const READ: u64 = 3;
+    /// PRNU (normal, fixed pattern).
+    pub const PRNU: u64 = 11;
+    /// DSNU (normal, fixed pattern).
+    pub const DSNU: u64 = 13;
+}
+
+/// The sensor's read-out chain for one scene: everything after the expected signal electrons.
+///
+/// Per pixel, in order: PRNU gain `1 + prnu·z₁` (fixed pattern), dark current `I_d·t`, photon
+/// and dark shot noise (one Poisson draw of the sum), DSNU offset `dsnu·z₂` (fixed pattern),
+/// full-well clipping, read noise, conversion gain `K = K₀·ISO/base_iso` with
+/// `K₀ = (2^bits − 1 − black)/full_well`, black level, rounding and clipping to the ADC range.
+/// With `sensor.noise = false` only the expected signal is converted (no dark signal, no fixed
+/// pattern, no draws).
 #[derive(Debug, Clone, Copy)]
 pub struct Adc {
-    /// Electrons → DN.
+    /// Electrons → DN (conversion gain at the ISO used).
     pub gain_dn_per_e: f64,
     /// Offset, DN.
     pub black_level_dn: f64,
@@ -431,34 +800,51 @@ pub struct Adc {
     pub max_dn: f64,
     /// Full well, electrons.
     pub full_well_e: f64,
-    /// Draw noise.
+    /// Draw noise (temporal and fixed-pattern).
     pub noise: bool,
     /// Read noise, electrons RMS.
     pub read_noise_e: f64,
-    /// Seed.
+    /// Mean dark signal over the exposure, electrons.
+    pub dark_e: f64,
+    /// PRNU, RMS fraction.
+    pub prnu_frac: f64,
+    /// DSNU, RMS electrons.
+    pub dsnu_e: f64,
+    /// Seed of the temporal noise (the scene's).
     pub seed: u64,
+    /// Seed of the fixed-pattern noise (the camera's).
+    pub fpn_seed: u64,
 }
 
 impl Adc {
-    /// The read-out chain of a scene; the full well maps to the top code.
-    pub fn new(scene: &Scene) -> Adc {
+    /// The read-out chain of a scene at the exposure and ISO chosen in `setup`.
+    pub fn new(scene: &Scene, setup: &Setup) -> Adc {
+        Adc::with_exposure(scene, setup.exposure_ms, setup.iso)
+    }
+
+    /// The read-out chain at an explicit exposure time (ms) and ISO.
+    pub fn with_exposure(scene: &Scene, exposure_ms: f64, iso: f64) -> Adc {
         let cam = &scene.camera;
         let max_dn = ((1u64 << cam.adc_bits) - 1) as f64;
         let black = cam.black_level_dn as f64;
         Adc {
-            gain_dn_per_e: (max_dn - black) / cam.full_well_e,
+            gain_dn_per_e: (max_dn - black) / cam.full_well_e * iso / cam.base_iso,
             black_level_dn: black,
             max_dn,
             full_well_e: cam.full_well_e,
             noise: scene.sensor.noise,
             read_noise_e: scene.sensor.read_noise_e,
+            dark_e: cam.dark_current_e_per_s * exposure_ms * 1e-3,
+            prnu_frac: cam.prnu_frac,
+            dsnu_e: cam.dsnu_e,
             seed: scene.seed,
+            fpn_seed: scene.fpn_seed() ^ 0x5EED_F1CE_D0DD_BA11,
         }
     }
 
-    /// Expected electrons → DN mosaic: shot noise, full-well clipping, read noise, quantisation.
-    /// `index0` is the pixel index of the first value in the full image's row-major order
-    /// (keys the noise so that a window draws what the full image draws there).
+    /// Expected signal electrons → DN mosaic. `window` places the values in the full image of
+    /// width `image_width`; the noise is keyed by the full-image pixel index, so a window draws
+    /// what the full image draws there.
     pub fn convert(&self, electrons: &[f32], window: [u32; 4], image_width: u32) -> Vec<u16> {
         let [x0, y0, w, _] = window;
         electrons
@@ -469,20 +855,31 @@ impl Adc {
                     x0 as u64 + (i as u64 % w as u64),
                     y0 as u64 + (i as u64 / w as u64),
                 );
-                let index = y * image_width as u64 + x;
-                let mut e = e as f64;
-                if self.noise {
-                    e = poisson(e, self.seed, index);
-                }
-                e = e.min(self.full_well_e);
-                if self.noise {
-                    e += self.read_noise_e * normal(self.seed, index, 3);
-                }
-                (self.black_level_dn + e * self.gain_dn_per_e)
-                    .round()
-                    .clamp(0.0, self.max_dn) as u16
+                self.pixel(e as f64, y * image_width as u64 + x)
             })
             .collect()
+    }
+
+    /// One pixel: expected signal electrons `e` at full-image index `index` → DN.
+    #[inline]
+    pub fn pixel(&self, e: f64, index: u64) -> u16 {
+        let mut e = e.max(0.0);
+        if self.noise {
+            if self.prnu_frac > 0.0 {
+                e *= (1.0 + self.prnu_frac * normal(self.fpn_seed, index, draw::PRNU)).max(0.0);
+            }
+            e = poisson(e + self.dark_e, self.seed, index);
+            if self.dsnu_e > 0.0 {
+                e += self.dsnu_e * normal(self.fpn_seed, index, draw::DSNU);
+            }
+        }
+        e = e.min(self.full_well_e);
+        if self.noise {
+            e += self.read_noise_e * normal(self.seed, index, draw::READ);
+        }
+        (self.black_level_dn + e * self.gain_dn_per_e)
+            .round()
+            .clamp(0.0, self.max_dn) as u16
     }
 }
 
@@ -516,6 +913,132 @@ mod tests {
                 let got: f64 = q.iter().map(|&(t, w)| w * t.powi(p)).sum();
                 assert!((got - exact).abs() < 1e-13, "n={n} p={p}: {got} vs {exact}");
             }
+        }
+    }
+
+    /// The closed-form Fourier series of the periodic blurred subpixel row (as the fast path
+    /// evaluates it: damped amplitudes, Clenshaw on cos 2π(t − c)) equals the erf sum away from
+    /// the border, for σ from the smallest the Fourier path takes to several cells.
+    #[test]
+    fn fourier_series_matches_erf_steps() {
+        let rects = [(0.0333, 0.3, 0.06, 0.94), (0.4, 0.6, 0.0, 1.0), (0.7, 0.9667, 0.2, 0.5)]
+            .map(|(x0, x1, y0, y1)| SubpixelRect {
+                primary: 0,
+                x0,
+                y0,
+                x1,
+                y1,
+            });
+        let h = Harmonics::new(&rects);
+        let mut worst = 0.0f64;
+        for s in [0.045, 0.07, 0.12, 0.173, 0.3, 0.6, 1.5, 4.0] {
+            let k = fourier_terms(s).expect("within the Fourier path");
+            for (p, r) in rects.iter().enumerate() {
+                for (ax, (lo, hi)) in [(r.x0, r.x1), (r.y0, r.y1)].into_iter().enumerate() {
+                    let mut coef = [0.0; FOURIER_K_MAX + 1];
+                    damped_amplitudes(&h.amp[p][ax], s, k, &mut coef);
+                    let mut x = [0.0; BLOCK];
+                    let mut ts = [0.0; BLOCK];
+                    for (l, (xl, tl)) in x.iter_mut().zip(ts.iter_mut()).enumerate() {
+                        *tl = 500.0 + 0.0617 * l as f64 + 0.37 * s;
+                        let z = cmul(cis_turns(*tl), h.rot[p][ax]);
+                        *xl = z[0];
+                    }
+                    let mut out = [0.0; BLOCK];
+                    clenshaw_block(&coef, k, h.width[p][ax], &x, &mut out);
+                    for (t, f) in ts.iter().zip(out) {
+                        let e = clamped_step_sum(*t, s, lo, hi, 1000);
+                        worst = worst.max((f - e).abs());
+                    }
+                }
+            }
+        }
+        eprintln!("Fourier vs erf sum: max |Δ| {worst:.2e}");
+        assert!(worst < 1e-8, "{worst}");
+        // Tiny blurs go to the erf steps.
+        assert!(fourier_terms(0.03).is_none());
+    }
+
+    fn scene_setup(text: &str, extra: &[&str]) -> Setup {
+        let ov: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+        let scene =
+            moire_model::Scene::from_toml(text, "inline.toml", std::path::Path::new("."), &ov)
+                .expect("scene");
+        Setup::new(&scene).expect("setup")
+    }
+
+    /// Expected electrons of `(x, y)` by the fast path and by the erf-only reference, in full
+    /// wells.
+    fn both_paths(s: &Setup, x: u32, y: u32) -> Option<(f64, f64)> {
+        let e = |(prim, ri): ([f64; 3], f64)| {
+            let m = s.crosstalk[s.color_at(x, y)];
+            s.electrons_per_unit * ri * (m[0] * prim[0] + m[1] * prim[1] + m[2] * prim[2])
+                / s.full_well_e
+        };
+        Some((e(s.primaries_at(x, y)?), e(s.primaries_at_erf(x, y)?)))
+    }
+
+    /// The Fourier fast path agrees with the original erf path to ≤ 1e-7 of full well (RMS and
+    /// max), on a grid over the default scene's frame, on the pixels along the screen's border
+    /// (where the erf fallback takes over), on a tilted defocused pose, and for patterned
+    /// content (locally uniform cells take the fast path).
+    #[test]
+    fn fourier_path_matches_erf_path() {
+        let default = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../scenes/default.toml"
+        ))
+        .expect("default scene");
+        let near = "seed = 1\n[screen]\nid = \"S1\"\n[camera]\nid = \"C1\"\n[pose]\ndistance_mm = 260.0\nyaw_deg = 20.0\npitch_deg = -12.0\nroll_deg = 30.0\n";
+        let checker = "seed = 1\n[screen]\nid = \"S2\"\ncontent = \"checkerboard:8\"\n[camera]\nid = \"C2\"\n[pose]\ndistance_mm = 300.0\nroll_deg = 4.0\n";
+        for (name, text, extra) in [
+            ("default", default.as_str(), vec![]),
+            ("default, 5 nodes", default.as_str(), vec!["render.aperture_nodes=5"]),
+            ("near, tilted", near, vec![]),
+            ("checkerboard", checker, vec![]),
+        ] {
+            let s = scene_setup(text, &extra);
+            let [w, h] = s.screen.resolution_px;
+            let t = s.screen.pitch_mm;
+            let (iw, ih) = (s.window_px[2], s.window_px[3]);
+            let mut pixels: Vec<(u32, u32)> = (0..24)
+                .flat_map(|j| (0..24).map(move |i| (i * (iw - 1) / 23, j * (ih - 1) / 23)))
+                .collect();
+            // Pixels around the projected screen border.
+            let (hw, hh) = (w as f64 * t / 2.0, h as f64 * t / 2.0);
+            for k in 0..=40 {
+                let f = k as f64 / 40.0;
+                for pt in [
+                    [-hw + 2.0 * hw * f, hh],
+                    [-hw + 2.0 * hw * f, -hh],
+                    [-hw, -hh + 2.0 * hh * f],
+                    [hw, -hh + 2.0 * hh * f],
+                ] {
+                    let Some([px, py]) = s.proj.project(nalgebra::Vector3::new(pt[0], pt[1], 0.0))
+                    else {
+                        continue;
+                    };
+                    for d in -3..=3 {
+                        let (x, y) = (px.round() as i64 + d, py.round() as i64 + d / 2);
+                        if x >= 0 && y >= 0 && x < iw as i64 && y < ih as i64 {
+                            pixels.push((x as u32, y as u32));
+                        }
+                    }
+                }
+            }
+            let (mut ss, mut max, mut n) = (0.0f64, 0.0f64, 0usize);
+            for &(x, y) in &pixels {
+                if let Some((fast, erf)) = both_paths(&s, x, y) {
+                    let d = fast - erf;
+                    ss += d * d;
+                    max = max.max(d.abs());
+                    n += 1;
+                }
+            }
+            let rms = (ss / n.max(1) as f64).sqrt();
+            eprintln!("{name}: {n} pixels, fast vs erf max {max:.2e} RMS {rms:.2e} of full well");
+            assert!(n > 500, "{name}: only {n} pixels in view");
+            assert!(rms <= 1e-7 && max <= 1e-7, "{name}: max {max:e}, RMS {rms:e}");
         }
     }
 

@@ -1,0 +1,200 @@
+//! What to render: the photo jobs of a bench run, each fully determined by the run's seed and
+//! the job's index.
+
+use moire_model::{Camera, Catalog, Screen};
+use serde::{Deserialize, Serialize};
+
+/// Which sweep a job belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Sweep {
+    /// A fine distance sweep per pair (working ranges; paper Figs. 12, 13, 16, 17).
+    Range,
+    /// Screen brightness 100/70/40/10 % (Fig. 14).
+    Brightness,
+    /// Screen contents (Fig. 15).
+    Content,
+    /// Moiré vs checkerboard + PnP on a checkerboard, near and far (Fig. 18).
+    Baseline,
+}
+
+impl Sweep {
+    /// Name used in files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Sweep::Range => "range",
+            Sweep::Brightness => "brightness",
+            Sweep::Content => "content",
+            Sweep::Baseline => "baseline",
+        }
+    }
+}
+
+/// One photo to render and estimate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Job {
+    /// Index in the run (stable: results are keyed by it).
+    pub index: usize,
+    /// Sweep.
+    pub sweep: Sweep,
+    /// Screen id.
+    pub screen: String,
+    /// Camera id.
+    pub camera: String,
+    /// Optical centre → virtual origin, mm.
+    pub distance_mm: f64,
+    /// Pose angles, degrees.
+    pub yaw_deg: f64,
+    /// Pose angles, degrees.
+    pub pitch_deg: f64,
+    /// Pose angles, degrees.
+    pub roll_deg: f64,
+    /// Screen content.
+    pub content: String,
+    /// Screen brightness fraction.
+    pub brightness: f64,
+    /// Scene seed.
+    pub seed: u64,
+}
+
+/// How large a bench run is.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlanSpec {
+    /// Screen:camera pairs.
+    pub pairs: Vec<(String, String)>,
+    /// Distances per pair and side of the critical distance in the range sweep.
+    pub distances_per_side: usize,
+    /// Photos (random poses) per distance.
+    pub photos_per_distance: usize,
+    /// Photos per level in the factor sweeps (brightness, content), on S1:C1 if present.
+    pub photos_per_factor: usize,
+    /// Largest tilt of the optical axis, degrees (paper: ±15°).
+    pub max_tilt_deg: f64,
+    /// Largest roll, degrees.
+    pub max_roll_deg: f64,
+    /// Master seed.
+    pub seed: u64,
+}
+
+impl PlanSpec {
+    /// Every pair of the catalog (Tables 1 × 2).
+    pub fn all_pairs() -> Vec<(String, String)> {
+        let cat = Catalog::builtin();
+        let mut v = Vec::new();
+        for s in cat.screen_ids() {
+            for c in cat.camera_ids() {
+                v.push((s.clone(), c));
+            }
+        }
+        v
+    }
+
+    /// The full bench: all 28 pairs, 12 distances per side, 2 poses each.
+    pub fn full() -> PlanSpec {
+        PlanSpec { pairs: Self::all_pairs(), distances_per_side: 12, photos_per_distance: 2, photos_per_factor: 6, max_tilt_deg: 15.0, max_roll_deg: 30.0, seed: 1 }
+    }
+
+    /// `--quick`: every pair, fewer photos.
+    pub fn quick() -> PlanSpec {
+        PlanSpec { pairs: Self::all_pairs(), distances_per_side: 2, photos_per_distance: 1, photos_per_factor: 2, max_tilt_deg: 15.0, max_roll_deg: 30.0, seed: 1 }
+    }
+}
+
+/// Critical distance (zero moiré frequency at the image centre, fronto-parallel) of a pair, mm.
+///
+/// The projected raster frequency of a focused thin lens is linear in the distance:
+/// `f_p = c·(d − f)/(T_s·f)` cycles/px (pitch `c`, focal length `f`, screen pitch `T_s`), so
+/// `f_m = |f_p − 1/P|` vanishes at `d_c = f + T_s·f/(c·P)`.
+pub fn critical_distance_mm(screen: &Screen, camera: &Camera) -> f64 {
+    let f = camera.focal_length_mm;
+    let c = camera.output_pitch_um() * 1e-3;
+    let ts = screen.pitch_um * 1e-3;
+    f + ts * f / (c * camera.cfa_period_px() as f64)
+}
+
+/// Distance at which the moiré frequency at the centre is `f_m` cycles/px, on the near (`-1`)
+/// or far (`+1`) side of the critical distance.
+pub fn distance_for_moire_mm(screen: &Screen, camera: &Camera, f_m: f64, side: f64) -> f64 {
+    let f = camera.focal_length_mm;
+    let c = camera.output_pitch_um() * 1e-3;
+    let ts = screen.pitch_um * 1e-3;
+    f + ts * f / c * (1.0 / camera.cfa_period_px() as f64 + side * f_m)
+}
+
+/// Moiré frequency band the sweep covers, cycles per pixel, for a Bayer camera (scaled by
+/// `2/P` for other colour periods): from just off the critical distance to beyond the paper's
+/// thumbnail limit.
+pub const SWEEP_BAND_CPP: (f64, f64) = (0.015, 0.24);
+
+/// The jobs of a plan, in index order.
+///
+/// # Errors
+/// An unknown id, as text.
+pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, String> {
+    let cat = Catalog::builtin();
+    let mut out = Vec::new();
+    let rnd = |idx: usize, draw: u64| moire_render::sensor::uniform(spec.seed, idx as u64, draw);
+    let push = |out: &mut Vec<Job>, sweep, s: &str, c: &str, d: f64, content: &str, brightness: f64| {
+        let idx = out.len();
+        // Tilt direction uniform, magnitude uniform in [0, max]; roll uniform in ±max.
+        let tilt = spec.max_tilt_deg * rnd(idx, 1);
+        let az = 2.0 * std::f64::consts::PI * rnd(idx, 2);
+        out.push(Job {
+            index: idx,
+            sweep,
+            screen: s.into(),
+            camera: c.into(),
+            distance_mm: d,
+            yaw_deg: tilt * az.cos(),
+            pitch_deg: tilt * az.sin(),
+            roll_deg: spec.max_roll_deg * (2.0 * rnd(idx, 3) - 1.0),
+            content: content.into(),
+            brightness,
+            seed: spec.seed.wrapping_mul(1_000_003).wrapping_add(idx as u64),
+        });
+    };
+    for (s, c) in &spec.pairs {
+        let screen = cat.screen(s).map_err(|e| e.to_string())?;
+        let camera = cat.camera(c).map_err(|e| e.to_string())?;
+        let scale = 2.0 / camera.cfa_period_px() as f64;
+        let (lo, hi) = (SWEEP_BAND_CPP.0 * scale, SWEEP_BAND_CPP.1 * scale);
+        for side in [-1.0, 1.0] {
+            for k in 0..spec.distances_per_side {
+                // Midpoints of equal steps in moiré frequency (linear in distance).
+                let t = (k as f64 + 0.5) / spec.distances_per_side as f64;
+                let fm = lo + (hi - lo) * t;
+                let d = distance_for_moire_mm(&screen, &camera, fm, side);
+                if d <= 3.0 * camera.focal_length_mm {
+                    continue;
+                }
+                for _ in 0..spec.photos_per_distance {
+                    push(&mut out, Sweep::Range, s, c, d, "white", 1.0);
+                }
+            }
+        }
+    }
+    // Factor sweeps on the first pair, on the far side at a comfortable moiré frequency.
+    if let Some((s, c)) = spec.pairs.first() {
+        let screen = cat.screen(s).map_err(|e| e.to_string())?;
+        let camera = cat.camera(c).map_err(|e| e.to_string())?;
+        let d = distance_for_moire_mm(&screen, &camera, 0.08 * 2.0 / camera.cfa_period_px() as f64, 1.0);
+        for b in [1.0, 0.7, 0.4, 0.1] {
+            for _ in 0..spec.photos_per_factor {
+                push(&mut out, Sweep::Brightness, s, c, d, "white", b);
+            }
+        }
+        for content in ["white", "red", "green", "blue", "stripes_h:8", "stripes_v:8", "checkerboard:64", "gradient"] {
+            for _ in 0..spec.photos_per_factor {
+                push(&mut out, Sweep::Content, s, c, d, content, 1.0);
+            }
+        }
+        // The classical baseline on the same photos, near and far of the critical distance.
+        for side in [-1.0, 1.0] {
+            let d = distance_for_moire_mm(&screen, &camera, 0.08 * 2.0 / camera.cfa_period_px() as f64, side);
+            for _ in 0..spec.photos_per_factor {
+                push(&mut out, Sweep::Baseline, s, c, d, "checkerboard:64", 1.0);
+            }
+        }
+    }
+    Ok(out)
+}

@@ -1,0 +1,267 @@
+//! Running jobs: render in-process, estimate with every estimator, score, and append whole rows
+//! to `results.csv` so a killed run resumes without redoing or losing finished photos.
+
+use std::io::Write;
+use std::path::Path;
+use std::time::Instant;
+
+use moire_model::{Catalog, Scene};
+use moire_pose::{BranchRule, EstimateOptions, Mode};
+
+
+use crate::plan::Job;
+use crate::score::{score, Errors};
+use crate::BenchError;
+
+/// How an estimator works.
+#[derive(Debug, Clone)]
+pub enum Method {
+    /// A moiré estimator (`moire-pose`) with these options.
+    Moire(EstimateOptions),
+    /// Checkerboard + PnP ([`crate::baselines`]); applies to photos of `checkerboard` content.
+    CheckerboardPnp,
+}
+
+/// An estimator under test.
+#[derive(Debug, Clone)]
+pub struct Estimator {
+    /// Name in the results.
+    pub name: &'static str,
+    /// What it runs.
+    pub method: Method,
+}
+
+/// Side of the full mode's ROI grid used by the bench, fraction of the short side (the estimator's
+/// default is 0.6; the bench renders only the window the estimators read, see [`window_px`]).
+pub const FULL_EXTENT_FRAC: f64 = 0.45;
+
+/// The estimators every photo is given.
+pub fn estimators() -> Vec<Estimator> {
+    let ours = EstimateOptions { branch: BranchRule::ColourPhase, full_extent_frac: FULL_EXTENT_FRAC, ..Default::default() };
+    vec![
+        Estimator { name: "paper", method: Method::Moire(ours) },
+        Estimator { name: "paper-no-thumbnail", method: Method::Moire(EstimateOptions { thumbnail: false, ..ours }) },
+        Estimator { name: "paper-literal", method: Method::Moire(EstimateOptions { full_extent_frac: FULL_EXTENT_FRAC, ..EstimateOptions::paper_literal() }) },
+        Estimator { name: "full", method: Method::Moire(EstimateOptions { mode: Mode::Full, ..ours }) },
+        Estimator { name: "checkerboard-pnp", method: Method::CheckerboardPnp },
+    ]
+}
+
+/// Baselines that need screen content and detectors this build does not have yet; the report
+/// lists them as missing instead of inventing numbers.
+pub const MISSING_BASELINES: &[&str] = &["aruco-pnp"];
+
+/// Side of the checkerboard squares shown, screen pixels, or `None` when the content is not a
+/// checkerboard.
+pub fn checkerboard_square_px(content: &str) -> Option<u32> {
+    match content.split_once(':') {
+        None if content == "checkerboard" => Some(64),
+        Some(("checkerboard", n)) => n.parse().ok(),
+        _ => None,
+    }
+}
+
+/// The centred window `[x0, y0, w, h]` the estimators read, for a photo whose moiré at the
+/// centre has about `f_m` cycles/px: the centre part (⅓ of the short side) with its POI ROIs,
+/// and the full mode's ROI grid, each with half an ROI (16 moiré cycles) around it.
+pub fn window_px(size: [u32; 2], period: u32, f_m: f64) -> [u32; 4] {
+    let short = size[0].min(size[1]) as f64;
+    let roi = (16.0 / f_m.max(1e-3)).clamp(128.0, short / 3.0);
+    let need = (short / 3.0 + roi).max(FULL_EXTENT_FRAC * short + roi) * 1.05;
+    let side = (need.min(short) as u32 / (2 * period)) * 2 * period;
+    let x0 = ((size[0] - side) / 2 / period) * period;
+    let y0 = ((size[1] - side) / 2 / period) * period;
+    [x0, y0, side, side]
+}
+
+/// One scored estimate, a row of `results.csv`.
+#[derive(Debug, Clone)]
+pub struct Row {
+    /// The photo.
+    pub job: Job,
+    /// Estimator name.
+    pub estimator: String,
+    /// `None` on success, else the estimator's error.
+    pub failure: Option<String>,
+    /// The estimator does not apply to this photo (e.g. a board baseline without a board).
+    pub skipped: bool,
+    /// Errors when it succeeded.
+    pub errors: Option<Errors>,
+    /// Estimated distance, mm.
+    pub est_distance_mm: f64,
+    /// The estimator's standard error of the centre distance (Cramér–Rao-style floor), mm.
+    pub sigma_distance_mm: f64,
+    /// Estimator wall time, ms.
+    pub time_ms: f64,
+    /// Render wall time of the photo, s.
+    pub render_s: f64,
+}
+
+/// CSV header of `results.csv`.
+pub const HEADER: &str = "job,sweep,screen,camera,distance_mm,yaw_deg,pitch_deg,roll_deg,content,brightness,seed,estimator,status,error,est_distance_mm,position_error_mm,error_x_mm,error_y_mm,error_z_mm,error_u_deg,error_v_deg,error_w_deg,mae_deg,distance_error_mm,sigma_distance_mm,time_ms,render_s";
+
+impl Row {
+    /// The CSV line (no newline). Error texts are quoted with inner quotes doubled.
+    pub fn csv(&self) -> String {
+        let j = &self.job;
+        let f = |v: f64| if v.is_finite() { format!("{v:.6}") } else { String::new() };
+        let (status, err) = match &self.failure {
+            None if self.skipped => ("skipped", String::new()),
+            None => ("ok", String::new()),
+            Some(e) => ("failed", format!("\"{}\"", e.replace('"', "\"\"").replace(['\n', '\r'], " "))),
+        };
+        let e = self.errors;
+        let g = |pick: &dyn Fn(&Errors) -> f64| e.as_ref().map(|x| f(pick(x))).unwrap_or_default();
+        format!(
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            j.index, j.sweep.name(), j.screen, j.camera, f(j.distance_mm), f(j.yaw_deg), f(j.pitch_deg), f(j.roll_deg), j.content, f(j.brightness), j.seed,
+            self.estimator, status, err, f(self.est_distance_mm),
+            g(&|x| x.position_mm), g(&|x| x.position_xyz_mm[0]), g(&|x| x.position_xyz_mm[1]), g(&|x| x.position_xyz_mm[2]),
+            g(&|x| x.axis_deg[0]), g(&|x| x.axis_deg[1]), g(&|x| x.axis_deg[2]), g(&|x| x.mae_deg), g(&|x| x.distance_mm),
+            f(self.sigma_distance_mm), f(self.time_ms), f(self.render_s)
+        )
+    }
+}
+
+/// The scene of a job.
+///
+/// # Errors
+/// [`BenchError::Scene`] when the job does not make a valid scene.
+pub fn scene(job: &Job) -> Result<Scene, BenchError> {
+    let cat = Catalog::builtin();
+    let screen = cat.screen(&job.screen).map_err(|e| BenchError::Scene(e.to_string()))?;
+    let camera = cat.camera(&job.camera).map_err(|e| BenchError::Scene(e.to_string()))?;
+    let f_p = camera.output_pitch_um() * 1e-3 * (job.distance_mm - camera.focal_length_mm) / (screen.pitch_um * 1e-3 * camera.focal_length_mm);
+    let period = camera.cfa_period_px();
+    let f_m = (f_p - 1.0 / period as f64).abs();
+    let [x0, y0, w, h] = window_px(camera.output_size_px(), period, f_m);
+    let text = format!(
+        "seed = {seed}\n[screen]\nid = \"{s}\"\ncontent = \"{content}\"\nbrightness = {b}\n[camera]\nid = \"{c}\"\n[pose]\ndistance_mm = {d}\nyaw_deg = {yaw}\npitch_deg = {pitch}\nroll_deg = {roll}\n[sensor]\nnoise = true\n[render]\nwindow_px = [{x0}, {y0}, {w}, {h}]\n",
+        seed = job.seed, s = job.screen, content = job.content, b = job.brightness, c = job.camera,
+        d = job.distance_mm, yaw = job.yaw_deg, pitch = job.pitch_deg, roll = job.roll_deg,
+    );
+    Scene::from_toml(&text, &format!("bench job {}", job.index), Path::new("."), &[]).map_err(|e| BenchError::Scene(e.to_string()))
+}
+
+/// Renders a job and runs every estimator on it. Estimator failures are rows, not errors.
+///
+/// # Errors
+/// [`BenchError::Render`] when the photo cannot be rendered.
+pub fn run_job(job: &Job, gpu: Option<&moire_render::GpuContext>, est: &[Estimator]) -> Result<Vec<Row>, BenchError> {
+    let sc = scene(job)?;
+    let t0 = Instant::now();
+    let photo = match gpu {
+        Some(ctx) => moire_render::render_with(&sc, ctx),
+        None => moire_render::render(&sc, moire_render::Backend::Cpu),
+    }
+    .map_err(|e| BenchError::Render(format!("job {}: {e}", job.index)))?;
+    let render_s = t0.elapsed().as_secs_f64();
+    // Place the window in a black frame of the camera's full size: the estimator works on the
+    // delivered photo, and reads only the window's pixels.
+    let [w, h] = sc.camera.output_size_px();
+    let [x0, y0, ww, wh] = photo.truth.window_px;
+    let mut img = image::RgbImage::new(w, h);
+    for y in 0..wh {
+        let src = &photo.rgb[(y * ww * 3) as usize..((y + 1) * ww * 3) as usize];
+        let row = (y0 + y) as usize * w as usize * 3 + x0 as usize * 3;
+        img.as_mut()[row..row + src.len()].copy_from_slice(src);
+    }
+    let mut truth = photo.truth.clone();
+    truth.image_size = [w, h];
+    let mut rows = Vec::new();
+    for e in est {
+        let t = Instant::now();
+        let blank = |skipped: bool, failure: Option<String>, time_ms: f64| Row {
+            job: job.clone(),
+            estimator: e.name.into(),
+            failure,
+            skipped,
+            errors: None,
+            est_distance_mm: f64::NAN,
+            sigma_distance_mm: f64::NAN,
+            time_ms,
+            render_s,
+        };
+        let row = match &e.method {
+            Method::Moire(options) => match moire_pose::estimate(&img, &sc.camera, &sc.screen, options) {
+                Ok(p) => Row {
+                    errors: Some(score(p.position_mm, &p.axes, p.distance_mm, &truth)),
+                    est_distance_mm: p.distance_mm,
+                    sigma_distance_mm: p.diagnostics.centre_sigma_distance_mm,
+                    ..blank(false, None, t.elapsed().as_secs_f64() * 1e3)
+                },
+                Err(err) => blank(false, Some(err.to_string()), t.elapsed().as_secs_f64() * 1e3),
+            },
+            Method::CheckerboardPnp => match checkerboard_square_px(&job.content) {
+                None => blank(true, None, 0.0),
+                Some(n) => match crate::baselines::checkerboard_pnp(&img, &sc.camera, &sc.screen, n) {
+                    Ok(p) => Row {
+                        errors: Some(score(p.position_mm, &p.axes, p.distance_mm, &truth)),
+                        est_distance_mm: p.distance_mm,
+                        ..blank(false, None, t.elapsed().as_secs_f64() * 1e3)
+                    },
+                    Err(err) => blank(false, Some(err), t.elapsed().as_secs_f64() * 1e3),
+                },
+            },
+        };
+        rows.push(row);
+    }
+    Ok(rows)
+}
+
+/// `results.csv` opened for appending whole rows, after dropping any torn tail of a killed run.
+pub struct ResultsFile {
+    file: std::fs::File,
+}
+
+impl ResultsFile {
+    /// Opens (or creates) `path`, returning the file and the job indices already complete
+    /// (all `n_estimators` rows present). Incomplete jobs' rows and a torn last line are removed
+    /// by rewriting the file under a temporary name and renaming it.
+    ///
+    /// # Errors
+    /// [`BenchError::Io`].
+    pub fn open(path: &Path, n_estimators: usize) -> Result<(ResultsFile, std::collections::BTreeSet<usize>), BenchError> {
+        let io = |e: std::io::Error| BenchError::Io(format!("{}: {e}", path.display()));
+        let text = std::fs::read_to_string(path).unwrap_or_default();
+        let mut lines: Vec<&str> = text.split_inclusive('\n').filter(|l| l.ends_with('\n')).map(|l| l.trim_end_matches('\n')).collect();
+        if lines.first() != Some(&HEADER) {
+            lines.clear();
+        } else {
+            lines.remove(0);
+        }
+        let mut count = std::collections::BTreeMap::<usize, usize>::new();
+        for l in &lines {
+            if let Some(j) = l.split(',').next().and_then(|s| s.parse::<usize>().ok()) {
+                *count.entry(j).or_default() += 1;
+            }
+        }
+        let done: std::collections::BTreeSet<usize> = count.iter().filter(|(_, n)| **n == n_estimators).map(|(j, _)| *j).collect();
+        let mut keep = String::from(HEADER);
+        keep.push('\n');
+        for l in &lines {
+            if l.split(',').next().and_then(|s| s.parse::<usize>().ok()).is_some_and(|j| done.contains(&j)) {
+                keep.push_str(l);
+                keep.push('\n');
+            }
+        }
+        let tmp = path.with_extension("csv.partial");
+        std::fs::write(&tmp, keep.as_bytes()).map_err(io)?;
+        std::fs::rename(&tmp, path).map_err(io)?;
+        let file = std::fs::OpenOptions::new().append(true).open(path).map_err(io)?;
+        Ok((ResultsFile { file }, done))
+    }
+
+    /// Appends all rows of one job in a single write and syncs it to disk.
+    ///
+    /// # Errors
+    /// [`BenchError::Io`].
+    pub fn append(&mut self, rows: &[Row]) -> Result<(), BenchError> {
+        let mut buf = String::new();
+        for r in rows {
+            buf.push_str(&r.csv());
+            buf.push('\n');
+        }
+        self.file.write_all(buf.as_bytes()).and_then(|_| self.file.sync_data()).map_err(|e| BenchError::Io(format!("results.csv: {e}")))
+    }
+}

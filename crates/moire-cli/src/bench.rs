@@ -1,0 +1,107 @@
+//! `moire bench`: score the estimators across the device matrix (see the moire-bench crate).
+
+use std::path::Path;
+
+use anyhow::Context;
+use moire_bench::{Config, PlanSpec};
+
+/// Options of `moire bench`.
+pub struct Args<'a> {
+    /// Output folder.
+    pub out: &'a Path,
+    /// Fewer photos (every pair, ≤ 10 min on 2 cores with the GPU backend).
+    pub quick: bool,
+    /// `S1:C1,S2:C3` or `all`.
+    pub pairs: Option<&'a str>,
+    /// Concurrent photos.
+    pub jobs: usize,
+    /// Baseline to check against.
+    pub check: Option<&'a Path>,
+    /// Use the CPU reference even when a GPU adapter exists.
+    pub cpu: bool,
+    /// Store this run's plan and metrics as a new baseline.
+    pub write_baseline: Option<&'a Path>,
+    /// Override of the plan's distances per side.
+    pub distances_per_side: Option<usize>,
+    /// Override of the plan's photos per factor level.
+    pub photos_per_factor: Option<usize>,
+}
+
+fn parse_pairs(s: &str) -> anyhow::Result<Vec<(String, String)>> {
+    if s == "all" {
+        return Ok(PlanSpec::all_pairs());
+    }
+    s.split(',')
+        .map(|p| {
+            let (a, b) = p.trim().split_once(':').with_context(|| format!("--pairs: `{p}` is not SCREEN:CAMERA"))?;
+            let cat = moire_model::Catalog::builtin();
+            cat.screen(a).map_err(|e| anyhow::anyhow!("--pairs {p}: {e}"))?;
+            cat.camera(b).map_err(|e| anyhow::anyhow!("--pairs {p}: {e}"))?;
+            Ok((a.to_string(), b.to_string()))
+        })
+        .collect()
+}
+
+/// Runs the bench; with `--check`, exits non-zero (as an error) when a metric regressed.
+pub fn run(a: Args<'_>) -> anyhow::Result<()> {
+    let baseline = match a.check {
+        Some(p) => Some(moire_bench::load_baseline(p)?),
+        None => None,
+    };
+    let mut plan = match (&baseline, a.quick) {
+        (Some(b), _) => b.plan.clone(),
+        (None, true) => PlanSpec::quick(),
+        (None, false) => PlanSpec::full(),
+    };
+    if let Some(p) = a.pairs {
+        anyhow::ensure!(baseline.is_none(), "--pairs cannot change a baseline's plan");
+        plan.pairs = parse_pairs(p)?;
+    }
+    if baseline.is_none() {
+        if let Some(n) = a.distances_per_side {
+            plan.distances_per_side = n;
+        }
+        if let Some(n) = a.photos_per_factor {
+            plan.photos_per_factor = n;
+        }
+    }
+    let config = Config { plan, jobs: a.jobs, gpu: !a.cpu, progress: true };
+    let t = std::time::Instant::now();
+    let outcome = moire_bench::run(&config, a.out)?;
+    println!(
+        "{} photos planned, {} resumed, {} rendered on the {} in {:.0} s",
+        outcome.planned, outcome.resumed, outcome.rendered, outcome.backend, t.elapsed().as_secs_f64()
+    );
+    for (e, s) in &outcome.summaries {
+        println!(
+            "  {e:<20} success {:>5.1} %  median position error {:.3} mm  median MAE {:.3}°",
+            100.0 * s.success_rate, s.median_position_error_mm, s.median_mae_deg
+        );
+    }
+    println!("report: {}", a.out.join("report.md").display());
+    if let Some(path) = a.write_baseline {
+        let b = moire_bench::Baseline {
+            plan: config.plan.clone(),
+            metrics: outcome.summaries.clone(),
+            tolerance_success_rate: 0.05,
+            tolerance_relative: 0.25,
+            tolerance_position_mm: 0.05,
+            tolerance_mae_deg: 0.01,
+        };
+        let tmp = path.with_extension("json.partial");
+        std::fs::write(&tmp, serde_json::to_string_pretty(&b)? + "\n").with_context(|| format!("{}: cannot write", tmp.display()))?;
+        std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot write", path.display()))?;
+        println!("baseline written: {}", path.display());
+    }
+    if let Some(b) = baseline {
+        let bad = moire_bench::check(&b, &outcome.summaries);
+        if !bad.is_empty() {
+            for l in &bad {
+                eprintln!("regression: {l}");
+            }
+            anyhow::bail!("{} metric(s) worse than the baseline", bad.len());
+        }
+        println!("check: every metric within the baseline's tolerance");
+    }
+    Ok(())
+}

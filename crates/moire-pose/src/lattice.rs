@@ -1,0 +1,634 @@
+//! Identification of the centre part's spectral peaks as aliases of the screen raster's harmonics.
+//!
+//! The displayed raster of a screen is a 2-D grating with projected fundamentals `f_pX`, `f_pY`
+//! (cycles/px, the columns of `M = [f_pX f_pY]`). Its harmonic `(n, m)` has frequency
+//! `n·f_pX + m·f_pY`; sampled by a CFA colour lattice of period `P` it aliases to
+//! `k = G − (n·f_pX + m·f_pY)`, with `G` the nearest point of the reciprocal lattice
+//! `(a, b)/P` (so `k` lies in the cell `|k_col|, |k_row| ≤ 1/(2P)`). The paper's moiré is
+//! the `(1, 0)` and `(0, 1)` aliases with `G = g_X, g_Y`. On real photos (stripe subpixels,
+//! a thin black matrix, pixel-aperture integration) the `(2, 0)`, `(3, 0)`, `(1, ±1)`, `(2, ±1)`,
+//! … aliases are often as strong as the weak Y-raster fundamental, and when the roll moves a
+//! fundamental near the colour lattice's Nyquist (roll ≈ 25° at `d ≈ 1.15·d_c`) the strongest
+//! low-frequency peak is a harmonic's alias. Taking "the strongest peak and its ≈ 90° partner"
+//! as the two fundamentals then gives a wrong distance and roll.
+//!
+//! [`search`] therefore explains the whole peak list: hypotheses `M` are seeded from one
+//! cluster under each low-order label and lattice point, scored by the evidence
+//! `Σ ln SNR` of the clusters they explain (within a few bins), refined by linear least
+//! squares on every explained cluster (`n·f_pX + m·f_pY = G − k` is linear in `M`), and
+//! penalised when they predict an in-band fundamental that is absent. A subharmonic hypothesis
+//! predicts peaks that are missing; a harmonic (doubled) one explains fewer peaks.
+//!
+//! Power cannot tell the side of `d_c`: the mirror `M' = 2·[g_X g_Y] − M` predicts exactly the
+//! negated alias set ([`Hypothesis::mirror`]). The colour phase of the labelled features decides
+//! ([`expected_phase_deg`]).
+
+use nalgebra::{Matrix4, Vector4};
+use serde::Serialize;
+
+/// One labelled spectral feature: the alias of raster harmonic `(n, m)`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Feature {
+    /// Harmonic order along the X raster.
+    pub n: i32,
+    /// Harmonic order along the Y raster.
+    pub m: i32,
+    /// Reciprocal-lattice point `G` the harmonic aliased against, cycles/px.
+    pub g: [f64; 2],
+    /// Signed measured alias `k = G − (n·f_pX + m·f_pY)`, cycles/px.
+    pub k: [f64; 2],
+    /// Peak-to-background ratio of its cluster.
+    pub snr: f64,
+}
+
+impl Feature {
+    /// `n·f_pX + m·f_pY` implied by the measured alias: `G − k`.
+    pub fn raster(&self) -> [f64; 2] {
+        [self.g[0] - self.k[0], self.g[1] - self.k[1]]
+    }
+
+    /// Predicted signed alias of this label under `fpx`, `fpy` (same lattice point `G`).
+    pub fn predict(&self, fpx: [f64; 2], fpy: [f64; 2]) -> [f64; 2] {
+        let (n, m) = (self.n as f64, self.m as f64);
+        [
+            self.g[0] - n * fpx[0] - m * fpy[0],
+            self.g[1] - n * fpx[1] - m * fpy[1],
+        ]
+    }
+
+    /// Harmonic order `|n| + |m|`.
+    pub fn order(&self) -> i32 {
+        self.n.abs() + self.m.abs()
+    }
+}
+
+/// A hypothesis for the centre's projected raster and the peaks it explains.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Hypothesis {
+    /// Projected X-raster fundamental, cycles/px.
+    pub fpx: [f64; 2],
+    /// Projected Y-raster fundamental, cycles/px.
+    pub fpy: [f64; 2],
+    /// Explained clusters, labelled (index into the cluster list in `cluster`).
+    pub features: Vec<Feature>,
+    /// Index of each feature's cluster.
+    pub cluster: Vec<usize>,
+    /// Evidence: `Σ ln SNR` over explained clusters minus penalties.
+    pub score: f64,
+}
+
+impl Hypothesis {
+    /// The far/near mirror: `M' = 2·[g_X g_Y] − M`, every feature's `k` negated and `G`
+    /// replaced by `2(n·g_X + m·g_Y) − G`. It predicts the same peaks up to sign.
+    pub fn mirror(&self, fc: f64) -> Hypothesis {
+        let fpx = [2.0 * fc - self.fpx[0], -self.fpx[1]];
+        let fpy = [-self.fpy[0], -2.0 * fc - self.fpy[1]];
+        let features = self
+            .features
+            .iter()
+            .map(|f| Feature {
+                g: [
+                    2.0 * f.n as f64 * fc - f.g[0],
+                    -2.0 * f.m as f64 * fc - f.g[1],
+                ],
+                k: [-f.k[0], -f.k[1]],
+                ..*f
+            })
+            .collect();
+        Hypothesis {
+            fpx,
+            fpy,
+            features,
+            cluster: self.cluster.clone(),
+            score: self.score,
+        }
+    }
+
+    /// The strongest explained feature of a pure raster (`m = 0` for X, `n = 0` for Y),
+    /// ranked by `order²·SNR` (the precision of `f_p` from order `n` scales as `n·√SNR`).
+    pub fn best_pure(&self, x_raster: bool) -> Option<Feature> {
+        self.features
+            .iter()
+            .filter(|f| if x_raster { f.m == 0 } else { f.n == 0 })
+            .copied()
+            .max_by(|a, b| {
+                let sa = (a.order() as f64).powi(2) * a.snr;
+                let sb = (b.order() as f64).powi(2) * b.snr;
+                sa.total_cmp(&sb)
+            })
+    }
+
+    /// Roll (rad) of the closest rotation to `M·diag(1, −1)` (the fronto-parallel
+    /// `M = f_p·R(θ)·diag(1, −1)`, see [`crate::geometry`]).
+    pub fn polar_roll(&self) -> f64 {
+        // B = M·diag(1, −1) = [[fpx0, −fpy0], [fpx1, −fpy1]].
+        let (b00, b01, b10, b11) = (self.fpx[0], -self.fpy[0], self.fpx[1], -self.fpy[1]);
+        (b10 - b01).atan2(b00 + b11)
+    }
+}
+
+/// All plausible hypotheses that predict the same aliases as `h`: `±M + [G₁ G₂]` for
+/// reciprocal-lattice vectors `G₁, G₂` (the alias set is invariant under both, so the spectrum
+/// alone cannot tell them; the prior and the colour phase can). Includes the near/far mirror.
+pub fn equivalents(h: &Hypothesis, prior: &Prior) -> Vec<Hypothesis> {
+    let fc = prior.fc;
+    let r = 3i32;
+    let mut out: Vec<Hypothesis> = Vec::new();
+    for s in [1.0, -1.0] {
+        for a1 in -r..=r {
+            for b1 in -r..=r {
+                let g1 = [a1 as f64 * fc, b1 as f64 * fc];
+                let fpx = [s * h.fpx[0] + g1[0], s * h.fpx[1] + g1[1]];
+                let f = fpx[0].hypot(fpx[1]);
+                if !(f >= prior.fp_range[0] && f <= prior.fp_range[1]) || fpx[0] <= 0.0 {
+                    continue;
+                }
+                for a2 in -r..=r {
+                    for b2 in -r..=r {
+                        let g2 = [a2 as f64 * fc, b2 as f64 * fc];
+                        let fpy = [s * h.fpy[0] + g2[0], s * h.fpy[1] + g2[1]];
+                        if !plausible(fpx, fpy, prior) {
+                            continue;
+                        }
+                        let features = h
+                            .features
+                            .iter()
+                            .map(|f| {
+                                let (n, m) = (f.n as f64, f.m as f64);
+                                let shift = [n * g1[0] + m * g2[0], n * g1[1] + m * g2[1]];
+                                Feature {
+                                    g: [s * f.g[0] + shift[0], s * f.g[1] + shift[1]],
+                                    k: [s * f.k[0], s * f.k[1]],
+                                    ..*f
+                                }
+                            })
+                            .collect();
+                        out.push(Hypothesis {
+                            fpx,
+                            fpy,
+                            features,
+                            cluster: h.cluster.clone(),
+                            score: h.score,
+                        });
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Prior on the hypotheses.
+#[derive(Debug, Clone, Copy)]
+pub struct Prior {
+    /// CFA lattice frequency `f_c = 1/P`.
+    pub fc: f64,
+    /// Smallest and largest `|f_p|`, cycles/px.
+    pub fp_range: [f64; 2],
+    /// Largest |roll|, rad.
+    pub max_roll: f64,
+    /// Smallest ratio of the singular values of `M` (cosine of the largest tilt).
+    pub min_sv_ratio: f64,
+    /// Matching tolerance, cycles/px (a few FFT bins).
+    pub tol: f64,
+    /// Band in which an absent X fundamental is penalised, cycles/px.
+    pub penalty_band: [f64; 2],
+}
+
+/// A spectral peak of the centre part (canonical member of `±k`) and its SNR.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Peak {
+    /// Frequency, cycles/px.
+    pub k: [f64; 2],
+    /// Peak-to-background ratio.
+    pub snr: f64,
+}
+
+/// Labels used to predict aliases: `|n|, |m| ≤ 3`, one of each `±` pair.
+fn labels() -> Vec<(i32, i32)> {
+    let mut v = Vec::new();
+    for n in 0..=3i32 {
+        for m in -3..=3i32 {
+            if n == 0 && m <= 0 {
+                continue;
+            }
+            v.push((n, m));
+        }
+    }
+    v.sort_by_key(|&(n, m)| n.abs() + m.abs());
+    v
+}
+
+/// The signed alias of harmonic `(n, m)` and its lattice point.
+pub fn alias(fpx: [f64; 2], fpy: [f64; 2], n: i32, m: i32, fc: f64) -> ([f64; 2], [f64; 2]) {
+    let (nf, mf) = (n as f64, m as f64);
+    let p = [nf * fpx[0] + mf * fpy[0], nf * fpx[1] + mf * fpy[1]];
+    let g = [(p[0] / fc).round() * fc, (p[1] / fc).round() * fc];
+    (g, [g[0] - p[0], g[1] - p[1]])
+}
+
+/// Matches the peaks to the aliases of `(fpx, fpy)`: each peak takes the lowest-order label
+/// within `tol_of(order)`. Returns (features, cluster indices).
+fn explain(
+    fpx: [f64; 2],
+    fpy: [f64; 2],
+    peaks: &[Peak],
+    fc: f64,
+    tol_of: &dyn Fn(i32) -> f64,
+) -> (Vec<Feature>, Vec<usize>) {
+    let labs = labels();
+    let preds: Vec<(i32, i32, [f64; 2], [f64; 2])> = labs
+        .iter()
+        .map(|&(n, m)| {
+            let (g, k) = alias(fpx, fpy, n, m, fc);
+            (n, m, g, k)
+        })
+        .collect();
+    let mut feats = Vec::new();
+    let mut idx = Vec::new();
+    for (ci, p) in peaks.iter().enumerate() {
+        let mut best: Option<(i32, f64, Feature)> = None;
+        for &(n, m, g, k) in &preds {
+            for s in [1.0, -1.0] {
+                let kk = [s * p.k[0], s * p.k[1]];
+                let d = (kk[0] - k[0]).hypot(kk[1] - k[1]);
+                let ord = n.abs() + m.abs();
+                if d < tol_of(ord) && best.is_none_or(|b| (ord, d) < (b.0, b.1)) {
+                    best = Some((
+                        ord,
+                        d,
+                        Feature {
+                            n,
+                            m,
+                            g,
+                            k: kk,
+                            snr: p.snr,
+                        },
+                    ));
+                }
+            }
+        }
+        if let Some((_, _, f)) = best {
+            feats.push(f);
+            idx.push(ci);
+        }
+    }
+    (feats, idx)
+}
+
+/// Weighted least squares for `M` from labelled features (weights `ln SNR`), with a weak prior `f_pY ≈ J·f_pX`
+/// (the fronto-parallel quarter turn) so that X-only feature sets stay determined.
+pub fn solve_features(features: &[Feature], prior_weight: f64) -> Option<([f64; 2], [f64; 2])> {
+    // Unknowns u = (fpx0, fpx1, fpy0, fpy1).
+    let mut a = Matrix4::<f64>::zeros();
+    let mut b = Vector4::<f64>::zeros();
+    let mut add = |row: [f64; 4], rhs: f64, w: f64| {
+        for i in 0..4 {
+            for j in 0..4 {
+                a[(i, j)] += w * row[i] * row[j];
+            }
+            b[i] += w * row[i] * rhs;
+        }
+    };
+    for f in features {
+        let w = f.snr.max(1.0).ln().max(0.1);
+        let r = f.raster();
+        let (n, m) = (f.n as f64, f.m as f64);
+        add([n, 0.0, m, 0.0], r[0], w);
+        add([0.0, n, 0.0, m], r[1], w);
+    }
+    // f_pY = (f_pX1, −f_pX0): fpy0 − fpx1 = 0, fpy1 + fpx0 = 0.
+    add([0.0, -1.0, 1.0, 0.0], 0.0, prior_weight);
+    add([1.0, 0.0, 0.0, 1.0], 0.0, prior_weight);
+    let u = a.lu().solve(&b)?;
+    if u.iter().all(|v| v.is_finite()) {
+        Some(([u[0], u[1]], [u[2], u[3]]))
+    } else {
+        None
+    }
+}
+
+/// Weighted least squares for a local `M` from labelled features with a weak prior toward
+/// `(fpx0, fpy0)` (keeps components that no feature constrains).
+pub fn solve_local(
+    features: &[Feature],
+    fpx0: [f64; 2],
+    fpy0: [f64; 2],
+    prior_weight: f64,
+) -> Option<([f64; 2], [f64; 2])> {
+    let mut a = Matrix4::<f64>::zeros();
+    let mut b = Vector4::<f64>::zeros();
+    let mut add = |row: [f64; 4], rhs: f64, w: f64| {
+        for i in 0..4 {
+            for j in 0..4 {
+                a[(i, j)] += w * row[i] * row[j];
+            }
+            b[i] += w * row[i] * rhs;
+        }
+    };
+    for f in features {
+        let w = f.snr.max(1.0).ln().max(0.1);
+        let r = f.raster();
+        let (n, m) = (f.n as f64, f.m as f64);
+        add([n, 0.0, m, 0.0], r[0], w);
+        add([0.0, n, 0.0, m], r[1], w);
+    }
+    let p = [fpx0[0], fpx0[1], fpy0[0], fpy0[1]];
+    for (i, v) in p.iter().enumerate() {
+        let mut row = [0.0; 4];
+        row[i] = 1.0;
+        add(row, *v, prior_weight);
+    }
+    let u = a.lu().solve(&b)?;
+    if u.iter().all(|v| v.is_finite()) {
+        Some(([u[0], u[1]], [u[2], u[3]]))
+    } else {
+        None
+    }
+}
+
+fn plausible(fpx: [f64; 2], fpy: [f64; 2], prior: &Prior) -> bool {
+    let f = fpx[0].hypot(fpx[1]);
+    let fy = fpy[0].hypot(fpy[1]);
+    if !(f >= prior.fp_range[0] && f <= prior.fp_range[1]) || fpx[0] <= 0.0 {
+        return false;
+    }
+    if !(fy >= prior.fp_range[0] * 0.8 && fy <= prior.fp_range[1] * 1.25) {
+        return false;
+    }
+    let roll = fpx[1].atan2(fpx[0]);
+    if roll.abs() > prior.max_roll {
+        return false;
+    }
+    let (smin, smax) = crate::geometry::centre_singular_values(fpx, fpy);
+    // The Y raster must be the X raster turned by about −90° (image row down).
+    let cross = fpx[0] * fpy[1] - fpx[1] * fpy[0];
+    smin / smax >= prior.min_sv_ratio && cross < 0.0
+}
+
+fn score(
+    fpx: [f64; 2],
+    fpy: [f64; 2],
+    feats: &[Feature],
+    peaks: &[Peak],
+    prior: &Prior,
+) -> f64 {
+    let mut s: f64 = feats.iter().map(|f| f.snr.max(1.0).ln()).sum();
+    // An in-band X fundamental that nothing explains: the hypothesis predicts a strong peak
+    // that is not there.
+    let (_, k1) = alias(fpx, fpy, 1, 0, prior.fc);
+    let f1 = k1[0].hypot(k1[1]);
+    let edge = 0.4 * prior.fc;
+    if f1 >= prior.penalty_band[0]
+        && f1 <= prior.penalty_band[1]
+        && k1[0].abs() < edge
+        && k1[1].abs() < edge
+        && !feats.iter().any(|f| f.n == 1 && f.m == 0)
+    {
+        s -= peaks.first().map_or(0.0, |p| p.snr.max(1.0).ln());
+    }
+    s
+}
+
+/// Searches the raster hypothesis that best explains `peaks` (strongest first). Returns the
+/// hypotheses found, best first (mirror pairs both included, with equal scores).
+pub fn search(peaks: &[Peak], prior: &Prior) -> Vec<Hypothesis> {
+    let fc = prior.fc;
+    let seeds_labels = [(1, 0), (2, 0), (3, 0), (0, 1), (0, 2), (0, 3), (1, 1), (1, -1)];
+    let n_seed = peaks.len().min(6);
+    let mut seeds: Vec<(f64, [f64; 2], [f64; 2])> = Vec::new();
+    let loose = |ord: i32| prior.tol + 0.04 * prior.fp_range[1].min(1.0) * ord as f64 * 0.5;
+    for p in &peaks[..n_seed] {
+        for &(n, m) in &seeds_labels {
+            let (nf, mf) = (n as f64, m as f64);
+            let det = nf * nf + mf * mf;
+            let reach = det.sqrt() * prior.fp_range[1] + 0.5 * fc;
+            let amax = (reach / fc).ceil() as i32;
+            for a in -amax..=amax {
+                for bb in -amax..=amax {
+                    let g = [a as f64 * fc, bb as f64 * fc];
+                    for s in [1.0, -1.0] {
+                        let r = [g[0] - s * p.k[0], g[1] - s * p.k[1]];
+                        // (nI + mJ) f = r with J f = (f1, −f0): [[n, m], [−m, n]] f = r.
+                        let fpx = [(nf * r[0] - mf * r[1]) / det, (mf * r[0] + nf * r[1]) / det];
+                        let fpy = [fpx[1], -fpx[0]];
+                        if !plausible(fpx, fpy, prior) {
+                            continue;
+                        }
+                        if seeds
+                            .iter()
+                            .any(|q| (q.1[0] - fpx[0]).hypot(q.1[1] - fpx[1]) < 0.3 * prior.tol)
+                        {
+                            continue;
+                        }
+                        let (feats, _) = explain(fpx, fpy, peaks, fc, &loose);
+                        let sc = score(fpx, fpy, &feats, peaks, prior);
+                        seeds.push((sc, fpx, fpy));
+                    }
+                }
+            }
+        }
+    }
+    seeds.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let tight = |ord: i32| prior.tol * (1.0 + 0.25 * (ord - 1) as f64);
+    // Starting points: each seed (fronto-parallel Y), and the exact solutions of every pair
+    // of independent features it explains loosely (no fronto assumption: tilt-proof).
+    let mut starts: Vec<([f64; 2], [f64; 2], bool)> = Vec::new();
+    for &(_, fpx0, fpy0) in seeds.iter().take(40) {
+        starts.push((fpx0, fpy0, true));
+        let (feats, _) = explain(fpx0, fpy0, peaks, fc, &loose);
+        for a in 0..feats.len() {
+            for b in a + 1..feats.len() {
+                let (fa, fb) = (feats[a], feats[b]);
+                let det = (fa.n * fb.m - fa.m * fb.n) as f64;
+                if det == 0.0 {
+                    continue;
+                }
+                let (ra, rb) = (fa.raster(), fb.raster());
+                let (na, ma, nb, mb) = (fa.n as f64, fa.m as f64, fb.n as f64, fb.m as f64);
+                let fpx = [(mb * ra[0] - ma * rb[0]) / det, (mb * ra[1] - ma * rb[1]) / det];
+                let fpy = [(na * rb[0] - nb * ra[0]) / det, (na * rb[1] - nb * ra[1]) / det];
+                if !plausible(fpx, fpy, prior) {
+                    continue;
+                }
+                if starts.iter().any(|s| {
+                    (s.0[0] - fpx[0]).hypot(s.0[1] - fpx[1]) < 0.3 * prior.tol
+                        && (s.1[0] - fpy[0]).hypot(s.1[1] - fpy[1]) < 0.3 * prior.tol
+                }) {
+                    continue;
+                }
+                starts.push((fpx, fpy, false));
+            }
+        }
+    }
+    let mut out: Vec<Hypothesis> = Vec::new();
+    for &(fpx0, fpy0, fronto) in &starts {
+        let (mut fpx, mut fpy) = (fpx0, fpy0);
+        let mut feats = Vec::new();
+        let mut idx = Vec::new();
+        for it in 0..4 {
+            let use_loose = fronto && it < 2;
+            let (f, i) = if use_loose {
+                explain(fpx, fpy, peaks, fc, &loose)
+            } else {
+                explain(fpx, fpy, peaks, fc, &tight)
+            };
+            feats = f;
+            idx = i;
+            if feats.is_empty() {
+                break;
+            }
+            let Some((x, y)) = solve_features(&feats, 1e-3) else {
+                break;
+            };
+            fpx = x;
+            fpy = y;
+        }
+        let (f, i) = explain(fpx, fpy, peaks, fc, &tight);
+        if !f.is_empty() {
+            feats = f;
+            idx = i;
+        }
+        if feats.is_empty() || !plausible(fpx, fpy, prior) {
+            continue;
+        }
+        let sc = score(fpx, fpy, &feats, peaks, prior);
+        if out.iter().any(|h| {
+            (h.fpx[0] - fpx[0]).hypot(h.fpx[1] - fpx[1]) < 0.3 * prior.tol
+                && (h.fpy[0] - fpy[0]).hypot(h.fpy[1] - fpy[1]) < 0.3 * prior.tol
+        }) {
+            continue;
+        }
+        out.push(Hypothesis {
+            fpx,
+            fpy,
+            features: feats,
+            cluster: idx,
+            score: sc,
+        });
+    }
+    out.sort_by(|a, b| b.score.total_cmp(&a.score));
+    out
+}
+
+/// Expected relative phase (degrees) of the B alias with respect to the R alias for feature
+/// label `(n, m)` with lattice point `g`, measured at the signed `k = G − (n f_pX + m f_pY)`:
+/// `2π(n·Δξ_X + m·Δξ_Y) − 2π G·(r_B − r_R)`, with `Δξ` the B−R subpixel-centre offsets in cell
+/// units along screen X and Y (screen +Y is cell −y) and `r` the mean CFA site of each colour.
+/// For `(1, 0)`, `G = g_X` this is [`crate::geometry::expected_phases_deg`]'s X value.
+pub fn expected_phase_deg(layout: &PhaseLayout, n: i32, m: i32, g: [f64; 2]) -> f64 {
+    let tau = 360.0;
+    let d = tau * (n as f64 * layout.dxi[0] + m as f64 * layout.dxi[1])
+        - tau * (g[0] * layout.dr[0] + g[1] * layout.dr[1]);
+    crate::geometry::wrap_pi(d.to_radians()).to_degrees()
+}
+
+/// Subpixel and CFA offsets between B and R (see [`expected_phase_deg`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PhaseLayout {
+    /// `(ξ_B − ξ_R)` along screen X and screen Y, screen-pixel units.
+    pub dxi: [f64; 2],
+    /// Mean B site minus mean R site of the CFA, `(col, row)` px.
+    pub dr: [f64; 2],
+}
+
+impl PhaseLayout {
+    /// From the devices.
+    pub fn new(camera: &moire_model::Camera, screen: &moire_model::Screen) -> PhaseLayout {
+        let rects = screen.subpixel_rects();
+        let centre = |prim: usize| {
+            let r = rects
+                .iter()
+                .find(|r| r.primary == prim)
+                .copied()
+                .unwrap_or(rects[0]);
+            ((r.x0 + r.x1) / 2.0, (r.y0 + r.y1) / 2.0)
+        };
+        let (xr, yr) = centre(0);
+        let (xb, yb) = centre(2);
+        let p = camera.cfa_period_px();
+        let mean_pos = |colour: usize| {
+            let (mut sx, mut sy, mut n) = (0.0, 0.0, 0.0);
+            for row in 0..p {
+                for col in 0..p {
+                    if camera.color_at(col, row) == colour {
+                        sx += col as f64;
+                        sy += row as f64;
+                        n += 1.0;
+                    }
+                }
+            }
+            if n > 0.0 { (sx / n, sy / n) } else { (0.0, 0.0) }
+        };
+        let (cr, rr) = mean_pos(0);
+        let (cb, rb) = mean_pos(2);
+        PhaseLayout {
+            dxi: [xb - xr, -(yb - yr)],
+            dr: [cb - cr, rb - rr],
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn prior() -> Prior {
+        Prior {
+            fc: 0.5,
+            fp_range: [0.2, 0.9],
+            max_roll: 45f64.to_radians(),
+            min_sv_ratio: 0.85,
+            tol: 0.006,
+            penalty_band: [0.02, 0.2],
+        }
+    }
+
+    fn fronto(fp: f64, roll_deg: f64) -> ([f64; 2], [f64; 2]) {
+        let (s, c) = roll_deg.to_radians().sin_cos();
+        ([fp * c, fp * s], [fp * s, -fp * c])
+    }
+
+    #[test]
+    fn second_harmonic_is_recognised() {
+        // 365 mm, roll 25°: the fundamentals sit near the colour Nyquist (not observed); the
+        // visible peaks are the (2, 0), (0, 2), (1, −2), (2, 1) aliases.
+        let (fpx, fpy) = fronto(0.5707, 25.3);
+        let mut peaks = Vec::new();
+        for (n, m, snr) in [(2, 0, 170.0), (1, -2, 45.0), (2, 1, 23.0), (0, 2, 23.0)] {
+            let (_, k) = alias(fpx, fpy, n, m, 0.5);
+            let k = if k[0] < 0.0 { [-k[0], -k[1]] } else { k };
+            peaks.push(Peak { k, snr });
+        }
+        let hs = search(&peaks, &prior());
+        let best = &hs[0];
+        let roll = best.polar_roll().to_degrees();
+        let alt = best.mirror(0.5);
+        let ok = |h: &Hypothesis| {
+            (h.fpx[0] - fpx[0]).hypot(h.fpx[1] - fpx[1]) < 1e-6
+                && (h.fpy[0] - fpy[0]).hypot(h.fpy[1] - fpy[1]) < 1e-6
+        };
+        assert!(ok(best) || ok(&alt), "{best:?} roll {roll}");
+        assert_eq!(best.features.len(), 4);
+    }
+
+    #[test]
+    fn mirror_predicts_negated_aliases() {
+        let (fpx, fpy) = fronto(0.47, 8.0);
+        let h = Hypothesis {
+            fpx,
+            fpy,
+            features: vec![],
+            cluster: vec![],
+            score: 0.0,
+        };
+        let mh = h.mirror(0.5);
+        for (n, m) in labels() {
+            let (_, a) = alias(h.fpx, h.fpy, n, m, 0.5);
+            let (_, b) = alias(mh.fpx, mh.fpy, n, m, 0.5);
+            // Equal up to sign modulo the lattice.
+            let d = [(a[0] + b[0]) / 0.5, (a[1] + b[1]) / 0.5];
+            assert!((d[0] - d[0].round()).abs() < 1e-9 && (d[1] - d[1].round()).abs() < 1e-9);
+        }
+    }
+}
