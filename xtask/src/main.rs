@@ -93,7 +93,15 @@ fn demo() -> Result<()> {
 
 fn test() -> Result<()> {
     ensure_lavapipe()?;
-    run(cargo().args(["test", "--workspace", "--release"]))?;
+    let mut cmd = cargo();
+    cmd.args(["test", "--workspace", "--release"]);
+    // Mesa's Vulkan loader complains on stderr when there is no runtime dir (CI, containers).
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
+        let dir = std::env::temp_dir().join(format!("moire-xdg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        cmd.env("XDG_RUNTIME_DIR", &dir);
+    }
+    run(&mut cmd)?;
     Ok(())
 }
 

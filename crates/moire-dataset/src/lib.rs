@@ -241,6 +241,9 @@ pub fn photo_files(
                 moire_render::output::encode_png_rgb8(&photo.rgb, w, h),
             )?;
             out.push((format!("{split}/rgb/{stem}.png"), b));
+        } else if f == "jpeg" {
+            let b = photo.jpeg.clone().ok_or_else(|| "the scene rendered no JPEG".to_string());
+            out.push((format!("{split}/rgb/{stem}.jpg"), enc("photo.jpg", b)?));
         }
     }
     for f in &spec.output.raw {
@@ -250,6 +253,9 @@ pub fn photo_files(
                 moire_render::output::encode_png_l16(&photo.raw_dn, w, h),
             )?;
             out.push((format!("{split}/raw/{stem}.png"), b));
+        } else if f == "dng" {
+            let b = moire_render::dng::encode(&photo.raw_dn, &moire_render::output::dng_info(photo));
+            out.push((format!("{split}/raw/{stem}.dng"), b));
         }
     }
     let mut truth = serde_json::to_vec_pretty(&photo.truth).map_err(|e| DatasetError::Render {

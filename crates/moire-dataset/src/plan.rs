@@ -244,6 +244,9 @@ impl PhotoParams {
         for (k, v) in &self.vary {
             o.push((format!("{k}={v}"), vec!["vary".into(), k.clone()]));
         }
+        if spec.output.photo.iter().any(|f| f == "jpeg") {
+            o.push(("isp.jpeg=true".into(), segs("output.photo")));
+        }
         o
     }
 }

@@ -322,12 +322,11 @@ pub struct Spec {
     pub vary: BTreeMap<String, Vary>,
 }
 
-/// Photo formats this build can write.
-pub const PHOTO_FORMATS: &[&str] = &["png"];
-/// Raw formats this build can write.
-pub const RAW_FORMATS: &[&str] = &["png"];
-/// Formats the spec accepts as names but this build of moire-render cannot write yet.
-pub const PLANNED_FORMATS: &[&str] = &["jpeg", "dng"];
+/// Photo formats: 8-bit sRGB PNG, and the phone's JPEG (`isp.jpeg`, quality and chroma
+/// subsampling from the scene keys). With both, the PNG holds the decoded JPEG.
+pub const PHOTO_FORMATS: &[&str] = &["png", "jpeg"];
+/// Raw formats: 16-bit CFA mosaic PNG in DN, and DNG.
+pub const RAW_FORMATS: &[&str] = &["png", "dng"];
 
 fn origin_at(path: &str, text: &str, key: &[String]) -> Origin {
     match locate(text, key) {
@@ -629,15 +628,7 @@ impl Spec {
                 }
                 seen.push(fmt);
                 if !ok.contains(&fmt.as_str()) {
-                    let msg = if PLANNED_FORMATS.contains(&fmt.as_str()) {
-                        format!(
-                            "`{fmt}` is not available in this build of moire-render yet (available: {})",
-                            ok.join(", ")
-                        )
-                    } else {
-                        format!("unknown format `{fmt}` (available: {})", ok.join(", "))
-                    };
-                    return Err(f(k, msg));
+                    return Err(f(k, format!("unknown format `{fmt}` (available: {})", ok.join(", "))));
                 }
             }
         }

@@ -508,9 +508,9 @@ fn bad_specs_name_the_key() {
             "render.window_px",
         ),
         (
-            "planned format",
+            "unknown format",
             "[render]",
-            "[output]\nphoto = [\"jpeg\"]\n[render]",
+            "[output]\nphoto = [\"webp\"]\n[render]",
             "output.photo",
         ),
         ("zero count", "count = 12", "count = 0", "count"),
@@ -540,4 +540,28 @@ fn bad_specs_name_the_key() {
         assert!(line >= 1 && line <= text.lines().count(), "{what}: {e}");
         assert!(!e.contains('\n'), "{what}: {e}");
     }
+}
+
+#[test]
+fn jpeg_and_dng_outputs_are_written_and_verified() {
+    let text = SPEC.replacen("count = 12", "count = 3", 1).replacen(
+        "[render]",
+        "[output]\nphoto = [\"jpeg\"]\nraw = [\"dng\"]\n[render]",
+        1,
+    );
+    let (d, spec) = spec_dir("jpegdng", &text);
+    let out = d.join("out");
+    moire_dataset::run(&spec, &out, &opts()).unwrap();
+    let t = tree(&out);
+    let jpgs: Vec<&String> = t.keys().filter(|k| k.ends_with(".jpg")).collect();
+    let dngs: Vec<&String> = t.keys().filter(|k| k.ends_with(".dng")).collect();
+    assert_eq!((jpgs.len(), dngs.len()), (3, 3), "{:?}", t.keys().collect::<Vec<_>>());
+    for j in jpgs {
+        assert_eq!(&t[j][..2], &[0xFF, 0xD8], "{j} is a JPEG");
+    }
+    for n in dngs {
+        let tags = moire_render::dng::read_tags(&t[n]).unwrap();
+        assert!(tags.contains_key(&0xC612), "{n} has a DNGVersion tag");
+    }
+    assert!(!t.keys().any(|k| k.contains("/rgb/") && k.ends_with(".png")));
 }

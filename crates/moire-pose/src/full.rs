@@ -23,6 +23,8 @@ struct RoiMeas {
     pixel: [f64; 2],
     features: Vec<Feature>,
     snr: f64,
+    /// Weight of this ROI's features (the centre part counts as many ROIs).
+    weight: f64,
 }
 
 /// Parameterisation: `[d/d_init − 1, yaw, pitch, roll]` (angles in radians), so that all four
@@ -77,7 +79,7 @@ impl FitProblem<'_> {
                         .iter()
                         .map(|f| {
                             let p = f.predict(fx, fy);
-                            ([p[0] - f.k[0], p[1] - f.k[1]], f.snr.max(1.0).ln())
+                            ([p[0] - f.k[0], p[1] - f.k[1]], r.weight * f.snr.max(1.0).ln())
                         })
                         .collect(),
                 )
@@ -214,9 +216,17 @@ pub fn fit(
                 pixel: c,
                 features: local.features,
                 snr,
+                weight: 1.0,
             });
         }
     }
+    // The centre part's own (refined) features: the best-measured point of all.
+    rois.push(RoiMeas {
+        pixel: principal_px,
+        features: track.to_vec(),
+        snr: track.iter().map(|f| f.snr).fold(0.0, f64::max),
+        weight: 1.0,
+    });
     if rois.len() < 3 {
         return Err(EstimateError::NoMoire {
             region: "full-model ROI grid".into(),
@@ -238,6 +248,53 @@ pub fn fit(
     // Restart from the best vertex with a small simplex: Nelder–Mead can stall on a degenerate
     // simplex; a restart is the standard cure.
     let (p2, it2, problem) = nelder_mead(problem, p1, [1e-4, 1e-3, 1e-3, 1e-4])?;
+    // One pass of outlier rejection: a feature latched onto a wrong peak in an outer ROI
+    // (residual > 5× the median and > 2·10⁻⁴ cycles/px) is dropped and the fit repeated.
+    let res0 = problem
+        .residuals(problem.pose(&p2))
+        .ok_or(EstimateError::NonFinite("full-model residuals"))?;
+    let mut norms: Vec<f64> = res0.iter().flatten().map(|(a, _)| a[0].hypot(a[1])).collect();
+    norms.sort_by(f64::total_cmp);
+    let med = norms.get(norms.len() / 2).copied().unwrap_or(0.0);
+    let cut = (5.0 * med).max(2e-4);
+    let mut kept = rois.clone();
+    let mut dropped = 0usize;
+    for (r, rr) in kept.iter_mut().zip(&res0) {
+        let before = r.features.len();
+        let mut it = rr.iter();
+        r.features.retain(|_| it.next().is_some_and(|(a, _)| a[0].hypot(a[1]) <= cut));
+        dropped += before - r.features.len();
+    }
+    kept.retain(|r| !r.features.is_empty());
+    let (p_optics, p_lc, p_d0, p_pp) = (
+        problem.optics,
+        problem.lens_correction,
+        problem.d_init_mm,
+        problem.principal_px,
+    );
+    drop(problem);
+    let (rois, p2, it2) = if dropped > 0 && kept.len() >= 3 {
+        let problem2 = FitProblem {
+            rois: &kept,
+            optics: p_optics,
+            camera,
+            lens_correction: p_lc,
+            d_init_mm: p_d0,
+            principal_px: p_pp,
+        };
+        let (p3, it3, _) = nelder_mead(problem2, p2, [1e-4, 1e-3, 1e-3, 1e-4])?;
+        (kept, p3, it2 + it3)
+    } else {
+        (rois, p2, it2)
+    };
+    let problem = FitProblem {
+        rois: &rois,
+        optics: p_optics,
+        camera,
+        lens_correction: p_lc,
+        d_init_mm: p_d0,
+        principal_px: p_pp,
+    };
     let pose = problem.pose(&p2);
     for v in [
         pose.distance_mm,

@@ -73,7 +73,7 @@ pub struct Hypothesis {
     pub features: Vec<Feature>,
     /// Index of each feature's cluster.
     pub cluster: Vec<usize>,
-    /// Evidence: `Σ ln SNR` over explained clusters minus penalties.
+    /// Evidence: `Σ ln SNR / order` over explained clusters minus penalties.
     pub score: f64,
 }
 
@@ -373,7 +373,12 @@ fn score(
     peaks: &[Peak],
     prior: &Prior,
 ) -> f64 {
-    let mut s: f64 = feats.iter().map(|f| f.snr.max(1.0).ln()).sum();
+    // High orders explain peaks by chance more easily (more predicted aliases per area):
+    // a feature of order o counts ln SNR / o.
+    let mut s: f64 = feats
+        .iter()
+        .map(|f| f.snr.max(1.0).ln() / f.order().max(1) as f64)
+        .sum();
     // An in-band X fundamental that nothing explains: the hypothesis predicts a strong peak
     // that is not there.
     let (_, k1) = alias(fpx, fpy, 1, 0, prior.fc);
@@ -591,25 +596,27 @@ mod tests {
 
     #[test]
     fn second_harmonic_is_recognised() {
-        // 365 mm, roll 25°: the fundamentals sit near the colour Nyquist (not observed); the
-        // visible peaks are the (2, 0), (0, 2), (1, −2), (2, 1) aliases.
+        // 365 mm, roll 25°: the fundamentals sit near the colour Nyquist; the strongest
+        // low-frequency peaks are the (2, 0), (0, 2) aliases, not fundamentals.
         let (fpx, fpy) = fronto(0.5707, 25.3);
         let mut peaks = Vec::new();
-        for (n, m, snr) in [(2, 0, 170.0), (1, -2, 45.0), (2, 1, 23.0), (0, 2, 23.0)] {
+        for (n, m, snr) in [(1, 0, 6e6), (0, 1, 2e5), (2, 0, 600.0), (0, 2, 70.0)] {
             let (_, k) = alias(fpx, fpy, n, m, 0.5);
             let k = if k[0] < 0.0 { [-k[0], -k[1]] } else { k };
             peaks.push(Peak { k, snr });
         }
         let hs = search(&peaks, &prior());
         let best = &hs[0];
-        let roll = best.polar_roll().to_degrees();
-        let alt = best.mirror(0.5);
         let ok = |h: &Hypothesis| {
             (h.fpx[0] - fpx[0]).hypot(h.fpx[1] - fpx[1]) < 1e-6
                 && (h.fpy[0] - fpy[0]).hypot(h.fpy[1] - fpy[1]) < 1e-6
         };
-        assert!(ok(best) || ok(&alt), "{best:?} roll {roll}");
+        // The truth is one of the hypotheses that predict the same peaks.
+        let eq = equivalents(best, &prior());
+        let t = eq.iter().find(|h| ok(h)).expect("truth among the equivalents");
         assert_eq!(best.features.len(), 4);
+        let x2 = t.features.iter().find(|f| f.snr == 600.0).expect("feature");
+        assert_eq!((x2.n, x2.m), (2, 0), "{t:?}");
     }
 
     #[test]

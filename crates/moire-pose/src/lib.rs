@@ -303,9 +303,6 @@ pub fn estimate(
         penalty_band: [options.min_cycles * bin, 0.9 * centre_meas.band_used],
     };
     let hyps = lattice::search(&centre_meas.peaks, &prior);
-    if std::env::var("MOIRE_DEBUG").is_ok() {
-        eprintln!("peaks {:?}", centre_meas.peaks);
-    }
     if hyps.is_empty() {
         return Err(EstimateError::Inconsistent(format!(
             "no raster hypothesis explains the centre peaks {:?}",
@@ -728,6 +725,27 @@ fn measure_centre(
             min_snr: options.min_snr,
         });
     }
+    // A much stronger peak below the band (too close to the critical distance) leaks over the
+    // low band edge: its shoulders are not moiré of their own.
+    let (mut low_p, mut low_f) = (0.0f64, 0.0);
+    let lo_edge = 1.5 / side.max(1) as f64;
+    for j in 0..grid.ny {
+        for i in 0..grid.nx {
+            let k = [spectrum::bin_frequency(i, grid.nx), spectrum::bin_frequency(j, grid.ny)];
+            let f = k[0].hypot(k[1]);
+            if f >= lo_edge && f < band_lo && grid.power[j * grid.nx + i] > low_p {
+                low_p = grid.power[j * grid.nx + i];
+                low_f = f;
+            }
+        }
+    }
+    if low_p > 4.0 * search.clusters[0].peak_power {
+        return Err(EstimateError::OutOfBand {
+            frequency_cyc_per_px: low_f,
+            min_cyc_per_px: band_lo,
+            max_cyc_per_px: band_ext,
+        });
+    }
     let a = search.clusters[0];
     let fa = a.k[0].hypot(a.k[1]);
     let mag = |k: [f64; 2]| k[0].hypot(k[1]);
@@ -1075,11 +1093,6 @@ fn resolve_branch(
     if variants.is_empty() {
         variants.push(hyps[0].clone());
     }
-    if std::env::var("MOIRE_DEBUG").is_ok() {
-        for h in hyps.iter().take(12) {
-            eprintln!("hyp score {:.2} fpx {:?} fpy {:?} roll {:.2} d {:.1} feats {:?}", h.score, h.fpx, h.fpy, h.polar_roll().to_degrees(), dist_of(h), h.features.iter().map(|f| (f.n, f.m)).collect::<Vec<_>>());
-        }
-    }
     let mut cands = Vec::new();
     for h in &variants {
         let (err, _, _) = phase_error(h, prep_rb, layout);
@@ -1171,9 +1184,7 @@ fn resolve_branch(
         pool = near_cell;
     }
     // Within the paper-model (natural) variants a smaller colour margin decides.
-    let natural_pool: Vec<usize> = pool
-        .iter()
-        .copied()
+    let natural_pool: Vec<usize> = (0..cands.len())
         .filter(|&i| excess(&hyp_of[i]) == 0.0)
         .collect();
     let natural_pick = {

@@ -252,8 +252,8 @@ impl Setup {
             for ax in 0..2 {
                 if terms[ax].is_some() {
                     let z0 = cmul(ph.z[ax], h.rot[p][ax]);
-                    for v in 0..n {
-                        zv[ax][v] = cmul(z0, ph.b[ax][v]);
+                    for (zb, &b) in zv[ax].iter_mut().zip(&ph.b[ax]).take(n) {
+                        *zb = cmul(z0, b);
                     }
                 }
             }
@@ -315,9 +315,9 @@ impl Setup {
         // The nodes are symmetric about 0: the mirrored node's factor is the conjugate.
         for u in 0..n.div_ceil(2) {
             let t = a * self.nodes[u].0;
-            for ax in 0..2 {
-                let fa = cis_turns(jq[ax][0] * t);
-                let fb = cis_turns(jq[ax][1] * t);
+            for (ax, row) in jq.iter().enumerate() {
+                let fa = cis_turns(row[0] * t);
+                let fb = cis_turns(row[1] * t);
                 ph.a[ax][u] = fa;
                 ph.b[ax][u] = fb;
                 ph.a[ax][n - 1 - u] = [fa[0], -fa[1]];
@@ -921,14 +921,18 @@ mod tests {
     /// the border, for σ from the smallest the Fourier path takes to several cells.
     #[test]
     fn fourier_series_matches_erf_steps() {
-        let rects = [(0.0333, 0.3, 0.06, 0.94), (0.4, 0.6, 0.0, 1.0), (0.7, 0.9667, 0.2, 0.5)]
-            .map(|(x0, x1, y0, y1)| SubpixelRect {
-                primary: 0,
-                x0,
-                y0,
-                x1,
-                y1,
-            });
+        let rects = [
+            (0.0333, 0.3, 0.06, 0.94),
+            (0.4, 0.6, 0.0, 1.0),
+            (0.7, 0.9667, 0.2, 0.5),
+        ]
+        .map(|(x0, x1, y0, y1)| SubpixelRect {
+            primary: 0,
+            x0,
+            y0,
+            x1,
+            y1,
+        });
         let h = Harmonics::new(&rects);
         let mut worst = 0.0f64;
         for s in [0.045, 0.07, 0.12, 0.173, 0.3, 0.6, 1.5, 4.0] {
@@ -993,7 +997,11 @@ mod tests {
         let checker = "seed = 1\n[screen]\nid = \"S2\"\ncontent = \"checkerboard:8\"\n[camera]\nid = \"C2\"\n[pose]\ndistance_mm = 300.0\nroll_deg = 4.0\n";
         for (name, text, extra) in [
             ("default", default.as_str(), vec![]),
-            ("default, 5 nodes", default.as_str(), vec!["render.aperture_nodes=5"]),
+            (
+                "default, 5 nodes",
+                default.as_str(),
+                vec!["render.aperture_nodes=5"],
+            ),
             ("near, tilted", near, vec![]),
             ("checkerboard", checker, vec![]),
         ] {
@@ -1038,7 +1046,10 @@ mod tests {
             let rms = (ss / n.max(1) as f64).sqrt();
             eprintln!("{name}: {n} pixels, fast vs erf max {max:.2e} RMS {rms:.2e} of full well");
             assert!(n > 500, "{name}: only {n} pixels in view");
-            assert!(rms <= 1e-7 && max <= 1e-7, "{name}: max {max:e}, RMS {rms:e}");
+            assert!(
+                rms <= 1e-7 && max <= 1e-7,
+                "{name}: max {max:e}, RMS {rms:e}"
+            );
         }
     }
 
