@@ -18,6 +18,15 @@
 // form and branch-free (no clipping arrays: SIMD-friendly on lavapipe).
 //
 // No f64 anywhere (lavapipe's f64 transcendentals are broken, PHYSICS.md §3).
+//
+// Specialisation. Lavapipe (gallivm) runs every branch of a shader under a lane mask, so code
+// that no pixel takes still costs every pixel. The host therefore builds one pipeline per
+// variant with the pipeline-overridable constants below (naga substitutes them and the driver
+// folds the dead branches away), and dispatches one workgroup per 8×8 tile from a list of tile
+// indices per class: the CPU classifies each tile conservatively (f64, margins) as "zero" (every
+// blur or aperture reach off the screen: cleared, no dispatch), "Fourier only" (FOURIER_ONLY:
+// every primary separable with both axes on the Fourier series) or "general" (everything else,
+// with HAS_PSF / HAS_BOX saying which of the PSF and exact-box paths the class needs).
 
 struct Params {
     // window width, first row of this band (window-relative), rows in this band, tiles across
@@ -45,6 +54,8 @@ struct Params {
     harm: array<vec4<f32>, 36>,
     // per primary: e^{−2πi c} of the subpixel centre c along x (cos, sin) and along y (cos, sin)
     rot: array<vec4<f32>, 3>,
+    // tile list: Fourier-only tiles, general tiles (they follow the Fourier ones), unused ×2
+    list: vec4<u32>,
 }
 
 // Per-tile record, TILE_STRIDE floats:
@@ -54,11 +65,26 @@ struct Params {
 const TILE: u32 = 8u;
 const TILE_STRIDE: u32 = 96u;
 
+// Every pixel of the dispatch is separable with both axes on the Fourier series (mode 1,
+// kx, ky ≥ 0, for every primary): no erf steps, no box integral.
+override FOURIER_ONLY: bool = false;
+// Uniform content: the drive buffer is a dummy, the drive is P.uni.
+override UNIFORM: bool = false;
+// Some pixel of the dispatch has σ > 0 (PSF paths) / σ ≤ 0 (exact box integral).
+override HAS_PSF: bool = true;
+override HAS_BOX: bool = true;
+// Gauss–Legendre aperture nodes per axis (P.screen.w).
+override N_NODES: u32 = 4u;
+// Workgroups per row of a dispatch: tile list entry = workgroup_id.y * LIST_STRIDE + workgroup_id.x.
+const LIST_STRIDE: u32 = 32768u;
+
 @group(0) @binding(0) var<uniform> P: Params;
 @group(0) @binding(1) var<storage, read> tiles: array<f32>;
 // Per-cell linear drive r, g, b (row-major from the top-left); a single dummy entry when uniform.
 @group(0) @binding(2) var<storage, read> drive: array<f32>;
 @group(0) @binding(3) var<storage, read_write> out_e: array<f32>;
+// Tile indices (within the band) of the dispatched classes, see P.list.
+@group(0) @binding(4) var<storage, read> tile_list: array<u32>;
 
 fn lagrange(t: f32) -> vec3<f32> {
     return vec3<f32>(0.5 * t * (t - 1.0), 1.0 - t * t, 0.5 * t * (t + 1.0));
@@ -68,7 +94,7 @@ fn drive_at(i: i32, j: i32, p: u32) -> f32 {
     if (i < 0 || j < 0 || i >= P.screen.x || j >= P.screen.y) {
         return 0.0;
     }
-    if (P.screen.z != 0) {
+    if (UNIFORM) {
         return P.uni[p];
     }
     return drive[(u32(j) * u32(P.screen.x) + u32(i)) * 3u + p];
@@ -155,7 +181,7 @@ fn blurred_raster(c: vec2<f32>, sx: f32, sy: f32, rect: vec4<f32>, p: u32, oi: i
     j1 = min(j1, P.screen.y - 1 - oj);
     let kx = 0.70710678 / sx;
     let ky = 0.70710678 / sy;
-    if (P.screen.z != 0) {
+    if (UNIFORM) {
         // Uniform drive: the double sum separates.
         var sum_x = 0.0;
         for (var i = i0; i <= i1; i++) {
@@ -226,7 +252,7 @@ fn prim_setup(p: u32, q: vec2<f32>, jm: vec4<f32>, sigma: f32, oi: i32, oj: i32)
     var pr: Prim;
     pr.kx = -1;
     pr.ky = -1;
-    if (sigma <= 0.0) {
+    if (!FOURIER_ONLY && sigma <= 0.0) {
         pr.mode = 0;
         return pr;
     }
@@ -244,8 +270,12 @@ fn prim_setup(p: u32, q: vec2<f32>, jm: vec4<f32>, sigma: f32, oi: i32, oj: i32)
     let in_x = i0 >= -oi && i1 <= P.screen.x - 1 - oi;
     let in_y = j0 >= -oj && j1 <= P.screen.y - 1 - oj;
     pr.mode = 2;
-    if (P.screen.z != 0) {
+    if (UNIFORM) {
         pr.d = P.uni[p];
+        pr.mode = 1;
+    } else if (FOURIER_ONLY) {
+        // The host checked that the drive is one value over the reach of every pixel.
+        pr.d = drive[(u32(oj + j0) * u32(P.screen.x) + u32(oi + i0)) * 3u + p];
         pr.mode = 1;
     } else if (in_x && in_y) {
         // Patterned content: separable where it is locally one value.
@@ -261,11 +291,11 @@ fn prim_setup(p: u32, q: vec2<f32>, jm: vec4<f32>, sigma: f32, oi: i32, oj: i32)
             }
         }
     }
-    if (pr.mode == 1) {
-        if (in_x) {
+    if (FOURIER_ONLY || pr.mode == 1) {
+        if (FOURIER_ONLY || in_x) {
             pr.kx = fourier_terms(pr.s.x);
         }
-        if (in_y) {
+        if (FOURIER_ONLY || in_y) {
             pr.ky = fourier_terms(pr.s.y);
         }
         pr.gx = damping(pr.s.x, pr.kx);
@@ -289,6 +319,9 @@ struct NodeBlock {
 }
 
 fn node_block(m0: u32, n: u32, jm: vec4<f32>) -> NodeBlock {
+    if (N_NODES == 4u) {
+        return node_block4(jm);
+    }
     var nb: NodeBlock;
     let a_px = P.aper.z;
     for (var c = 0u; c < 4u; c++) {
@@ -318,6 +351,49 @@ fn node_block(m0: u32, n: u32, jm: vec4<f32>) -> NodeBlock {
         nb.yr[c] = cos(ay);
         nb.yi[c] = sin(ay);
     }
+    return nb;
+}
+
+// The 4 × 4 rule (the default) in one block: column c is node row v = c, row r is u = r. The
+// phase of node (u, v) along an axis is e^{2πi J[ax][0] a t_u} · e^{2πi J[ax][1] a t_v} (the
+// CPU's `NodePhases`), and t₃ = −t₀, t₂ = −t₁: 8 sincos per pixel instead of 32.
+fn node_block4(jm: vec4<f32>) -> NodeBlock {
+    var nb: NodeBlock;
+    let a_px = P.aper.z;
+    let t = a_px * vec4<f32>(P.nodes[0].x, P.nodes[1].x, P.nodes[2].x, P.nodes[3].x);
+    let wt = vec4<f32>(P.nodes[0].y, P.nodes[1].y, P.nodes[2].y, P.nodes[3].y);
+    let t0 = t.x;
+    let t1 = t.y;
+    // Per axis: factors of u (vector over u) and of v (one complex number per v).
+    let xa0 = cis_turns(jm.x * t0);
+    let xa1 = cis_turns(jm.x * t1);
+    let ya0 = cis_turns(jm.z * t0);
+    let ya1 = cis_turns(jm.z * t1);
+    let xar = vec4<f32>(xa0.x, xa1.x, xa1.x, xa0.x);
+    let xai = vec4<f32>(xa0.y, xa1.y, -xa1.y, -xa0.y);
+    let yar = vec4<f32>(ya0.x, ya1.x, ya1.x, ya0.x);
+    let yai = vec4<f32>(ya0.y, ya1.y, -ya1.y, -ya0.y);
+    let xb0 = cis_turns(jm.y * t0);
+    let xb1 = cis_turns(jm.y * t1);
+    let yb0 = cis_turns(jm.w * t0);
+    let yb1 = cis_turns(jm.w * t1);
+    let xb = array<vec2<f32>, 4>(xb0, xb1, vec2<f32>(xb1.x, -xb1.y), vec2<f32>(xb0.x, -xb0.y));
+    let yb = array<vec2<f32>, 4>(yb0, yb1, vec2<f32>(yb1.x, -yb1.y), vec2<f32>(yb0.x, -yb0.y));
+    nb.w = mat4x4<f32>(wt * wt.x, wt * wt.y, wt * wt.z, wt * wt.w);
+    nb.du = mat4x4<f32>(t, t, t, t);
+    nb.dv = mat4x4<f32>(vec4<f32>(t.x), vec4<f32>(t.y), vec4<f32>(t.z), vec4<f32>(t.w));
+    let x0 = xb[0];
+    let x1 = xb[1];
+    let x2 = xb[2];
+    let x3 = xb[3];
+    let y0 = yb[0];
+    let y1 = yb[1];
+    let y2 = yb[2];
+    let y3 = yb[3];
+    nb.xr = mat4x4<f32>(xar * x0.x - xai * x0.y, xar * x1.x - xai * x1.y, xar * x2.x - xai * x2.y, xar * x3.x - xai * x3.y);
+    nb.xi = mat4x4<f32>(xar * x0.y + xai * x0.x, xar * x1.y + xai * x1.x, xar * x2.y + xai * x2.x, xar * x3.y + xai * x3.x);
+    nb.yr = mat4x4<f32>(yar * y0.x - yai * y0.y, yar * y1.x - yai * y1.y, yar * y2.x - yai * y2.y, yar * y3.x - yai * y3.y);
+    nb.yi = mat4x4<f32>(yar * y0.y + yai * y0.x, yar * y1.y + yai * y1.x, yar * y2.y + yai * y2.x, yar * y3.y + yai * y3.x);
     return nb;
 }
 
@@ -351,7 +427,7 @@ fn sep_block(pr: Prim, p: u32, nb: NodeBlock, q: vec2<f32>, jm: vec4<f32>, oi: i
     let rect = P.rects[p];
     var vx: mat4x4<f32>;
     var vy: mat4x4<f32>;
-    if (pr.kx >= 0) {
+    if (FOURIER_ONLY || pr.kx >= 0) {
         // cos θ = Re(z · e^{2πi(...)})
         let x = mat4x4<f32>(pr.z.x * nb.xr[0] - pr.z.y * nb.xi[0], pr.z.x * nb.xr[1] - pr.z.y * nb.xi[1],
                             pr.z.x * nb.xr[2] - pr.z.y * nb.xi[2], pr.z.x * nb.xr[3] - pr.z.y * nb.xi[3]);
@@ -366,7 +442,7 @@ fn sep_block(pr: Prim, p: u32, nb: NodeBlock, q: vec2<f32>, jm: vec4<f32>, oi: i
             }
         }
     }
-    if (pr.ky >= 0) {
+    if (FOURIER_ONLY || pr.ky >= 0) {
         let y = mat4x4<f32>(pr.z.z * nb.yr[0] - pr.z.w * nb.yi[0], pr.z.z * nb.yr[1] - pr.z.w * nb.yi[1],
                             pr.z.z * nb.yr[2] - pr.z.w * nb.yi[2], pr.z.z * nb.yr[3] - pr.z.w * nb.yi[3]);
         vy = clenshaw16((p * 2u + 1u) * u32(K_MAX), pr.ky, pr.gy, rect.w - rect.y, y);
@@ -386,7 +462,7 @@ fn sep_block(pr: Prim, p: u32, nb: NodeBlock, q: vec2<f32>, jm: vec4<f32>, oi: i
 
 // The erf double sum node by node (mode 2).
 fn general_aperture(q: vec2<f32>, jm: vec4<f32>, s: vec2<f32>, p: u32, oi: i32, oj: i32) -> f32 {
-    let n = u32(P.screen.w);
+    let n = N_NODES;
     let a_px = P.aper.z;
     var acc = 0.0;
     for (var iv = 0u; iv < n; iv++) {
@@ -464,23 +540,35 @@ fn box_integral(c0: vec2<f32>, ex: vec2<f32>, ey: vec2<f32>, rx: f32, ry: f32, r
 }
 
 @compute @workgroup_size(8, 8, 1)
-fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let px = gid.x;
-    let row = gid.y;
+fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    // This workgroup's tile: entry g of the class's tile list.
+    let g = wg.y * LIST_STRIDE + wg.x;
+    var count = P.list.y;
+    var first = P.list.x;
+    if (FOURIER_ONLY) {
+        count = P.list.x;
+        first = 0u;
+    }
+    if (g >= count) {
+        return;
+    }
+    let tile = tile_list[first + g];
+    let tx = tile % P.win.w;
+    let ty = tile / P.win.w;
+    let px = tx * TILE + lid.x;
+    let row = ty * TILE + lid.y;
     if (px >= P.win.x || row >= P.win.z) {
         return;
     }
     let py = P.win.y + row;
     // Tiles of this band are indexed from the band's first tile row.
-    let tx = px / TILE;
-    let ty = row / TILE;
-    let base = (ty * P.win.w + tx) * TILE_STRIDE;
+    let base = tile * TILE_STRIDE;
     let oi = bitcast<i32>(tiles[base]);
     let oj = bitcast<i32>(tiles[base + 1u]);
     let mx = tiles[base + 2u];
     let my = tiles[base + 3u];
-    let u = f32(px - tx * TILE);
-    let v = f32(row - ty * TILE);
+    let u = f32(lid.x);
+    let v = f32(lid.y);
     let wx = lagrange((u - mx) / mx);
     let wy = lagrange((v - my) / my);
 
@@ -505,52 +593,74 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let j11 = f1.y;
     let sig = vec3<f32>(f1.z, f1.w, f2.x);
     let ri = f2.y;
-
-    let half = P.aper.x;
-    let area_par = abs(j00 * j11 - j01 * j10) * P.aper.y;
-    // Half-edges of the aperture parallelogram (cells).
-    let ex = vec2<f32>(j00 * half, j10 * half);
-    let ey = vec2<f32>(j01 * half, j11 * half);
-    let rx = abs(ex.x) + abs(ey.x);
-    let ry = abs(ex.y) + abs(ey.y);
-
-    let n_nodes = u32(P.screen.w);
-    let a_px = P.aper.z;
-
     let jm = vec4<f32>(j00, j01, j10, j11);
-    let pr0 = prim_setup(0u, q, jm, sig.x, oi, oj);
-    let pr1 = prim_setup(1u, q, jm, sig.y, oi, oj);
-    let pr2 = prim_setup(2u, q, jm, sig.z, oi, oj);
-    let mode = vec3<i32>(pr0.mode, pr1.mode, pr2.mode);
+
     var prim = vec3<f32>(0.0);
-    // Separable primaries: the nodes in blocks of 16, their phases shared by the primaries.
-    if (any(mode == vec3<i32>(1))) {
+    if (FOURIER_ONLY) {
+        let pr0 = prim_setup(0u, q, jm, sig.x, oi, oj);
+        let pr1 = prim_setup(1u, q, jm, sig.y, oi, oj);
+        let pr2 = prim_setup(2u, q, jm, sig.z, oi, oj);
         var acc = vec3<f32>(0.0);
-        for (var m0 = 0u; m0 < n_nodes * n_nodes; m0 += 16u) {
-            let nb = node_block(m0, n_nodes, jm);
-            if (pr0.mode == 1) {
-                acc.x += sep_block(pr0, 0u, nb, q, jm, oi, oj);
-            }
-            if (pr1.mode == 1) {
-                acc.y += sep_block(pr1, 1u, nb, q, jm, oi, oj);
-            }
-            if (pr2.mode == 1) {
-                acc.z += sep_block(pr2, 2u, nb, q, jm, oi, oj);
-            }
+        for (var m0 = 0u; m0 < N_NODES * N_NODES; m0 += 16u) {
+            let nb = node_block(m0, N_NODES, jm);
+            acc.x += sep_block(pr0, 0u, nb, q, jm, oi, oj);
+            acc.y += sep_block(pr1, 1u, nb, q, jm, oi, oj);
+            acc.z += sep_block(pr2, 2u, nb, q, jm, oi, oj);
         }
         prim = acc * vec3<f32>(pr0.d, pr1.d, pr2.d);
-    }
-    for (var p = 0u; p < 3u; p++) {
-        if (mode[p] == 2) {
-            var s: vec2<f32>;
-            switch p {
-                case 0u: { s = pr0.s; }
-                case 1u: { s = pr1.s; }
-                default: { s = pr2.s; }
+    } else {
+        var mode = vec3<i32>(0);
+        if (HAS_PSF) {
+            let pr0 = prim_setup(0u, q, jm, sig.x, oi, oj);
+            let pr1 = prim_setup(1u, q, jm, sig.y, oi, oj);
+            let pr2 = prim_setup(2u, q, jm, sig.z, oi, oj);
+            mode = vec3<i32>(pr0.mode, pr1.mode, pr2.mode);
+            // Separable primaries: the nodes in blocks of 16, their phases shared by the primaries.
+            if (any(mode == vec3<i32>(1))) {
+                var acc = vec3<f32>(0.0);
+                for (var m0 = 0u; m0 < N_NODES * N_NODES; m0 += 16u) {
+                    let nb = node_block(m0, N_NODES, jm);
+                    if (pr0.mode == 1) {
+                        acc.x += sep_block(pr0, 0u, nb, q, jm, oi, oj);
+                    }
+                    if (pr1.mode == 1) {
+                        acc.y += sep_block(pr1, 1u, nb, q, jm, oi, oj);
+                    }
+                    if (pr2.mode == 1) {
+                        acc.z += sep_block(pr2, 2u, nb, q, jm, oi, oj);
+                    }
+                }
+                prim = acc * vec3<f32>(pr0.d, pr1.d, pr2.d);
             }
-            prim[p] = general_aperture(q, jm, s, p, oi, oj);
-        } else if (mode[p] == 0) {
-            prim[p] = box_integral(q, ex, ey, rx, ry, P.rects[p], p, oi, oj) / area_par;
+            // Non-separable primaries (patterned content only): the erf double sum.
+            if (!UNIFORM) {
+                for (var p = 0u; p < 3u; p++) {
+                    if (mode[p] == 2) {
+                        var s: vec2<f32>;
+                        switch p {
+                            case 0u: { s = pr0.s; }
+                            case 1u: { s = pr1.s; }
+                            default: { s = pr2.s; }
+                        }
+                        prim[p] = general_aperture(q, jm, s, p, oi, oj);
+                    }
+                }
+            }
+        }
+        if (HAS_BOX) {
+            // No PSF: the exact box integral.
+            let half = P.aper.x;
+            let area_par = abs(j00 * j11 - j01 * j10) * P.aper.y;
+            // Half-edges of the aperture parallelogram (cells).
+            let ex = vec2<f32>(j00 * half, j10 * half);
+            let ey = vec2<f32>(j01 * half, j11 * half);
+            let rx = abs(ex.x) + abs(ey.x);
+            let ry = abs(ex.y) + abs(ey.y);
+            for (var p = 0u; p < 3u; p++) {
+                if (mode[p] == 0) {
+                    prim[p] = box_integral(q, ex, ey, rx, ry, P.rects[p], p, oi, oj) / area_par;
+                }
+            }
         }
     }
     prim = prim / P.rect_area.xyz;

@@ -339,3 +339,41 @@ fn quad_bayer_moire_aliases_against_the_4_px_colour_period() {
         assert!(rel < 5e-3, "C6 at {d}: {got} vs {expect}");
     }
 }
+
+#[test]
+fn pentile_red_lattice_aliases_along_the_diagonal() {
+    // The R emitters of an RGBG PenTile sit on a checkerboard of the pixel lattice: fundamental
+    // (½, ½) cycles per cell, i.e. k·(½, ½) cycles/px for a projected pitch of 1/k px.
+    let text = "[screen]\nid = \"S5\"\n[camera]\nid = \"C1\"\n[pose]\ndistance_mm = 200.0\n";
+    let n = 256;
+    let win = centre_window(n);
+    for d in [150.0, 170.0] {
+        let dist = format!("pose.distance_mm={d}");
+        let sc = scene(text, &[&win, &dist]);
+        let photo = render(&sc, Backend::Cpu).expect("render");
+        let raw: Vec<f32> = photo.raw_dn.iter().map(|&v| v as f32).collect();
+        let (sub, sw, sh) = sublattice(&raw, n as usize, n as usize, 2, (0, 0));
+        let k = d / (photo.truth.screen_pitch_um * 1e-3 * photo.truth.K[0][0]);
+        let fp = [k / 2.0, k / 2.0];
+        let expect = [fp[0] - (2.0 * fp[0]).round() / 2.0, fp[1] - (2.0 * fp[1]).round() / 2.0];
+        let fe = (expect[0].powi(2) + expect[1].powi(2)).sqrt();
+        let dir = expect;
+        let keep = move |fx: f64, fy: f64| fx * dir[0] + fy * dir[1] > 0.0;
+        let (fx, fy, _) = spectral_peak(&sub, sw, sh, 0.7 * 2.0 * fe, 1.3 * 2.0 * fe, &keep);
+        let (mx, my) = (fx / 2.0, fy / 2.0);
+        let fm = (mx * mx + my * my).sqrt();
+        let angle = (my.atan2(mx) - expect[1].atan2(expect[0])).to_degrees();
+        eprintln!("PenTile at {d} mm: R moiré {fm:.5} cycles/px at {angle:.3}° from the analytic ({fe:.5})");
+        assert!((fm - fe).abs() / fe < 5e-3 && angle.abs() < 0.5, "PenTile at {d}: {fm} vs {fe}, angle {angle}");
+        // GPU twin, when an adapter exists.
+        match render(&sc, Backend::Gpu) {
+            Ok(g) => {
+                let fw = sc.camera.full_well_e as f64;
+                let max = g.electrons.iter().zip(&photo.electrons).map(|(a, b)| ((a - b) as f64).abs() / fw).fold(0.0, f64::max);
+                eprintln!("PenTile GPU parity: max {max:.2e} of full well");
+                assert!(max < 1e-3);
+            }
+            Err(e) => eprintln!("skipping the GPU comparison: {e}"),
+        }
+    }
+}

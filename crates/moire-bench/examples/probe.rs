@@ -115,7 +115,8 @@ fn main() {
                         println!("    {} {} d {:.2} snr {:.1} k {:?}", p.name, p.cluster, p.distance_mm, p.peak.snr, p.peak.k);
                     }
                     if let Some(t) = &d.thumbnail { println!("  thumb {:?}", t); }
-                    if let Some(f) = &d.full { println!("  full rms {:.2e} rois {}", f.residual_rms_cyc_per_px, f.rois.len()); }
+                    if let Some(f) = &d.full { println!("  full rms {:.2e} rois {}", f.residual_rms_cyc_per_px, f.rois.len());
+                        for r in &f.rois { println!("    roi {:?} kx {:?} rx {:?} ky {:?} ry {:?} snr {:.0}", r.pixel, r.k_x, r.residual_x, r.k_y, r.residual_y, r.snr); } }
                     for n in &d.notes { println!("  note {n}"); }
                 }
             }

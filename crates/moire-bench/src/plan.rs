@@ -57,6 +57,9 @@ pub struct Job {
     pub seed: u64,
 }
 
+/// The screens of the paper's Table 1.
+pub const TABLE1_SCREENS: &[&str] = &["S1", "S2", "S3", "S4"];
+
 /// How large a bench run is.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PlanSpec {
@@ -77,11 +80,12 @@ pub struct PlanSpec {
 }
 
 impl PlanSpec {
-    /// Every pair of the catalog (Tables 1 × 2).
+    /// The 28 pairs of the paper's Tables 1 × 2 (screens S1–S4; the catalog's extra OLED screen
+    /// S5 is the display-technology factor of §8.7, not part of Table 1).
     pub fn all_pairs() -> Vec<(String, String)> {
         let cat = Catalog::builtin();
         let mut v = Vec::new();
-        for s in cat.screen_ids() {
+        for s in cat.screen_ids().into_iter().filter(|s| TABLE1_SCREENS.contains(&s.as_str())) {
             for c in cat.camera_ids() {
                 v.push((s.clone(), c));
             }

@@ -17,6 +17,10 @@ pub enum SubpixelLayout {
     BgrStripe,
     /// Three small square emitters R, G, B side by side at the centre of the cell (LED wall).
     LedCluster,
+    /// RGBG PenTile (OLED): every pixel has a G emitter in its right half; R and B emitters,
+    /// driven twice as hard, alternate over the pixels' left halves in a checkerboard (R where
+    /// column + row is even, B where it is odd).
+    Pentile,
 }
 
 /// Electro-optical transfer function of the screen: code value → relative luminance.
@@ -186,6 +190,16 @@ impl SubpixelRect {
 }
 
 impl Screen {
+    /// Per-primary drive factor of pixel `(i, j)` imposed by the layout: 1 for stripes and LED
+    /// clusters; for PenTile 2 or 0 for R and B in a checkerboard (so the screen average is kept).
+    pub fn layout_gain(&self, i: u32, j: u32) -> [f32; 3] {
+        match self.layout {
+            SubpixelLayout::Pentile if (i + j) % 2 == 0 => [2.0, 1.0, 0.0],
+            SubpixelLayout::Pentile => [0.0, 1.0, 2.0],
+            _ => [1.0; 3],
+        }
+    }
+
     /// The emitting rectangles of one pixel cell, one per primary, in cell units.
     pub fn subpixel_rects(&self) -> [SubpixelRect; 3] {
         let h = self.subpixel_height_frac;
@@ -204,6 +218,14 @@ impl Screen {
         match self.layout {
             SubpixelLayout::RgbStripe => [stripe(0, 0), stripe(1, 1), stripe(2, 2)],
             SubpixelLayout::BgrStripe => [stripe(2, 0), stripe(1, 1), stripe(0, 2)],
+            SubpixelLayout::Pentile => {
+                // R and B share the left slot (the checkerboard is in the drive); G the right.
+                let slot = |c: f64, primary: usize| {
+                    let w = self.subpixel_width_frac / 2.0;
+                    SubpixelRect { primary, x0: c - w / 2.0, y0, x1: c + w / 2.0, y1 }
+                };
+                [slot(0.25, 0), slot(0.75, 1), slot(0.25, 2)]
+            }
             SubpixelLayout::LedCluster => {
                 // Dies of side `w` with a gap of w/4 between them, centred in the cell.
                 let w = self.subpixel_width_frac;

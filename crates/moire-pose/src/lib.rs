@@ -511,8 +511,29 @@ pub fn estimate(
             )
         }
         Mode::Full => {
-            let (pose, report) =
-                full::fit(image, camera, &optics, options, channel, &track, centre_pose)?;
+            // The centre fixes |tilt| but not its sign; the multilateration's sign can be wrong
+            // when the POI distances are close. Fit from both and keep the better residual.
+            let mirrored = moire_model::Pose {
+                yaw_deg: -centre_pose.yaw_deg,
+                pitch_deg: -centre_pose.pitch_deg,
+                ..centre_pose
+            };
+            let alt = full::fit_centre(camera, &optics, options, principal, fpx, fpy, mirrored)
+                .unwrap_or(mirrored);
+            let a = full::fit(image, camera, &optics, options, channel, &track, centre_pose);
+            let b = full::fit(image, camera, &optics, options, channel, &track, alt);
+            let (pose, report) = match (a, b) {
+                (Ok(a), Ok(b)) => {
+                    if b.1.residual_rms_cyc_per_px < a.1.residual_rms_cyc_per_px {
+                        b
+                    } else {
+                        a
+                    }
+                }
+                (Ok(a), Err(_)) => a,
+                (Err(_), Ok(b)) => b,
+                (Err(e), Err(_)) => return Err(e),
+            };
             diag.full = Some(report);
             let pos = pose.camera_position_rel_mm();
             (
@@ -837,8 +858,8 @@ fn refine_features(h: &mut lattice::Hypothesis, prep: &Prepared, subbin: bool) {
     }
 }
 
-/// The features followed into the ROIs: the best of each pure raster, then the strongest
-/// others (at most 4 in all).
+/// The features followed into the ROIs: the best of each pure raster; the strongest other
+/// one only when a pure raster was not seen.
 fn tracked_features(h: &lattice::Hypothesis) -> Vec<lattice::Feature> {
     let mut v: Vec<lattice::Feature> = Vec::new();
     for f in [h.best_pure(true), h.best_pure(false)].into_iter().flatten() {
@@ -851,8 +872,11 @@ fn tracked_features(h: &lattice::Hypothesis) -> Vec<lattice::Feature> {
         .copied()
         .collect();
     rest.sort_by(|a, b| b.snr.total_cmp(&a.snr));
+    // Extra (cross/harmonic) features only when a pure raster is missing: on rendered photos
+    // their local peaks are weaker and biased by neighbouring aliases.
+    let limit = if v.len() >= 2 { 2 } else { 3 };
     for f in rest {
-        if v.len() >= 4 {
+        if v.len() >= limit {
             break;
         }
         if !v.iter().any(|g| g.n == f.n && g.m == f.m) {
@@ -992,7 +1016,7 @@ pub(crate) fn measure_features(
             best.1
         };
         let snr = spectrum::power_at(&prep, k) / bg;
-        if !(snr.is_finite() && snr >= options.min_snr / 4.0) {
+        if !(snr.is_finite() && snr >= options.min_snr) {
             out.reports.push(None);
             continue;
         }
@@ -1184,8 +1208,10 @@ fn resolve_branch(
         pool = near_cell;
     }
     // Within the paper-model (natural) variants a smaller colour margin decides.
+    // ColourPhase: all paper-model variants; a working-range rule: those it allows.
     let natural_pool: Vec<usize> = (0..cands.len())
         .filter(|&i| excess(&hyp_of[i]) == 0.0)
+        .filter(|&i| options.branch == BranchRule::ColourPhase || allowed(&cands[i], rule))
         .collect();
     let natural_pick = {
         let mut v: Vec<usize> = natural_pool
@@ -1206,10 +1232,14 @@ fn resolve_branch(
     };
     let chosen = match by_phase(&pool) {
         _ if natural_pick.is_some()
-            && options.branch == BranchRule::ColourPhase
-            && !conclusive =>
+            && ((options.branch == BranchRule::ColourPhase && !conclusive)
+                || (options.branch != BranchRule::ColourPhase && options.colour_identification)) =>
         {
-            decided_by = "colour phase among the paper-model variants";
+            decided_by = if options.branch == BranchRule::ColourPhase {
+                "colour phase among the paper-model variants"
+            } else {
+                "working range + colour phase among the paper-model variants"
+            };
             natural_pick
         }
         (Some(i), true)

@@ -1,9 +1,10 @@
 //! Times the default 12 MP render, GPU (wgpu) vs the f64 CPU reference, in the same run.
 //!
 //! `cargo run --release -p moire-render --example bench_render -- [GPU_REPS] [CPU_REPS] [scene overrides…]`
-//! (defaults 5 and 1). GPU: one warm-up render, then the median of `GPU_REPS`; device init and
-//! shader/pipeline compile are timed once, and every render is split into tile records (CPU,
-//! f64), uploads, kernel and readback. Finally the two mosaics are compared.
+//! (defaults 5 and 1). GPU: one warm-up render (which builds the specialised pipelines the scene
+//! needs), then the median of `GPU_REPS`; device init and the shader module are timed once, and
+//! every render is split into tile records and classification (CPU, f64), uploads, kernel and
+//! readback, with the tile counts per class. Finally the two mosaics are compared.
 #![allow(missing_docs)]
 
 use std::path::Path;
@@ -45,7 +46,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     let ctx = GpuContext::new()?;
     println!("adapter: {}", ctx.adapter);
-    let (warm, _) = ctx.expected_electrons_timed(&setup)?;
+    let (warm, warm_tm) = ctx.expected_electrons_timed(&setup)?;
     let mut total = Vec::new();
     let mut parts: Vec<GpuTimings> = Vec::new();
     for _ in 0..gpu_reps {
@@ -70,8 +71,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("| Setup::new (shared) | {:.3} s |", setup_s);
     println!("| GPU device init (once) | {:.3} s |", ctx.init_s);
     println!(
-        "| GPU shader + pipeline compile (once) | {:.3} s |",
-        ctx.compile_s
+        "| GPU shader module (once) + pipelines (built in the warm-up, then cached) | {:.3} + {:.3} s |",
+        ctx.compile_s, warm_tm.compile_s
     );
     println!(
         "| GPU render, median of {gpu_reps} after 1 warm-up | **{:.3} s** (min {:.3}, max {:.3}) |",
@@ -87,6 +88,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("| · kernel | {:.3} s |", med(|t| t.kernel_s));
     println!("| · readback | {:.3} s |", med(|t| t.readback_s));
     println!("| · bands | {} |", parts[0].bands);
+    let [z, f, g] = parts[0].tiles;
+    let n = (z + f + g).max(1) as f64;
+    println!(
+        "| · 8×8 tiles zero / Fourier / general | {z} / {f} / {g} ({:.1} / {:.1} / {:.1} %) |",
+        100.0 * z as f64 / n,
+        100.0 * f as f64 / n,
+        100.0 * g as f64 / n
+    );
     if cpu_reps > 0 {
         println!(
             "| CPU reference, median of {cpu_reps} | **{:.3} s** |",

@@ -15,9 +15,21 @@
 //! the next, so a 48 MP sensor needs no more device memory than a 12 MP one. The per-cell drive
 //! of patterned or image content is one storage buffer of `W·H·3` f32 (S2: 49 MB).
 //!
-//! A [`GpuContext`] (device, queue, compiled pipeline) is created once and reused for any number
-//! of renders.
+//! **Specialisation.** Lavapipe (Mesa's CPU Vulkan driver) runs every branch of a shader for
+//! every pixel under a lane mask, taken or not, so one kernel holding the Fourier fast path, the
+//! erf fallback, the patterned-content paths and the exact box integral costs every pixel all of
+//! them. The CPU therefore classifies every tile in f64 with conservative margins ([`TileClass`]):
+//! *zero* (every blur and aperture reach off the screen: the output is exactly 0, cleared without
+//! a dispatch), *Fourier* (every primary separable with both axes on the Fourier series) or
+//! *general*; each class is dispatched from its list of tile indices with its own pipeline, built
+//! from `shaders/integrate.wgsl` with pipeline-overridable constants ([`Variant`]) so the dead
+//! paths are compiled out. Pipelines are built on first use and cached in the [`GpuContext`].
+//!
+//! A [`GpuContext`] (device, queue, shader module, pipeline cache) is created once and reused
+//! for any number of renders.
 
+use std::collections::HashMap;
+use std::sync::Mutex;
 use std::time::Instant;
 
 use crate::errors::RenderError;
@@ -33,8 +45,39 @@ pub const SHADER: &str = include_str!("../../../shaders/integrate.wgsl");
 const MAX_BINDING: u64 = 128 << 20;
 /// Target size of one band's output, bytes.
 const BAND_BYTES: u64 = 32 << 20;
-/// Words of the uniform block (68 vec4).
-const PARAM_WORDS: usize = 68 * 4;
+/// Words of the uniform block (69 vec4).
+const PARAM_WORDS: usize = 69 * 4;
+/// Workgroups per row of a tile-list dispatch (`LIST_STRIDE` in the shader).
+const LIST_STRIDE: u32 = 32768;
+
+/// The class of one tile, decided on the CPU from its f64 footprint nodes with margins, so that
+/// every pixel of the tile takes the class's paths in the general kernel too.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TileClass {
+    /// Every primary's blur (or aperture) reach lies off the screen along some axis: the
+    /// output is exactly 0 on every backend.
+    Zero,
+    /// Every primary has σ > 0, locally one drive value over its reach, both axes inside the
+    /// screen and within the Fourier path's harmonics.
+    Fourier,
+    /// Anything else (screen border, patterned content, tiny σ, no PSF).
+    General,
+}
+
+/// One specialisation of the kernel (its pipeline-overridable constants).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Variant {
+    /// Only the Fourier path (tiles of [`TileClass::Fourier`]).
+    pub fourier_only: bool,
+    /// Uniform content (no drive buffer reads).
+    pub uniform: bool,
+    /// Some pixel has σ > 0 (the PSF paths are compiled in).
+    pub psf: bool,
+    /// Some pixel has σ ≤ 0 (the exact box integral is compiled in).
+    pub boxed: bool,
+    /// Gauss–Legendre nodes per axis.
+    pub nodes: u32,
+}
 
 /// Where the time of one GPU render went, seconds.
 #[derive(Debug, Clone, Copy, Default)]
@@ -45,24 +88,34 @@ pub struct GpuTimings {
     pub upload_s: f64,
     /// Kernel execution (submit to completion).
     pub kernel_s: f64,
+    /// Pipelines built during this render (0 when every variant was cached).
+    pub compile_s: f64,
     /// Copy to a mappable buffer, map and copy out.
     pub readback_s: f64,
     /// Number of bands.
     pub bands: u32,
+    /// Tiles of each class, [zero, Fourier, general].
+    pub tiles: [u64; 3],
 }
 
-/// A headless wgpu device with the compiled integration pipeline; create once, render many.
+/// A headless wgpu device with the kernel's shader module and a cache of its specialised
+/// pipelines; create once, render many.
 pub struct GpuContext {
     device: wgpu::Device,
     queue: wgpu::Queue,
-    pipeline: wgpu::ComputePipeline,
+    module: wgpu::ShaderModule,
+    pipeline_layout: wgpu::PipelineLayout,
+    pipelines: Mutex<HashMap<Variant, wgpu::ComputePipeline>>,
     layout: wgpu::BindGroupLayout,
     max_binding: u64,
     /// Adapter name and driver, e.g. "llvmpipe (LLVM 15.0.7, 256 bits) (Vulkan, Cpu)".
     pub adapter: String,
+    /// Kind of adapter (`Cpu` for lavapipe).
+    pub device_type: wgpu::DeviceType,
     /// Seconds spent creating the instance, adapter and device.
     pub init_s: f64,
-    /// Seconds spent compiling the shader and the pipeline.
+    /// Seconds spent compiling the shader module (the pipelines are built on first use, see
+    /// [`GpuTimings::compile_s`]).
     pub compile_s: f64,
 }
 
@@ -153,6 +206,7 @@ impl GpuContext {
                 storage(1, true),
                 storage(2, true),
                 storage(3, false),
+                storage(4, true),
             ],
         });
         let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
@@ -160,28 +214,71 @@ impl GpuContext {
             bind_group_layouts: &[Some(&layout)],
             immediate_size: 0,
         });
-        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some("integrate"),
-            layout: Some(&pipeline_layout),
-            module: &module,
-            entry_point: Some("main"),
-            compilation_options: Default::default(),
-            cache: None,
-        });
         if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(RenderError::Gpu(format!("pipeline creation: {e}")));
+            return Err(RenderError::Gpu(format!("shader module: {e}")));
         }
         let compile_s = t1.elapsed().as_secs_f64();
         Ok(GpuContext {
             device,
             queue,
-            pipeline,
+            module,
+            pipeline_layout,
+            pipelines: Mutex::new(HashMap::new()),
             layout,
             max_binding,
             adapter: adapter_name,
+            device_type: info.device_type,
             init_s,
             compile_s,
         })
+    }
+
+    /// The pipeline of a variant, built on first use; the seconds spent building it (0 when
+    /// cached).
+    fn pipeline(&self, v: Variant) -> Result<(wgpu::ComputePipeline, f64), RenderError> {
+        let mut cache = self
+            .pipelines
+            .lock()
+            .map_err(|_| RenderError::Gpu("pipeline cache poisoned".into()))?;
+        if let Some(p) = cache.get(&v) {
+            return Ok((p.clone(), 0.0));
+        }
+        let t = Instant::now();
+        let b = |x: bool| if x { 1.0 } else { 0.0 };
+        let constants = [
+            ("FOURIER_ONLY", b(v.fourier_only)),
+            ("UNIFORM", b(v.uniform)),
+            ("HAS_PSF", b(v.psf)),
+            ("HAS_BOX", b(v.boxed)),
+            ("N_NODES", v.nodes as f64),
+        ];
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let pipeline = self
+            .device
+            .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some("integrate"),
+                layout: Some(&self.pipeline_layout),
+                module: &self.module,
+                entry_point: Some("main"),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants: &constants,
+                    zero_initialize_workgroup_memory: false,
+                },
+                cache: None,
+            });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(RenderError::Gpu(format!("pipeline creation ({v:?}): {e}")));
+        }
+        cache.insert(v, pipeline.clone());
+        Ok((pipeline, t.elapsed().as_secs_f64()))
+    }
+
+    /// Variants built so far.
+    pub fn cached_variants(&self) -> Vec<Variant> {
+        self.pipelines
+            .lock()
+            .map(|c| c.keys().copied().collect())
+            .unwrap_or_default()
     }
 
     /// Expected photo-electrons of every pixel of the window (row-major), as
@@ -238,6 +335,11 @@ impl GpuContext {
             band_tiles * TILE_STRIDE as u64 * 4,
             wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
         );
+        let list_buf = self.buffer(
+            "tile list",
+            band_tiles * 4,
+            wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+        );
         let params_buf = self.buffer(
             "params",
             PARAM_WORDS as u64 * 4,
@@ -246,7 +348,9 @@ impl GpuContext {
         let out_buf = self.buffer(
             "electrons",
             out_bytes,
-            wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+            wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_SRC
+                | wgpu::BufferUsages::COPY_DST,
         );
         let staging = self.buffer(
             "readback",
@@ -273,50 +377,108 @@ impl GpuContext {
                     binding: 3,
                     resource: out_buf.as_entire_binding(),
                 },
+                wgpu::BindGroupEntry {
+                    binding: 4,
+                    resource: list_buf.as_entire_binding(),
+                },
             ],
         });
         tm.upload_s += t_up.elapsed().as_secs_f64();
 
+        let uniform = setup.screen.drive.is_none();
+        let nodes = setup.nodes.len().clamp(1, 16) as u32;
         let mut out = vec![0.0f32; w as usize * h as usize];
         let mut row0 = 0u32;
         while row0 < h {
             let rows = band_rows.min(h - row0);
             tm.bands += 1;
             let t = Instant::now();
-            let tiles = prepare_tiles(setup, row0, rows)?;
+            let band = prepare_band(setup, row0, rows)?;
+            // Tile lists: the Fourier tiles, then the general ones.
+            let mut list: Vec<u32> = Vec::with_capacity(band.class.len());
+            list.extend(
+                (0..band.class.len() as u32)
+                    .filter(|&k| band.class[k as usize] == TileClass::Fourier),
+            );
+            let n_fourier = list.len() as u32;
+            list.extend(
+                (0..band.class.len() as u32)
+                    .filter(|&k| band.class[k as usize] == TileClass::General),
+            );
+            let n_general = list.len() as u32 - n_fourier;
+            let n_zero = band.class.len() as u32 - n_fourier - n_general;
+            tm.tiles[0] += n_zero as u64;
+            tm.tiles[1] += n_fourier as u64;
+            tm.tiles[2] += n_general as u64;
             tm.tiles_s += t.elapsed().as_secs_f64();
+
+            let mut passes = Vec::new();
+            if n_fourier > 0 {
+                let v = Variant {
+                    fourier_only: true,
+                    uniform,
+                    psf: true,
+                    boxed: false,
+                    nodes,
+                };
+                let (p, c) = self.pipeline(v)?;
+                tm.compile_s += c;
+                passes.push((p, n_fourier));
+            }
+            if n_general > 0 {
+                let v = Variant {
+                    fourier_only: false,
+                    uniform,
+                    psf: band.general_psf,
+                    boxed: band.general_box,
+                    nodes,
+                };
+                let (p, c) = self.pipeline(v)?;
+                tm.compile_s += c;
+                passes.push((p, n_general));
+            }
 
             let t = Instant::now();
             self.queue
-                .write_buffer(&tiles_buf, 0, bytemuck::cast_slice(&tiles));
-            self.queue.write_buffer(
-                &params_buf,
-                0,
-                bytemuck::cast_slice(&params(setup, row0, rows, tiles_x)),
-            );
+                .write_buffer(&tiles_buf, 0, bytemuck::cast_slice(&band.records));
+            if !list.is_empty() {
+                self.queue
+                    .write_buffer(&list_buf, 0, bytemuck::cast_slice(&list));
+            }
+            let mut pv = params(setup, row0, rows, tiles_x);
+            pv[PARAM_WORDS - 4..].copy_from_slice(&[n_fourier, n_general, LIST_STRIDE, 0]);
+            self.queue
+                .write_buffer(&params_buf, 0, bytemuck::cast_slice(&pv));
             tm.upload_s += t.elapsed().as_secs_f64();
 
             let t = Instant::now();
+            let n_bytes = rows as u64 * w as u64 * 4;
             let mut enc = self
                 .device
                 .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                     label: Some("integrate"),
                 });
+            if n_zero > 0 {
+                // Tiles off the screen are exactly zero: clear instead of dispatching them.
+                enc.clear_buffer(&out_buf, 0, Some(n_bytes));
+            }
             {
                 let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
                     label: Some("integrate"),
                     timestamp_writes: None,
                 });
-                pass.set_pipeline(&self.pipeline);
                 pass.set_bind_group(0, &bind, &[]);
-                pass.dispatch_workgroups(w.div_ceil(8), rows.div_ceil(8), 1);
+                // One workgroup per tile of the class's list.
+                for (pipeline, n) in &passes {
+                    pass.set_pipeline(pipeline);
+                    pass.dispatch_workgroups((*n).min(LIST_STRIDE), n.div_ceil(LIST_STRIDE), 1);
+                }
             }
             let idx = self.queue.submit([enc.finish()]);
             self.wait(idx)?;
             tm.kernel_s += t.elapsed().as_secs_f64();
 
             let t = Instant::now();
-            let n_bytes = rows as u64 * w as u64 * 4;
             let mut enc = self
                 .device
                 .create_command_encoder(&wgpu::CommandEncoderDescriptor {
@@ -427,18 +589,12 @@ fn params(setup: &Setup, row0: u32, rows: u32, tiles_x: u32) -> Vec<u32> {
     for r in &h.rot {
         v.extend([f(r[0][0]), f(r[0][1]), f(r[1][0]), f(r[1][1])]);
     }
+    // Tile-list counts (set per band by the caller).
+    v.extend([0, 0, LIST_STRIDE, 0]);
     debug_assert_eq!(v.len(), PARAM_WORDS);
     v
 }
 
-// NOTE FROM THE LEAD (remove once read): the CPU reference changed because Gauss–Hermite taps
-// over the kinked box integral did not converge (3 vs 6 taps: 1.9 % RMS of full well). Now
-// (see sensor.rs module doc and `Setup::primaries_at` / `blurred_raster`): the PSF is applied in
-// closed form (each subpixel rect blurred by a screen-space Gaussian with σx, σy from the
-// diagonal of σ²·Jq·Jqᵀ → product of two erf steps), and the aperture integral is an n×n
-// Gauss–Legendre rule over the box (`Setup::nodes`, on [−½,½], weights sum 1; scene key
-// render.aperture_nodes, default 4). `box_integral` (exact clipping) is now only the psf=none path.
-// Please port this; erf in f32 via Abramowitz–Stegun 7.1.26 or better.
 /// Footprint data of full-image pixel position `(x, y)` (may be fractional): cell coordinates
 /// q, Jacobian `[j00, j01, j10, j11]` (cells/px), σ per primary (px), relative illumination —
 /// exactly as [`Setup::primaries_at`] computes them.
@@ -471,20 +627,151 @@ fn lagrange(t: f64) -> [f64; 3] {
     [0.5 * t * (t - 1.0), 1.0 - t * t, 0.5 * t * (t + 1.0)]
 }
 
-/// Tile records for rows `row0 .. row0 + rows` of the window (`row0` a multiple of [`TILE`]),
-/// [`TILE_STRIDE`] f32 each, tile-row-major.
+/// One band's tile records and tile classes.
+#[derive(Debug, Clone)]
+pub struct Band {
+    /// [`TILE_STRIDE`] f32 per tile, tile-row-major.
+    pub records: Vec<f32>,
+    /// Class of each tile.
+    pub class: Vec<TileClass>,
+    /// Some general tile has σ > 0 at a node (the general kernel needs the PSF paths).
+    pub general_psf: bool,
+    /// Some general tile has σ ≈ 0 at a node (the general kernel needs the exact box integral).
+    pub general_box: bool,
+}
+
+/// Safety margins of the tile classification: cells added to every reach, and the relative
+/// growth of the Jacobian, σ and reach bounds over the tile's nodes.
+const CLASS_MARGIN_CELLS: f64 = 0.05;
+const CLASS_GROWTH: f64 = 1.02;
+/// Below this σ (px) at a node the tile counts as possibly PSF-free (exact box path).
+const SIGMA_ZERO_PX: f64 = 1e-6;
+
+/// The conservative per-tile decision of which paths the kernel's pixels can take.
+struct Classifier<'a> {
+    res: [i64; 2],
+    /// Per primary: [lo, hi] of the subpixel rectangle along x and y (cells).
+    rects: [[[f64; 2]; 2]; 3],
+    /// Largest aperture node offset, px (`a · |t₀|`).
+    tm: f64,
+    /// Half the aperture, px.
+    half: f64,
+    drive: Option<&'a [[f32; 3]]>,
+    /// Smallest blur (cells) the Fourier path takes with at most `FOURIER_K_MAX` harmonics.
+    s_min: f64,
+}
+
+impl<'a> Classifier<'a> {
+    fn new(setup: &'a Setup) -> Classifier<'a> {
+        let r = &setup.screen.rects;
+        Classifier {
+            res: setup.screen.resolution_px.map(i64::from),
+            rects: [0, 1, 2].map(|p| [[r[p].x0, r[p].x1], [r[p].y0, r[p].y1]]),
+            tm: setup.aperture_px * setup.nodes.first().map_or(0.0, |n| n.0.abs()),
+            half: setup.aperture_px / 2.0,
+            drive: setup.screen.drive.as_deref(),
+            s_min: (crate::sensor::FOURIER_CUT / (2.0 * std::f64::consts::PI.powi(2))).sqrt()
+                / FOURIER_K_MAX as f64,
+        }
+    }
+
+    /// Whether primary `p` has one drive value over the cells `[i0, i1] × [j0, j1]` (on screen).
+    fn flat(&self, p: usize, [i0, i1]: [i64; 2], [j0, j1]: [i64; 2]) -> bool {
+        let Some(d) = self.drive else { return true };
+        let w = self.res[0] as usize;
+        let (i0, i1, j0, j1) = (i0 as usize, i1 as usize, j0 as usize, j1 as usize);
+        let v = d[j0 * w + i0][p];
+        (j0..=j1).all(|j| d[j * w + i0..=j * w + i1].iter().all(|c| c[p] == v))
+    }
+
+    /// Class of a tile from its nine f64 footprint nodes ([`footprint_values`]), and whether
+    /// its nodes have σ > 0 / σ ≈ 0.
+    fn classify(&self, nodes: &[[f64; 10]; 9]) -> (TileClass, bool, bool) {
+        let mut q = [[f64::MAX, f64::MIN]; 2];
+        let mut jsum = [0.0f64; 2];
+        let mut jn = [[f64::MAX, 0.0f64]; 2];
+        let mut sig = [[f64::MAX, f64::MIN]; 3];
+        for n in nodes {
+            for ax in 0..2 {
+                q[ax] = [q[ax][0].min(n[ax]), q[ax][1].max(n[ax])];
+                let (a, b) = (n[2 + 2 * ax], n[3 + 2 * ax]);
+                jsum[ax] = jsum[ax].max(a.abs() + b.abs());
+                let l = a.hypot(b);
+                jn[ax] = [jn[ax][0].min(l), jn[ax][1].max(l)];
+            }
+            for p in 0..3 {
+                sig[p] = [sig[p][0].min(n[6 + p]), sig[p][1].max(n[6 + p])];
+            }
+        }
+        let any_psf = sig.iter().any(|s| s[1] > SIGMA_ZERO_PX);
+        let any_box = sig.iter().any(|s| s[0] <= SIGMA_ZERO_PX);
+        // Cells along `ax` that primary `p` can reach with a half-width of `r` cells.
+        let range = |p: usize, ax: usize, r: f64| -> [i64; 2] {
+            let [lo, hi] = self.rects[p][ax];
+            let r = CLASS_GROWTH * r + CLASS_MARGIN_CELLS;
+            [
+                (q[ax][0] - r - hi).floor() as i64,
+                (q[ax][1] + r - lo).floor() as i64 + 1,
+            ]
+        };
+        let off = |c: [i64; 2], ax: usize| c[1] < 0 || c[0] > self.res[ax] - 1;
+        let on = |c: [i64; 2], ax: usize| c[0] >= 0 && c[1] <= self.res[ax] - 1;
+        if any_box && !any_psf {
+            // Exact box path only: zero when every primary's aperture misses the screen.
+            let zero = (0..3).all(|p| (0..2).any(|ax| off(range(p, ax, self.half * jsum[ax]), ax)));
+            let class = if zero {
+                TileClass::Zero
+            } else {
+                TileClass::General
+            };
+            return (class, false, true);
+        }
+        if any_box {
+            return (TileClass::General, any_psf, true);
+        }
+        let (mut zero, mut fourier) = (true, true);
+        for p in 0..3 {
+            let mut c = [[0i64; 2]; 2];
+            let (mut p_off, mut p_four) = (false, true);
+            for ax in 0..2 {
+                let reach = 6.0 * sig[p][1] * jn[ax][1];
+                c[ax] = range(p, ax, self.tm * jsum[ax] + reach);
+                p_off |= off(c[ax], ax);
+                p_four &= on(c[ax], ax) && sig[p][0] * jn[ax][0] >= CLASS_GROWTH * self.s_min;
+            }
+            zero &= p_off;
+            fourier &= p_four && self.flat(p, c[0], c[1]);
+        }
+        let class = if zero {
+            TileClass::Zero
+        } else if fourier {
+            TileClass::Fourier
+        } else {
+            TileClass::General
+        };
+        (class, true, false)
+    }
+}
+
+/// Tile records and classes for rows `row0 .. row0 + rows` of the window (`row0` a multiple of
+/// [`TILE`]).
 ///
 /// # Errors
 /// [`RenderError::NotInView`] when a node misses the screen plane.
-pub fn prepare_tiles(setup: &Setup, row0: u32, rows: u32) -> Result<Vec<f32>, RenderError> {
+pub fn prepare_band(setup: &Setup, row0: u32, rows: u32) -> Result<Band, RenderError> {
     use rayon::prelude::*;
     let [x0, y0, w, _] = setup.window_px;
     let tiles_x = w.div_ceil(TILE);
     let tiles_y = rows.div_ceil(TILE);
-    let mut out = vec![0.0f32; (tiles_x * tiles_y) as usize * TILE_STRIDE];
-    out.par_chunks_mut(TILE_STRIDE)
+    let n_tiles = (tiles_x * tiles_y) as usize;
+    let classifier = Classifier::new(setup);
+    let mut records = vec![0.0f32; n_tiles * TILE_STRIDE];
+    let mut class = vec![(TileClass::General, false, false); n_tiles];
+    records
+        .par_chunks_mut(TILE_STRIDE)
+        .zip(class.par_iter_mut())
         .enumerate()
-        .try_for_each(|(k, rec)| {
+        .try_for_each(|(k, (rec, cl))| {
             let (tx, ty) = (k as u32 % tiles_x, k as u32 / tiles_x);
             let (px, py) = (tx * TILE, row0 + ty * TILE);
             let (nw, nh) = (TILE.min(w - px), TILE.min(rows - ty * TILE));
@@ -503,6 +790,7 @@ pub fn prepare_tiles(setup: &Setup, row0: u32, rows: u32) -> Result<Vec<f32>, Re
                         })?;
                 }
             }
+            *cl = classifier.classify(&nodes);
             let (oi, oj) = (nodes[4][0].floor(), nodes[4][1].floor());
             rec[0] = f32::from_bits(oi as i32 as u32);
             rec[1] = f32::from_bits(oj as i32 as u32);
@@ -518,7 +806,23 @@ pub fn prepare_tiles(setup: &Setup, row0: u32, rows: u32) -> Result<Vec<f32>, Re
             }
             Ok(())
         })?;
-    Ok(out)
+    let general = class.iter().filter(|c| c.0 == TileClass::General);
+    let (general_psf, general_box) = general.fold((false, false), |a, c| (a.0 | c.1, a.1 | c.2));
+    Ok(Band {
+        records,
+        class: class.into_iter().map(|c| c.0).collect(),
+        general_psf,
+        general_box,
+    })
+}
+
+/// Tile records for rows `row0 .. row0 + rows` of the window (`row0` a multiple of [`TILE`]),
+/// [`TILE_STRIDE`] f32 each, tile-row-major.
+///
+/// # Errors
+/// [`RenderError::NotInView`] when a node misses the screen plane.
+pub fn prepare_tiles(setup: &Setup, row0: u32, rows: u32) -> Result<Vec<f32>, RenderError> {
+    prepare_band(setup, row0, rows).map(|b| b.records)
 }
 
 /// Largest error of the kernel's interpolated footprint over every `stride`-th pixel of the

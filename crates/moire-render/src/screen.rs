@@ -77,6 +77,23 @@ impl ScreenRadiance {
             }
             Content::Image(path) => (Some(load_image(path, w, h, &lin)?), [0.0; 3]),
         };
+        // A layout whose emitters differ between pixels (PenTile) is a per-pixel drive pattern
+        // laid over the content.
+        let (drive, uniform) = if s.layout == moire_model::SubpixelLayout::Pentile {
+            let mut v = drive.unwrap_or_else(|| vec![uniform; w as usize * h as usize]);
+            for j in 0..h {
+                for i in 0..w {
+                    let g = s.layout_gain(i, j);
+                    let d = &mut v[j as usize * w as usize + i as usize];
+                    for p in 0..3 {
+                        d[p] *= g[p];
+                    }
+                }
+            }
+            (Some(v), [0.0; 3])
+        } else {
+            (drive, uniform)
+        };
         Ok(ScreenRadiance {
             resolution_px: s.resolution_px,
             pitch_mm: s.pitch_um * 1e-3,

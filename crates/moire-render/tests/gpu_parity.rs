@@ -299,3 +299,43 @@ fn ragged_window_matches_cpu() {
     };
     check(ctx, &case);
 }
+
+/// A window over the screen's corner: every tile class of the kernel (zero tiles off the screen,
+/// general tiles along the border, Fourier tiles inside) in one render, and the classified
+/// dispatch still matches the CPU.
+#[test]
+fn screen_corner_window_matches_cpu() {
+    let Some(ctx) = context() else { return };
+    let text = default_text();
+    let full = Setup::new(&scene(&text, &[])).expect("setup");
+    let t = full.screen.pitch_mm;
+    let [sw, sh] = full.screen.resolution_px;
+    let corner = nalgebra::Vector3::new(sw as f64 * t / 2.0, sh as f64 * t / 2.0, 0.0);
+    let [cx, cy] = full.proj.project(corner).expect("corner in view");
+    let [_, _, iw, ih] = full.window_px;
+    let side = 256u32;
+    // Window origins keep the mosaic's phase: multiples of the CFA period.
+    let period = 2 * full.cfa_cell as i64;
+    let x0 = (cx.round() as i64 - side as i64 / 2).clamp(0, (iw - side) as i64) / period * period;
+    let y0 = (cy.round() as i64 - side as i64 / 2).clamp(0, (ih - side) as i64) / period * period;
+    let window = format!("render.window_px=[{x0}, {y0}, {side}, {side}]");
+    let sc = scene(&text, &[window.as_str()]);
+    let setup = Setup::new(&sc).expect("setup");
+    let (_, tm) = ctx.expected_electrons_timed(&setup).expect("gpu");
+    eprintln!(
+        "corner window [{x0}, {y0}]: tiles zero / Fourier / general {:?}",
+        tm.tiles
+    );
+    assert!(
+        tm.tiles.iter().all(|&n| n > 0),
+        "expected every tile class in the corner window, got {:?}",
+        tm.tiles
+    );
+    let overrides: &'static str = Box::leak(window.into_boxed_str());
+    let case = Case {
+        name: "default screen corner",
+        text,
+        overrides: vec![overrides],
+    };
+    check(ctx, &case);
+}
