@@ -170,7 +170,8 @@ fn sweep_branch_accuracy_and_sigma() {
         let (yaw, pitch) = (tilt * az.cos(), tilt * az.sin());
         let roll = 60.0 * rnd() - 30.0;
         let c = shoot(d, yaw, pitch, roll);
-        let truth_far = d > c.sc.camera.focal_length_mm * (1.0 + c.sc.screen.pitch_um / (2.0 * c.sc.camera.output_pitch_um()));
+        let truth_far = d > c.sc.camera.focal_length_mm
+            * (1.0 + c.sc.screen.pitch_um / (2.0 * c.sc.camera.output_pitch_um()));
         n += 1;
         match run(&c, &paper()) {
             Ok(e) => {

@@ -355,7 +355,10 @@ fn pentile_red_lattice_aliases_along_the_diagonal() {
         let (sub, sw, sh) = sublattice(&raw, n as usize, n as usize, 2, (0, 0));
         let k = d / (photo.truth.screen_pitch_um * 1e-3 * photo.truth.K[0][0]);
         let fp = [k / 2.0, k / 2.0];
-        let expect = [fp[0] - (2.0 * fp[0]).round() / 2.0, fp[1] - (2.0 * fp[1]).round() / 2.0];
+        let expect = [
+            fp[0] - (2.0 * fp[0]).round() / 2.0,
+            fp[1] - (2.0 * fp[1]).round() / 2.0,
+        ];
         let fe = (expect[0].powi(2) + expect[1].powi(2)).sqrt();
         let dir = expect;
         let keep = move |fx: f64, fy: f64| fx * dir[0] + fy * dir[1] > 0.0;
@@ -363,13 +366,23 @@ fn pentile_red_lattice_aliases_along_the_diagonal() {
         let (mx, my) = (fx / 2.0, fy / 2.0);
         let fm = (mx * mx + my * my).sqrt();
         let angle = (my.atan2(mx) - expect[1].atan2(expect[0])).to_degrees();
-        eprintln!("PenTile at {d} mm: R moiré {fm:.5} cycles/px at {angle:.3}° from the analytic ({fe:.5})");
-        assert!((fm - fe).abs() / fe < 5e-3 && angle.abs() < 0.5, "PenTile at {d}: {fm} vs {fe}, angle {angle}");
+        eprintln!(
+            "PenTile at {d} mm: R moiré {fm:.5} cycles/px at {angle:.3}° from the analytic ({fe:.5})"
+        );
+        assert!(
+            (fm - fe).abs() / fe < 5e-3 && angle.abs() < 0.5,
+            "PenTile at {d}: {fm} vs {fe}, angle {angle}"
+        );
         // GPU twin, when an adapter exists.
         match render(&sc, Backend::Gpu) {
             Ok(g) => {
                 let fw = sc.camera.full_well_e as f64;
-                let max = g.electrons.iter().zip(&photo.electrons).map(|(a, b)| ((a - b) as f64).abs() / fw).fold(0.0, f64::max);
+                let max = g
+                    .electrons
+                    .iter()
+                    .zip(&photo.electrons)
+                    .map(|(a, b)| ((a - b) as f64).abs() / fw)
+                    .fold(0.0, f64::max);
                 eprintln!("PenTile GPU parity: max {max:.2e} of full well");
                 assert!(max < 1e-3);
             }

@@ -98,7 +98,8 @@ fn test() -> Result<()> {
     // Mesa's Vulkan loader complains on stderr when there is no runtime dir (CI, containers).
     if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
         let dir = std::env::temp_dir().join(format!("moire-xdg-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("cannot create {}", dir.display()))?;
         cmd.env("XDG_RUNTIME_DIR", &dir);
     }
     run(&mut cmd)?;

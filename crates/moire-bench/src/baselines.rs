@@ -33,13 +33,21 @@ pub struct BaselinePose {
 
 fn grey(img: &RgbImage) -> (Vec<f64>, usize, usize) {
     let (w, h) = (img.width() as usize, img.height() as usize);
-    (img.pixels().map(|p| (p.0[0] as f64 + p.0[1] as f64 + p.0[2] as f64) / 765.0).collect(), w, h)
+    (
+        img.pixels()
+            .map(|p| (p.0[0] as f64 + p.0[1] as f64 + p.0[2] as f64) / 765.0)
+            .collect(),
+        w,
+        h,
+    )
 }
 
 /// Separable Gaussian blur restricted to the rectangle `[x0, x1) × [y0, y1)`.
 fn blur(v: &[f64], w: usize, h: usize, sigma: f64, r: [usize; 4]) -> Vec<f64> {
     let rad = (3.0 * sigma).ceil() as isize;
-    let k: Vec<f64> = (-rad..=rad).map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp()).collect();
+    let k: Vec<f64> = (-rad..=rad)
+        .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp())
+        .collect();
     let ks: f64 = k.iter().sum();
     let [x0, y0, x1, y1] = r;
     let mut tmp = vec![0.0; w * h];
@@ -82,7 +90,8 @@ pub fn saddle_points(img: &RgbImage, frac: f64, sigma_px: f64) -> Vec<[f64; 2]> 
         for x in x0 + m..x0 + side - m {
             let ixx = at(x + 1, y) - 2.0 * at(x, y) + at(x - 1, y);
             let iyy = at(x, y + 1) - 2.0 * at(x, y) + at(x, y - 1);
-            let ixy = (at(x + 1, y + 1) - at(x - 1, y + 1) - at(x + 1, y - 1) + at(x - 1, y - 1)) / 4.0;
+            let ixy =
+                (at(x + 1, y + 1) - at(x - 1, y + 1) - at(x + 1, y - 1) + at(x - 1, y - 1)) / 4.0;
             let s = ixy * ixy - ixx * iyy;
             resp[y * w + x] = s;
             max_r = max_r.max(s);
@@ -99,7 +108,9 @@ pub fn saddle_points(img: &RgbImage, frac: f64, sigma_px: f64) -> Vec<[f64; 2]> 
             for dy in -nms..=nms {
                 for dx in -nms..=nms {
                     let (xx, yy) = ((x as isize + dx) as usize, (y as isize + dy) as usize);
-                    if (dx, dy) != (0, 0) && resp[yy * w + xx] > s || (resp[yy * w + xx] == s && (dy, dx) < (0, 0)) {
+                    if (dx, dy) != (0, 0) && resp[yy * w + xx] > s
+                        || (resp[yy * w + xx] == s && (dy, dx) < (0, 0))
+                    {
                         continue 'px;
                     }
                 }
@@ -109,7 +120,8 @@ pub fn saddle_points(img: &RgbImage, frac: f64, sigma_px: f64) -> Vec<[f64; 2]> 
             let gy = (at(x, y + 1) - at(x, y - 1)) / 2.0;
             let ixx = at(x + 1, y) - 2.0 * at(x, y) + at(x - 1, y);
             let iyy = at(x, y + 1) - 2.0 * at(x, y) + at(x, y - 1);
-            let ixy = (at(x + 1, y + 1) - at(x - 1, y + 1) - at(x + 1, y - 1) + at(x - 1, y - 1)) / 4.0;
+            let ixy =
+                (at(x + 1, y + 1) - at(x - 1, y + 1) - at(x + 1, y - 1) + at(x - 1, y - 1)) / 4.0;
             let det = ixx * iyy - ixy * ixy;
             if det.abs() < 1e-12 {
                 continue;
@@ -127,8 +139,15 @@ pub fn saddle_points(img: &RgbImage, frac: f64, sigma_px: f64) -> Vec<[f64; 2]> 
 fn homography(src: &[[f64; 2]], dst: &[[f64; 2]]) -> Option<Matrix3<f64>> {
     let norm = |p: &[[f64; 2]]| {
         let n = p.len() as f64;
-        let (mx, my) = (p.iter().map(|q| q[0]).sum::<f64>() / n, p.iter().map(|q| q[1]).sum::<f64>() / n);
-        let d = p.iter().map(|q| ((q[0] - mx).powi(2) + (q[1] - my).powi(2)).sqrt()).sum::<f64>() / n;
+        let (mx, my) = (
+            p.iter().map(|q| q[0]).sum::<f64>() / n,
+            p.iter().map(|q| q[1]).sum::<f64>() / n,
+        );
+        let d = p
+            .iter()
+            .map(|q| ((q[0] - mx).powi(2) + (q[1] - my).powi(2)).sqrt())
+            .sum::<f64>()
+            / n;
         let s = std::f64::consts::SQRT_2 / d.max(1e-12);
         Matrix3::new(s, 0.0, -s * mx, 0.0, s, -s * my, 0.0, 0.0, 1.0)
     };
@@ -146,9 +165,15 @@ fn homography(src: &[[f64; 2]], dst: &[[f64; 2]]) -> Option<Matrix3<f64>> {
         }
     }
     let svd = (a.transpose() * &a).symmetric_eigen();
-    let (imin, _) = svd.eigenvalues.iter().enumerate().min_by(|x, y| x.1.total_cmp(y.1))?;
+    let (imin, _) = svd
+        .eigenvalues
+        .iter()
+        .enumerate()
+        .min_by(|x, y| x.1.total_cmp(y.1))?;
     let hv = svd.eigenvectors.column(imin);
-    let hn = Matrix3::new(hv[0], hv[1], hv[2], hv[3], hv[4], hv[5], hv[6], hv[7], hv[8]);
+    let hn = Matrix3::new(
+        hv[0], hv[1], hv[2], hv[3], hv[4], hv[5], hv[6], hv[7], hv[8],
+    );
     Some(td.try_inverse()? * hn * ts)
 }
 
@@ -161,18 +186,32 @@ fn apply(h: &Matrix3<f64>, p: [f64; 2]) -> [f64; 2] {
 ///
 /// # Errors
 /// A reason when too few corners are found or the pose is degenerate.
-pub fn checkerboard_pnp(img: &RgbImage, camera: &Camera, screen: &Screen, square_px: u32) -> Result<BaselinePose, String> {
+pub fn checkerboard_pnp(
+    img: &RgbImage,
+    camera: &Camera,
+    screen: &Screen,
+    square_px: u32,
+) -> Result<BaselinePose, String> {
     let pts = saddle_points(img, 0.4, 2.5);
     if pts.len() < 9 {
-        return Err(format!("checkerboard: {} corners found, need ≥ 9", pts.len()));
+        return Err(format!(
+            "checkerboard: {} corners found, need ≥ 9",
+            pts.len()
+        ));
     }
     let (w, h) = (img.width() as f64, img.height() as f64);
     let c = [(w - 1.0) / 2.0, (h - 1.0) / 2.0];
     let d2 = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2);
-    let c0 = *pts.iter().min_by(|a, b| d2(**a, c).total_cmp(&d2(**b, c))).ok_or("no corners")?;
+    let c0 = *pts
+        .iter()
+        .min_by(|a, b| d2(**a, c).total_cmp(&d2(**b, c)))
+        .ok_or("no corners")?;
     let mut near: Vec<[f64; 2]> = pts.iter().copied().filter(|p| d2(*p, c0) > 1.0).collect();
     near.sort_by(|a, b| d2(*a, c0).total_cmp(&d2(*b, c0)));
-    let g1 = near.first().map(|p| [p[0] - c0[0], p[1] - c0[1]]).ok_or("no neighbour")?;
+    let g1 = near
+        .first()
+        .map(|p| [p[0] - c0[0], p[1] - c0[1]])
+        .ok_or("no neighbour")?;
     let l1 = d2(g1, [0.0, 0.0]).sqrt();
     let g2 = near
         .iter()
@@ -181,7 +220,11 @@ pub fn checkerboard_pnp(img: &RgbImage, camera: &Camera, screen: &Screen, square
         .ok_or("no second grid direction")?;
     // Grid axes: the one closer to image x is screen +X (oriented toward +x); the other is screen
     // −Y on the image (rows grow downward), oriented toward +y.
-    let (mut ax, mut ay) = if g1[0].abs() >= g2[0].abs() { (g1, g2) } else { (g2, g1) };
+    let (mut ax, mut ay) = if g1[0].abs() >= g2[0].abs() {
+        (g1, g2)
+    } else {
+        (g2, g1)
+    };
     if ax[0] < 0.0 {
         ax = [-ax[0], -ax[1]];
     }
@@ -190,8 +233,17 @@ pub fn checkerboard_pnp(img: &RgbImage, camera: &Camera, screen: &Screen, square
     }
     // Image → grid coordinates, first affine from the two vectors, then by homographies.
     let det = ax[0] * ay[1] - ax[1] * ay[0];
-    let affine = Matrix3::new(ay[1] / det, -ay[0] / det, 0.0, -ax[1] / det, ax[0] / det, 0.0, 0.0, 0.0, 1.0)
-        * Matrix3::new(1.0, 0.0, -c0[0], 0.0, 1.0, -c0[1], 0.0, 0.0, 1.0);
+    let affine = Matrix3::new(
+        ay[1] / det,
+        -ay[0] / det,
+        0.0,
+        -ax[1] / det,
+        ax[0] / det,
+        0.0,
+        0.0,
+        0.0,
+        1.0,
+    ) * Matrix3::new(1.0, 0.0, -c0[0], 0.0, 1.0, -c0[1], 0.0, 0.0, 1.0);
     let mut to_grid = affine;
     let mut pairs: Vec<([f64; 2], [f64; 2])> = Vec::new();
     for round in 0..4 {
@@ -200,19 +252,28 @@ pub fn checkerboard_pnp(img: &RgbImage, camera: &Camera, screen: &Screen, square
         for p in &pts {
             let g = apply(&to_grid, *p);
             let r = [g[0].round(), g[1].round()];
-            if (g[0] - r[0]).abs() < 0.2 && (g[1] - r[1]).abs() < 0.2 && r[0].abs().max(r[1].abs()) <= reach {
+            if (g[0] - r[0]).abs() < 0.2
+                && (g[1] - r[1]).abs() < 0.2
+                && r[0].abs().max(r[1].abs()) <= reach
+            {
                 pairs.push((*p, r));
             }
         }
         if pairs.len() < 6 {
-            return Err(format!("checkerboard: only {} corners fit a grid", pairs.len()));
+            return Err(format!(
+                "checkerboard: only {} corners fit a grid",
+                pairs.len()
+            ));
         }
         let (img_pts, grid_pts): (Vec<[f64; 2]>, Vec<[f64; 2]>) = pairs.iter().copied().unzip();
         to_grid = homography(&img_pts, &grid_pts).ok_or("degenerate homography")?;
     }
     // Board frame (screen axes, mm): grid (a, b) → X = a·s, Y = −b·s.
     let s_mm = square_px as f64 * screen.pitch_um * 1e-3;
-    let board: Vec<[f64; 2]> = pairs.iter().map(|(_, g)| [g[0] * s_mm, -g[1] * s_mm]).collect();
+    let board: Vec<[f64; 2]> = pairs
+        .iter()
+        .map(|(_, g)| [g[0] * s_mm, -g[1] * s_mm])
+        .collect();
     let img_pts: Vec<[f64; 2]> = pairs.iter().map(|(p, _)| *p).collect();
     let hmat = homography(&board, &img_pts).ok_or("degenerate homography")?;
     let pitch_mm = camera.output_pitch_um() * 1e-3;
@@ -221,7 +282,12 @@ pub fn checkerboard_pnp(img: &RgbImage, camera: &Camera, screen: &Screen, square
     for _ in 0..3 {
         let k = Matrix3::new(f_px, 0.0, c[0], 0.0, f_px, c[1], 0.0, 0.0, 1.0);
         let ki = k.try_inverse().ok_or("singular K")?;
-        let (r, t) = refine(&decompose(&ki, &hmat).ok_or("degenerate pose")?, &k, &board, &img_pts);
+        let (r, t) = refine(
+            &decompose(&ki, &hmat).ok_or("degenerate pose")?,
+            &k,
+            &board,
+            &img_pts,
+        );
         let centre = -(r.transpose() * t);
         let dir = r.transpose() * Vector3::z();
         if dir.z.abs() < 1e-9 {
@@ -239,7 +305,11 @@ pub fn checkerboard_pnp(img: &RgbImage, camera: &Camera, screen: &Screen, square
     let rms = reprojection_rms(&r, &_t, &k, &board, &img_pts);
     Ok(BaselinePose {
         position_mm: col(rel),
-        axes: Axes { u: col(rt * Vector3::x()), v: col(-(rt * Vector3::y())), w: col(-(rt * Vector3::z())) },
+        axes: Axes {
+            u: col(rt * Vector3::x()),
+            v: col(-(rt * Vector3::y())),
+            w: col(-(rt * Vector3::z())),
+        },
         distance_mm: d,
         corners: pairs.len(),
         rms_px: rms,
@@ -249,7 +319,11 @@ pub fn checkerboard_pnp(img: &RgbImage, camera: &Camera, screen: &Screen, square
 /// Pose (R, t) of the plane z = 0 from a homography board → image.
 fn decompose(ki: &Matrix3<f64>, h: &Matrix3<f64>) -> Option<(Matrix3<f64>, Vector3<f64>)> {
     let m = ki * h;
-    let (h1, h2, h3) = (m.column(0).into_owned(), m.column(1).into_owned(), m.column(2).into_owned());
+    let (h1, h2, h3) = (
+        m.column(0).into_owned(),
+        m.column(1).into_owned(),
+        m.column(2).into_owned(),
+    );
     let mut lambda = 2.0 / (h1.norm() + h2.norm());
     if (lambda * h3).z < 0.0 {
         lambda = -lambda;
@@ -264,7 +338,13 @@ fn decompose(ki: &Matrix3<f64>, h: &Matrix3<f64>) -> Option<(Matrix3<f64>, Vecto
     Some((r, h3 * lambda))
 }
 
-fn reprojection_rms(r: &Matrix3<f64>, t: &Vector3<f64>, k: &Matrix3<f64>, board: &[[f64; 2]], img: &[[f64; 2]]) -> f64 {
+fn reprojection_rms(
+    r: &Matrix3<f64>,
+    t: &Vector3<f64>,
+    k: &Matrix3<f64>,
+    board: &[[f64; 2]],
+    img: &[[f64; 2]],
+) -> f64 {
     let mut s = 0.0;
     for (b, p) in board.iter().zip(img) {
         let q = k * (r * Vector3::new(b[0], b[1], 0.0) + t);
@@ -274,7 +354,12 @@ fn reprojection_rms(r: &Matrix3<f64>, t: &Vector3<f64>, k: &Matrix3<f64>, board:
 }
 
 /// Gauss–Newton on the reprojection error over rotation (axis-angle increment) and translation.
-fn refine(init: &(Matrix3<f64>, Vector3<f64>), k: &Matrix3<f64>, board: &[[f64; 2]], img: &[[f64; 2]]) -> (Matrix3<f64>, Vector3<f64>) {
+fn refine(
+    init: &(Matrix3<f64>, Vector3<f64>),
+    k: &Matrix3<f64>,
+    board: &[[f64; 2]],
+    img: &[[f64; 2]],
+) -> (Matrix3<f64>, Vector3<f64>) {
     let (mut r, mut t) = *init;
     let residuals = |r: &Matrix3<f64>, t: &Vector3<f64>| -> Vec<f64> {
         board
@@ -294,7 +379,11 @@ fn refine(init: &(Matrix3<f64>, Vector3<f64>), k: &Matrix3<f64>, board: &[[f64; 
             let eps = if k6 < 3 { 1e-7 } else { 1e-5 };
             let mut dr = Vector3::zeros();
             let mut dt = Vector3::zeros();
-            if k6 < 3 { dr[k6] = eps } else { dt[k6 - 3] = eps }
+            if k6 < 3 {
+                dr[k6] = eps
+            } else {
+                dt[k6 - 3] = eps
+            }
             let r1 = Rotation3::new(dr).into_inner() * r;
             let ri = residuals(&r1, &(t + dt));
             for i in 0..n {
@@ -302,7 +391,12 @@ fn refine(init: &(Matrix3<f64>, Vector3<f64>), k: &Matrix3<f64>, board: &[[f64; 
             }
         }
         let e = DMatrix::from_column_slice(n, 1, &r0);
-        let Some(step) = (jac.transpose() * &jac).try_inverse().map(|m| m * jac.transpose() * e) else { break };
+        let Some(step) = (jac.transpose() * &jac)
+            .try_inverse()
+            .map(|m| m * jac.transpose() * e)
+        else {
+            break;
+        };
         r = Rotation3::new(Vector3::new(-step[0], -step[1], -step[2])).into_inner() * r;
         t -= Vector3::new(step[3], step[4], step[5]);
         if step.norm() < 1e-10 {

@@ -82,7 +82,10 @@ fn io(path: &Path) -> impl Fn(std::io::Error) -> BenchError + '_ {
 
 /// Writes `bytes` to `path` under a temporary name and renames it.
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), BenchError> {
-    let tmp = path.with_extension(format!("{}.partial", path.extension().and_then(|e| e.to_str()).unwrap_or("")));
+    let tmp = path.with_extension(format!(
+        "{}.partial",
+        path.extension().and_then(|e| e.to_str()).unwrap_or("")
+    ));
     std::fs::write(&tmp, bytes).map_err(io(&tmp))?;
     std::fs::rename(&tmp, path).map_err(io(path))
 }
@@ -94,35 +97,62 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), BenchError> {
 pub fn run(config: &Config, out: &Path) -> Result<Outcome, BenchError> {
     std::fs::create_dir_all(out).map_err(io(out))?;
     let jobs = plan::jobs(&config.plan).map_err(BenchError::Scene)?;
-    let est = runner::estimators();
+    let est = runner::estimators_of(&config.plan);
+    if est.is_empty() {
+        return Err(BenchError::Scene(format!(
+            "the plan names no known estimator: {:?}",
+            config.plan.estimators
+        )));
+    }
     let spec_path = out.join("plan.json");
-    let spec_json = serde_json::to_vec_pretty(&config.plan).map_err(|e| BenchError::Io(e.to_string()))?;
+    let spec_json =
+        serde_json::to_vec_pretty(&config.plan).map_err(|e| BenchError::Io(e.to_string()))?;
     if let Ok(old) = std::fs::read(&spec_path) {
         if old != spec_json {
-            return Err(BenchError::Io(format!("{} holds a different plan: use another --out or delete it", spec_path.display())));
+            return Err(BenchError::Io(format!(
+                "{} holds a different plan: use another --out or delete it",
+                spec_path.display()
+            )));
         }
     }
     write_atomic(&spec_path, &spec_json)?;
     let results = out.join("results.csv");
     let (file, done) = runner::ResultsFile::open(&results, est.len())?;
     let todo: Vec<&Job> = jobs.iter().filter(|j| !done.contains(&j.index)).collect();
-    let gpu = if config.gpu { moire_render::GpuContext::new().ok() } else { None };
-    let backend = if gpu.is_some() { "gpu (wgpu/Vulkan)" } else { "cpu reference" }.to_string();
+    let gpu = if config.gpu {
+        moire_render::GpuContext::new().ok()
+    } else {
+        None
+    };
+    let backend = if gpu.is_some() {
+        "gpu (wgpu/Vulkan)"
+    } else {
+        "cpu reference"
+    }
+    .to_string();
     let file = std::sync::Mutex::new(file);
     let progress = std::sync::Mutex::new((0usize, Instant::now()));
     let total = todo.len();
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(config.jobs.max(1)).build().map_err(|e| BenchError::Io(e.to_string()))?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(config.jobs.max(1))
+        .build()
+        .map_err(|e| BenchError::Io(e.to_string()))?;
     pool.install(|| {
-        todo.par_iter().try_for_each(|job| -> Result<(), BenchError> {
-            let rows = runner::run_job(job, gpu.as_ref(), &est)?;
-            file.lock().map_err(|_| BenchError::Io("results lock".into()))?.append(&rows)?;
-            if config.progress {
-                let mut p = progress.lock().map_err(|_| BenchError::Io("progress lock".into()))?;
-                p.0 += 1;
-                draw_progress(p.0, total, p.1.elapsed().as_secs_f64());
-            }
-            Ok(())
-        })
+        todo.par_iter()
+            .try_for_each(|job| -> Result<(), BenchError> {
+                let rows = runner::run_job(job, gpu.as_ref(), &est)?;
+                file.lock()
+                    .map_err(|_| BenchError::Io("results lock".into()))?
+                    .append(&rows)?;
+                if config.progress {
+                    let mut p = progress
+                        .lock()
+                        .map_err(|_| BenchError::Io("progress lock".into()))?;
+                    p.0 += 1;
+                    draw_progress(p.0, total, p.1.elapsed().as_secs_f64());
+                }
+                Ok(())
+            })
     })?;
     if config.progress && total > 0 {
         eprintln!();
@@ -130,7 +160,13 @@ pub fn run(config: &Config, out: &Path) -> Result<Outcome, BenchError> {
     let text = std::fs::read_to_string(&results).map_err(io(&results))?;
     let recs = report::applicable(&report::parse(&text));
     write_report(out, &recs, &config.plan, &backend)?;
-    Ok(Outcome { planned: jobs.len(), resumed: done.len(), rendered: total, backend, summaries: report::by_estimator(&recs) })
+    Ok(Outcome {
+        planned: jobs.len(),
+        resumed: done.len(),
+        rendered: total,
+        backend,
+        summaries: report::by_estimator(&recs),
+    })
 }
 
 fn draw_progress(done: usize, total: usize, elapsed_s: f64) {
@@ -154,9 +190,17 @@ fn draw_progress(done: usize, total: usize, elapsed_s: f64) {
 ///
 /// # Errors
 /// [`BenchError::Io`].
-pub fn write_report(out: &Path, recs: &[report::Rec], plan: &PlanSpec, backend: &str) -> Result<(), BenchError> {
+pub fn write_report(
+    out: &Path,
+    recs: &[report::Rec],
+    plan: &PlanSpec,
+    backend: &str,
+) -> Result<(), BenchError> {
     let wr = report::working_ranges(recs);
-    write_atomic(&out.join("working_ranges.csv"), report::working_ranges_csv(&wr).as_bytes())?;
+    write_atomic(
+        &out.join("working_ranges.csv"),
+        report::working_ranges_csv(&wr).as_bytes(),
+    )?;
     let mut md = String::new();
     let photos: std::collections::BTreeSet<usize> = recs.iter().map(|r| r.job).collect();
     let _ = writeln!(md, "# Moiré pose bench\n");
@@ -164,55 +208,147 @@ pub fn write_report(out: &Path, recs: &[report::Rec], plan: &PlanSpec, backend: 
         md,
         "{} photos × {} estimators, backend {backend}, seed {}. Poses: tilt of the optical axis uniform in 0–{}° in a random direction, roll uniform in ±{}°. Sensor noise on; the photo is rendered over the centred window the estimators read (centre part with its POI ROIs, and the full mode's ROI grid of side {} × the short side) and placed in a black frame of the camera's full size.\n",
         photos.len(),
-        runner::estimators().len(),
+        runner::estimators_of(plan).len(),
         plan.seed,
         plan.max_tilt_deg,
         plan.max_roll_deg,
         runner::FULL_EXTENT_FRAC
     );
-    let _ = writeln!(md, "Estimators: `paper` (§5–§7 with thin-lens and ray corrections, sub-bin peaks, near/far from the colour phase), `paper-no-thumbnail` (the same without §6.3), `paper-literal` (the paper as printed: pinhole `f`, depth as distance, grid-bin peaks, near side assumed), `full` (least-squares fit of distance, tilts and roll to a grid of local moiré vectors), `checkerboard-pnp` (saddle-point corners of a checkerboard shown on the screen + homography PnP; only on photos of checkerboard content).\n");
-    let _ = writeln!(md, "Not in this build, so not reported: baselines {} (needs a marker on the screen and a decoder).\n", runner::MISSING_BASELINES.join(", "));
-    let _ = writeln!(md, "## Overall\n\n| estimator | photos | success | median pos. error (mm) | p90 pos. error (mm) | median MAE (°) | median abs. distance error (mm) | median own σ_d (mm) | median time (ms) |\n|---|---|---|---|---|---|---|---|---|");
-    let f = |v: f64, p: usize| if v.is_finite() { format!("{v:.p$}") } else { "–".into() };
+    let _ = writeln!(
+        md,
+        "Estimators: `paper` (§5–§7 with thin-lens and ray corrections, sub-bin peaks, near/far from the colour phase), `paper-no-thumbnail` (the same without §6.3), `paper-literal` (the paper as printed: pinhole `f`, depth as distance, grid-bin peaks, near side assumed), `full` (least-squares fit of distance, tilts and roll to a grid of local moiré vectors), `checkerboard-pnp` (saddle-point corners of a checkerboard shown on the screen + homography PnP; only on photos of checkerboard content).\n"
+    );
+    let _ = writeln!(
+        md,
+        "Not in this build, so not reported: baselines {} (needs a marker on the screen and a decoder).\n",
+        runner::MISSING_BASELINES.join(", ")
+    );
+    let _ = writeln!(
+        md,
+        "## Overall\n\n| estimator | photos | success | median pos. error (mm) | p90 pos. error (mm) | median MAE (°) | median abs. distance error (mm) | median own σ_d (mm) | median time (ms) |\n|---|---|---|---|---|---|---|---|---|"
+    );
+    let f = |v: f64, p: usize| {
+        if v.is_finite() {
+            format!("{v:.p$}")
+        } else {
+            "–".into()
+        }
+    };
     for (e, s) in report::by_estimator(recs) {
         let _ = writeln!(
             md,
             "| {e} | {} | {} | {} | {} | {} | {} | {} | {} |",
-            s.n, f(100.0 * s.success_rate, 0) + " %", f(s.median_position_error_mm, 3), f(s.p90_position_error_mm, 3), f(s.median_mae_deg, 3),
-            f(s.median_abs_distance_error_mm, 3), f(s.median_sigma_distance_mm, 4), f(s.median_time_ms, 0)
+            s.n,
+            f(100.0 * s.success_rate, 0) + " %",
+            f(s.median_position_error_mm, 3),
+            f(s.p90_position_error_mm, 3),
+            f(s.median_mae_deg, 3),
+            f(s.median_abs_distance_error_mm, 3),
+            f(s.median_sigma_distance_mm, 4),
+            f(s.median_time_ms, 0)
         );
     }
-    let _ = writeln!(md, "\nPer axis (median of |error| over successes):\n\n| estimator | X (mm) | Y (mm) | Z (mm) | u (°) | v (°) | w (°) |\n|---|---|---|---|---|---|---|");
+    let _ = writeln!(
+        md,
+        "\nPer axis (median of |error| over successes):\n\n| estimator | X (mm) | Y (mm) | Z (mm) | u (°) | v (°) | w (°) |\n|---|---|---|---|---|---|---|"
+    );
     let mut by_e: BTreeMap<&str, Vec<&report::Rec>> = BTreeMap::new();
     for r in recs {
         by_e.entry(&r.estimator).or_default().push(r);
     }
     for (e, rs) in &by_e {
         let ok: Vec<&&report::Rec> = rs.iter().filter(|r| r.ok).collect();
-        let m = |g: &dyn Fn(&report::Rec) -> f64| f(score::median(&ok.iter().map(|r| g(r).abs()).collect::<Vec<_>>()), 3);
-        let _ = writeln!(md, "| {e} | {} | {} | {} | {} | {} | {} |", m(&|r| r.error_xyz_mm[0]), m(&|r| r.error_xyz_mm[1]), m(&|r| r.error_xyz_mm[2]), m(&|r| r.error_uvw_deg[0]), m(&|r| r.error_uvw_deg[1]), m(&|r| r.error_uvw_deg[2]));
+        let m = |g: &dyn Fn(&report::Rec) -> f64| {
+            f(
+                score::median(&ok.iter().map(|r| g(r).abs()).collect::<Vec<_>>()),
+                3,
+            )
+        };
+        let _ = writeln!(
+            md,
+            "| {e} | {} | {} | {} | {} | {} | {} |",
+            m(&|r| r.error_xyz_mm[0]),
+            m(&|r| r.error_xyz_mm[1]),
+            m(&|r| r.error_xyz_mm[2]),
+            m(&|r| r.error_uvw_deg[0]),
+            m(&|r| r.error_uvw_deg[1]),
+            m(&|r| r.error_uvw_deg[2])
+        );
     }
     // Plots: CDFs (Fig. 11).
     let cdf_series = |g: &dyn Fn(&report::Rec) -> f64| -> Vec<(String, Vec<(f64, f64)>)> {
-        by_e.iter().map(|(e, rs)| (e.to_string(), report::cdf(&rs.iter().filter(|r| r.ok).map(|r| g(r)).collect::<Vec<_>>()))).collect()
+        by_e.iter()
+            .map(|(e, rs)| {
+                (
+                    e.to_string(),
+                    report::cdf(&rs.iter().filter(|r| r.ok).map(|r| g(r)).collect::<Vec<_>>()),
+                )
+            })
+            .collect()
     };
-    write_atomic(&out.join("cdf_position.svg"), report::svg_plot("CDF of position error", "position error (mm, log)", "fraction of successes", &cdf_series(&|r| r.position_error_mm), true).as_bytes())?;
-    write_atomic(&out.join("cdf_orientation.svg"), report::svg_plot("CDF of orientation MAE", "MAE (°, log)", "fraction of successes", &cdf_series(&|r| r.mae_deg), true).as_bytes())?;
-    let _ = writeln!(md, "\n![CDF of position error](cdf_position.svg) ![CDF of orientation error](cdf_orientation.svg)\n");
+    write_atomic(
+        &out.join("cdf_position.svg"),
+        report::svg_plot(
+            "CDF of position error",
+            "position error (mm, log)",
+            "fraction of successes",
+            &cdf_series(&|r| r.position_error_mm),
+            true,
+        )
+        .as_bytes(),
+    )?;
+    write_atomic(
+        &out.join("cdf_orientation.svg"),
+        report::svg_plot(
+            "CDF of orientation MAE",
+            "MAE (°, log)",
+            "fraction of successes",
+            &cdf_series(&|r| r.mae_deg),
+            true,
+        )
+        .as_bytes(),
+    )?;
+    let _ = writeln!(
+        md,
+        "\n![CDF of position error](cdf_position.svg) ![CDF of orientation error](cdf_orientation.svg)\n"
+    );
 
-    let _ = writeln!(md, "## Working ranges\n\nA distance passes when every photo there succeeds with position error ≤ {:.0} % of the distance and MAE ≤ {}°; the range is the longest run of passing swept distances on each side of the critical distance `d_c = f + T_s·f/(c·P)`. Predicted: the distances where the centre moiré frequency lies in the paper's resolvable band `f_m ∈ [0.03, 0.15]` cycles/px (direct) and `[0.03, 0.4]` (thumbnail), scaled by `2/P` for a colour period `P` (the 0.4 limit exceeds the colour lattice's Nyquist frequency 1/(2P) = 0.25, so it cannot be reached).\n", 100.0 * report::RANGE_MAX_REL_POSITION_ERROR, report::RANGE_MAX_MAE_DEG);
-    let _ = writeln!(md, "| screen | camera | side | estimator | measured (mm) | median pos. error (mm) | median MAE (°) | predicted direct (mm) | predicted thumbnail (mm) |\n|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(
+        md,
+        "## Working ranges\n\nA distance passes when every photo there succeeds with position error ≤ {:.0} % of the distance and MAE ≤ {}°; the range is the longest run of passing swept distances on each side of the critical distance `d_c = f + T_s·f/(c·P)`. Predicted: the distances where the centre moiré frequency lies in the paper's resolvable band `f_m ∈ [0.03, 0.15]` cycles/px (direct) and `[0.03, 0.4]` (thumbnail), scaled by `2/P` for a colour period `P` (the 0.4 limit exceeds the colour lattice's Nyquist frequency 1/(2P) = 0.25, so it cannot be reached).\n",
+        100.0 * report::RANGE_MAX_REL_POSITION_ERROR,
+        report::RANGE_MAX_MAE_DEG
+    );
+    let _ = writeln!(
+        md,
+        "| screen | camera | side | estimator | measured (mm) | median pos. error (mm) | median MAE (°) | predicted direct (mm) | predicted thumbnail (mm) |\n|---|---|---|---|---|---|---|---|---|"
+    );
     for w in &wr {
-        let iv = w.interval_mm.map(|(a, b)| format!("{a:.0}–{b:.0}")).unwrap_or_else(|| "none".into());
+        let iv = w
+            .interval_mm
+            .map(|(a, b)| format!("{a:.0}–{b:.0}"))
+            .unwrap_or_else(|| "none".into());
         let _ = writeln!(
             md,
             "| {} | {} | {} | {} | {iv} | {} | {} | {:.0}–{:.0} | {:.0}–{:.0} |",
-            w.screen, w.camera, w.side, w.estimator, f(w.median_position_error_mm, 3), f(w.median_mae_deg, 3),
-            w.predicted_direct_mm.0, w.predicted_direct_mm.1, w.predicted_thumbnail_mm.0, w.predicted_thumbnail_mm.1
+            w.screen,
+            w.camera,
+            w.side,
+            w.estimator,
+            f(w.median_position_error_mm, 3),
+            f(w.median_mae_deg, 3),
+            w.predicted_direct_mm.0,
+            w.predicted_direct_mm.1,
+            w.predicted_thumbnail_mm.0,
+            w.predicted_thumbnail_mm.1
         );
     }
     // Error vs distance per pair for the paper and full estimators (Figs. 12, 13).
-    let mut pairs: Vec<(String, String)> = recs.iter().filter(|r| r.sweep == "range").map(|r| (r.screen.clone(), r.camera.clone())).collect();
+    let mut pairs: Vec<(String, String)> = recs
+        .iter()
+        .filter(|r| r.sweep == "range")
+        .map(|r| (r.screen.clone(), r.camera.clone()))
+        .collect();
     pairs.dedup();
     pairs.sort();
     pairs.dedup();
@@ -220,45 +356,91 @@ pub fn write_report(out: &Path, recs: &[report::Rec], plan: &PlanSpec, backend: 
         let series: Vec<(String, Vec<(f64, f64)>)> = by_e
             .iter()
             .map(|(e, rs)| {
-                let mut p: Vec<(f64, f64)> = rs.iter().filter(|r| r.ok && r.sweep == "range" && &r.screen == s && &r.camera == c).map(|r| (r.distance_mm, r.position_error_mm)).collect();
+                let mut p: Vec<(f64, f64)> = rs
+                    .iter()
+                    .filter(|r| r.ok && r.sweep == "range" && &r.screen == s && &r.camera == c)
+                    .map(|r| (r.distance_mm, r.position_error_mm))
+                    .collect();
                 p.sort_by(|a, b| a.0.total_cmp(&b.0));
                 (e.to_string(), p)
             })
             .collect();
         let name = format!("error_vs_distance_{s}_{c}.svg");
-        write_atomic(&out.join(&name), report::svg_plot(&format!("{s} × {c}: position error vs distance"), "distance (mm)", "position error (mm)", &series, false).as_bytes())?;
+        write_atomic(
+            &out.join(&name),
+            report::svg_plot(
+                &format!("{s} × {c}: position error vs distance"),
+                "distance (mm)",
+                "position error (mm)",
+                &series,
+                false,
+            )
+            .as_bytes(),
+        )?;
         let _ = writeln!(md, "\n![{s} × {c}]({name})");
     }
     // Factor sweeps (Figs. 14, 15).
-    for (sweep, title, key) in [("brightness", "Screen brightness", 0), ("content", "Screen content", 1), ("baseline", "Moiré vs checkerboard + PnP (same photos)", 2)] {
+    for (sweep, title, key) in [
+        ("brightness", "Screen brightness", 0),
+        ("content", "Screen content", 1),
+        ("baseline", "Moiré vs checkerboard + PnP (same photos)", 2),
+        ("light", "Ambient light (dark / dim / well-lit room)", 3),
+        (
+            "display",
+            "Display technology: DC vs PWM dimming × shutter speed (rolling shutter)",
+            3,
+        ),
+    ] {
         let rs: Vec<&report::Rec> = recs.iter().filter(|r| r.sweep == sweep).collect();
         if rs.is_empty() {
             continue;
         }
-        let _ = writeln!(md, "\n## {title}\n\n| level | estimator | success | median pos. error (mm) | median MAE (°) |\n|---|---|---|---|---|");
+        let _ = writeln!(
+            md,
+            "\n## {title}\n\n| level | estimator | success | median pos. error (mm) | median MAE (°) |\n|---|---|---|---|---|"
+        );
         let mut g: BTreeMap<(String, String), Vec<&report::Rec>> = BTreeMap::new();
         for r in rs {
             let level = match key {
                 0 => format!("{:.0} %", 100.0 * r.brightness),
                 1 => r.content.clone(),
-                _ => format!("{:.0} mm", r.distance_mm),
+                2 => format!("{:.0} mm", r.distance_mm),
+                _ => r
+                    .overrides
+                    .replace("screen.pwm_frequency_hz=240.0", "240 Hz")
+                    .replace(';', " "),
             };
             g.entry((level, r.estimator.clone())).or_default().push(r);
         }
         for ((level, e), v) in g {
             let s = report::summarize(&v);
-            let _ = writeln!(md, "| {level} | {e} | {} % | {} | {} |", f(100.0 * s.success_rate, 0), f(s.median_position_error_mm, 3), f(s.median_mae_deg, 3));
+            let _ = writeln!(
+                md,
+                "| {level} | {e} | {} % | {} | {} |",
+                f(100.0 * s.success_rate, 0),
+                f(s.median_position_error_mm, 3),
+                f(s.median_mae_deg, 3)
+            );
         }
     }
-    let _ = writeln!(md, "\nFactors not yet modelled by the renderer (display technology with shutter speed, well-lit vs dim room) are not reported.");
     // Failure reasons.
     let mut reasons: BTreeMap<(String, String), usize> = BTreeMap::new();
     for r in recs.iter().filter(|r| !r.ok) {
-        let head: String = r.error.split(':').next().unwrap_or("").chars().take(60).collect();
+        let head: String = r
+            .error
+            .split(':')
+            .next()
+            .unwrap_or("")
+            .chars()
+            .take(60)
+            .collect();
         *reasons.entry((r.estimator.clone(), head)).or_default() += 1;
     }
     if !reasons.is_empty() {
-        let _ = writeln!(md, "\n## Failures\n\n| estimator | reason | count |\n|---|---|---|");
+        let _ = writeln!(
+            md,
+            "\n## Failures\n\n| estimator | reason | count |\n|---|---|---|"
+        );
         for ((e, why), n) in reasons {
             let _ = writeln!(md, "| {e} | {} | {n} |", why.replace('|', "/"));
         }
@@ -293,14 +475,35 @@ pub fn check(base: &Baseline, now: &BTreeMap<String, Summary>) -> Vec<String> {
             continue;
         };
         if n.success_rate < b.success_rate - base.tolerance_success_rate {
-            bad.push(format!("{e}: success rate {:.3} < baseline {:.3} − {}", n.success_rate, b.success_rate, base.tolerance_success_rate));
+            bad.push(format!(
+                "{e}: success rate {:.3} < baseline {:.3} − {}",
+                n.success_rate, b.success_rate, base.tolerance_success_rate
+            ));
         }
-        let worse = |now: f64, was: f64, abs: f64| !(now <= was * (1.0 + base.tolerance_relative) + abs) && was.is_finite();
-        if worse(n.median_position_error_mm, b.median_position_error_mm, base.tolerance_position_mm) {
-            bad.push(format!("{e}: median position error {:.4} mm > baseline {:.4} mm (+{} % + {} mm)", n.median_position_error_mm, b.median_position_error_mm, 100.0 * base.tolerance_relative, base.tolerance_position_mm));
+        let worse = |now: f64, was: f64, abs: f64| {
+            !(now <= was * (1.0 + base.tolerance_relative) + abs) && was.is_finite()
+        };
+        if worse(
+            n.median_position_error_mm,
+            b.median_position_error_mm,
+            base.tolerance_position_mm,
+        ) {
+            bad.push(format!(
+                "{e}: median position error {:.4} mm > baseline {:.4} mm (+{} % + {} mm)",
+                n.median_position_error_mm,
+                b.median_position_error_mm,
+                100.0 * base.tolerance_relative,
+                base.tolerance_position_mm
+            ));
         }
         if worse(n.median_mae_deg, b.median_mae_deg, base.tolerance_mae_deg) {
-            bad.push(format!("{e}: median MAE {:.4}° > baseline {:.4}° (+{} % + {}°)", n.median_mae_deg, b.median_mae_deg, 100.0 * base.tolerance_relative, base.tolerance_mae_deg));
+            bad.push(format!(
+                "{e}: median MAE {:.4}° > baseline {:.4}° (+{} % + {}°)",
+                n.median_mae_deg,
+                b.median_mae_deg,
+                100.0 * base.tolerance_relative,
+                base.tolerance_mae_deg
+            ));
         }
     }
     bad
@@ -311,7 +514,11 @@ pub fn check(base: &Baseline, now: &BTreeMap<String, Summary>) -> Vec<String> {
 /// # Errors
 /// [`BenchError::Baseline`].
 pub fn load_baseline(path: &Path) -> Result<Baseline, BenchError> {
-    let err = |m: String| BenchError::Baseline { path: path.display().to_string(), message: m };
+    let err = |m: String| BenchError::Baseline {
+        path: path.display().to_string(),
+        message: m,
+    };
     let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
-    serde_json::from_str(&text).map_err(|e| err(format!("line {} column {}: {e}", e.line(), e.column())))
+    serde_json::from_str(&text)
+        .map_err(|e| err(format!("line {} column {}: {e}", e.line(), e.column())))
 }

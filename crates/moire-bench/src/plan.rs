@@ -16,6 +16,10 @@ pub enum Sweep {
     Content,
     /// Moiré vs checkerboard + PnP on a checkerboard, near and far (Fig. 18).
     Baseline,
+    /// Dark, dim and well-lit room (§8.8).
+    Light,
+    /// DC vs PWM dimming photographed by a rolling shutter at several shutter speeds (Fig. 19).
+    Display,
 }
 
 impl Sweep {
@@ -26,6 +30,8 @@ impl Sweep {
             Sweep::Brightness => "brightness",
             Sweep::Content => "content",
             Sweep::Baseline => "baseline",
+            Sweep::Light => "light",
+            Sweep::Display => "display",
         }
     }
 }
@@ -55,6 +61,9 @@ pub struct Job {
     pub brightness: f64,
     /// Scene seed.
     pub seed: u64,
+    /// Further scene keys, `--set` syntax (light, display technology).
+    #[serde(default)]
+    pub overrides: Vec<String>,
 }
 
 /// The screens of the paper's Table 1.
@@ -77,6 +86,9 @@ pub struct PlanSpec {
     pub max_roll_deg: f64,
     /// Master seed.
     pub seed: u64,
+    /// Estimators to run, by name (see `runner::estimators`); empty = all.
+    #[serde(default)]
+    pub estimators: Vec<String>,
 }
 
 impl PlanSpec {
@@ -85,7 +97,11 @@ impl PlanSpec {
     pub fn all_pairs() -> Vec<(String, String)> {
         let cat = Catalog::builtin();
         let mut v = Vec::new();
-        for s in cat.screen_ids().into_iter().filter(|s| TABLE1_SCREENS.contains(&s.as_str())) {
+        for s in cat
+            .screen_ids()
+            .into_iter()
+            .filter(|s| TABLE1_SCREENS.contains(&s.as_str()))
+        {
             for c in cat.camera_ids() {
                 v.push((s.clone(), c));
             }
@@ -95,25 +111,40 @@ impl PlanSpec {
 
     /// The full bench: all 28 pairs, 12 distances per side, 2 poses each.
     pub fn full() -> PlanSpec {
-        PlanSpec { pairs: Self::all_pairs(), distances_per_side: 12, photos_per_distance: 2, photos_per_factor: 6, max_tilt_deg: 15.0, max_roll_deg: 30.0, seed: 1 }
+        PlanSpec {
+            pairs: Self::all_pairs(),
+            distances_per_side: 12,
+            photos_per_distance: 2,
+            photos_per_factor: 6,
+            max_tilt_deg: 15.0,
+            max_roll_deg: 30.0,
+            seed: 1,
+            estimators: Vec::new(),
+        }
     }
 
-    /// `--quick`: every pair, fewer photos.
+    /// `--quick`: every pair at one distance per side, no factor sweeps, and the main estimators
+    /// only (the paper's pipeline and the full-model fit).
     pub fn quick() -> PlanSpec {
-        PlanSpec { pairs: Self::all_pairs(), distances_per_side: 2, photos_per_distance: 1, photos_per_factor: 2, max_tilt_deg: 15.0, max_roll_deg: 30.0, seed: 1 }
+        PlanSpec {
+            pairs: Self::all_pairs(),
+            distances_per_side: 1,
+            photos_per_distance: 1,
+            photos_per_factor: 0,
+            max_tilt_deg: 15.0,
+            max_roll_deg: 30.0,
+            seed: 1,
+            estimators: vec!["paper".into(), "full".into()],
+        }
     }
 }
 
-/// Critical distance (zero moiré frequency at the image centre, fronto-parallel) of a pair, mm.
-///
-/// The projected raster frequency of a focused thin lens is linear in the distance:
-/// `f_p = c·(d − f)/(T_s·f)` cycles/px (pitch `c`, focal length `f`, screen pitch `T_s`), so
-/// `f_m = |f_p − 1/P|` vanishes at `d_c = f + T_s·f/(c·P)`.
+/// Critical distance of a pair with the lens focused on the screen, mm
+/// ([`moire_model::critical_distance_mm`]). The projected raster frequency of a focused thin
+/// lens is linear in the distance, `f_p = c·(d − f)/(T_s·f)` cycles/px, so `f_m = |f_p − 1/P|`
+/// vanishes at `d_c = f + T_s·f/(c·P)`.
 pub fn critical_distance_mm(screen: &Screen, camera: &Camera) -> f64 {
-    let f = camera.focal_length_mm;
-    let c = camera.output_pitch_um() * 1e-3;
-    let ts = screen.pitch_um * 1e-3;
-    f + ts * f / (c * camera.cfa_period_px() as f64)
+    moire_model::critical_distance_mm(screen, camera, None)
 }
 
 /// Distance at which the moiré frequency at the centre is `f_m` cycles/px, on the near (`-1`)
@@ -138,7 +169,14 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, String> {
     let cat = Catalog::builtin();
     let mut out = Vec::new();
     let rnd = |idx: usize, draw: u64| moire_render::sensor::uniform(spec.seed, idx as u64, draw);
-    let push = |out: &mut Vec<Job>, sweep, s: &str, c: &str, d: f64, content: &str, brightness: f64| {
+    let push_with = |out: &mut Vec<Job>,
+                     sweep,
+                     s: &str,
+                     c: &str,
+                     d: f64,
+                     content: &str,
+                     brightness: f64,
+                     overrides: &[&str]| {
         let idx = out.len();
         // Tilt direction uniform, magnitude uniform in [0, max]; roll uniform in ±max.
         let tilt = spec.max_tilt_deg * rnd(idx, 1);
@@ -155,8 +193,13 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, String> {
             content: content.into(),
             brightness,
             seed: spec.seed.wrapping_mul(1_000_003).wrapping_add(idx as u64),
+            overrides: overrides.iter().map(|o| o.to_string()).collect(),
         });
     };
+    let push =
+        |out: &mut Vec<Job>, sweep, s: &str, c: &str, d: f64, content: &str, brightness: f64| {
+            push_with(out, sweep, s, c, d, content, brightness, &[])
+        };
     for (s, c) in &spec.pairs {
         let screen = cat.screen(s).map_err(|e| e.to_string())?;
         let camera = cat.camera(c).map_err(|e| e.to_string())?;
@@ -181,20 +224,65 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, String> {
     if let Some((s, c)) = spec.pairs.first() {
         let screen = cat.screen(s).map_err(|e| e.to_string())?;
         let camera = cat.camera(c).map_err(|e| e.to_string())?;
-        let d = distance_for_moire_mm(&screen, &camera, 0.08 * 2.0 / camera.cfa_period_px() as f64, 1.0);
+        let d = distance_for_moire_mm(
+            &screen,
+            &camera,
+            0.08 * 2.0 / camera.cfa_period_px() as f64,
+            1.0,
+        );
         for b in [1.0, 0.7, 0.4, 0.1] {
             for _ in 0..spec.photos_per_factor {
                 push(&mut out, Sweep::Brightness, s, c, d, "white", b);
             }
         }
-        for content in ["white", "red", "green", "blue", "stripes_h:8", "stripes_v:8", "checkerboard:64", "gradient"] {
+        for content in [
+            "white",
+            "red",
+            "green",
+            "blue",
+            "stripes_h:8",
+            "stripes_v:8",
+            "checkerboard:64",
+            "gradient",
+        ] {
             for _ in 0..spec.photos_per_factor {
                 push(&mut out, Sweep::Content, s, c, d, content, 1.0);
             }
         }
+        for lux in ["0", "20", "500"] {
+            let key = format!("light.ambient_lux={lux}");
+            for _ in 0..spec.photos_per_factor {
+                push_with(&mut out, Sweep::Light, s, c, d, "white", 1.0, &[&key]);
+            }
+        }
+        // Fig. 19: a PWM-dimmed backlight (240 Hz, 40 % duty) against DC dimming at the same
+        // brightness, at three shutter speeds.
+        for ms in ["1.0", "4.0", "16.0"] {
+            let t = format!("sensor.exposure_ms={ms}");
+            for dimming in ["\"dc\"", "\"pwm\""] {
+                let dim = format!("screen.dimming={dimming}");
+                for _ in 0..spec.photos_per_factor {
+                    push_with(
+                        &mut out,
+                        Sweep::Display,
+                        s,
+                        c,
+                        d,
+                        "white",
+                        0.4,
+                        &[&dim, "screen.pwm_frequency_hz=240.0", &t],
+                    );
+                }
+            }
+        }
         // The classical baseline on the same photos, near and far of the critical distance.
         for side in [-1.0, 1.0] {
-            let d = distance_for_moire_mm(&screen, &camera, 0.08 * 2.0 / camera.cfa_period_px() as f64, side);
+            let d = distance_for_moire_mm(
+                &screen,
+                &camera,
+                0.08 * 2.0 / camera.cfa_period_px() as f64,
+                side,
+            );
             for _ in 0..spec.photos_per_factor {
                 push(&mut out, Sweep::Baseline, s, c, d, "checkerboard:64", 1.0);
             }

@@ -25,6 +25,8 @@ pub struct Rec {
     pub content: String,
     /// Brightness.
     pub brightness: f64,
+    /// Further scene keys of the job, `;`-separated.
+    pub overrides: String,
     /// Estimator.
     pub estimator: String,
     /// Succeeded.
@@ -73,7 +75,9 @@ fn split_csv(line: &str) -> Vec<String> {
 /// Parses `results.csv` text (header first).
 pub fn parse(text: &str) -> Vec<Rec> {
     let mut lines = text.lines();
-    let Some(header) = lines.next() else { return Vec::new() };
+    let Some(header) = lines.next() else {
+        return Vec::new();
+    };
     let cols: Vec<String> = split_csv(header);
     let idx = |name: &str| cols.iter().position(|c| c == name);
     let mut out: Vec<Rec> = Vec::new();
@@ -81,7 +85,9 @@ pub fn parse(text: &str) -> Vec<Rec> {
         let v = split_csv(l);
         let s = |n: &str| idx(n).and_then(|i| v.get(i)).cloned().unwrap_or_default();
         let f = |n: &str| s(n).parse::<f64>().unwrap_or(f64::NAN);
-        let Ok(job) = s("job").parse::<usize>() else { continue };
+        let Ok(job) = s("job").parse::<usize>() else {
+            continue;
+        };
         out.push(Rec {
             job,
             sweep: s("sweep"),
@@ -90,6 +96,7 @@ pub fn parse(text: &str) -> Vec<Rec> {
             distance_mm: f("distance_mm"),
             content: s("content"),
             brightness: f("brightness"),
+            overrides: s("overrides"),
             estimator: s("estimator"),
             ok: s("status") == "ok",
             skipped: s("status") == "skipped",
@@ -147,20 +154,35 @@ pub fn working_ranges(recs: &[Rec]) -> Vec<WorkingRange> {
     let cat = Catalog::builtin();
     let mut groups: BTreeMap<(String, String, String), Vec<&Rec>> = BTreeMap::new();
     for r in recs.iter().filter(|r| r.sweep == "range") {
-        groups.entry((r.screen.clone(), r.camera.clone(), r.estimator.clone())).or_default().push(r);
+        groups
+            .entry((r.screen.clone(), r.camera.clone(), r.estimator.clone()))
+            .or_default()
+            .push(r);
     }
     let mut out = Vec::new();
     for ((s, c, e), rs) in groups {
-        let (Ok(screen), Ok(camera)) = (cat.screen(&s), cat.camera(&c)) else { continue };
+        let (Ok(screen), Ok(camera)) = (cat.screen(&s), cat.camera(&c)) else {
+            continue;
+        };
         let dc = critical_distance_mm(&screen, &camera);
         let scale = 2.0 / camera.cfa_period_px() as f64;
         for (side, sign) in [("near", -1.0), ("far", 1.0)] {
             let mut by_d: BTreeMap<i64, Vec<&Rec>> = BTreeMap::new();
             for r in rs.iter().filter(|r| (r.distance_mm - dc) * sign > 0.0) {
-                by_d.entry((r.distance_mm * 1000.0).round() as i64).or_default().push(r);
+                by_d.entry((r.distance_mm * 1000.0).round() as i64)
+                    .or_default()
+                    .push(r);
             }
-            let pass = |v: &[&Rec]| v.iter().all(|r| r.ok && r.position_error_mm <= RANGE_MAX_REL_POSITION_ERROR * r.distance_mm && r.mae_deg <= RANGE_MAX_MAE_DEG);
-            let ds: Vec<(f64, bool, &Vec<&Rec>)> = by_d.iter().map(|(k, v)| (*k as f64 / 1000.0, pass(v), v)).collect();
+            let pass = |v: &[&Rec]| {
+                v.iter().all(|r| {
+                    r.ok && r.position_error_mm <= RANGE_MAX_REL_POSITION_ERROR * r.distance_mm
+                        && r.mae_deg <= RANGE_MAX_MAE_DEG
+                })
+            };
+            let ds: Vec<(f64, bool, &Vec<&Rec>)> = by_d
+                .iter()
+                .map(|(k, v)| (*k as f64 / 1000.0, pass(v), v))
+                .collect();
             let (mut best, mut cur): (Option<(usize, usize)>, Option<usize>) = (None, None);
             for (i, d) in ds.iter().enumerate() {
                 if d.1 {
@@ -174,10 +196,16 @@ pub fn working_ranges(recs: &[Rec]) -> Vec<WorkingRange> {
             }
             let (interval_mm, pe, mae) = match best {
                 Some((a, b)) => {
-                    let inside: Vec<&Rec> = ds[a..=b].iter().flat_map(|d| d.2.iter().copied()).collect();
+                    let inside: Vec<&Rec> =
+                        ds[a..=b].iter().flat_map(|d| d.2.iter().copied()).collect();
                     (
                         Some((ds[a].0, ds[b].0)),
-                        median(&inside.iter().map(|r| r.position_error_mm).collect::<Vec<_>>()),
+                        median(
+                            &inside
+                                .iter()
+                                .map(|r| r.position_error_mm)
+                                .collect::<Vec<_>>(),
+                        ),
                         median(&inside.iter().map(|r| r.mae_deg).collect::<Vec<_>>()),
                     )
                 }
@@ -206,16 +234,40 @@ pub fn working_ranges(recs: &[Rec]) -> Vec<WorkingRange> {
 
 /// `working_ranges.csv`.
 pub fn working_ranges_csv(wr: &[WorkingRange]) -> String {
-    let mut s = String::from("screen,camera,side,estimator,near_mm,far_mm,median_position_error_mm,median_mae_deg,predicted_direct_near_mm,predicted_direct_far_mm,predicted_thumbnail_near_mm,predicted_thumbnail_far_mm\n");
-    let f = |v: f64| if v.is_finite() { format!("{v:.1}") } else { String::new() };
-    let g = |v: f64| if v.is_finite() { format!("{v:.4}") } else { String::new() };
+    let mut s = String::from(
+        "screen,camera,side,estimator,near_mm,far_mm,median_position_error_mm,median_mae_deg,predicted_direct_near_mm,predicted_direct_far_mm,predicted_thumbnail_near_mm,predicted_thumbnail_far_mm\n",
+    );
+    let f = |v: f64| {
+        if v.is_finite() {
+            format!("{v:.1}")
+        } else {
+            String::new()
+        }
+    };
+    let g = |v: f64| {
+        if v.is_finite() {
+            format!("{v:.4}")
+        } else {
+            String::new()
+        }
+    };
     for w in wr {
         let (a, b) = w.interval_mm.unwrap_or((f64::NAN, f64::NAN));
         let _ = writeln!(
             s,
             "{},{},{},{},{},{},{},{},{},{},{},{}",
-            w.screen, w.camera, w.side, w.estimator, f(a), f(b), g(w.median_position_error_mm), g(w.median_mae_deg),
-            f(w.predicted_direct_mm.0), f(w.predicted_direct_mm.1), f(w.predicted_thumbnail_mm.0), f(w.predicted_thumbnail_mm.1)
+            w.screen,
+            w.camera,
+            w.side,
+            w.estimator,
+            f(a),
+            f(b),
+            g(w.median_position_error_mm),
+            g(w.median_mae_deg),
+            f(w.predicted_direct_mm.0),
+            f(w.predicted_direct_mm.1),
+            f(w.predicted_thumbnail_mm.0),
+            f(w.predicted_thumbnail_mm.1)
         );
     }
     s
@@ -227,19 +279,31 @@ pub struct Summary {
     /// Rows.
     pub n: usize,
     /// Fraction that succeeded.
+    #[serde(deserialize_with = "nan_if_null")]
     pub success_rate: f64,
     /// Median Euclidean position error of the successes, mm.
+    #[serde(deserialize_with = "nan_if_null")]
     pub median_position_error_mm: f64,
     /// 90th percentile of the position error, mm.
+    #[serde(deserialize_with = "nan_if_null")]
     pub p90_position_error_mm: f64,
     /// Median MAE, degrees.
+    #[serde(deserialize_with = "nan_if_null")]
     pub median_mae_deg: f64,
     /// Median |distance error|, mm.
+    #[serde(deserialize_with = "nan_if_null")]
     pub median_abs_distance_error_mm: f64,
     /// Median of the estimator's own distance standard error (its floor), mm.
+    #[serde(deserialize_with = "nan_if_null")]
     pub median_sigma_distance_mm: f64,
     /// Median estimator time, ms.
+    #[serde(deserialize_with = "nan_if_null")]
     pub median_time_ms: f64,
+}
+
+/// JSON has no NaN: serde_json writes it as `null`, read back here as NaN ("no value").
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(<Option<f64> as serde::Deserialize>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 fn quantile(v: &[f64], q: f64) -> f64 {
@@ -257,7 +321,11 @@ pub fn summarize(rs: &[&Rec]) -> Summary {
     let col = |f: &dyn Fn(&Rec) -> f64| ok.iter().map(|r| f(r)).collect::<Vec<f64>>();
     Summary {
         n: rs.len(),
-        success_rate: if rs.is_empty() { f64::NAN } else { ok.len() as f64 / rs.len() as f64 },
+        success_rate: if rs.is_empty() {
+            f64::NAN
+        } else {
+            ok.len() as f64 / rs.len() as f64
+        },
         median_position_error_mm: median(&col(&|r| r.position_error_mm)),
         p90_position_error_mm: quantile(&col(&|r| r.position_error_mm), 0.9),
         median_mae_deg: median(&col(&|r| r.mae_deg)),
@@ -276,15 +344,31 @@ pub fn by_estimator(recs: &[Rec]) -> BTreeMap<String, Summary> {
     g.into_iter().map(|(k, v)| (k, summarize(&v))).collect()
 }
 
-const COLOURS: [&str; 6] = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b"];
+const COLOURS: [&str; 6] = [
+    "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b",
+];
 
 /// An SVG line plot. `series`: (name, points); log-x when `log_x`.
-pub fn svg_plot(title: &str, xlabel: &str, ylabel: &str, series: &[(String, Vec<(f64, f64)>)], log_x: bool) -> String {
+pub fn svg_plot(
+    title: &str,
+    xlabel: &str,
+    ylabel: &str,
+    series: &[(String, Vec<(f64, f64)>)],
+    log_x: bool,
+) -> String {
     let (w, h, l, r, t, b) = (640.0, 400.0, 70.0, 150.0, 30.0, 50.0);
-    let pts: Vec<(f64, f64)> = series.iter().flat_map(|s| s.1.iter().copied()).filter(|p| p.0.is_finite() && p.1.is_finite() && (!log_x || p.0 > 0.0)).collect();
+    let pts: Vec<(f64, f64)> = series
+        .iter()
+        .flat_map(|s| s.1.iter().copied())
+        .filter(|p| p.0.is_finite() && p.1.is_finite() && (!log_x || p.0 > 0.0))
+        .collect();
     let tx = |x: f64| if log_x { x.log10() } else { x };
-    let (mut x0, mut x1) = pts.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |a, p| (a.0.min(tx(p.0)), a.1.max(tx(p.0))));
-    let (mut y0, mut y1) = pts.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |a, p| (a.0.min(p.1), a.1.max(p.1)));
+    let (mut x0, mut x1) = pts.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |a, p| {
+        (a.0.min(tx(p.0)), a.1.max(tx(p.0)))
+    });
+    let (mut y0, mut y1) = pts.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |a, p| {
+        (a.0.min(p.1), a.1.max(p.1))
+    });
     if !x0.is_finite() {
         (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
     }
@@ -296,44 +380,106 @@ pub fn svg_plot(title: &str, xlabel: &str, ylabel: &str, series: &[(String, Vec<
     }
     let px = |x: f64| l + (tx(x) - x0) / (x1 - x0) * (w - l - r);
     let py = |y: f64| h - b - (y - y0) / (y1 - y0) * (h - t - b);
-    let mut s = format!("<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" font-family=\"sans-serif\" font-size=\"12\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n");
-    let _ = writeln!(s, "<text x=\"{}\" y=\"18\" text-anchor=\"middle\" font-size=\"14\">{}</text>", (w - r + l) / 2.0, esc(title));
-    let _ = writeln!(s, "<rect x=\"{l}\" y=\"{t}\" width=\"{}\" height=\"{}\" fill=\"none\" stroke=\"black\"/>", w - l - r, h - t - b);
+    let mut s = format!(
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" font-family=\"sans-serif\" font-size=\"12\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n"
+    );
+    let _ = writeln!(
+        s,
+        "<text x=\"{}\" y=\"18\" text-anchor=\"middle\" font-size=\"14\">{}</text>",
+        (w - r + l) / 2.0,
+        esc(title)
+    );
+    let _ = writeln!(
+        s,
+        "<rect x=\"{l}\" y=\"{t}\" width=\"{}\" height=\"{}\" fill=\"none\" stroke=\"black\"/>",
+        w - l - r,
+        h - t - b
+    );
     for k in 0..=4 {
         let fx = x0 + (x1 - x0) * k as f64 / 4.0;
         let fy = y0 + (y1 - y0) * k as f64 / 4.0;
         let xv = if log_x { 10f64.powf(fx) } else { fx };
         let xp = l + (w - l - r) * k as f64 / 4.0;
         let yp = py(fy);
-        let _ = writeln!(s, "<text x=\"{xp}\" y=\"{}\" text-anchor=\"middle\">{}</text>", h - b + 16.0, fmt_tick(xv));
-        let _ = writeln!(s, "<text x=\"{}\" y=\"{}\" text-anchor=\"end\">{}</text>", l - 4.0, yp + 4.0, fmt_tick(fy));
-        let _ = writeln!(s, "<line x1=\"{l}\" x2=\"{}\" y1=\"{yp}\" y2=\"{yp}\" stroke=\"#ddd\"/>", w - r);
+        let _ = writeln!(
+            s,
+            "<text x=\"{xp}\" y=\"{}\" text-anchor=\"middle\">{}</text>",
+            h - b + 16.0,
+            fmt_tick(xv)
+        );
+        let _ = writeln!(
+            s,
+            "<text x=\"{}\" y=\"{}\" text-anchor=\"end\">{}</text>",
+            l - 4.0,
+            yp + 4.0,
+            fmt_tick(fy)
+        );
+        let _ = writeln!(
+            s,
+            "<line x1=\"{l}\" x2=\"{}\" y1=\"{yp}\" y2=\"{yp}\" stroke=\"#ddd\"/>",
+            w - r
+        );
     }
-    let _ = writeln!(s, "<text x=\"{}\" y=\"{}\" text-anchor=\"middle\">{}</text>", (w - r + l) / 2.0, h - 12.0, esc(xlabel));
-    let _ = writeln!(s, "<text transform=\"translate(16,{}) rotate(-90)\" text-anchor=\"middle\">{}</text>", (h - b + t) / 2.0, esc(ylabel));
+    let _ = writeln!(
+        s,
+        "<text x=\"{}\" y=\"{}\" text-anchor=\"middle\">{}</text>",
+        (w - r + l) / 2.0,
+        h - 12.0,
+        esc(xlabel)
+    );
+    let _ = writeln!(
+        s,
+        "<text transform=\"translate(16,{}) rotate(-90)\" text-anchor=\"middle\">{}</text>",
+        (h - b + t) / 2.0,
+        esc(ylabel)
+    );
     for (i, (name, p)) in series.iter().enumerate() {
         let c = COLOURS[i % COLOURS.len()];
-        let path: Vec<String> = p.iter().filter(|q| q.0.is_finite() && q.1.is_finite() && (!log_x || q.0 > 0.0)).map(|q| format!("{:.1},{:.1}", px(q.0), py(q.1))).collect();
+        let path: Vec<String> = p
+            .iter()
+            .filter(|q| q.0.is_finite() && q.1.is_finite() && (!log_x || q.0 > 0.0))
+            .map(|q| format!("{:.1},{:.1}", px(q.0), py(q.1)))
+            .collect();
         if !path.is_empty() {
-            let _ = writeln!(s, "<polyline fill=\"none\" stroke=\"{c}\" stroke-width=\"1.5\" points=\"{}\"/>", path.join(" "));
+            let _ = writeln!(
+                s,
+                "<polyline fill=\"none\" stroke=\"{c}\" stroke-width=\"1.5\" points=\"{}\"/>",
+                path.join(" ")
+            );
             for q in &path {
                 let (a, bb) = q.split_once(',').unwrap_or(("0", "0"));
                 let _ = writeln!(s, "<circle cx=\"{a}\" cy=\"{bb}\" r=\"2\" fill=\"{c}\"/>");
             }
         }
         let ly = t + 16.0 * (i as f64 + 1.0);
-        let _ = writeln!(s, "<line x1=\"{}\" x2=\"{}\" y1=\"{ly}\" y2=\"{ly}\" stroke=\"{c}\" stroke-width=\"2\"/><text x=\"{}\" y=\"{}\">{}</text>", w - r + 8.0, w - r + 28.0, w - r + 32.0, ly + 4.0, esc(name));
+        let _ = writeln!(
+            s,
+            "<line x1=\"{}\" x2=\"{}\" y1=\"{ly}\" y2=\"{ly}\" stroke=\"{c}\" stroke-width=\"2\"/><text x=\"{}\" y=\"{}\">{}</text>",
+            w - r + 8.0,
+            w - r + 28.0,
+            w - r + 32.0,
+            ly + 4.0,
+            esc(name)
+        );
     }
     s.push_str("</svg>\n");
     s
 }
 
 fn fmt_tick(v: f64) -> String {
-    if v.abs() >= 100.0 { format!("{v:.0}") } else if v.abs() >= 1.0 { format!("{v:.2}") } else { format!("{v:.3}") }
+    if v.abs() >= 100.0 {
+        format!("{v:.0}")
+    } else if v.abs() >= 1.0 {
+        format!("{v:.2}")
+    } else {
+        format!("{v:.3}")
+    }
 }
 
 fn esc(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
 }
 
 /// Empirical CDF points of values.
@@ -341,5 +487,8 @@ pub fn cdf(v: &[f64]) -> Vec<(f64, f64)> {
     let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
     s.sort_by(f64::total_cmp);
     let n = s.len() as f64;
-    s.iter().enumerate().map(|(i, &x)| (x, (i + 1) as f64 / n)).collect()
+    s.iter()
+        .enumerate()
+        .map(|(i, &x)| (x, (i + 1) as f64 / n))
+        .collect()
 }

@@ -7,11 +7,11 @@ use std::time::Instant;
 
 use moire_model::{Catalog, Scene};
 use moire_pose::{BranchRule, EstimateOptions, Mode};
+use rayon::prelude::*;
 
-
-use crate::plan::Job;
-use crate::score::{score, Errors};
 use crate::BenchError;
+use crate::plan::Job;
+use crate::score::{Errors, score};
 
 /// How an estimator works.
 #[derive(Debug, Clone)]
@@ -37,14 +37,50 @@ pub const FULL_EXTENT_FRAC: f64 = 0.45;
 
 /// The estimators every photo is given.
 pub fn estimators() -> Vec<Estimator> {
-    let ours = EstimateOptions { branch: BranchRule::ColourPhase, full_extent_frac: FULL_EXTENT_FRAC, ..Default::default() };
+    let ours = EstimateOptions {
+        branch: BranchRule::ColourPhase,
+        full_extent_frac: FULL_EXTENT_FRAC,
+        ..Default::default()
+    };
     vec![
-        Estimator { name: "paper", method: Method::Moire(ours) },
-        Estimator { name: "paper-no-thumbnail", method: Method::Moire(EstimateOptions { thumbnail: false, ..ours }) },
-        Estimator { name: "paper-literal", method: Method::Moire(EstimateOptions { full_extent_frac: FULL_EXTENT_FRAC, ..EstimateOptions::paper_literal() }) },
-        Estimator { name: "full", method: Method::Moire(EstimateOptions { mode: Mode::Full, ..ours }) },
-        Estimator { name: "checkerboard-pnp", method: Method::CheckerboardPnp },
+        Estimator {
+            name: "paper",
+            method: Method::Moire(ours),
+        },
+        Estimator {
+            name: "paper-no-thumbnail",
+            method: Method::Moire(EstimateOptions {
+                thumbnail: false,
+                ..ours
+            }),
+        },
+        Estimator {
+            name: "paper-literal",
+            method: Method::Moire(EstimateOptions {
+                full_extent_frac: FULL_EXTENT_FRAC,
+                ..EstimateOptions::paper_literal()
+            }),
+        },
+        Estimator {
+            name: "full",
+            method: Method::Moire(EstimateOptions {
+                mode: Mode::Full,
+                ..ours
+            }),
+        },
+        Estimator {
+            name: "checkerboard-pnp",
+            method: Method::CheckerboardPnp,
+        },
     ]
+}
+
+/// The estimators a plan asks for (all when it names none).
+pub fn estimators_of(plan: &crate::PlanSpec) -> Vec<Estimator> {
+    estimators()
+        .into_iter()
+        .filter(|e| plan.estimators.is_empty() || plan.estimators.iter().any(|n| n == e.name))
+        .collect()
 }
 
 /// Baselines that need screen content and detectors this build does not have yet; the report
@@ -98,27 +134,60 @@ pub struct Row {
 }
 
 /// CSV header of `results.csv`.
-pub const HEADER: &str = "job,sweep,screen,camera,distance_mm,yaw_deg,pitch_deg,roll_deg,content,brightness,seed,estimator,status,error,est_distance_mm,position_error_mm,error_x_mm,error_y_mm,error_z_mm,error_u_deg,error_v_deg,error_w_deg,mae_deg,distance_error_mm,sigma_distance_mm,time_ms,render_s";
+pub const HEADER: &str = "job,sweep,screen,camera,distance_mm,yaw_deg,pitch_deg,roll_deg,content,brightness,seed,overrides,estimator,status,error,est_distance_mm,position_error_mm,error_x_mm,error_y_mm,error_z_mm,error_u_deg,error_v_deg,error_w_deg,mae_deg,distance_error_mm,sigma_distance_mm,time_ms,render_s";
 
 impl Row {
     /// The CSV line (no newline). Error texts are quoted with inner quotes doubled.
     pub fn csv(&self) -> String {
         let j = &self.job;
-        let f = |v: f64| if v.is_finite() { format!("{v:.6}") } else { String::new() };
+        let f = |v: f64| {
+            if v.is_finite() {
+                format!("{v:.6}")
+            } else {
+                String::new()
+            }
+        };
         let (status, err) = match &self.failure {
             None if self.skipped => ("skipped", String::new()),
             None => ("ok", String::new()),
-            Some(e) => ("failed", format!("\"{}\"", e.replace('"', "\"\"").replace(['\n', '\r'], " "))),
+            Some(e) => (
+                "failed",
+                format!("\"{}\"", e.replace('"', "\"\"").replace(['\n', '\r'], " ")),
+            ),
         };
         let e = self.errors;
         let g = |pick: &dyn Fn(&Errors) -> f64| e.as_ref().map(|x| f(pick(x))).unwrap_or_default();
+        let overrides = format!("\"{}\"", j.overrides.join(";").replace('"', "\"\""));
         format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-            j.index, j.sweep.name(), j.screen, j.camera, f(j.distance_mm), f(j.yaw_deg), f(j.pitch_deg), f(j.roll_deg), j.content, f(j.brightness), j.seed,
-            self.estimator, status, err, f(self.est_distance_mm),
-            g(&|x| x.position_mm), g(&|x| x.position_xyz_mm[0]), g(&|x| x.position_xyz_mm[1]), g(&|x| x.position_xyz_mm[2]),
-            g(&|x| x.axis_deg[0]), g(&|x| x.axis_deg[1]), g(&|x| x.axis_deg[2]), g(&|x| x.mae_deg), g(&|x| x.distance_mm),
-            f(self.sigma_distance_mm), f(self.time_ms), f(self.render_s)
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            j.index,
+            j.sweep.name(),
+            j.screen,
+            j.camera,
+            f(j.distance_mm),
+            f(j.yaw_deg),
+            f(j.pitch_deg),
+            f(j.roll_deg),
+            j.content,
+            f(j.brightness),
+            j.seed,
+            overrides,
+            self.estimator,
+            status,
+            err,
+            f(self.est_distance_mm),
+            g(&|x| x.position_mm),
+            g(&|x| x.position_xyz_mm[0]),
+            g(&|x| x.position_xyz_mm[1]),
+            g(&|x| x.position_xyz_mm[2]),
+            g(&|x| x.axis_deg[0]),
+            g(&|x| x.axis_deg[1]),
+            g(&|x| x.axis_deg[2]),
+            g(&|x| x.mae_deg),
+            g(&|x| x.distance_mm),
+            f(self.sigma_distance_mm),
+            f(self.time_ms),
+            f(self.render_s)
         )
     }
 }
@@ -129,25 +198,47 @@ impl Row {
 /// [`BenchError::Scene`] when the job does not make a valid scene.
 pub fn scene(job: &Job) -> Result<Scene, BenchError> {
     let cat = Catalog::builtin();
-    let screen = cat.screen(&job.screen).map_err(|e| BenchError::Scene(e.to_string()))?;
-    let camera = cat.camera(&job.camera).map_err(|e| BenchError::Scene(e.to_string()))?;
-    let f_p = camera.output_pitch_um() * 1e-3 * (job.distance_mm - camera.focal_length_mm) / (screen.pitch_um * 1e-3 * camera.focal_length_mm);
+    let screen = cat
+        .screen(&job.screen)
+        .map_err(|e| BenchError::Scene(e.to_string()))?;
+    let camera = cat
+        .camera(&job.camera)
+        .map_err(|e| BenchError::Scene(e.to_string()))?;
+    let f_p = camera.output_pitch_um() * 1e-3 * (job.distance_mm - camera.focal_length_mm)
+        / (screen.pitch_um * 1e-3 * camera.focal_length_mm);
     let period = camera.cfa_period_px();
     let f_m = (f_p - 1.0 / period as f64).abs();
     let [x0, y0, w, h] = window_px(camera.output_size_px(), period, f_m);
     let text = format!(
         "seed = {seed}\n[screen]\nid = \"{s}\"\ncontent = \"{content}\"\nbrightness = {b}\n[camera]\nid = \"{c}\"\n[pose]\ndistance_mm = {d}\nyaw_deg = {yaw}\npitch_deg = {pitch}\nroll_deg = {roll}\n[sensor]\nnoise = true\n[render]\nwindow_px = [{x0}, {y0}, {w}, {h}]\n",
-        seed = job.seed, s = job.screen, content = job.content, b = job.brightness, c = job.camera,
-        d = job.distance_mm, yaw = job.yaw_deg, pitch = job.pitch_deg, roll = job.roll_deg,
+        seed = job.seed,
+        s = job.screen,
+        content = job.content,
+        b = job.brightness,
+        c = job.camera,
+        d = job.distance_mm,
+        yaw = job.yaw_deg,
+        pitch = job.pitch_deg,
+        roll = job.roll_deg,
     );
-    Scene::from_toml(&text, &format!("bench job {}", job.index), Path::new("."), &[]).map_err(|e| BenchError::Scene(e.to_string()))
+    Scene::from_toml(
+        &text,
+        &format!("bench job {}", job.index),
+        Path::new("."),
+        &job.overrides,
+    )
+    .map_err(|e| BenchError::Scene(e.to_string()))
 }
 
 /// Renders a job and runs every estimator on it. Estimator failures are rows, not errors.
 ///
 /// # Errors
 /// [`BenchError::Render`] when the photo cannot be rendered.
-pub fn run_job(job: &Job, gpu: Option<&moire_render::GpuContext>, est: &[Estimator]) -> Result<Vec<Row>, BenchError> {
+pub fn run_job(
+    job: &Job,
+    gpu: Option<&moire_render::GpuContext>,
+    est: &[Estimator],
+) -> Result<Vec<Row>, BenchError> {
     let sc = scene(job)?;
     let t0 = Instant::now();
     let photo = match gpu {
@@ -168,44 +259,56 @@ pub fn run_job(job: &Job, gpu: Option<&moire_render::GpuContext>, est: &[Estimat
     }
     let mut truth = photo.truth.clone();
     truth.image_size = [w, h];
-    let mut rows = Vec::new();
-    for e in est {
-        let t = Instant::now();
-        let blank = |skipped: bool, failure: Option<String>, time_ms: f64| Row {
-            job: job.clone(),
-            estimator: e.name.into(),
-            failure,
-            skipped,
-            errors: None,
-            est_distance_mm: f64::NAN,
-            sigma_distance_mm: f64::NAN,
-            time_ms,
-            render_s,
-        };
-        let row = match &e.method {
-            Method::Moire(options) => match moire_pose::estimate(&img, &sc.camera, &sc.screen, options) {
-                Ok(p) => Row {
-                    errors: Some(score(p.position_mm, &p.axes, p.distance_mm, &truth)),
-                    est_distance_mm: p.distance_mm,
-                    sigma_distance_mm: p.diagnostics.centre_sigma_distance_mm,
-                    ..blank(false, None, t.elapsed().as_secs_f64() * 1e3)
+    // The estimators are independent: run them side by side (their times are then measured
+    // under that load, as on a phone running other work).
+    let rows: Vec<Row> = est
+        .par_iter()
+        .map(|e| {
+            let t = Instant::now();
+            let blank = |skipped: bool, failure: Option<String>, time_ms: f64| Row {
+                job: job.clone(),
+                estimator: e.name.into(),
+                failure,
+                skipped,
+                errors: None,
+                est_distance_mm: f64::NAN,
+                sigma_distance_mm: f64::NAN,
+                time_ms,
+                render_s,
+            };
+            let row = match &e.method {
+                Method::Moire(options) => {
+                    match moire_pose::estimate(&img, &sc.camera, &sc.screen, options) {
+                        Ok(p) => Row {
+                            errors: Some(score(p.position_mm, &p.axes, p.distance_mm, &truth)),
+                            est_distance_mm: p.distance_mm,
+                            sigma_distance_mm: p.diagnostics.centre_sigma_distance_mm,
+                            ..blank(false, None, t.elapsed().as_secs_f64() * 1e3)
+                        },
+                        Err(err) => blank(
+                            false,
+                            Some(err.to_string()),
+                            t.elapsed().as_secs_f64() * 1e3,
+                        ),
+                    }
+                }
+                Method::CheckerboardPnp => match checkerboard_square_px(&job.content) {
+                    None => blank(true, None, 0.0),
+                    Some(n) => {
+                        match crate::baselines::checkerboard_pnp(&img, &sc.camera, &sc.screen, n) {
+                            Ok(p) => Row {
+                                errors: Some(score(p.position_mm, &p.axes, p.distance_mm, &truth)),
+                                est_distance_mm: p.distance_mm,
+                                ..blank(false, None, t.elapsed().as_secs_f64() * 1e3)
+                            },
+                            Err(err) => blank(false, Some(err), t.elapsed().as_secs_f64() * 1e3),
+                        }
+                    }
                 },
-                Err(err) => blank(false, Some(err.to_string()), t.elapsed().as_secs_f64() * 1e3),
-            },
-            Method::CheckerboardPnp => match checkerboard_square_px(&job.content) {
-                None => blank(true, None, 0.0),
-                Some(n) => match crate::baselines::checkerboard_pnp(&img, &sc.camera, &sc.screen, n) {
-                    Ok(p) => Row {
-                        errors: Some(score(p.position_mm, &p.axes, p.distance_mm, &truth)),
-                        est_distance_mm: p.distance_mm,
-                        ..blank(false, None, t.elapsed().as_secs_f64() * 1e3)
-                    },
-                    Err(err) => blank(false, Some(err), t.elapsed().as_secs_f64() * 1e3),
-                },
-            },
-        };
-        rows.push(row);
-    }
+            };
+            row
+        })
+        .collect();
     Ok(rows)
 }
 
@@ -221,10 +324,17 @@ impl ResultsFile {
     ///
     /// # Errors
     /// [`BenchError::Io`].
-    pub fn open(path: &Path, n_estimators: usize) -> Result<(ResultsFile, std::collections::BTreeSet<usize>), BenchError> {
+    pub fn open(
+        path: &Path,
+        n_estimators: usize,
+    ) -> Result<(ResultsFile, std::collections::BTreeSet<usize>), BenchError> {
         let io = |e: std::io::Error| BenchError::Io(format!("{}: {e}", path.display()));
         let text = std::fs::read_to_string(path).unwrap_or_default();
-        let mut lines: Vec<&str> = text.split_inclusive('\n').filter(|l| l.ends_with('\n')).map(|l| l.trim_end_matches('\n')).collect();
+        let mut lines: Vec<&str> = text
+            .split_inclusive('\n')
+            .filter(|l| l.ends_with('\n'))
+            .map(|l| l.trim_end_matches('\n'))
+            .collect();
         if lines.first() != Some(&HEADER) {
             lines.clear();
         } else {
@@ -236,11 +346,19 @@ impl ResultsFile {
                 *count.entry(j).or_default() += 1;
             }
         }
-        let done: std::collections::BTreeSet<usize> = count.iter().filter(|(_, n)| **n == n_estimators).map(|(j, _)| *j).collect();
+        let done: std::collections::BTreeSet<usize> = count
+            .iter()
+            .filter(|(_, n)| **n == n_estimators)
+            .map(|(j, _)| *j)
+            .collect();
         let mut keep = String::from(HEADER);
         keep.push('\n');
         for l in &lines {
-            if l.split(',').next().and_then(|s| s.parse::<usize>().ok()).is_some_and(|j| done.contains(&j)) {
+            if l.split(',')
+                .next()
+                .and_then(|s| s.parse::<usize>().ok())
+                .is_some_and(|j| done.contains(&j))
+            {
                 keep.push_str(l);
                 keep.push('\n');
             }
@@ -248,7 +366,10 @@ impl ResultsFile {
         let tmp = path.with_extension("csv.partial");
         std::fs::write(&tmp, keep.as_bytes()).map_err(io)?;
         std::fs::rename(&tmp, path).map_err(io)?;
-        let file = std::fs::OpenOptions::new().append(true).open(path).map_err(io)?;
+        let file = std::fs::OpenOptions::new()
+            .append(true)
+            .open(path)
+            .map_err(io)?;
         Ok((ResultsFile { file }, done))
     }
 
@@ -262,6 +383,9 @@ impl ResultsFile {
             buf.push_str(&r.csv());
             buf.push('\n');
         }
-        self.file.write_all(buf.as_bytes()).and_then(|_| self.file.sync_data()).map_err(|e| BenchError::Io(format!("results.csv: {e}")))
+        self.file
+            .write_all(buf.as_bytes())
+            .and_then(|_| self.file.sync_data())
+            .map_err(|e| BenchError::Io(format!("results.csv: {e}")))
     }
 }

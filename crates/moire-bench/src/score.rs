@@ -23,7 +23,11 @@ fn angle_deg(a: [f64; 3], b: [f64; 3]) -> f64 {
     let na = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
     let nb = (b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt();
     // atan2 of |a×b| and a·b keeps precision for tiny angles (acos does not).
-    let c = [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+    let c = [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ];
     let cross = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
     if na == 0.0 || nb == 0.0 {
         return f64::NAN;
@@ -34,8 +38,16 @@ fn angle_deg(a: [f64; 3], b: [f64; 3]) -> f64 {
 /// Scores an estimated position (relative to the virtual origin, screen axes) and axes.
 pub fn score(position_mm: [f64; 3], axes: &Axes, distance_mm: f64, truth: &Truth) -> Errors {
     let t = truth.camera_position_mm;
-    let d = [position_mm[0] - t[0], position_mm[1] - t[1], position_mm[2] - t[2]];
-    let axis_deg = [angle_deg(axes.u, truth.axes.u), angle_deg(axes.v, truth.axes.v), angle_deg(axes.w, truth.axes.w)];
+    let d = [
+        position_mm[0] - t[0],
+        position_mm[1] - t[1],
+        position_mm[2] - t[2],
+    ];
+    let axis_deg = [
+        angle_deg(axes.u, truth.axes.u),
+        angle_deg(axes.v, truth.axes.v),
+        angle_deg(axes.w, truth.axes.w),
+    ];
     Errors {
         position_mm: (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt(),
         position_xyz_mm: d,
@@ -53,7 +65,11 @@ pub fn median(v: &[f64]) -> f64 {
     }
     s.sort_by(f64::total_cmp);
     let n = s.len();
-    if n % 2 == 1 { s[n / 2] } else { (s[n / 2 - 1] + s[n / 2]) / 2.0 }
+    if n % 2 == 1 {
+        s[n / 2]
+    } else {
+        (s[n / 2 - 1] + s[n / 2]) / 2.0
+    }
 }
 
 #[cfg(test)]

@@ -5,8 +5,8 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use moire_bench::report::{parse, working_ranges};
-use moire_bench::runner::{ResultsFile, Row, HEADER};
-use moire_bench::{check, Job, Summary, Sweep};
+use moire_bench::runner::{HEADER, ResultsFile, Row};
+use moire_bench::{Job, Summary, Sweep, check};
 
 fn job(index: usize, distance_mm: f64) -> Job {
     Job {
@@ -21,6 +21,7 @@ fn job(index: usize, distance_mm: f64) -> Job {
         content: "white".into(),
         brightness: 1.0,
         seed: 7,
+        overrides: vec!["light.ambient_lux=20".into()],
     }
 }
 
@@ -28,9 +29,19 @@ fn row(j: &Job, est: &str, err_mm: Option<f64>) -> Row {
     Row {
         job: j.clone(),
         estimator: est.into(),
-        failure: if err_mm.is_none() { Some("no moiré: \"quoted\", with comma".into()) } else { None },
+        failure: if err_mm.is_none() {
+            Some("no moiré: \"quoted\", with comma".into())
+        } else {
+            None
+        },
         skipped: false,
-        errors: err_mm.map(|e| moire_bench::score::Errors { position_mm: e, position_xyz_mm: [e, 0.0, 0.0], axis_deg: [0.1; 3], mae_deg: 0.1, distance_mm: e }),
+        errors: err_mm.map(|e| moire_bench::score::Errors {
+            position_mm: e,
+            position_xyz_mm: [e, 0.0, 0.0],
+            axis_deg: [0.1; 3],
+            mae_deg: 0.1,
+            distance_mm: e,
+        }),
         est_distance_mm: j.distance_mm,
         sigma_distance_mm: 0.01,
         time_ms: 5.0,
@@ -47,7 +58,8 @@ fn a_killed_run_resumes_without_losing_or_redoing_photos() {
     let (mut f, done) = ResultsFile::open(&path, 2).expect("open");
     assert!(done.is_empty());
     let (a, b) = (job(0, 300.0), job(1, 320.0));
-    f.append(&[row(&a, "paper", Some(1.0)), row(&a, "full", None)]).expect("append");
+    f.append(&[row(&a, "paper", Some(1.0)), row(&a, "full", None)])
+        .expect("append");
     drop(f);
     // A kill mid-job: one of job 1's two rows, then a torn line.
     let mut text = std::fs::read_to_string(&path).expect("read");
@@ -56,13 +68,21 @@ fn a_killed_run_resumes_without_losing_or_redoing_photos() {
     text.push_str("1,range,S1,C1,320.0");
     std::fs::write(&path, text).expect("write");
     let (_f, done) = ResultsFile::open(&path, 2).expect("reopen");
-    assert_eq!(done.into_iter().collect::<Vec<_>>(), [0], "job 0 complete, job 1 to redo");
+    assert_eq!(
+        done.into_iter().collect::<Vec<_>>(),
+        [0],
+        "job 0 complete, job 1 to redo"
+    );
     let text = std::fs::read_to_string(&path).expect("read");
     assert!(text.starts_with(HEADER));
     assert_eq!(text.lines().count(), 3, "header + job 0's two rows: {text}");
     let recs = parse(&text);
     assert_eq!(recs.len(), 2);
-    assert!(recs[1].error.contains("\"quoted\", with comma"), "quotes round-trip: {}", recs[1].error);
+    assert!(
+        recs[1].error.contains("\"quoted\", with comma"),
+        "quotes round-trip: {}",
+        recs[1].error
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -70,7 +90,17 @@ fn a_killed_run_resumes_without_losing_or_redoing_photos() {
 fn working_range_is_the_longest_run_of_passing_distances() {
     // d_c(S1, C1) ≈ 320 mm: far-side distances 340..440; 380 fails (error 1 % + ).
     let mut text = format!("{HEADER}\n");
-    for (k, (d, e)) in [(340.0, 0.5), (360.0, 0.6), (380.0, 9.0), (400.0, 0.5), (420.0, 0.5), (440.0, 0.7)].iter().enumerate() {
+    for (k, (d, e)) in [
+        (340.0, 0.5),
+        (360.0, 0.6),
+        (380.0, 9.0),
+        (400.0, 0.5),
+        (420.0, 0.5),
+        (440.0, 0.7),
+    ]
+    .iter()
+    .enumerate()
+    {
         text.push_str(&row(&job(k, *d), "paper", Some(*e)).csv());
         text.push('\n');
     }
@@ -104,8 +134,17 @@ fn check_flags_each_worse_metric() {
         tolerance_position_mm: 0.05,
         tolerance_mae_deg: 0.01,
     };
-    assert!(check(&base, &BTreeMap::from([("paper".to_string(), s(1.0, 1.2, 0.11))])).is_empty());
-    let bad = check(&base, &BTreeMap::from([("paper".to_string(), s(0.8, 1.4, 0.2))]));
+    assert!(
+        check(
+            &base,
+            &BTreeMap::from([("paper".to_string(), s(1.0, 1.2, 0.11))])
+        )
+        .is_empty()
+    );
+    let bad = check(
+        &base,
+        &BTreeMap::from([("paper".to_string(), s(0.8, 1.4, 0.2))]),
+    );
     assert_eq!(bad.len(), 3, "{bad:?}");
     assert_eq!(check(&base, &BTreeMap::new()).len(), 1);
 }
@@ -117,12 +156,22 @@ fn the_repository_baseline_still_holds() {
     let base = moire_bench::load_baseline(&base_path).expect("baseline");
     let out = std::env::temp_dir().join(format!("moire-bench-check-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
-    let cfg = moire_bench::Config { plan: base.plan.clone(), jobs: 1, gpu: true, progress: false };
+    let cfg = moire_bench::Config {
+        plan: base.plan.clone(),
+        jobs: 1,
+        gpu: false,
+        progress: false,
+    };
     let outcome = moire_bench::run(&cfg, &out).expect("bench");
     eprintln!("backend {}; {:?}", outcome.backend, outcome.summaries);
     let bad = check(&base, &outcome.summaries);
     assert!(bad.is_empty(), "regressions: {bad:?}");
-    for f in ["report.md", "results.csv", "working_ranges.csv", "cdf_position.svg"] {
+    for f in [
+        "report.md",
+        "results.csv",
+        "working_ranges.csv",
+        "cdf_position.svg",
+    ] {
         assert!(out.join(f).exists(), "{f} written");
     }
     let _ = std::fs::remove_dir_all(&out);

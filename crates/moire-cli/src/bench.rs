@@ -33,10 +33,15 @@ fn parse_pairs(s: &str) -> anyhow::Result<Vec<(String, String)>> {
     }
     s.split(',')
         .map(|p| {
-            let (a, b) = p.trim().split_once(':').with_context(|| format!("--pairs: `{p}` is not SCREEN:CAMERA"))?;
+            let (a, b) = p
+                .trim()
+                .split_once(':')
+                .with_context(|| format!("--pairs: `{p}` is not SCREEN:CAMERA"))?;
             let cat = moire_model::Catalog::builtin();
-            cat.screen(a).map_err(|e| anyhow::anyhow!("--pairs {p}: {e}"))?;
-            cat.camera(b).map_err(|e| anyhow::anyhow!("--pairs {p}: {e}"))?;
+            cat.screen(a)
+                .map_err(|e| anyhow::anyhow!("--pairs {p}: {e}"))?;
+            cat.camera(b)
+                .map_err(|e| anyhow::anyhow!("--pairs {p}: {e}"))?;
             Ok((a.to_string(), b.to_string()))
         })
         .collect()
@@ -54,7 +59,10 @@ pub fn run(a: Args<'_>) -> anyhow::Result<()> {
         (None, false) => PlanSpec::full(),
     };
     if let Some(p) = a.pairs {
-        anyhow::ensure!(baseline.is_none(), "--pairs cannot change a baseline's plan");
+        anyhow::ensure!(
+            baseline.is_none(),
+            "--pairs cannot change a baseline's plan"
+        );
         plan.pairs = parse_pairs(p)?;
     }
     if baseline.is_none() {
@@ -65,17 +73,28 @@ pub fn run(a: Args<'_>) -> anyhow::Result<()> {
             plan.photos_per_factor = n;
         }
     }
-    let config = Config { plan, jobs: a.jobs, gpu: !a.cpu, progress: true };
+    let config = Config {
+        plan,
+        jobs: a.jobs,
+        gpu: !a.cpu,
+        progress: true,
+    };
     let t = std::time::Instant::now();
     let outcome = moire_bench::run(&config, a.out)?;
     println!(
         "{} photos planned, {} resumed, {} rendered on the {} in {:.0} s",
-        outcome.planned, outcome.resumed, outcome.rendered, outcome.backend, t.elapsed().as_secs_f64()
+        outcome.planned,
+        outcome.resumed,
+        outcome.rendered,
+        outcome.backend,
+        t.elapsed().as_secs_f64()
     );
     for (e, s) in &outcome.summaries {
         println!(
             "  {e:<20} success {:>5.1} %  median position error {:.3} mm  median MAE {:.3}°",
-            100.0 * s.success_rate, s.median_position_error_mm, s.median_mae_deg
+            100.0 * s.success_rate,
+            s.median_position_error_mm,
+            s.median_mae_deg
         );
     }
     println!("report: {}", a.out.join("report.md").display());
@@ -89,7 +108,8 @@ pub fn run(a: Args<'_>) -> anyhow::Result<()> {
             tolerance_mae_deg: 0.01,
         };
         let tmp = path.with_extension("json.partial");
-        std::fs::write(&tmp, serde_json::to_string_pretty(&b)? + "\n").with_context(|| format!("{}: cannot write", tmp.display()))?;
+        std::fs::write(&tmp, serde_json::to_string_pretty(&b)? + "\n")
+            .with_context(|| format!("{}: cannot write", tmp.display()))?;
         std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot write", path.display()))?;
         println!("baseline written: {}", path.display());
     }

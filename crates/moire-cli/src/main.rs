@@ -145,14 +145,39 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 t.critical_distance_mm
             );
             println!("photo: {}", written.photo.display());
-            println!("raw:   {} (DNG: {})", written.raw.display(), written.dng.display());
-            println!("truth: {} (BOP: {}, {})", written.truth.display(), written.bop_camera.display(), written.bop_gt.display());
+            println!(
+                "raw:   {} (DNG: {})",
+                written.raw.display(),
+                written.dng.display()
+            );
+            println!(
+                "truth: {} (BOP: {}, {})",
+                written.truth.display(),
+                written.bop_camera.display(),
+                written.bop_gt.display()
+            );
             Ok(())
         }
-        Command::Estimate { photo, camera, screen, mode, branch, literal, json } => {
-            estimate::run(&photo, &camera, &screen, &mode, &branch, literal, json)
-        }
-        Command::Bench { out, quick, pairs, jobs, check, cpu, write_baseline, distances_per_side, photos_per_factor } => bench::run(bench::Args {
+        Command::Estimate {
+            photo,
+            camera,
+            screen,
+            mode,
+            branch,
+            literal,
+            json,
+        } => estimate::run(&photo, &camera, &screen, &mode, &branch, literal, json),
+        Command::Bench {
+            out,
+            quick,
+            pairs,
+            jobs,
+            check,
+            cpu,
+            write_baseline,
+            distances_per_side,
+            photos_per_factor,
+        } => bench::run(bench::Args {
             out: &out,
             quick,
             pairs: pairs.as_deref(),

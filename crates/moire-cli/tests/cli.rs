@@ -123,7 +123,11 @@ fn broken_scene_files_give_located_errors() {
         ),
         (
             "negative_noise.toml",
-            &["negative_noise.toml:8:1", "sensor.read_noise_e", "non-negative"],
+            &[
+                "negative_noise.toml:8:1",
+                "sensor.read_noise_e",
+                "non-negative",
+            ],
         ),
         (
             "exposure_zero.toml",
@@ -237,33 +241,87 @@ fn estimate_reads_a_rendered_photo_and_rejects_bad_input() {
     let out = fresh_dir("estimate");
     // A small sensor keeps the render quick; the estimator sees a complete photo.
     let o = moire()
-        .arg("render").arg(&scene).arg("--out").arg(&out)
-        .args(["--set", "camera.resolution_px=[1344, 1008]", "--backend", "cpu"])
-        .output().expect("run moire");
+        .arg("render")
+        .arg(&scene)
+        .arg("--out")
+        .arg(&out)
+        .args([
+            "--set",
+            "camera.resolution_px=[1344, 1008]",
+            "--backend",
+            "cpu",
+        ])
+        .output()
+        .expect("run moire");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let cam = out.join("camera.toml");
     std::fs::write(&cam, "id = \"C1\"\nresolution_px = [1344, 1008]\n").expect("camera file");
     let o = moire()
-        .arg("estimate").arg(out.join("photo.png"))
-        .arg("--camera").arg(&cam).args(["--screen", "S1", "--mode", "full", "--json"])
-        .output().expect("run moire");
+        .arg("estimate")
+        .arg(out.join("photo.png"))
+        .arg("--camera")
+        .arg(&cam)
+        .args(["--screen", "S1", "--mode", "full", "--json"])
+        .output()
+        .expect("run moire");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
     let d = v["distance_mm"].as_f64().expect("distance");
-    assert!((d - 350.0).abs() < 3.5, "full-mode distance {d} mm for a 350 mm scene");
-    assert!(v["position_mm"].as_array().is_some_and(|a| a.len() == 3) && v["axes"]["w"].is_array() && v["diagnostics"].is_object());
+    assert!(
+        (d - 350.0).abs() < 3.5,
+        "full-mode distance {d} mm for a 350 mm scene"
+    );
+    assert!(
+        v["position_mm"].as_array().is_some_and(|a| a.len() == 3)
+            && v["axes"]["w"].is_array()
+            && v["diagnostics"].is_object()
+    );
 
     // Bad input: garbage bytes, a missing file, an unknown device.
     let junk = out.join("junk.png");
     std::fs::write(&junk, b"\x89PNG\r\n\x1a\nthis is not a png").expect("junk");
     for (args, needle) in [
-        (vec![junk.display().to_string(), "--camera".into(), "C1".into(), "--screen".into(), "S1".into()], "junk.png"),
-        (vec!["/nonexistent.png".into(), "--camera".into(), "C1".into(), "--screen".into(), "S1".into()], "/nonexistent.png"),
-        (vec![out.join("photo.png").display().to_string(), "--camera".into(), "C9".into(), "--screen".into(), "S1".into()], "C9"),
+        (
+            vec![
+                junk.display().to_string(),
+                "--camera".into(),
+                "C1".into(),
+                "--screen".into(),
+                "S1".into(),
+            ],
+            "junk.png",
+        ),
+        (
+            vec![
+                "/nonexistent.png".into(),
+                "--camera".into(),
+                "C1".into(),
+                "--screen".into(),
+                "S1".into(),
+            ],
+            "/nonexistent.png",
+        ),
+        (
+            vec![
+                out.join("photo.png").display().to_string(),
+                "--camera".into(),
+                "C9".into(),
+                "--screen".into(),
+                "S1".into(),
+            ],
+            "C9",
+        ),
     ] {
-        let o = moire().arg("estimate").args(&args).output().expect("run moire");
+        let o = moire()
+            .arg("estimate")
+            .args(&args)
+            .output()
+            .expect("run moire");
         let err = String::from_utf8_lossy(&o.stderr);
-        assert!(!o.status.success() && !err.contains("panicked") && err.contains(needle), "{args:?}: {err}");
+        assert!(
+            !o.status.success() && !err.contains("panicked") && err.contains(needle),
+            "{args:?}: {err}"
+        );
     }
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -242,7 +242,10 @@ pub fn photo_files(
             )?;
             out.push((format!("{split}/rgb/{stem}.png"), b));
         } else if f == "jpeg" {
-            let b = photo.jpeg.clone().ok_or_else(|| "the scene rendered no JPEG".to_string());
+            let b = photo
+                .jpeg
+                .clone()
+                .ok_or_else(|| "the scene rendered no JPEG".to_string());
             out.push((format!("{split}/rgb/{stem}.jpg"), enc("photo.jpg", b)?));
         }
     }
@@ -254,7 +257,8 @@ pub fn photo_files(
             )?;
             out.push((format!("{split}/raw/{stem}.png"), b));
         } else if f == "dng" {
-            let b = moire_render::dng::encode(&photo.raw_dn, &moire_render::output::dng_info(photo));
+            let b =
+                moire_render::dng::encode(&photo.raw_dn, &moire_render::output::dng_info(photo));
             out.push((format!("{split}/raw/{stem}.dng"), b));
         }
     }

@@ -377,23 +377,8 @@ impl Spec {
             message,
         };
         let f = |key: &str, message: String| field(&segs(key), message);
-        let value: toml::Value = toml::from_str(text).map_err(|e| {
-            let (line, column) = match e.span() {
-                Some(s) => {
-                    let (l, c) = line_col(text, s.start);
-                    (Some(l), Some(c))
-                }
-                None => (None, None),
-            };
-            ModelError::Syntax {
-                origin: Origin::File {
-                    path: path.into(),
-                    line,
-                    column,
-                },
-                message: e.message().trim().to_string(),
-            }
-        })?;
+        let value: toml::Value =
+            toml::from_str(text).map_err(|e| moire_model::catalog::syntax(path, text, &e))?;
         let file: SpecFile = serde_path_to_error::deserialize(value).map_err(|e| {
             use serde_path_to_error::Segment;
             let key: Vec<String> = e
@@ -628,7 +613,10 @@ impl Spec {
                 }
                 seen.push(fmt);
                 if !ok.contains(&fmt.as_str()) {
-                    return Err(f(k, format!("unknown format `{fmt}` (available: {})", ok.join(", "))));
+                    return Err(f(
+                        k,
+                        format!("unknown format `{fmt}` (available: {})", ok.join(", ")),
+                    ));
                 }
             }
         }
@@ -902,11 +890,9 @@ fn critical_distance_mm(
     ];
     let scene = Scene::from_toml(scene_text, "[scene]", base_dir, &sets)
         .map_err(|e| crate::plan::map_scene_error(e, path, spec_text, &BTreeMap::new()))?;
-    let cam = &scene.camera;
-    let k = scene.screen.pitch_um / (cam.cfa_period_px() as f64 * cam.output_pitch_um());
-    let f = cam.focal_length_mm;
-    Ok(match scene.optics.focus_distance_mm {
-        Some(s) => cam.image_distance_mm(s) * k,
-        None => f * (1.0 + k),
-    })
+    Ok(moire_model::critical_distance_mm(
+        &scene.screen,
+        &scene.camera,
+        scene.optics.focus_distance_mm,
+    ))
 }

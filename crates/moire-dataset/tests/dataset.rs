@@ -555,7 +555,12 @@ fn jpeg_and_dng_outputs_are_written_and_verified() {
     let t = tree(&out);
     let jpgs: Vec<&String> = t.keys().filter(|k| k.ends_with(".jpg")).collect();
     let dngs: Vec<&String> = t.keys().filter(|k| k.ends_with(".dng")).collect();
-    assert_eq!((jpgs.len(), dngs.len()), (3, 3), "{:?}", t.keys().collect::<Vec<_>>());
+    assert_eq!(
+        (jpgs.len(), dngs.len()),
+        (3, 3),
+        "{:?}",
+        t.keys().collect::<Vec<_>>()
+    );
     for j in jpgs {
         assert_eq!(&t[j][..2], &[0xFF, 0xD8], "{j} is a JPEG");
     }

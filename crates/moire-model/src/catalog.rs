@@ -356,7 +356,8 @@ pub(crate) fn file_origin(path: &str, text: &str, key_path: &[String]) -> Origin
     }
 }
 
-pub(crate) fn syntax(path: &str, text: &str, e: &toml::de::Error) -> ModelError {
+/// A TOML syntax error of `text` (read from `path`) with its line and column.
+pub fn syntax(path: &str, text: &str, e: &toml::de::Error) -> ModelError {
     let (line, column) = match e.span() {
         Some(s) => {
             let (l, c) = crate::span::line_col(text, s.start);

@@ -222,7 +222,13 @@ impl Screen {
                 // R and B share the left slot (the checkerboard is in the drive); G the right.
                 let slot = |c: f64, primary: usize| {
                     let w = self.subpixel_width_frac / 2.0;
-                    SubpixelRect { primary, x0: c - w / 2.0, y0, x1: c + w / 2.0, y1 }
+                    SubpixelRect {
+                        primary,
+                        x0: c - w / 2.0,
+                        y0,
+                        x1: c + w / 2.0,
+                        y1,
+                    }
                 };
                 [slot(0.25, 0), slot(0.75, 1), slot(0.25, 2)]
             }
@@ -542,6 +548,23 @@ impl Camera {
             ));
         }
         Ok(())
+    }
+}
+
+/// Critical distance of a screen–camera pair, mm: the distance at which the projected screen
+/// pitch equals the CFA colour period at the image centre (zero moiré frequency,
+/// fronto-parallel), `d = f_eff·T_s/(P·c)`. Focused on the screen (`focus_distance_mm = None`),
+/// `f_eff = f·d/(d − f)` and `d_c = f·(1 + T_s/(P·c))`; with a fixed focus distance `s`,
+/// `d_c = f·s/(s − f) · T_s/(P·c)`.
+pub fn critical_distance_mm(
+    screen: &Screen,
+    camera: &Camera,
+    focus_distance_mm: Option<f64>,
+) -> f64 {
+    let k = screen.pitch_um / (camera.cfa_period_px() as f64 * camera.output_pitch_um());
+    match focus_distance_mm {
+        Some(s) => camera.image_distance_mm(s) * k,
+        None => camera.focal_length_mm * (1.0 + k),
     }
 }
 

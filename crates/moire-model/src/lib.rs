@@ -27,11 +27,12 @@ pub mod truth;
 pub use catalog::{Catalog, DeviceKind, load_device_file};
 pub use device::{
     Camera, CfaPattern, Dimming, Screen, Shutter, SubpixelLayout, SubpixelRect, Transfer,
+    critical_distance_mm,
 };
 pub use errors::{ModelError, Origin};
 pub use pose::{Axes, Pose};
 pub use scene::{
-    ChromaSubsampling, Content, Demosaic, Isp, Light, Optics, Pattern, PsfModel, RelativeIllumination, Render, Scene, Sensor,
-    Tone, WhiteBalance,
+    ChromaSubsampling, Content, Demosaic, Isp, Light, Optics, Pattern, PsfModel,
+    RelativeIllumination, Render, Scene, Sensor, Tone, WhiteBalance,
 };
 pub use truth::Truth;

@@ -27,6 +27,9 @@ struct RoiMeas {
     weight: f64,
 }
 
+/// Per-feature residual vectors of one ROI, with their weights.
+type Residuals = Vec<([f64; 2], f64)>;
+
 /// Parameterisation: `[d/d_init − 1, yaw, pitch, roll]` (angles in radians), so that all four
 /// have comparable scales for the simplex.
 struct FitProblem<'a> {
@@ -68,7 +71,7 @@ impl FitProblem<'_> {
 
     /// Per ROI, the residual (model − measured) of each feature's signed alias, weighted by
     /// `w = ln SNR` (returned alongside).
-    fn residuals(&self, pose: Pose) -> Option<Vec<Vec<([f64; 2], f64)>>> {
+    fn residuals(&self, pose: Pose) -> Option<Vec<Residuals>> {
         let m = self.model(pose);
         self.rois
             .iter()
@@ -79,7 +82,10 @@ impl FitProblem<'_> {
                         .iter()
                         .map(|f| {
                             let p = f.predict(fx, fy);
-                            ([p[0] - f.k[0], p[1] - f.k[1]], r.weight * f.snr.max(1.0).ln())
+                            (
+                                [p[0] - f.k[0], p[1] - f.k[1]],
+                                r.weight * f.snr.max(1.0).ln(),
+                            )
                         })
                         .collect(),
                 )
@@ -253,7 +259,11 @@ pub fn fit(
     let res0 = problem
         .residuals(problem.pose(&p2))
         .ok_or(EstimateError::NonFinite("full-model residuals"))?;
-    let mut norms: Vec<f64> = res0.iter().flatten().map(|(a, _)| a[0].hypot(a[1])).collect();
+    let mut norms: Vec<f64> = res0
+        .iter()
+        .flatten()
+        .map(|(a, _)| a[0].hypot(a[1]))
+        .collect();
     norms.sort_by(f64::total_cmp);
     let med = norms.get(norms.len() / 2).copied().unwrap_or(0.0);
     let cut = (5.0 * med).max(2e-4);
@@ -262,7 +272,8 @@ pub fn fit(
     for (r, rr) in kept.iter_mut().zip(&res0) {
         let before = r.features.len();
         let mut it = rr.iter();
-        r.features.retain(|_| it.next().is_some_and(|(a, _)| a[0].hypot(a[1]) <= cut));
+        r.features
+            .retain(|_| it.next().is_some_and(|(a, _)| a[0].hypot(a[1]) <= cut));
         dropped += before - r.features.len();
     }
     kept.retain(|r| !r.features.is_empty());
@@ -272,7 +283,7 @@ pub fn fit(
         problem.d_init_mm,
         problem.principal_px,
     );
-    drop(problem);
+    let _ = problem;
     let (rois, p2, it2) = if dropped > 0 && kept.len() >= 3 {
         let problem2 = FitProblem {
             rois: &kept,
@@ -384,7 +395,11 @@ pub fn fit_centre(
                 + (fx[1] - self.fpx[1]).powi(2)
                 + (fy[0] - self.fpy[0]).powi(2)
                 + (fy[1] - self.fpy[1]).powi(2);
-            Ok(if s.is_finite() { s / (SIGMA_K * SIGMA_K) } else { 1e30 })
+            Ok(if s.is_finite() {
+                s / (SIGMA_K * SIGMA_K)
+            } else {
+                1e30
+            })
         }
     }
     let problem = Centre {
@@ -403,7 +418,11 @@ pub fn fit_centre(
     let (mut yaw, mut pitch) = (init.yaw_deg.to_radians(), init.pitch_deg.to_radians());
     let t = yaw.hypot(pitch);
     if t < 0.02 {
-        let (c, s) = if t > 0.0 { (yaw / t, pitch / t) } else { (1.0, 0.0) };
+        let (c, s) = if t > 0.0 {
+            (yaw / t, pitch / t)
+        } else {
+            (1.0, 0.0)
+        };
         yaw = 0.02 * c;
         pitch = 0.02 * s;
     }
@@ -411,7 +430,12 @@ pub fn fit_centre(
     let (p1, _, problem) = nelder_mead(problem, start, [0.005, 0.03, 0.03, 0.01])?;
     let (p2, _, problem) = nelder_mead(problem, p1, [1e-4, 3e-3, 3e-3, 1e-4])?;
     let pose = problem.base.pose(&p2);
-    for v in [pose.distance_mm, pose.yaw_deg, pose.pitch_deg, pose.roll_deg] {
+    for v in [
+        pose.distance_mm,
+        pose.yaw_deg,
+        pose.pitch_deg,
+        pose.roll_deg,
+    ] {
         crate::errors::finite(v, "centre fit")?;
     }
     Ok(pose)

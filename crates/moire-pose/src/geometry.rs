@@ -317,43 +317,13 @@ pub fn multilaterate(
 /// Y raster `0° + 180° = 180°` (no information on the side). The far side has `f_m` reversed,
 /// so at a fixed measured vector the X-raster phase flips sign across `d_c`.
 pub fn expected_phases_deg(camera: &Camera, screen: &Screen) -> (f64, f64) {
-    let rects = screen.subpixel_rects();
-    let centre = |prim: usize| {
-        let r = rects
-            .iter()
-            .find(|r| r.primary == prim)
-            .copied()
-            .unwrap_or(rects[0]);
-        ((r.x0 + r.x1) / 2.0, (r.y0 + r.y1) / 2.0)
-    };
-    let (xr, yr) = centre(0);
-    let (xb, yb) = centre(2);
-    let p = camera.cfa_period_px();
-    let mean_pos = |colour: usize| {
-        let (mut sx, mut sy, mut n) = (0.0, 0.0, 0.0);
-        for row in 0..p {
-            for col in 0..p {
-                if camera.color_at(col, row) == colour {
-                    sx += col as f64;
-                    sy += row as f64;
-                    n += 1.0;
-                }
-            }
-        }
-        if n > 0.0 {
-            (sx / n, sy / n)
-        } else {
-            (0.0, 0.0)
-        }
-    };
-    let (cr, rr) = mean_pos(0);
-    let (cb, rb) = mean_pos(2);
-    let fc = 1.0 / p as f64;
+    let layout = crate::lattice::PhaseLayout::new(camera, screen);
+    let fc = 1.0 / camera.cfa_period_px() as f64;
     let tau = 2.0 * std::f64::consts::PI;
     // X raster: ξ along screen +X = cell x; g = (f_c, 0).
-    let dx = tau * (xb - xr) - tau * fc * (cb - cr);
+    let dx = tau * layout.dxi[0] - tau * fc * layout.dr[0];
     // Y raster: screen +Y is cell −y; g = (0, −f_c).
-    let dy = tau * (-(yb - yr)) + tau * fc * (rb - rr);
+    let dy = tau * layout.dxi[1] + tau * fc * layout.dr[1];
     (wrap_pi(dx).to_degrees(), wrap_pi(dy).to_degrees())
 }
 

@@ -366,13 +366,7 @@ fn plausible(fpx: [f64; 2], fpy: [f64; 2], prior: &Prior) -> bool {
     smin / smax >= prior.min_sv_ratio && cross < 0.0
 }
 
-fn score(
-    fpx: [f64; 2],
-    fpy: [f64; 2],
-    feats: &[Feature],
-    peaks: &[Peak],
-    prior: &Prior,
-) -> f64 {
+fn score(fpx: [f64; 2], fpy: [f64; 2], feats: &[Feature], peaks: &[Peak], prior: &Prior) -> f64 {
     // High orders explain peaks by chance more easily (more predicted aliases per area):
     // a feature of order o counts ln SNR / o.
     let mut s: f64 = feats
@@ -399,7 +393,16 @@ fn score(
 /// hypotheses found, best first (mirror pairs both included, with equal scores).
 pub fn search(peaks: &[Peak], prior: &Prior) -> Vec<Hypothesis> {
     let fc = prior.fc;
-    let seeds_labels = [(1, 0), (2, 0), (3, 0), (0, 1), (0, 2), (0, 3), (1, 1), (1, -1)];
+    let seeds_labels = [
+        (1, 0),
+        (2, 0),
+        (3, 0),
+        (0, 1),
+        (0, 2),
+        (0, 3),
+        (1, 1),
+        (1, -1),
+    ];
     let n_seed = peaks.len().min(6);
     let mut seeds: Vec<(f64, [f64; 2], [f64; 2])> = Vec::new();
     let loose = |ord: i32| prior.tol + 0.04 * prior.fp_range[1].min(1.0) * ord as f64 * 0.5;
@@ -451,8 +454,14 @@ pub fn search(peaks: &[Peak], prior: &Prior) -> Vec<Hypothesis> {
                 }
                 let (ra, rb) = (fa.raster(), fb.raster());
                 let (na, ma, nb, mb) = (fa.n as f64, fa.m as f64, fb.n as f64, fb.m as f64);
-                let fpx = [(mb * ra[0] - ma * rb[0]) / det, (mb * ra[1] - ma * rb[1]) / det];
-                let fpy = [(na * rb[0] - nb * ra[0]) / det, (na * rb[1] - nb * ra[1]) / det];
+                let fpx = [
+                    (mb * ra[0] - ma * rb[0]) / det,
+                    (mb * ra[1] - ma * rb[1]) / det,
+                ];
+                let fpy = [
+                    (na * rb[0] - nb * ra[0]) / det,
+                    (na * rb[1] - nb * ra[1]) / det,
+                ];
                 if !plausible(fpx, fpy, prior) {
                     continue;
                 }
@@ -563,7 +572,11 @@ impl PhaseLayout {
                     }
                 }
             }
-            if n > 0.0 { (sx / n, sy / n) } else { (0.0, 0.0) }
+            if n > 0.0 {
+                (sx / n, sy / n)
+            } else {
+                (0.0, 0.0)
+            }
         };
         let (cr, rr) = mean_pos(0);
         let (cb, rb) = mean_pos(2);
@@ -613,7 +626,10 @@ mod tests {
         };
         // The truth is one of the hypotheses that predict the same peaks.
         let eq = equivalents(best, &prior());
-        let t = eq.iter().find(|h| ok(h)).expect("truth among the equivalents");
+        let t = eq
+            .iter()
+            .find(|h| ok(h))
+            .expect("truth among the equivalents");
         assert_eq!(best.features.len(), 4);
         let x2 = t.features.iter().find(|f| f.snr == 600.0).expect("feature");
         assert_eq!((x2.n, x2.m), (2, 0), "{t:?}");

@@ -306,12 +306,16 @@ pub fn estimate(
     if hyps.is_empty() {
         return Err(EstimateError::Inconsistent(format!(
             "no raster hypothesis explains the centre peaks {:?}",
-            centre_meas.peaks.iter().take(4).map(|p| p.k).collect::<Vec<_>>()
+            centre_meas
+                .peaks
+                .iter()
+                .take(4)
+                .map(|p| p.k)
+                .collect::<Vec<_>>()
         )));
     }
-    let (mut hyp, branch, colour) = resolve_branch(
-        &hyps, &prior, &prep_rb, &layout, expected, &optics, options,
-    )?;
+    let (mut hyp, branch, colour) =
+        resolve_branch(&hyps, &prior, &prep_rb, &layout, expected, &optics, options)?;
     // Sub-bin refinement of the explained peaks, then M again by least squares.
     refine_features(&mut hyp, &centre_meas.prep, options.subbin);
     if let Some((x, y)) = lattice::solve_features(&hyp.features, 1e-3) {
@@ -336,7 +340,8 @@ pub fn estimate(
     let f_px = optics.focal_px(v);
     let snr_x = fx.snr;
     let snr_y = fy.map_or(snr_x, |f| f.snr);
-    let sigma_fx = spectrum::crb_sigma_frequency(&centre_meas.prep, snr_x) / fx.order().max(1) as f64;
+    let sigma_fx =
+        spectrum::crb_sigma_frequency(&centre_meas.prep, snr_x) / fx.order().max(1) as f64;
     let sigma_fy = fy.map_or(sigma_fx, |f| {
         spectrum::crb_sigma_frequency(&centre_meas.prep, f.snr) / f.order().max(1) as f64
     });
@@ -449,8 +454,8 @@ pub fn estimate(
         pitch_deg: wv[1].clamp(-1.0, 1.0).asin().to_degrees(),
         roll_deg: roll_polar.to_degrees(),
     };
-    let centre_pose = full::fit_centre(camera, &optics, options, principal, fpx, fpy, ml_pose)
-        .unwrap_or(ml_pose);
+    let centre_pose =
+        full::fit_centre(camera, &optics, options, principal, fpx, fpy, ml_pose).unwrap_or(ml_pose);
     let roll = centre_pose.roll_deg.to_radians();
     let axes = centre_pose.axes();
     let theta_m = (-k_x[1]).atan2(k_x[0]);
@@ -520,7 +525,15 @@ pub fn estimate(
             };
             let alt = full::fit_centre(camera, &optics, options, principal, fpx, fpy, mirrored)
                 .unwrap_or(mirrored);
-            let a = full::fit(image, camera, &optics, options, channel, &track, centre_pose);
+            let a = full::fit(
+                image,
+                camera,
+                &optics,
+                options,
+                channel,
+                &track,
+                centre_pose,
+            );
             let b = full::fit(image, camera, &optics, options, channel, &track, alt);
             let (pose, report) = match (a, b) {
                 (Ok(a), Ok(b)) => {
@@ -752,7 +765,10 @@ fn measure_centre(
     let lo_edge = 1.5 / side.max(1) as f64;
     for j in 0..grid.ny {
         for i in 0..grid.nx {
-            let k = [spectrum::bin_frequency(i, grid.nx), spectrum::bin_frequency(j, grid.ny)];
+            let k = [
+                spectrum::bin_frequency(i, grid.nx),
+                spectrum::bin_frequency(j, grid.ny),
+            ];
             let f = k[0].hypot(k[1]);
             if f >= lo_edge && f < band_lo && grid.power[j * grid.nx + i] > low_p {
                 low_p = grid.power[j * grid.nx + i];
@@ -812,11 +828,7 @@ fn measure_centre(
         let tol = 1.5 / side.max(1) as f64;
         for t in &recovered {
             let k = canonical(t.k);
-            if mag(k) <= band_direct
-                || peaks
-                    .iter()
-                    .any(|p| geometry::dist2(p.k, k) < tol)
-            {
+            if mag(k) <= band_direct || peaks.iter().any(|p| geometry::dist2(p.k, k) < tol) {
                 continue;
             }
             peaks.push(lattice::Peak {
@@ -862,7 +874,10 @@ fn refine_features(h: &mut lattice::Hypothesis, prep: &Prepared, subbin: bool) {
 /// one only when a pure raster was not seen.
 fn tracked_features(h: &lattice::Hypothesis) -> Vec<lattice::Feature> {
     let mut v: Vec<lattice::Feature> = Vec::new();
-    for f in [h.best_pure(true), h.best_pure(false)].into_iter().flatten() {
+    for f in [h.best_pure(true), h.best_pure(false)]
+        .into_iter()
+        .flatten()
+    {
         v.push(f);
     }
     let mut rest: Vec<lattice::Feature> = h
@@ -939,7 +954,10 @@ pub(crate) fn measure_features(
     let mut band: Vec<f64> = Vec::with_capacity(nx * ny);
     for j in 0..ny {
         for i in 0..nx {
-            let k = [spectrum::bin_frequency(i, nx), spectrum::bin_frequency(j, ny)];
+            let k = [
+                spectrum::bin_frequency(i, nx),
+                spectrum::bin_frequency(j, ny),
+            ];
             if k[0].hypot(k[1]) >= lo {
                 band.push(grid.power[j * nx + i]);
             }
@@ -1001,9 +1019,9 @@ pub(crate) fn measure_features(
                 if p <= best.0 {
                     continue;
                 }
-                let nearer_other = all.iter().any(|&(n, m, ka)| {
-                    !(n == lab.n && m == lab.m) && geometry::dist2(k, ka) < d
-                });
+                let nearer_other = all
+                    .iter()
+                    .any(|&(n, m, ka)| !(n == lab.n && m == lab.m) && geometry::dist2(k, ka) < d);
                 if nearer_other {
                     continue;
                 }
@@ -1070,13 +1088,17 @@ fn phase_error(
             continue;
         }
         let (meas, _) = spectrum::relative_phase_deg(prep_rb, f.k);
-        let e = geometry::wrap_pi((meas - exp).to_radians()).to_degrees().abs();
+        let e = geometry::wrap_pi((meas - exp).to_radians())
+            .to_degrees()
+            .abs();
         let w = f.snr.max(1.0).ln();
         se += w * e;
         sw += w;
     }
     let fx = h.best_pure(true).or_else(|| h.features.first().copied());
-    let (mx, rx) = fx.map_or((f64::NAN, f64::NAN), |f| spectrum::relative_phase_deg(prep_rb, f.k));
+    let (mx, rx) = fx.map_or((f64::NAN, f64::NAN), |f| {
+        spectrum::relative_phase_deg(prep_rb, f.k)
+    });
     (if sw > 0.0 { Some(se / sw) } else { None }, mx, rx)
 }
 
@@ -1104,7 +1126,10 @@ fn resolve_branch(
     // predicted peaks: lattice shifts of f_pX, f_pY and the near/far mirror).
     let top = hyps[0].score;
     let mut variants: Vec<lattice::Hypothesis> = Vec::new();
-    for h in hyps.iter().filter(|h| h.score >= top - 1e-6 * top.abs().max(1.0)) {
+    for h in hyps
+        .iter()
+        .filter(|h| h.score >= top - 1e-6 * top.abs().max(1.0))
+    {
         for v in lattice::equivalents(h, prior) {
             let dup = variants.iter().any(|u| {
                 geometry::dist2(u.fpx, v.fpx) < 1e-6 && geometry::dist2(u.fpy, v.fpy) < 1e-6
@@ -1141,14 +1166,19 @@ fn resolve_branch(
             .copied()
             .filter(|&i| cands[i].phase_error_deg.is_finite())
             .collect();
-        v.sort_by(|&i, &j| cands[i].phase_error_deg.total_cmp(&cands[j].phase_error_deg));
+        v.sort_by(|&i, &j| {
+            cands[i]
+                .phase_error_deg
+                .total_cmp(&cands[j].phase_error_deg)
+        });
         let Some(&best) = v.first() else {
             return (None, false);
         };
         let e0 = cands[best].phase_error_deg;
         let ok = layout_tells_side
             && e0 < 60.0
-            && v.get(1).is_none_or(|&j| cands[j].phase_error_deg - e0 > 35.0);
+            && v.get(1)
+                .is_none_or(|&j| cands[j].phase_error_deg - e0 > 35.0);
         (Some(best), ok)
     };
     let all: Vec<usize> = (0..cands.len()).collect();
@@ -1219,11 +1249,18 @@ fn resolve_branch(
             .copied()
             .filter(|&i| cands[i].phase_error_deg.is_finite())
             .collect();
-        v.sort_by(|&i, &j| cands[i].phase_error_deg.total_cmp(&cands[j].phase_error_deg));
+        v.sort_by(|&i, &j| {
+            cands[i]
+                .phase_error_deg
+                .total_cmp(&cands[j].phase_error_deg)
+        });
         match (v.first(), v.get(1)) {
-            (Some(&a), b) if layout_tells_side
-                && cands[a].phase_error_deg < 60.0
-                && b.is_none_or(|&b| cands[b].phase_error_deg - cands[a].phase_error_deg > 15.0) =>
+            (Some(&a), b)
+                if layout_tells_side
+                    && cands[a].phase_error_deg < 60.0
+                    && b.is_none_or(|&b| {
+                        cands[b].phase_error_deg - cands[a].phase_error_deg > 15.0
+                    }) =>
             {
                 Some(a)
             }
@@ -1233,7 +1270,8 @@ fn resolve_branch(
     let chosen = match by_phase(&pool) {
         _ if natural_pick.is_some()
             && ((options.branch == BranchRule::ColourPhase && !conclusive)
-                || (options.branch != BranchRule::ColourPhase && options.colour_identification)) =>
+                || (options.branch != BranchRule::ColourPhase
+                    && options.colour_identification)) =>
         {
             decided_by = if options.branch == BranchRule::ColourPhase {
                 "colour phase among the paper-model variants"
@@ -1273,7 +1311,9 @@ fn resolve_branch(
     let c = cands[chosen];
     let fx = h.best_pure(true).or_else(|| h.features.first().copied());
     let fy = h.best_pure(false);
-    let (mx, rx) = fx.map_or((f64::NAN, f64::NAN), |f| spectrum::relative_phase_deg(prep_rb, f.k));
+    let (mx, rx) = fx.map_or((f64::NAN, f64::NAN), |f| {
+        spectrum::relative_phase_deg(prep_rb, f.k)
+    });
     let my = fy.map_or(f64::NAN, |f| spectrum::relative_phase_deg(prep_rb, f.k).0);
     let colour = ColourPhaseReport {
         measured_x_deg: mx,
@@ -1282,7 +1322,9 @@ fn resolve_branch(
         expected_near_x_deg: fx.map_or(expected.0, |f| {
             lattice::expected_phase_deg(layout, f.n, f.m, f.g)
         }),
-        expected_y_deg: fy.map_or(expected.1, |f| lattice::expected_phase_deg(layout, f.n, f.m, f.g)),
+        expected_y_deg: fy.map_or(expected.1, |f| {
+            lattice::expected_phase_deg(layout, f.n, f.m, f.g)
+        }),
         conclusive,
         indicated_side,
     };

@@ -714,8 +714,8 @@ impl<'a> Classifier<'a> {
                 (q[ax][1] + r - lo).floor() as i64 + 1,
             ]
         };
-        let off = |c: [i64; 2], ax: usize| c[1] < 0 || c[0] > self.res[ax] - 1;
-        let on = |c: [i64; 2], ax: usize| c[0] >= 0 && c[1] <= self.res[ax] - 1;
+        let off = |c: [i64; 2], ax: usize| c[1] < 0 || c[0] >= self.res[ax];
+        let on = |c: [i64; 2], ax: usize| c[0] >= 0 && c[1] < self.res[ax];
         if any_box && !any_psf {
             // Exact box path only: zero when every primary's aperture misses the screen.
             let zero = (0..3).all(|p| (0..2).any(|ax| off(range(p, ax, self.half * jsum[ax]), ax)));
@@ -730,14 +730,14 @@ impl<'a> Classifier<'a> {
             return (TileClass::General, any_psf, true);
         }
         let (mut zero, mut fourier) = (true, true);
-        for p in 0..3 {
+        for (p, sp) in sig.iter().enumerate() {
             let mut c = [[0i64; 2]; 2];
             let (mut p_off, mut p_four) = (false, true);
             for ax in 0..2 {
-                let reach = 6.0 * sig[p][1] * jn[ax][1];
+                let reach = 6.0 * sp[1] * jn[ax][1];
                 c[ax] = range(p, ax, self.tm * jsum[ax] + reach);
                 p_off |= off(c[ax], ax);
-                p_four &= on(c[ax], ax) && sig[p][0] * jn[ax][0] >= CLASS_GROWTH * self.s_min;
+                p_four &= on(c[ax], ax) && sp[0] * jn[ax][0] >= CLASS_GROWTH * self.s_min;
             }
             zero &= p_off;
             fourier &= p_four && self.flat(p, c[0], c[1]);

@@ -175,7 +175,9 @@ pub fn truth(scene: &Scene, setup: &Setup) -> Truth {
     let cam = &scene.camera;
     let period = cam.cfa_period_px() as f64;
     let ts_mm = scene.screen.pitch_um * 1e-3;
-    let critical = p.f_px[0] * ts_mm / period;
+    // For this photo's focus setting (the truth's K).
+    let critical =
+        moire_model::critical_distance_mm(&scene.screen, cam, Some(scene.focus_distance_mm()));
     let v3 = |v: nalgebra::Vector3<f64>| [v.x, v.y, v.z];
     let cfa_at_origin = {
         let cell = setup.cfa_cell;
@@ -214,9 +216,14 @@ pub fn truth(scene: &Scene, setup: &Setup) -> Truth {
         black_level_dn: cam.black_level_dn,
         white_level_dn: ((1u64 << cam.adc_bits) - 1) as u32,
         aruco: match scene.content {
-            moire_model::Content::Pattern(moire_model::Pattern::Aruco { id, module_px }) => Some(
-                moire_model::targets::ArucoTruth::new(id, module_px, ts_mm, scene.screen.resolution_px),
-            ),
+            moire_model::Content::Pattern(moire_model::Pattern::Aruco { id, module_px }) => {
+                Some(moire_model::targets::ArucoTruth::new(
+                    id,
+                    module_px,
+                    ts_mm,
+                    scene.screen.resolution_px,
+                ))
+            }
             _ => None,
         },
         checkerboard: match scene.content {
