@@ -320,21 +320,7 @@ pub(crate) fn map_scene_error(
     text: &str,
     map: &BTreeMap<String, Vec<String>>,
 ) -> ModelError {
-    let at = |key: &[String]| match moire_model::span::locate(text, key) {
-        Some(off) => {
-            let (l, c) = moire_model::span::line_col(text, off);
-            Origin::File {
-                path: path.into(),
-                line: Some(l),
-                column: Some(c),
-            }
-        }
-        None => Origin::File {
-            path: path.into(),
-            line: None,
-            column: None,
-        },
-    };
+    let at = |key: &[String]| moire_model::catalog::file_origin(path, text, key);
     match e {
         ModelError::Field {
             origin,

@@ -5,7 +5,6 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use moire_model::span::{line_col, locate};
 use moire_model::{Catalog, ModelError, Origin, Scene};
 use serde::de::{self, Deserializer, SeqAccess, Visitor};
 use serde::{Deserialize, Serialize};
@@ -329,21 +328,7 @@ pub const PHOTO_FORMATS: &[&str] = &["png", "jpeg"];
 pub const RAW_FORMATS: &[&str] = &["png", "dng"];
 
 fn origin_at(path: &str, text: &str, key: &[String]) -> Origin {
-    match locate(text, key) {
-        Some(off) => {
-            let (l, c) = line_col(text, off);
-            Origin::File {
-                path: path.into(),
-                line: Some(l),
-                column: Some(c),
-            }
-        }
-        None => Origin::File {
-            path: path.into(),
-            line: None,
-            column: None,
-        },
-    }
+    moire_model::catalog::file_origin(path, text, key)
 }
 
 /// Splits a dotted key into segments.

@@ -338,7 +338,8 @@ pub(crate) fn clean_serde_message(m: &str) -> String {
     lines.join("; ").trim_end_matches('.').to_string()
 }
 
-pub(crate) fn file_origin(path: &str, text: &str, key_path: &[String]) -> Origin {
+/// The origin of a dotted key in a TOML text: the file with the key's line and column when found.
+pub fn file_origin(path: &str, text: &str, key_path: &[String]) -> Origin {
     match crate::span::locate(text, key_path) {
         Some(off) => {
             let (line, column) = crate::span::line_col(text, off);
