@@ -81,7 +81,7 @@ fn io(path: &Path) -> impl Fn(std::io::Error) -> BenchError + '_ {
 }
 
 /// Writes `bytes` to `path` under a temporary name and renames it.
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), BenchError> {
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), BenchError> {
     let tmp = path.with_extension(format!(
         "{}.partial",
         path.extension().and_then(|e| e.to_str()).unwrap_or("")
@@ -507,6 +507,31 @@ pub fn check(base: &Baseline, now: &BTreeMap<String, Summary>) -> Vec<String> {
         }
     }
     bad
+}
+
+impl Baseline {
+    /// A baseline of a run's plan and metrics with the default tolerances (success rate −0.05;
+    /// median errors +25 % plus 0.05 mm / 0.01°).
+    pub fn from_run(plan: PlanSpec, metrics: BTreeMap<String, Summary>) -> Baseline {
+        Baseline {
+            plan,
+            metrics,
+            tolerance_success_rate: 0.05,
+            tolerance_relative: 0.25,
+            tolerance_position_mm: 0.05,
+            tolerance_mae_deg: 0.01,
+        }
+    }
+}
+
+/// Writes a baseline file (atomically).
+///
+/// # Errors
+/// [`BenchError::Io`].
+pub fn save_baseline(path: &Path, base: &Baseline) -> Result<(), BenchError> {
+    let mut text = serde_json::to_string_pretty(base).map_err(|e| BenchError::Io(e.to_string()))?;
+    text.push('\n');
+    write_atomic(path, text.as_bytes())
 }
 
 /// Loads a baseline file.

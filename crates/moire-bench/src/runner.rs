@@ -363,9 +363,7 @@ impl ResultsFile {
                 keep.push('\n');
             }
         }
-        let tmp = path.with_extension("csv.partial");
-        std::fs::write(&tmp, keep.as_bytes()).map_err(io)?;
-        std::fs::rename(&tmp, path).map_err(io)?;
+        crate::write_atomic(path, keep.as_bytes())?;
         let file = std::fs::OpenOptions::new()
             .append(true)
             .open(path)

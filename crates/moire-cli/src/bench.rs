@@ -99,18 +99,8 @@ pub fn run(a: Args<'_>) -> anyhow::Result<()> {
     }
     println!("report: {}", a.out.join("report.md").display());
     if let Some(path) = a.write_baseline {
-        let b = moire_bench::Baseline {
-            plan: config.plan.clone(),
-            metrics: outcome.summaries.clone(),
-            tolerance_success_rate: 0.05,
-            tolerance_relative: 0.25,
-            tolerance_position_mm: 0.05,
-            tolerance_mae_deg: 0.01,
-        };
-        let tmp = path.with_extension("json.partial");
-        std::fs::write(&tmp, serde_json::to_string_pretty(&b)? + "\n")
-            .with_context(|| format!("{}: cannot write", tmp.display()))?;
-        std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot write", path.display()))?;
+        let b = moire_bench::Baseline::from_run(config.plan.clone(), outcome.summaries.clone());
+        moire_bench::save_baseline(path, &b)?;
         println!("baseline written: {}", path.display());
     }
     if let Some(b) = baseline {

@@ -183,6 +183,11 @@ pub struct SubpixelRect {
 }
 
 impl SubpixelRect {
+    /// Centre `(x, y)` in cell units.
+    pub fn centre(&self) -> (f64, f64) {
+        ((self.x0 + self.x1) / 2.0, (self.y0 + self.y1) / 2.0)
+    }
+
     /// Area in cell units (fraction of the cell).
     pub fn area(&self) -> f64 {
         (self.x1 - self.x0) * (self.y1 - self.y0)
@@ -200,7 +205,8 @@ impl Screen {
         }
     }
 
-    /// The emitting rectangles of one pixel cell, one per primary, in cell units.
+    /// The emitting rectangles of one pixel cell, one per primary and indexed by it, in cell
+    /// units.
     pub fn subpixel_rects(&self) -> [SubpixelRect; 3] {
         let h = self.subpixel_height_frac;
         let (y0, y1) = (0.5 - h / 2.0, 0.5 + h / 2.0);

@@ -307,14 +307,7 @@ pub fn fit(
         principal_px: p_pp,
     };
     let pose = problem.pose(&p2);
-    for v in [
-        pose.distance_mm,
-        pose.yaw_deg,
-        pose.pitch_deg,
-        pose.roll_deg,
-    ] {
-        crate::errors::finite(v, "full-model fit")?;
-    }
+    finite_pose(&pose, "full-model fit")?;
     let res = problem
         .residuals(pose)
         .ok_or(EstimateError::NonFinite("full-model residuals"))?;
@@ -430,13 +423,19 @@ pub fn fit_centre(
     let (p1, _, problem) = nelder_mead(problem, start, [0.005, 0.03, 0.03, 0.01])?;
     let (p2, _, problem) = nelder_mead(problem, p1, [1e-4, 3e-3, 3e-3, 1e-4])?;
     let pose = problem.base.pose(&p2);
+    finite_pose(&pose, "centre fit")?;
+    Ok(pose)
+}
+
+/// Every fitted pose parameter is finite, else [`EstimateError::NonFinite`] naming the fit.
+fn finite_pose(pose: &Pose, what: &'static str) -> Result<(), EstimateError> {
     for v in [
         pose.distance_mm,
         pose.yaw_deg,
         pose.pitch_deg,
         pose.roll_deg,
     ] {
-        crate::errors::finite(v, "centre fit")?;
+        crate::errors::finite(v, what)?;
     }
-    Ok(pose)
+    Ok(())
 }

@@ -276,36 +276,59 @@ fn explain(
     (feats, idx)
 }
 
+/// Normal equations `A u = b` of the weighted least-squares problem for the raster frequencies
+/// `u = (fpx0, fpx1, fpy0, fpy1)`.
+struct NormalEquations {
+    a: Matrix4<f64>,
+    b: Vector4<f64>,
+}
+
+impl NormalEquations {
+    /// Each labelled feature `(n, m)` observes `n·f_pX + m·f_pY` (both components), weighted by
+    /// `ln SNR`.
+    fn from_features(features: &[Feature]) -> NormalEquations {
+        let mut ne = NormalEquations {
+            a: Matrix4::zeros(),
+            b: Vector4::zeros(),
+        };
+        for f in features {
+            let w = f.snr.max(1.0).ln().max(0.1);
+            let r = f.raster();
+            let (n, m) = (f.n as f64, f.m as f64);
+            ne.add([n, 0.0, m, 0.0], r[0], w);
+            ne.add([0.0, n, 0.0, m], r[1], w);
+        }
+        ne
+    }
+
+    /// Adds the equation `row · u = rhs` with weight `w`.
+    fn add(&mut self, row: [f64; 4], rhs: f64, w: f64) {
+        for i in 0..4 {
+            for j in 0..4 {
+                self.a[(i, j)] += w * row[i] * row[j];
+            }
+            self.b[i] += w * row[i] * rhs;
+        }
+    }
+
+    /// `(f_pX, f_pY)`, or `None` when singular or non-finite.
+    fn solve(&self) -> Option<([f64; 2], [f64; 2])> {
+        let u = self.a.lu().solve(&self.b)?;
+        u.iter()
+            .all(|v| v.is_finite())
+            .then(|| ([u[0], u[1]], [u[2], u[3]]))
+    }
+}
+
 /// Weighted least squares for `M` from labelled features (weights `ln SNR`), with a weak prior `f_pY ≈ J·f_pX`
 /// (the fronto-parallel quarter turn) so that X-only feature sets stay determined.
 pub fn solve_features(features: &[Feature], prior_weight: f64) -> Option<([f64; 2], [f64; 2])> {
     // Unknowns u = (fpx0, fpx1, fpy0, fpy1).
-    let mut a = Matrix4::<f64>::zeros();
-    let mut b = Vector4::<f64>::zeros();
-    let mut add = |row: [f64; 4], rhs: f64, w: f64| {
-        for i in 0..4 {
-            for j in 0..4 {
-                a[(i, j)] += w * row[i] * row[j];
-            }
-            b[i] += w * row[i] * rhs;
-        }
-    };
-    for f in features {
-        let w = f.snr.max(1.0).ln().max(0.1);
-        let r = f.raster();
-        let (n, m) = (f.n as f64, f.m as f64);
-        add([n, 0.0, m, 0.0], r[0], w);
-        add([0.0, n, 0.0, m], r[1], w);
-    }
+    let mut ne = NormalEquations::from_features(features);
     // f_pY = (f_pX1, −f_pX0): fpy0 − fpx1 = 0, fpy1 + fpx0 = 0.
-    add([0.0, -1.0, 1.0, 0.0], 0.0, prior_weight);
-    add([1.0, 0.0, 0.0, 1.0], 0.0, prior_weight);
-    let u = a.lu().solve(&b)?;
-    if u.iter().all(|v| v.is_finite()) {
-        Some(([u[0], u[1]], [u[2], u[3]]))
-    } else {
-        None
-    }
+    ne.add([0.0, -1.0, 1.0, 0.0], 0.0, prior_weight);
+    ne.add([1.0, 0.0, 0.0, 1.0], 0.0, prior_weight);
+    ne.solve()
 }
 
 /// Weighted least squares for a local `M` from labelled features with a weak prior toward
@@ -316,35 +339,14 @@ pub fn solve_local(
     fpy0: [f64; 2],
     prior_weight: f64,
 ) -> Option<([f64; 2], [f64; 2])> {
-    let mut a = Matrix4::<f64>::zeros();
-    let mut b = Vector4::<f64>::zeros();
-    let mut add = |row: [f64; 4], rhs: f64, w: f64| {
-        for i in 0..4 {
-            for j in 0..4 {
-                a[(i, j)] += w * row[i] * row[j];
-            }
-            b[i] += w * row[i] * rhs;
-        }
-    };
-    for f in features {
-        let w = f.snr.max(1.0).ln().max(0.1);
-        let r = f.raster();
-        let (n, m) = (f.n as f64, f.m as f64);
-        add([n, 0.0, m, 0.0], r[0], w);
-        add([0.0, n, 0.0, m], r[1], w);
-    }
+    let mut ne = NormalEquations::from_features(features);
     let p = [fpx0[0], fpx0[1], fpy0[0], fpy0[1]];
     for (i, v) in p.iter().enumerate() {
         let mut row = [0.0; 4];
         row[i] = 1.0;
-        add(row, *v, prior_weight);
+        ne.add(row, *v, prior_weight);
     }
-    let u = a.lu().solve(&b)?;
-    if u.iter().all(|v| v.is_finite()) {
-        Some(([u[0], u[1]], [u[2], u[3]]))
-    } else {
-        None
-    }
+    ne.solve()
 }
 
 fn plausible(fpx: [f64; 2], fpy: [f64; 2], prior: &Prior) -> bool {
@@ -550,14 +552,8 @@ impl PhaseLayout {
     /// From the devices.
     pub fn new(camera: &moire_model::Camera, screen: &moire_model::Screen) -> PhaseLayout {
         let rects = screen.subpixel_rects();
-        let centre = |prim: usize| {
-            let r = rects
-                .iter()
-                .find(|r| r.primary == prim)
-                .copied()
-                .unwrap_or(rects[0]);
-            ((r.x0 + r.x1) / 2.0, (r.y0 + r.y1) / 2.0)
-        };
+        // `subpixel_rects` returns one rectangle per primary, indexed by primary.
+        let centre = |prim: usize| rects[prim].centre();
         let (xr, yr) = centre(0);
         let (xb, yb) = centre(2);
         let p = camera.cfa_period_px();

@@ -24,14 +24,8 @@ pub fn render(
     let c = pose.camera_center_mm();
     let pitch = screen.pitch_um * 1e-3;
     let rects = screen.subpixel_rects();
-    let centre = |prim: usize| {
-        let r = rects
-            .iter()
-            .find(|r| r.primary == prim)
-            .copied()
-            .unwrap_or(rects[0]);
-        ((r.x0 + r.x1) / 2.0, (r.y0 + r.y1) / 2.0)
-    };
+    // `subpixel_rects` returns one rectangle per primary, indexed by primary.
+    let centre = |prim: usize| rects[prim].centre();
     let sub = [centre(0), centre(1), centre(2)];
     let tau = std::f64::consts::TAU;
     let (w, h) = (width as usize, height as usize);
