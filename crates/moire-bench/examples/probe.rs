@@ -219,6 +219,17 @@ fn main() {
                             f.residual_rms_cyc_per_px,
                             f.rois.len()
                         );
+                        println!("  full sigma {:?}", f.sigma);
+                        for c in &f.screened {
+                            println!(
+                                "    screened d {:.2} roll {:.2} tilt {:.2} rms {:.2e} features {}",
+                                c.distance_mm,
+                                c.roll_deg,
+                                c.tilt_deg,
+                                c.residual_rms_cyc_per_px,
+                                c.features
+                            );
+                        }
                         for r in &f.rois {
                             println!(
                                 "    roi {:?} kx {:?} rx {:?} ky {:?} ry {:?} snr {:.0}",

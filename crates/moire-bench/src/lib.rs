@@ -225,7 +225,7 @@ pub fn write_report(
     );
     let _ = writeln!(
         md,
-        "## Overall\n\n| estimator | photos | success | median pos. error (mm) | p90 pos. error (mm) | median MAE (°) | median abs. distance error (mm) | median own σ_d (mm) | median time (ms) |\n|---|---|---|---|---|---|---|---|---|"
+        "## Overall\n\n| estimator | photos | success | median pos. error (mm) | p90 pos. error (mm) | median MAE (°) | median abs. roll error (°) | median abs. distance error (mm) | median own σ_d (mm) | median abs. error / σ_d | median time (ms) |\n|---|---|---|---|---|---|---|---|---|---|---|"
     );
     let f = |v: f64, p: usize| {
         if v.is_finite() {
@@ -237,14 +237,16 @@ pub fn write_report(
     for (e, s) in report::by_estimator(recs) {
         let _ = writeln!(
             md,
-            "| {e} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {e} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             s.n,
             f(100.0 * s.success_rate, 0) + " %",
             f(s.median_position_error_mm, 3),
             f(s.p90_position_error_mm, 3),
             f(s.median_mae_deg, 3),
+            f(s.median_abs_roll_error_deg, 3),
             f(s.median_abs_distance_error_mm, 3),
             f(s.median_sigma_distance_mm, 4),
+            f(s.median_abs_z_distance, 2),
             f(s.median_time_ms, 0)
         );
     }

@@ -45,6 +45,8 @@ pub struct Rec {
     pub error_uvw_deg: [f64; 3],
     /// Distance error, mm.
     pub distance_error_mm: f64,
+    /// Roll error, degrees.
+    pub roll_error_deg: f64,
     /// Estimator's standard error of distance, mm.
     pub sigma_distance_mm: f64,
     /// Estimator time, ms.
@@ -106,6 +108,7 @@ pub fn parse(text: &str) -> Vec<Rec> {
             mae_deg: f("mae_deg"),
             error_uvw_deg: [f("error_u_deg"), f("error_v_deg"), f("error_w_deg")],
             distance_error_mm: f("distance_error_mm"),
+            roll_error_deg: f("error_roll_deg"),
             sigma_distance_mm: f("sigma_distance_mm"),
             time_ms: f("time_ms"),
         });
@@ -293,12 +296,23 @@ pub struct Summary {
     /// Median |distance error|, mm.
     #[serde(deserialize_with = "nan_if_null")]
     pub median_abs_distance_error_mm: f64,
-    /// Median of the estimator's own distance standard error (its floor), mm.
+    /// Median |roll error|, degrees.
+    #[serde(default = "nan", deserialize_with = "nan_if_null")]
+    pub median_abs_roll_error_deg: f64,
+    /// Median of the estimator's own distance standard error, mm.
     #[serde(deserialize_with = "nan_if_null")]
     pub median_sigma_distance_mm: f64,
+    /// Median of |distance error| / σ: about 0.67 when σ is an honest standard error of a
+    /// normal error, ≫ 1 when it is too small.
+    #[serde(default = "nan", deserialize_with = "nan_if_null")]
+    pub median_abs_z_distance: f64,
     /// Median estimator time, ms.
     #[serde(deserialize_with = "nan_if_null")]
     pub median_time_ms: f64,
+}
+
+fn nan() -> f64 {
+    f64::NAN
 }
 
 /// JSON has no NaN: serde_json writes it as `null`, read back here as NaN ("no value").
@@ -330,7 +344,15 @@ pub fn summarize(rs: &[&Rec]) -> Summary {
         p90_position_error_mm: quantile(&col(&|r| r.position_error_mm), 0.9),
         median_mae_deg: median(&col(&|r| r.mae_deg)),
         median_abs_distance_error_mm: median(&col(&|r| r.distance_error_mm.abs())),
+        median_abs_roll_error_deg: median(&col(&|r| r.roll_error_deg.abs())),
         median_sigma_distance_mm: median(&col(&|r| r.sigma_distance_mm)),
+        median_abs_z_distance: median(&col(&|r| {
+            if r.sigma_distance_mm > 0.0 {
+                r.distance_error_mm.abs() / r.sigma_distance_mm
+            } else {
+                f64::NAN
+            }
+        })),
         median_time_ms: median(&rs.iter().map(|r| r.time_ms).collect::<Vec<_>>()),
     }
 }

@@ -134,7 +134,7 @@ pub struct Row {
 }
 
 /// CSV header of `results.csv`.
-pub const HEADER: &str = "job,sweep,screen,camera,distance_mm,yaw_deg,pitch_deg,roll_deg,content,brightness,seed,overrides,estimator,status,error,est_distance_mm,position_error_mm,error_x_mm,error_y_mm,error_z_mm,error_u_deg,error_v_deg,error_w_deg,mae_deg,distance_error_mm,sigma_distance_mm,time_ms,render_s";
+pub const HEADER: &str = "job,sweep,screen,camera,distance_mm,yaw_deg,pitch_deg,roll_deg,content,brightness,seed,overrides,estimator,status,error,est_distance_mm,position_error_mm,error_x_mm,error_y_mm,error_z_mm,error_u_deg,error_v_deg,error_w_deg,mae_deg,distance_error_mm,error_roll_deg,sigma_distance_mm,time_ms,render_s";
 
 impl Row {
     /// The CSV line (no newline). Error texts are quoted with inner quotes doubled.
@@ -159,7 +159,7 @@ impl Row {
         let g = |pick: &dyn Fn(&Errors) -> f64| e.as_ref().map(|x| f(pick(x))).unwrap_or_default();
         let overrides = format!("\"{}\"", j.overrides.join(";").replace('"', "\"\""));
         format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             j.index,
             j.sweep.name(),
             j.screen,
@@ -185,6 +185,7 @@ impl Row {
             g(&|x| x.axis_deg[2]),
             g(&|x| x.mae_deg),
             g(&|x| x.distance_mm),
+            g(&|x| x.roll_deg),
             f(self.sigma_distance_mm),
             f(self.time_ms),
             f(self.render_s)

@@ -16,6 +16,9 @@ pub struct Errors {
     pub mae_deg: f64,
     /// Distance error (estimate − truth), mm.
     pub distance_mm: f64,
+    /// Roll error (estimate − truth, both from the axes in the [`moire_model::Pose`]
+    /// convention), degrees in (−180, 180].
+    pub roll_deg: f64,
 }
 
 fn angle_deg(a: [f64; 3], b: [f64; 3]) -> f64 {
@@ -54,6 +57,7 @@ pub fn score(position_mm: [f64; 3], axes: &Axes, distance_mm: f64, truth: &Truth
         axis_deg,
         mae_deg: (axis_deg[0] + axis_deg[1] + axis_deg[2]) / 3.0,
         distance_mm: distance_mm - truth.distance_mm,
+        roll_deg: (axes.roll_deg() - truth.axes.roll_deg() + 540.0).rem_euclid(360.0) - 180.0,
     }
 }
 

@@ -41,6 +41,7 @@ fn row(j: &Job, est: &str, err_mm: Option<f64>) -> Row {
             axis_deg: [0.1; 3],
             mae_deg: 0.1,
             distance_mm: e,
+            roll_deg: 0.05,
         }),
         est_distance_mm: j.distance_mm,
         sigma_distance_mm: 0.01,
@@ -123,7 +124,9 @@ fn check_flags_each_worse_metric() {
         p90_position_error_mm: pe,
         median_mae_deg: mae,
         median_abs_distance_error_mm: pe,
+        median_abs_roll_error_deg: mae,
         median_sigma_distance_mm: 0.01,
+        median_abs_z_distance: 1.0,
         median_time_ms: 1.0,
     };
     let base = moire_bench::Baseline {

@@ -23,8 +23,14 @@ pub struct Args<'a> {
     pub write_baseline: Option<&'a Path>,
     /// Override of the plan's distances per side.
     pub distances_per_side: Option<usize>,
+    /// Override of the plan's photos per swept distance.
+    pub photos_per_distance: Option<usize>,
     /// Override of the plan's photos per factor level.
     pub photos_per_factor: Option<usize>,
+    /// Override of the plan's estimators, comma-separated names.
+    pub estimators: Option<&'a str>,
+    /// Override of the plan's master seed.
+    pub seed: Option<u64>,
 }
 
 fn parse_pairs(s: &str) -> anyhow::Result<Vec<(String, String)>> {
@@ -65,12 +71,40 @@ pub fn run(a: Args<'_>) -> anyhow::Result<()> {
         );
         plan.pairs = parse_pairs(p)?;
     }
-    if baseline.is_none() {
-        if let Some(n) = a.distances_per_side {
-            plan.distances_per_side = n;
-        }
-        if let Some(n) = a.photos_per_factor {
-            plan.photos_per_factor = n;
+    let changes_plan = a.distances_per_side.is_some()
+        || a.photos_per_distance.is_some()
+        || a.photos_per_factor.is_some()
+        || a.estimators.is_some()
+        || a.seed.is_some();
+    anyhow::ensure!(
+        baseline.is_none() || !changes_plan,
+        "--check recomputes the baseline's own plan; drop the plan options"
+    );
+    if let Some(n) = a.distances_per_side {
+        plan.distances_per_side = n;
+    }
+    if let Some(n) = a.photos_per_distance {
+        plan.photos_per_distance = n;
+    }
+    if let Some(n) = a.photos_per_factor {
+        plan.photos_per_factor = n;
+    }
+    if let Some(s) = a.seed {
+        plan.seed = s;
+    }
+    if let Some(list) = a.estimators {
+        let known: Vec<&str> = moire_bench::runner::estimators()
+            .iter()
+            .map(|e| e.name)
+            .collect();
+        plan.estimators = Vec::new();
+        for name in list.split(',').map(str::trim).filter(|n| !n.is_empty()) {
+            anyhow::ensure!(
+                known.contains(&name),
+                "--estimators: unknown estimator `{name}` (known: {})",
+                known.join(", ")
+            );
+            plan.estimators.push(name.to_string());
         }
     }
     let config = Config {

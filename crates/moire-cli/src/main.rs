@@ -81,12 +81,22 @@ enum Command {
         /// Store this run's plan and metrics as a baseline file for `--check`.
         #[arg(long)]
         write_baseline: Option<PathBuf>,
-        /// Photos per swept distance and side (overrides the plan).
+        /// Distances per pair and side of the critical distance in the range sweep (overrides
+        /// the plan).
         #[arg(long)]
         distances_per_side: Option<usize>,
+        /// Photos (random poses) per swept distance (overrides the plan).
+        #[arg(long)]
+        photos_per_distance: Option<usize>,
         /// Photos per factor level (overrides the plan; 0 skips the factor sweeps).
         #[arg(long)]
         photos_per_factor: Option<usize>,
+        /// Estimators to run, comma-separated (default: the plan's; see docs/bench.md).
+        #[arg(long)]
+        estimators: Option<String>,
+        /// Master seed of the poses and noise (overrides the plan).
+        #[arg(long)]
+        seed: Option<u64>,
     },
     /// List the catalog's screens and cameras.
     Catalog,
@@ -176,7 +186,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             cpu,
             write_baseline,
             distances_per_side,
+            photos_per_distance,
             photos_per_factor,
+            estimators,
+            seed,
         } => bench::run(bench::Args {
             out: &out,
             quick,
@@ -186,7 +199,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             cpu,
             write_baseline: write_baseline.as_deref(),
             distances_per_side,
+            photos_per_distance,
             photos_per_factor,
+            estimators: estimators.as_deref(),
+            seed,
         }),
         Command::Dataset(args) => Ok(moire_dataset::cli::run(args)?),
         Command::Catalog => {

@@ -45,6 +45,20 @@ pub struct Axes {
     pub w: [f64; 3],
 }
 
+impl Axes {
+    /// The roll of these axes in the [`Pose`] convention (`R = R_y(yaw)·R_x(−pitch)·R_z(roll)`),
+    /// degrees in (−180, 180]: the angle from the roll-free right axis `R_y·R_x·X` to `u`
+    /// about `w`.
+    pub fn roll_deg(&self) -> f64 {
+        let w = Vector3::from(self.w);
+        let yaw = w.x.atan2(w.z);
+        let a_x = Vector3::new(yaw.cos(), 0.0, -yaw.sin());
+        let a_y = w.cross(&a_x);
+        let u = Vector3::from(self.u);
+        u.dot(&a_y).atan2(u.dot(&a_x)).to_degrees()
+    }
+}
+
 impl Pose {
     /// Rotation whose columns are `u, v, w` in screen axes.
     pub fn rotation_uvw(&self) -> Matrix3<f64> {
@@ -97,6 +111,32 @@ impl Pose {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn roll_is_recovered_from_the_axes() {
+        for (yaw, pitch, roll) in [
+            (0.0, 0.0, 0.0),
+            (12.0, -7.0, 25.0),
+            (-14.0, 9.0, -170.0),
+            (3.0, 14.0, 90.0),
+            (-1.0, -2.0, 180.0),
+        ] {
+            let a = Pose {
+                target_mm: [0.0, 0.0],
+                distance_mm: 300.0,
+                yaw_deg: yaw,
+                pitch_deg: pitch,
+                roll_deg: roll,
+            }
+            .axes();
+            let d = (a.roll_deg() - roll + 540.0).rem_euclid(360.0) - 180.0;
+            assert!(
+                d.abs() < 1e-9,
+                "yaw {yaw} pitch {pitch} roll {roll}: {}",
+                a.roll_deg()
+            );
+        }
+    }
 
     #[test]
     fn axes_follow_the_documented_convention() {

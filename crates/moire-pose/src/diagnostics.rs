@@ -55,8 +55,14 @@ pub struct BranchCandidate {
     pub roll_deg: f64,
     /// Distance to the virtual origin implied (centre, lens model applied), mm.
     pub distance_mm: f64,
-    /// Sum of the absolute colour-phase errors of both rasters, degrees.
+    /// Weighted mean absolute colour-phase error of the features whose expected phase
+    /// depends on the subpixel offsets (the near/far evidence), degrees.
     pub phase_error_deg: f64,
+    /// Weighted mean absolute colour-phase error of the features whose expected phase is the
+    /// CFA term alone (no subpixel offset along their raster, e.g. the Y raster of an RGB
+    /// stripe): evidence on which peak is which raster, insensitive to colour crosstalk and
+    /// demosaicing, degrees (NaN when there is no such feature).
+    pub identity_phase_error_deg: f64,
 }
 
 /// How the ambiguity of Eq. 14 (and the X/Y identity of the clusters) was resolved.
@@ -131,6 +137,30 @@ pub struct FullReport {
     pub roll_deg: f64,
     /// Optimiser iterations.
     pub iterations: u64,
+    /// Features (vectors) in the final fit, over all ROIs.
+    pub features: usize,
+    /// Least-squares standard errors of `[distance (mm), yaw, pitch, roll (degrees)]`: the
+    /// weighted residual scatter propagated through the fit's Jacobian, `s²·(JᵀWJ)⁻¹`. It
+    /// includes model misfit (it grows with the residual), not only measurement noise.
+    pub sigma: [f64; 4],
+    /// The explanations of the centre's peaks that were screened on a coarse ROI grid before
+    /// the final fit (empty when there was only one), in the order tried.
+    pub screened: Vec<FullCandidate>,
+}
+
+/// One explanation of the centre's peaks screened by the full model.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FullCandidate {
+    /// Distance of the coarse fit, mm.
+    pub distance_mm: f64,
+    /// Roll of the coarse fit, degrees.
+    pub roll_deg: f64,
+    /// Tilt of the optical axis of the coarse fit, degrees.
+    pub tilt_deg: f64,
+    /// RMS residual of the coarse fit, cycles/px (`NaN` when the fit failed).
+    pub residual_rms_cyc_per_px: f64,
+    /// Features in the coarse fit.
+    pub features: usize,
 }
 
 /// Everything the estimator measured and decided.

@@ -15,7 +15,7 @@ use crate::errors::EstimateError;
 use crate::geometry::{Optics, PinholeModel};
 use crate::image_ops::{Channel, Rect};
 use crate::lattice::Feature;
-use crate::{EstimateOptions, measure_features, roi_side_px};
+use crate::{EstimateOptions, RoiSpectrum, roi_side_px};
 
 /// One ROI's measurement: the labelled raster features found there.
 #[derive(Debug, Clone)]
@@ -44,7 +44,25 @@ struct FitProblem<'a> {
 /// Frequency scale for the cost (cycles/px): typical measurement error.
 const SIGMA_K: f64 = 1e-4;
 
-impl FitProblem<'_> {
+impl<'a> FitProblem<'a> {
+    /// A problem with no ROIs yet, for `camera` on a `size` photo, parameterised around `init`.
+    fn new(
+        camera: &'a Camera,
+        optics: &Optics,
+        options: &EstimateOptions,
+        size: (u32, u32),
+        init: Pose,
+    ) -> FitProblem<'a> {
+        FitProblem {
+            rois: &[],
+            optics: *optics,
+            camera,
+            lens_correction: options.lens_correction,
+            d_init_mm: init.distance_mm,
+            principal_px: [(size.0 as f64 - 1.0) / 2.0, (size.1 as f64 - 1.0) / 2.0],
+        }
+    }
+
     fn pose(&self, p: &[f64]) -> Pose {
         Pose {
             target_mm: [0.0, 0.0],
@@ -155,6 +173,92 @@ fn nelder_mead<P: CostFunction<Param = Vec<f64>, Output = f64>>(
     Ok((best, iters, problem))
 }
 
+/// A fitted pose and its report.
+pub type Fitted = (Pose, FullReport);
+
+/// Pixels of the ROI grid's centres: `grid × grid` points over the central square of side
+/// `full_extent_frac` × the short side.
+fn grid_pixels(w: u32, h: u32, options: &EstimateOptions) -> Vec<(usize, usize, [f64; 2])> {
+    let principal_px = [(w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0];
+    let extent = options.full_extent_frac * w.min(h) as f64;
+    let n = options.full_grid;
+    let mut out = Vec::new();
+    for j in 0..n {
+        for i in 0..n {
+            out.push((
+                i,
+                j,
+                [
+                    principal_px[0] + extent * (i as f64 / (n - 1) as f64 - 0.5),
+                    principal_px[1] + extent * (j as f64 / (n - 1) as f64 - 0.5),
+                ],
+            ));
+        }
+    }
+    out
+}
+
+/// The ROI around grid pixel `px` for the tracked features under `model`: enough cycles of
+/// the coarsest predicted alias, clipped to the image.
+fn grid_roi(
+    model: &PinholeModel,
+    px: [f64; 2],
+    track: &[Feature],
+    optics: &Optics,
+    options: &EstimateOptions,
+    size: (u32, u32),
+) -> Option<Rect> {
+    let (w, h) = size;
+    let fc = optics.cfa_frequency();
+    let centre_side = w.min(h) / 3;
+    let (fx, fy) = model.raster_frequencies(px, optics.screen_pitch_mm)?;
+    let side = track
+        .iter()
+        .map(|f| {
+            let (_, k) = crate::lattice::alias(fx, fy, f.n, f.m, fc);
+            roi_side_px(k, options, centre_side)
+        })
+        .min()
+        .unwrap_or(centre_side);
+    Rect::centred_clipped(px[0], px[1], side, w, h)
+}
+
+/// The tracked features measured in one ROI's spectrum, predicted by `model` at the ROI's
+/// centre; `None` where the model does not see the screen there or nothing is found.
+#[allow(clippy::too_many_arguments)]
+fn roi_meas(
+    spectrum: &RoiSpectrum,
+    rect: Rect,
+    model: &PinholeModel,
+    track: &[Feature],
+    optics: &Optics,
+    options: &EstimateOptions,
+    region: &str,
+) -> Option<RoiMeas> {
+    let c = rect.centre();
+    let (fx, fy) = model.raster_frequencies(c, optics.screen_pitch_mm)?;
+    let local = spectrum
+        .features(options, track, fx, fy, optics.cfa_frequency(), region)
+        .ok()?;
+    let snr = local.features.iter().map(|f| f.snr).fold(0.0, f64::max);
+    Some(RoiMeas {
+        pixel: c,
+        features: local.features,
+        snr,
+        weight: 1.0,
+    })
+}
+
+/// The centre part's own (refined) features: the best-measured point of all.
+fn centre_meas(principal_px: [f64; 2], track: &[Feature]) -> RoiMeas {
+    RoiMeas {
+        pixel: principal_px,
+        features: track.to_vec(),
+        snr: track.iter().map(|f| f.snr).fold(0.0, f64::max),
+        weight: 1.0,
+    }
+}
+
 /// Measures the ROI grid around the initial pose's predictions and fits distance, yaw, pitch
 /// and roll. ROIs whose peaks are too weak are skipped; at least 3 must remain.
 ///
@@ -169,70 +273,79 @@ pub fn fit(
     channel: Channel,
     track: &[Feature],
     init: Pose,
-) -> Result<(Pose, FullReport), EstimateError> {
+) -> Result<Fitted, EstimateError> {
     let (w, h) = image.dimensions();
-    let principal_px = [(w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0];
-    let short = w.min(h) as f64;
-    let extent = options.full_extent_frac * short;
-    let n = options.full_grid;
-    let centre_side = w.min(h) / 3;
-    let fc = optics.cfa_frequency();
-    let problem0 = FitProblem {
-        rois: &[],
-        optics: *optics,
-        camera,
-        lens_correction: options.lens_correction,
-        d_init_mm: init.distance_mm,
-        principal_px,
-    };
+    let problem0 = FitProblem::new(camera, optics, options, (w, h), init);
     let model0 = problem0.model(init);
     let mut rois = Vec::new();
-    for j in 0..n {
-        for i in 0..n {
-            let px = [
-                principal_px[0] + extent * (i as f64 / (n - 1) as f64 - 0.5),
-                principal_px[1] + extent * (j as f64 / (n - 1) as f64 - 0.5),
-            ];
-            let Some((fx, fy)) = model0.raster_frequencies(px, optics.screen_pitch_mm) else {
-                continue;
-            };
-            let side = track
-                .iter()
-                .map(|f| {
-                    let (_, k) = crate::lattice::alias(fx, fy, f.n, f.m, fc);
-                    roi_side_px(k, options, centre_side)
-                })
-                .min()
-                .unwrap_or(centre_side);
-            let Some(rect) = Rect::centred_clipped(px[0], px[1], side, w, h) else {
-                continue;
-            };
-            let c = rect.centre();
-            let Some((fx, fy)) = model0.raster_frequencies(c, optics.screen_pitch_mm) else {
-                continue;
-            };
-            let region = format!("full ROI {i},{j}");
-            let Ok(local) =
-                measure_features(image, rect, channel, options, track, fx, fy, fc, &region)
-            else {
-                continue;
-            };
-            let snr = local.features.iter().map(|f| f.snr).fold(0.0, f64::max);
-            rois.push(RoiMeas {
-                pixel: c,
-                features: local.features,
-                snr,
-                weight: 1.0,
-            });
+    for (i, j, px) in grid_pixels(w, h, options) {
+        let Some(rect) = grid_roi(&model0, px, track, optics, options, (w, h)) else {
+            continue;
+        };
+        let spectrum = RoiSpectrum::measure(image, rect, channel, options);
+        let region = format!("full ROI {i},{j}");
+        if let Some(r) = roi_meas(&spectrum, rect, &model0, track, optics, options, &region) {
+            rois.push(r);
         }
     }
-    // The centre part's own (refined) features: the best-measured point of all.
-    rois.push(RoiMeas {
-        pixel: principal_px,
-        features: track.to_vec(),
-        snr: track.iter().map(|f| f.snr).fold(0.0, f64::max),
-        weight: 1.0,
-    });
+    rois.push(centre_meas(problem0.principal_px, track));
+    fit_measured(rois, problem0, init, options)
+}
+
+/// Fits each start (tracked features and initial pose, e.g. rival explanations of the centre's
+/// peaks) on one shared set of ROI spectra, laid out for the first start: the image is
+/// transformed once, however many starts are compared.
+pub fn screen(
+    image: &RgbImage,
+    camera: &Camera,
+    optics: &Optics,
+    options: &EstimateOptions,
+    channel: Channel,
+    starts: &[(Vec<Feature>, Pose)],
+) -> Vec<Result<Fitted, EstimateError>> {
+    let (w, h) = image.dimensions();
+    let Some((track0, init0)) = starts.first() else {
+        return Vec::new();
+    };
+    let layout = FitProblem::new(camera, optics, options, (w, h), *init0);
+    let model0 = layout.model(*init0);
+    let spectra: Vec<(Rect, RoiSpectrum, String)> = grid_pixels(w, h, options)
+        .into_iter()
+        .filter_map(|(i, j, px)| {
+            let rect = grid_roi(&model0, px, track0, optics, options, (w, h))?;
+            Some((
+                rect,
+                RoiSpectrum::measure(image, rect, channel, options),
+                format!("screening ROI {i},{j}"),
+            ))
+        })
+        .collect();
+    starts
+        .iter()
+        .map(|(track, init)| {
+            let problem0 = FitProblem::new(camera, optics, options, (w, h), *init);
+            let model = problem0.model(*init);
+            let mut rois: Vec<RoiMeas> = spectra
+                .iter()
+                .filter_map(|(rect, sp, region)| {
+                    roi_meas(sp, *rect, &model, track, optics, options, region)
+                })
+                .collect();
+            rois.push(centre_meas(problem0.principal_px, track));
+            fit_measured(rois, problem0, *init, options)
+        })
+        .collect()
+}
+
+/// Nelder–Mead fit of distance, yaw, pitch and roll to measured ROIs, one pass of outlier
+/// rejection, and the report.
+fn fit_measured(
+    rois: Vec<RoiMeas>,
+    problem0: FitProblem<'_>,
+    init: Pose,
+    options: &EstimateOptions,
+) -> Result<Fitted, EstimateError> {
+    let camera = problem0.camera;
     if rois.len() < 3 {
         return Err(EstimateError::NoMoire {
             region: "full-model ROI grid".into(),
@@ -338,6 +451,7 @@ pub fn fit(
         });
     }
     let rms = (sq / count.max(1) as f64).sqrt();
+    let sigma = covariance_sigma(&problem, &p2);
     let report = FullReport {
         rois: reports,
         residual_rms_cyc_per_px: rms,
@@ -346,8 +460,66 @@ pub fn fit(
         pitch_deg: pose.pitch_deg,
         roll_deg: pose.roll_deg,
         iterations: it1 + it2,
+        features: count / 2,
+        sigma,
+        screened: Vec::new(),
     };
     Ok((pose, report))
+}
+
+/// Standard errors of `[distance (mm), yaw, pitch, roll (degrees)]` at the optimum `p` of
+/// `problem`: the Jacobian of the weighted residual vector by central differences, and
+/// `cov = s²·(JᵀJ)⁻¹` with `s² = Σ r²/(N − 4)`. `NaN` where the fit has no redundancy or the
+/// normal matrix is singular.
+fn covariance_sigma(problem: &FitProblem<'_>, p: &[f64]) -> [f64; 4] {
+    let stacked = |q: &[f64]| -> Option<Vec<f64>> {
+        let res = problem.residuals(problem.pose(q))?;
+        Some(
+            res.iter()
+                .flatten()
+                .flat_map(|(a, w)| {
+                    let sw = w.max(0.0).sqrt();
+                    [a[0] * sw, a[1] * sw]
+                })
+                .collect(),
+        )
+    };
+    let nan = [f64::NAN; 4];
+    let Some(r0) = stacked(p) else {
+        return nan;
+    };
+    let n = r0.len();
+    if n <= 4 {
+        return nan;
+    }
+    // Steps: 1e-6 of the distance, 1e-6 rad (the residuals are smooth in both).
+    let mut jac = nalgebra::DMatrix::<f64>::zeros(n, 4);
+    for i in 0..4 {
+        let h = 1e-6;
+        let (mut qp, mut qm) = (p.to_vec(), p.to_vec());
+        qp[i] += h;
+        qm[i] -= h;
+        let (Some(rp), Some(rm)) = (stacked(&qp), stacked(&qm)) else {
+            return nan;
+        };
+        if rp.len() != n || rm.len() != n {
+            return nan;
+        }
+        for j in 0..n {
+            jac[(j, i)] = (rp[j] - rm[j]) / (2.0 * h);
+        }
+    }
+    let s2 = r0.iter().map(|v| v * v).sum::<f64>() / (n - 4) as f64;
+    let Some(inv) = (jac.transpose() * &jac).try_inverse() else {
+        return nan;
+    };
+    let sd = |i: usize| (s2 * inv[(i, i)]).max(0.0).sqrt();
+    [
+        problem.d_init_mm * sd(0),
+        sd(1).to_degrees(),
+        sd(2).to_degrees(),
+        sd(3).to_degrees(),
+    ]
 }
 
 /// Fit of distance, yaw, pitch and roll to the centre's projected raster `M = [f_pX f_pY]`

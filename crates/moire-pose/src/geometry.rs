@@ -20,7 +20,7 @@
 use argmin::core::{CostFunction, Executor, State};
 use argmin::solver::neldermead::NelderMead;
 use moire_model::{Camera, Pose, Screen};
-use nalgebra::{Matrix2, Vector2, Vector3};
+use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 use serde::Serialize;
 
 use crate::errors::EstimateError;
@@ -354,7 +354,18 @@ impl PinholeModel {
 
     /// Pixel of screen point `(X, Y, 0)` (mm, screen frame), or `None` behind the camera.
     pub fn project(&self, xy_mm: [f64; 2]) -> Option<[f64; 2]> {
-        let xc = self.pose.r_w2c() * Vector3::new(xy_mm[0], xy_mm[1], 0.0) + self.pose.t_w2c_mm();
+        self.project_with(&self.pose.r_w2c(), &self.pose.t_w2c_mm(), xy_mm)
+    }
+
+    /// [`Self::project`] with the world→camera rotation and translation computed once by the
+    /// caller (they cost more trigonometry than the projection itself).
+    fn project_with(
+        &self,
+        r_w2c: &Matrix3<f64>,
+        t_w2c_mm: &Vector3<f64>,
+        xy_mm: [f64; 2],
+    ) -> Option<[f64; 2]> {
+        let xc = r_w2c * Vector3::new(xy_mm[0], xy_mm[1], 0.0) + t_w2c_mm;
         if xc.z <= 1e-9 {
             return None;
         }
@@ -373,8 +384,12 @@ impl PinholeModel {
         let (mut x, mut y) = (xd, yd);
         for _ in 0..20 {
             let (dx, dy) = self.distort(x, y);
-            x -= dx - xd;
-            y -= dy - yd;
+            let (ex, ey) = (dx - xd, dy - yd);
+            x -= ex;
+            y -= ey;
+            if ex.abs().max(ey.abs()) < 1e-15 {
+                break;
+            }
         }
         let r_c2w = self.pose.r_w2c().transpose();
         let c = self.pose.camera_center_mm();
@@ -396,10 +411,11 @@ impl PinholeModel {
     pub fn raster_frequencies(&self, px: [f64; 2], pitch_mm: f64) -> Option<([f64; 2], [f64; 2])> {
         let s = self.back_project(px)?;
         let h = 1e-3 * pitch_mm.max(1e-3);
-        let pxp = self.project([s[0] + h, s[1]])?;
-        let pxm = self.project([s[0] - h, s[1]])?;
-        let pyp = self.project([s[0], s[1] + h])?;
-        let pym = self.project([s[0], s[1] - h])?;
+        let (r, t) = (self.pose.r_w2c(), self.pose.t_w2c_mm());
+        let pxp = self.project_with(&r, &t, [s[0] + h, s[1]])?;
+        let pxm = self.project_with(&r, &t, [s[0] - h, s[1]])?;
+        let pyp = self.project_with(&r, &t, [s[0], s[1] + h])?;
+        let pym = self.project_with(&r, &t, [s[0], s[1] - h])?;
         let j = Matrix2::new(
             (pxp[0] - pxm[0]) / (2.0 * h),
             (pyp[0] - pym[0]) / (2.0 * h),

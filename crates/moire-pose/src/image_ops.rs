@@ -135,6 +135,12 @@ impl Plane {
         self.data[y * self.width + x]
     }
 
+    /// Row `y`.
+    #[inline]
+    pub fn row(&self, y: usize) -> &[f64] {
+        &self.data[y * self.width..(y + 1) * self.width]
+    }
+
     /// Bilinear sample at continuous `(x, y)`, clamped to the plane.
     pub fn bilinear(&self, x: f64, y: f64) -> f64 {
         let xm = (self.width - 1) as f64;
@@ -287,36 +293,40 @@ pub fn histogram_equalise(p: &Plane) -> Plane {
     out
 }
 
-/// Separable box blur of radius `r_px` with edge clamping (running sums, O(1) per sample).
+/// Separable box blur of radius `r_px` with edge clamping (running sums, O(1) per sample). The
+/// vertical pass keeps one running sum per column and walks the rows in order, so both passes
+/// read memory sequentially.
 fn box_blur(p: &Plane, r_px: usize) -> Plane {
-    if r_px == 0 {
+    if r_px == 0 || p.data.is_empty() {
         return p.clone();
     }
     let (w, h) = (p.width, p.height);
-    let mut tmp = Plane::zeros(w, h);
-    let n = (2 * r_px + 1) as f64;
+    let r = r_px as isize;
+    let inv_n = 1.0 / (2 * r_px + 1) as f64;
     let clamp = |i: isize, m: usize| i.clamp(0, m as isize - 1) as usize;
-    for y in 0..h {
-        let row = &p.data[y * w..(y + 1) * w];
-        let mut s: f64 = (-(r_px as isize)..=r_px as isize)
-            .map(|i| row[clamp(i, w)])
-            .sum();
-        for x in 0..w {
-            tmp.data[y * w + x] = s / n;
-            s += row[clamp(x as isize + r_px as isize + 1, w)]
-                - row[clamp(x as isize - r_px as isize, w)];
+    let mut tmp = Plane::zeros(w, h);
+    for (row, out) in p.data.chunks_exact(w).zip(tmp.data.chunks_exact_mut(w)) {
+        let mut s: f64 = (-r..=r).map(|i| row[clamp(i, w)]).sum();
+        for (x, o) in out.iter_mut().enumerate() {
+            *o = s * inv_n;
+            let x = x as isize;
+            s += row[clamp(x + r + 1, w)] - row[clamp(x - r, w)];
         }
     }
     let mut out = Plane::zeros(w, h);
-    for x in 0..w {
-        let col = |y: usize| tmp.data[y * w + x];
-        let mut s: f64 = (-(r_px as isize)..=r_px as isize)
-            .map(|i| col(clamp(i, h)))
-            .sum();
-        for y in 0..h {
-            out.data[y * w + x] = s / n;
-            s += col(clamp(y as isize + r_px as isize + 1, h))
-                - col(clamp(y as isize - r_px as isize, h));
+    let mut sums = vec![0.0; w];
+    for i in -r..=r {
+        for (s, v) in sums.iter_mut().zip(tmp.row(clamp(i, h))) {
+            *s += v;
+        }
+    }
+    for y in 0..h {
+        for (o, s) in out.data[y * w..(y + 1) * w].iter_mut().zip(&sums) {
+            *o = s * inv_n;
+        }
+        let (add, sub) = (clamp(y as isize + r + 1, h), clamp(y as isize - r, h));
+        for ((s, a), b) in sums.iter_mut().zip(tmp.row(add)).zip(tmp.row(sub)) {
+            *s += a - b;
         }
     }
     out

@@ -539,6 +539,15 @@ pub fn expected_phase_deg(layout: &PhaseLayout, n: i32, m: i32, g: [f64; 2]) -> 
     crate::geometry::wrap_pi(d.to_radians()).to_degrees()
 }
 
+/// Whether feature `(n, m)`'s expected colour phase is the CFA term alone: the B−R subpixel
+/// offsets add a whole number of cycles along its raster (e.g. `m` alone for an RGB stripe,
+/// whose subpixels share one row). Such a phase is exact whatever the colour crosstalk,
+/// demosaicing and colour matrix mix, since every primary has the same phase there.
+pub fn cfa_only_phase(layout: &PhaseLayout, n: i32, m: i32) -> bool {
+    let t = n as f64 * layout.dxi[0] + m as f64 * layout.dxi[1];
+    (t - t.round()).abs() < 1e-6
+}
+
 /// Subpixel and CFA offsets between B and R (see [`expected_phase_deg`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct PhaseLayout {

@@ -291,6 +291,8 @@ pub fn estimate(
     // Step 2–3: spectrum of the centre part, its peaks, and the raster hypothesis explaining them.
     let centre_meas = measure_centre(&planes, options, band_lo, fc, &mut notes)?;
     let prep_rb = spectrum::prepare(&[rgb[0].clone(), rgb[2].clone()]);
+    let phases = spectrum::Memo::new(&prep_rb);
+    let centre_memo = spectrum::Memo::new(&centre_meas.prep);
     let layout = lattice::PhaseLayout::new(camera, screen);
     let expected = geometry::expected_phases_deg(camera, screen);
     let bin = 1.0 / centre.width as f64;
@@ -315,13 +317,8 @@ pub fn estimate(
         )));
     }
     let (mut hyp, branch, colour) =
-        resolve_branch(&hyps, &prior, &prep_rb, &layout, expected, &optics, options)?;
-    // Sub-bin refinement of the explained peaks, then M again by least squares.
-    refine_features(&mut hyp, &centre_meas.prep, options.subbin);
-    if let Some((x, y)) = lattice::solve_features(&hyp.features, 1e-3) {
-        hyp.fpx = x;
-        hyp.fpy = y;
-    }
+        resolve_branch(&hyps, &prior, &phases, &layout, expected, &optics, options)?;
+    refine_hypothesis(&mut hyp, &centre_memo, options.subbin);
     let fx = hyp
         .best_pure(true)
         .or_else(|| hyp.features.first().copied())
@@ -516,36 +513,149 @@ pub fn estimate(
             )
         }
         Mode::Full => {
+            // Other explanations of the centre's peaks (e.g. harmonics read as fundamentals, or
+            // the other raster's peak taken for this one), each with its own branch
+            // resolution: the moiré field over the image tells them apart where the centre
+            // cannot (a wrong raster implies a wrong tilt, hence a wrong perspective change).
+            let mut explanations = vec![hyp.clone()];
+            let top = hyps[0].score;
+            for alt in hyps
+                .iter()
+                .filter(|a| a.score >= FULL_ALTERNATIVE_SCORE_FRAC * top)
+            {
+                if explanations.len() > FULL_ALTERNATIVES {
+                    break;
+                }
+                let Ok((mut h, _, _)) = resolve_branch(
+                    std::slice::from_ref(alt),
+                    &prior,
+                    &phases,
+                    &layout,
+                    expected,
+                    &optics,
+                    options,
+                ) else {
+                    continue;
+                };
+                refine_hypothesis(&mut h, &centre_memo, options.subbin);
+                let same = |e: &lattice::Hypothesis| {
+                    geometry::dist2(e.fpx, h.fpx) < prior.tol
+                        && geometry::dist2(e.fpy, h.fpy) < prior.tol
+                };
+                if !explanations.iter().any(same) {
+                    explanations.push(h);
+                }
+            }
             // The centre fixes |tilt| but not its sign; the multilateration's sign can be wrong
-            // when the POI distances are close. Fit from both and keep the better residual.
-            let mirrored = moire_model::Pose {
-                yaw_deg: -centre_pose.yaw_deg,
-                pitch_deg: -centre_pose.pitch_deg,
-                ..centre_pose
+            // when the POI distances are close. Each explanation starts from both signs.
+            let mut starts: Vec<(usize, moire_model::Pose)> = Vec::new();
+            for (i, h) in explanations.iter().enumerate() {
+                let base = if i == 0 {
+                    centre_pose
+                } else {
+                    let (smin, _) = geometry::centre_singular_values(h.fpx, h.fpy);
+                    let (d, _) = optics.focused_distance_mm(smin, options.lens_correction);
+                    let p0 = moire_model::Pose {
+                        distance_mm: d,
+                        roll_deg: h.polar_roll().to_degrees(),
+                        ..ml_pose
+                    };
+                    full::fit_centre(camera, &optics, options, principal, h.fpx, h.fpy, p0)
+                        .unwrap_or(p0)
+                };
+                let mirrored = moire_model::Pose {
+                    yaw_deg: -base.yaw_deg,
+                    pitch_deg: -base.pitch_deg,
+                    ..base
+                };
+                let alt =
+                    full::fit_centre(camera, &optics, options, principal, h.fpx, h.fpy, mirrored)
+                        .unwrap_or(mirrored);
+                starts.push((i, base));
+                starts.push((i, alt));
+            }
+            let fit_from = |(i, pose): (usize, moire_model::Pose), opts: &EstimateOptions| {
+                let track = tracked_features(&explanations[i]);
+                full::fit(image, camera, &optics, opts, channel, &track, pose)
             };
-            let alt = full::fit_centre(camera, &optics, options, principal, fpx, fpy, mirrored)
-                .unwrap_or(mirrored);
-            let a = full::fit(
-                image,
-                camera,
-                &optics,
-                options,
-                channel,
-                &track,
-                centre_pose,
-            );
-            let b = full::fit(image, camera, &optics, options, channel, &track, alt);
-            let (pose, report) = match (a, b) {
-                (Ok(a), Ok(b)) => {
-                    if b.1.residual_rms_cyc_per_px < a.1.residual_rms_cyc_per_px {
-                        b
-                    } else {
-                        a
+            let better = |a: &full::Fitted, b: &full::Fitted| {
+                b.1.residual_rms_cyc_per_px < a.1.residual_rms_cyc_per_px
+            };
+            let (pose, report) = if starts.len() <= 2 {
+                let mut best: Option<full::Fitted> = None;
+                let mut first_err = None;
+                for st in starts {
+                    match fit_from(st, options) {
+                        Ok(f) if best.as_ref().is_none_or(|b| better(b, &f)) => best = Some(f),
+                        Ok(_) => {}
+                        Err(e) => {
+                            first_err.get_or_insert(e);
+                        }
                     }
                 }
-                (Ok(a), Err(_)) => a,
-                (Err(_), Ok(b)) => b,
-                (Err(e), Err(_)) => return Err(e),
+                match (best, first_err) {
+                    (Some(b), _) => b,
+                    (None, Some(e)) => return Err(e),
+                    (None, None) => {
+                        return Err(EstimateError::Inconsistent("no full-model start".into()));
+                    }
+                }
+            } else {
+                // Screen every start on a coarse grid with FFT-bin peaks (a wrong explanation
+                // misfits by ~10⁻² cycles/px, a bin is ~10⁻³), then fit the best on the full
+                // grid with sub-bin peaks.
+                let coarse = EstimateOptions {
+                    full_grid: FULL_SCREEN_GRID.min(options.full_grid),
+                    subbin: false,
+                    ..*options
+                };
+                let tracks: Vec<(Vec<lattice::Feature>, moire_model::Pose)> = starts
+                    .iter()
+                    .map(|&(i, pose)| (tracked_features(&explanations[i]), pose))
+                    .collect();
+                let fits = full::screen(image, camera, &optics, &coarse, channel, &tracks);
+                let mut screened = Vec::new();
+                let mut best: Option<(usize, full::Fitted)> = None;
+                let mut first_err = None;
+                for (st, fitted) in starts.iter().copied().zip(fits) {
+                    match fitted {
+                        Ok(f) => {
+                            screened.push(diagnostics::FullCandidate {
+                                distance_mm: f.0.distance_mm,
+                                roll_deg: f.0.roll_deg,
+                                tilt_deg: f.0.yaw_deg.hypot(f.0.pitch_deg),
+                                residual_rms_cyc_per_px: f.1.residual_rms_cyc_per_px,
+                                features: f.1.features,
+                            });
+                            if best.as_ref().is_none_or(|b| better(&b.1, &f)) {
+                                best = Some((st.0, f));
+                            }
+                        }
+                        Err(e) => {
+                            screened.push(diagnostics::FullCandidate {
+                                distance_mm: st.1.distance_mm,
+                                roll_deg: st.1.roll_deg,
+                                tilt_deg: st.1.yaw_deg.hypot(st.1.pitch_deg),
+                                residual_rms_cyc_per_px: f64::NAN,
+                                features: 0,
+                            });
+                            first_err.get_or_insert(e);
+                        }
+                    }
+                }
+                let Some((i, (p, _))) = best else {
+                    return Err(first_err
+                        .unwrap_or(EstimateError::Inconsistent("no full-model start".into())));
+                };
+                if i != 0 {
+                    diag.notes.push(format!(
+                        "full model: the field over the image favours another explanation of the centre's peaks ({:.1} mm, roll {:.2}°) over the centre's ({:.1} mm)",
+                        p.distance_mm, p.roll_deg, centre_pose.distance_mm
+                    ));
+                }
+                let (pose, mut report) = fit_from((i, p), options)?;
+                report.screened = screened;
+                (pose, report)
             };
             diag.full = Some(report);
             let pos = pose.camera_position_rel_mm();
@@ -852,16 +962,36 @@ fn measure_centre(
     })
 }
 
+/// Most alternative explanations of the centre's peaks the full model screens.
+const FULL_ALTERNATIVES: usize = 3;
+
+/// An alternative explanation is screened when its lattice-search score is at least this
+/// fraction of the best one's (a pair of second harmonics scores half of the same peaks read
+/// as fundamentals).
+const FULL_ALTERNATIVE_SCORE_FRAC: f64 = 0.35;
+
+/// Side of the coarse ROI grid the full model screens explanations on.
+const FULL_SCREEN_GRID: usize = 3;
+
+/// Sub-bin refinement of a hypothesis' features on the centre's DTFT, then its projected
+/// raster `M` again by least squares over them.
+fn refine_hypothesis(h: &mut lattice::Hypothesis, memo: &spectrum::Memo<'_>, subbin: bool) {
+    refine_features(h, memo, subbin);
+    if let Some((x, y)) = lattice::solve_features(&h.features, 1e-3) {
+        h.fpx = x;
+        h.fpy = y;
+    }
+}
+
 /// Sub-bin refinement of each explained feature on the centre's DTFT (the sign is kept).
-fn refine_features(h: &mut lattice::Hypothesis, prep: &Prepared, subbin: bool) {
-    let bg_free = |k: [f64; 2]| spectrum::power_at(prep, k);
+fn refine_features(h: &mut lattice::Hypothesis, memo: &spectrum::Memo<'_>, subbin: bool) {
+    let prep = memo.prep;
     for f in &mut h.features {
         if !subbin {
             continue;
         }
-        let r = spectrum::refine_peak(prep, f.k);
+        let (r, p0) = memo.refine(f.k);
         if geometry::dist2(r.k, f.k) < 2.0 / prep.width.min(prep.height).max(1) as f64 {
-            let p0 = bg_free(f.k);
             if p0 > 0.0 {
                 f.snr *= r.power / p0;
             }
@@ -925,13 +1055,10 @@ impl LocalFeatures {
 }
 
 /// Measures the labelled features `labels` in the ROI `rect`, predicted from the local
-/// projected raster `(fpx, fpy)`: for each, the strongest FFT bin within a search radius of its
-/// predicted alias that is nearer to it than to any other low-order alias of the raster (so a
-/// weak Y-raster peak is not replaced by a strong harmonic), then sub-bin refinement.
+/// projected raster `(fpx, fpy)` ([`RoiSpectrum::features`] on a fresh [`RoiSpectrum`]).
 ///
 /// # Errors
-/// [`EstimateError::NoMoire`] when no feature reaches `options.min_snr`;
-/// [`EstimateError::OutOfBand`] when the best one is coarser than `min_cycles` across the ROI.
+/// As [`RoiSpectrum::features`].
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn measure_features(
     image: &RgbImage,
@@ -944,170 +1071,224 @@ pub(crate) fn measure_features(
     fc: f64,
     region: &str,
 ) -> Result<LocalFeatures, EstimateError> {
-    let rgb = image_ops::rgb_planes(image, rect);
-    let planes = analysis_planes(&rgb, channel, options.enhance);
-    let prep = spectrum::prepare(&planes);
-    let grid = spectrum::power_grid(&prep);
-    let (nx, ny) = (grid.nx, grid.ny);
-    let nmin = nx.min(ny) as f64;
-    let lo = 2.0 / nmin;
-    let mut band: Vec<f64> = Vec::with_capacity(nx * ny);
-    for j in 0..ny {
-        for i in 0..nx {
-            let k = [
-                spectrum::bin_frequency(i, nx),
-                spectrum::bin_frequency(j, ny),
-            ];
-            if k[0].hypot(k[1]) >= lo {
-                band.push(grid.power[j * nx + i]);
-            }
-        }
-    }
-    band.sort_by(f64::total_cmp);
-    let bg = band
-        .get(band.len() / 2)
-        .copied()
-        .unwrap_or(0.0)
-        .max(grid.noise_floor)
-        .max(1e-300);
-    // Every low-order alias of the predicted raster (both signs): the Voronoi competitors.
-    let mut all = Vec::new();
-    for n in 0..=3i32 {
-        for m in -3..=3i32 {
-            if n == 0 && m == 0 {
-                continue;
-            }
-            let (_, k) = lattice::alias(fpx, fpy, n, m, fc);
-            all.push((n, m, k));
-            all.push((n, m, [-k[0], -k[1]]));
-        }
-    }
-    let f_p = fpx[0].hypot(fpx[1]);
-    let mut out = LocalFeatures {
-        features: Vec::new(),
-        reports: Vec::new(),
-    };
-    let mut best_snr = 0.0f64;
-    let mut best_f = 0.0;
-    for lab in labels {
-        let (g, k_pred) = lattice::alias(fpx, fpy, lab.n, lab.m, fc);
-        let radius = 0.05 * f_p * lab.order() as f64 + 4.0 / nmin;
-        let mut best = (f64::NEG_INFINITY, k_pred);
-        // Only the bins within the radius (frequencies wrap modulo 1 cycle/px).
-        let (ri, rj) = (
-            (radius * nx as f64).ceil() as isize + 1,
-            (radius * ny as f64).ceil() as isize + 1,
-        );
-        let (ci, cj) = (
-            (k_pred[0] * nx as f64).round() as isize,
-            (k_pred[1] * ny as f64).round() as isize,
-        );
-        for dj in -rj..=rj {
-            for di in -ri..=ri {
-                let (ii, jj) = (ci + di, cj + dj);
-                let k = [ii as f64 / nx as f64, jj as f64 / ny as f64];
-                if k[0].abs() >= 0.5 || k[1].abs() >= 0.5 {
-                    continue;
-                }
-                let d = geometry::dist2(k, k_pred);
-                if d > radius || k[0].hypot(k[1]) < lo {
-                    continue;
-                }
-                let i = ii.rem_euclid(nx as isize) as usize;
-                let j = jj.rem_euclid(ny as isize) as usize;
-                let p = grid.power[j * nx + i];
-                if p <= best.0 {
-                    continue;
-                }
-                let nearer_other = all
-                    .iter()
-                    .any(|&(n, m, ka)| !(n == lab.n && m == lab.m) && geometry::dist2(k, ka) < d);
-                if nearer_other {
-                    continue;
-                }
-                best = (p, k);
-            }
-        }
-        let k = if options.subbin {
-            spectrum::refine_peak(&prep, best.1).k
-        } else {
-            best.1
-        };
-        let snr = spectrum::power_at(&prep, k) / bg;
-        if !(snr.is_finite() && snr >= options.min_snr) {
-            out.reports.push(None);
-            continue;
-        }
-        if snr > best_snr {
-            best_snr = snr;
-            best_f = k[0].hypot(k[1]);
-        }
-        out.features.push(lattice::Feature {
-            n: lab.n,
-            m: lab.m,
-            g,
-            k,
-            snr,
-        });
-        out.reports.push(Some(peak_report(
-            k,
-            snr,
-            spectrum::crb_sigma_frequency(&prep, snr) / lab.order().max(1) as f64,
-        )));
-    }
-    let f_lo = options.min_cycles / nmin;
-    if best_snr >= options.min_snr && best_f < f_lo && out.features.len() == 1 {
-        return Err(EstimateError::OutOfBand {
-            frequency_cyc_per_px: best_f,
-            min_cyc_per_px: f_lo,
-            max_cyc_per_px: options.max_thumbnail_frac * fc,
-        });
-    }
-    if best_snr < options.min_snr {
-        return Err(EstimateError::NoMoire {
-            region: region.into(),
-            best_snr,
-            min_snr: options.min_snr,
-        });
-    }
-    Ok(out)
+    RoiSpectrum::measure(image, rect, channel, options)
+        .features(options, labels, fpx, fpy, fc, region)
 }
 
-/// Mean absolute colour-phase error (degrees) of a hypothesis' features, weighted by
-/// `ln SNR`, over the features whose expected phase tells the side (`|sin Δ₀| > 0.3`), and the
-/// phase measured at its best X feature.
+/// The windowed spectrum of one ROI and its background level, measured once and searched for
+/// the features of any number of raster hypotheses.
+pub(crate) struct RoiSpectrum {
+    prep: Prepared,
+    grid: spectrum::PowerGrid,
+    /// Median power over the band above 2 cycles per ROI.
+    bg: f64,
+}
+
+impl RoiSpectrum {
+    /// The analysis planes of `rect`, windowed, and their power spectrum.
+    pub fn measure(
+        image: &RgbImage,
+        rect: Rect,
+        channel: Channel,
+        options: &EstimateOptions,
+    ) -> RoiSpectrum {
+        let rgb = image_ops::rgb_planes(image, rect);
+        let planes = analysis_planes(&rgb, channel, options.enhance);
+        let prep = spectrum::prepare(&planes);
+        let grid = spectrum::power_grid(&prep);
+        let (nx, ny) = (grid.nx, grid.ny);
+        let lo = 2.0 / nx.min(ny) as f64;
+        let mut band: Vec<f64> = Vec::with_capacity(nx * ny);
+        for j in 0..ny {
+            for i in 0..nx {
+                let k = [
+                    spectrum::bin_frequency(i, nx),
+                    spectrum::bin_frequency(j, ny),
+                ];
+                if k[0].hypot(k[1]) >= lo {
+                    band.push(grid.power[j * nx + i]);
+                }
+            }
+        }
+        band.sort_by(f64::total_cmp);
+        let bg = band
+            .get(band.len() / 2)
+            .copied()
+            .unwrap_or(0.0)
+            .max(grid.noise_floor)
+            .max(1e-300);
+        RoiSpectrum { prep, grid, bg }
+    }
+
+    /// The labelled features `labels`, predicted from the local projected raster
+    /// `(fpx, fpy)`: for each, the strongest FFT bin within a search radius of its predicted
+    /// alias that is nearer to it than to any other low-order alias of the raster (so a weak
+    /// Y-raster peak is not replaced by a strong harmonic), then sub-bin refinement when
+    /// `options.subbin`.
+    ///
+    /// # Errors
+    /// [`EstimateError::NoMoire`] when no feature reaches `options.min_snr`;
+    /// [`EstimateError::OutOfBand`] when the best one is coarser than `min_cycles` across the
+    /// ROI.
+    pub fn features(
+        &self,
+        options: &EstimateOptions,
+        labels: &[lattice::Feature],
+        fpx: [f64; 2],
+        fpy: [f64; 2],
+        fc: f64,
+        region: &str,
+    ) -> Result<LocalFeatures, EstimateError> {
+        let (prep, grid, bg) = (&self.prep, &self.grid, self.bg);
+        let (nx, ny) = (grid.nx, grid.ny);
+        let nmin = nx.min(ny) as f64;
+        let lo = 2.0 / nmin;
+        // Every low-order alias of the predicted raster (both signs): the Voronoi competitors.
+        let mut all = Vec::new();
+        for n in 0..=3i32 {
+            for m in -3..=3i32 {
+                if n == 0 && m == 0 {
+                    continue;
+                }
+                let (_, k) = lattice::alias(fpx, fpy, n, m, fc);
+                all.push((n, m, k));
+                all.push((n, m, [-k[0], -k[1]]));
+            }
+        }
+        let f_p = fpx[0].hypot(fpx[1]);
+        let mut out = LocalFeatures {
+            features: Vec::new(),
+            reports: Vec::new(),
+        };
+        let mut best_snr = 0.0f64;
+        let mut best_f = 0.0;
+        for lab in labels {
+            let (g, k_pred) = lattice::alias(fpx, fpy, lab.n, lab.m, fc);
+            let radius = 0.05 * f_p * lab.order() as f64 + 4.0 / nmin;
+            let mut best = (f64::NEG_INFINITY, k_pred);
+            // Only the bins within the radius (frequencies wrap modulo 1 cycle/px).
+            let (ri, rj) = (
+                (radius * nx as f64).ceil() as isize + 1,
+                (radius * ny as f64).ceil() as isize + 1,
+            );
+            let (ci, cj) = (
+                (k_pred[0] * nx as f64).round() as isize,
+                (k_pred[1] * ny as f64).round() as isize,
+            );
+            for dj in -rj..=rj {
+                for di in -ri..=ri {
+                    let (ii, jj) = (ci + di, cj + dj);
+                    let k = [ii as f64 / nx as f64, jj as f64 / ny as f64];
+                    if k[0].abs() >= 0.5 || k[1].abs() >= 0.5 {
+                        continue;
+                    }
+                    let d = geometry::dist2(k, k_pred);
+                    if d > radius || k[0].hypot(k[1]) < lo {
+                        continue;
+                    }
+                    let i = ii.rem_euclid(nx as isize) as usize;
+                    let j = jj.rem_euclid(ny as isize) as usize;
+                    let p = grid.power[j * nx + i];
+                    if p <= best.0 {
+                        continue;
+                    }
+                    let nearer_other = all.iter().any(|&(n, m, ka)| {
+                        !(n == lab.n && m == lab.m) && geometry::dist2(k, ka) < d
+                    });
+                    if nearer_other {
+                        continue;
+                    }
+                    best = (p, k);
+                }
+            }
+            let k = if options.subbin {
+                spectrum::refine_peak(prep, best.1).k
+            } else {
+                best.1
+            };
+            let snr = spectrum::power_at(prep, k) / bg;
+            if !(snr.is_finite() && snr >= options.min_snr) {
+                out.reports.push(None);
+                continue;
+            }
+            if snr > best_snr {
+                best_snr = snr;
+                best_f = k[0].hypot(k[1]);
+            }
+            out.features.push(lattice::Feature {
+                n: lab.n,
+                m: lab.m,
+                g,
+                k,
+                snr,
+            });
+            out.reports.push(Some(peak_report(
+                k,
+                snr,
+                spectrum::crb_sigma_frequency(prep, snr) / lab.order().max(1) as f64,
+            )));
+        }
+        let f_lo = options.min_cycles / nmin;
+        if best_snr >= options.min_snr && best_f < f_lo && out.features.len() == 1 {
+            return Err(EstimateError::OutOfBand {
+                frequency_cyc_per_px: best_f,
+                min_cyc_per_px: f_lo,
+                max_cyc_per_px: options.max_thumbnail_frac * fc,
+            });
+        }
+        if best_snr < options.min_snr {
+            return Err(EstimateError::NoMoire {
+                region: region.into(),
+                best_snr,
+                min_snr: options.min_snr,
+            });
+        }
+        Ok(out)
+    }
+}
+
+/// Colour-phase errors of hypothesis `h` (weighted by `ln SNR`): over the features whose
+/// expected phase tells the side (it differs from its mirror's), and over the features whose
+/// expected phase is the CFA term alone ([`lattice::cfa_only_phase`], which tell which peak is
+/// which raster). `None` where no feature of that kind exists.
 fn phase_error(
     h: &lattice::Hypothesis,
-    prep_rb: &Prepared,
+    phases: &spectrum::Memo<'_>,
     layout: &lattice::PhaseLayout,
-) -> (Option<f64>, f64, f64) {
-    let (mut se, mut sw) = (0.0, 0.0);
+) -> (Option<f64>, Option<f64>) {
+    let (mut se, mut sw, mut ie, mut iw) = (0.0, 0.0, 0.0, 0.0);
     for f in &h.features {
         let exp = lattice::expected_phase_deg(layout, f.n, f.m, f.g);
-        if exp.to_radians().sin().abs() <= 0.3 {
-            continue;
-        }
-        let (meas, _) = spectrum::relative_phase_deg(prep_rb, f.k);
+        let (meas, _) = phases.relative_phase_deg(f.k);
         let e = geometry::wrap_pi((meas - exp).to_radians())
             .to_degrees()
             .abs();
         let w = f.snr.max(1.0).ln();
-        se += w * e;
-        sw += w;
+        if lattice::cfa_only_phase(layout, f.n, f.m) {
+            ie += w * e;
+            iw += w;
+        }
+        if exp.to_radians().sin().abs() > 0.3 {
+            se += w * e;
+            sw += w;
+        }
     }
-    let fx = h.best_pure(true).or_else(|| h.features.first().copied());
-    let (mx, rx) = fx.map_or((f64::NAN, f64::NAN), |f| {
-        spectrum::relative_phase_deg(prep_rb, f.k)
-    });
-    (if sw > 0.0 { Some(se / sw) } else { None }, mx, rx)
+    let mean = |s: f64, w: f64| if w > 0.0 { Some(s / w) } else { None };
+    (mean(se, sw), mean(ie, iw))
 }
+
+/// Largest excess of a hypothesis' CFA-only colour-phase error over the best hypothesis' for
+/// it to stay a candidate, degrees. These phases are measured to a few degrees where the
+/// moiré is resolvable (0.2–2° on S1 × C1 renders), while swapping which peak is which raster
+/// moves them by the subpixel term (±120° for an RGB stripe).
+const IDENTITY_PHASE_MARGIN_DEG: f64 = 40.0;
 
 /// Resolves the near/far ambiguity (Eq. 14): the best-scoring raster hypothesis and its mirror
 /// explain the same peaks; the working-range rule or the colour phase picks one.
 fn resolve_branch(
     hyps: &[lattice::Hypothesis],
     prior: &lattice::Prior,
-    prep_rb: &Prepared,
+    phases: &spectrum::Memo<'_>,
     layout: &lattice::PhaseLayout,
     expected: (f64, f64),
     optics: &Optics,
@@ -1144,7 +1325,7 @@ fn resolve_branch(
     }
     let mut cands = Vec::new();
     for h in &variants {
-        let (err, _, _) = phase_error(h, prep_rb, layout);
+        let (err, id_err) = phase_error(h, phases, layout);
         let fx = h.best_pure(true).or_else(|| h.features.first().copied());
         let fy = h.best_pure(false);
         cands.push(BranchCandidate {
@@ -1154,8 +1335,28 @@ fn resolve_branch(
             roll_deg: h.polar_roll().to_degrees(),
             distance_mm: dist_of(h),
             phase_error_deg: err.unwrap_or(f64::NAN),
+            identity_phase_error_deg: id_err.unwrap_or(f64::NAN),
         });
     }
+    // Which peak is which raster: hypotheses whose CFA-only phases fit clearly worse than the
+    // best one's are out (with a roll near ±45° the two rasters' peaks are otherwise
+    // interchangeable). Hypotheses without such a feature are kept.
+    let best_id = cands
+        .iter()
+        .map(|c| c.identity_phase_error_deg)
+        .filter(|e| e.is_finite())
+        .fold(f64::INFINITY, f64::min);
+    let keep: Vec<bool> = cands
+        .iter()
+        .map(|c| {
+            !c.identity_phase_error_deg.is_finite()
+                || c.identity_phase_error_deg <= best_id + IDENTITY_PHASE_MARGIN_DEG
+        })
+        .collect();
+    let mut it = keep.iter();
+    variants.retain(|_| *it.next().unwrap_or(&true));
+    let mut it = keep.iter();
+    cands.retain(|_| *it.next().unwrap_or(&true));
     let hyp_of = variants;
     // Colour phase among a pool: conclusive when the best candidate fits (< 60°) and every
     // other one fits clearly worse (by > 35°).
@@ -1311,10 +1512,8 @@ fn resolve_branch(
     let c = cands[chosen];
     let fx = h.best_pure(true).or_else(|| h.features.first().copied());
     let fy = h.best_pure(false);
-    let (mx, rx) = fx.map_or((f64::NAN, f64::NAN), |f| {
-        spectrum::relative_phase_deg(prep_rb, f.k)
-    });
-    let my = fy.map_or(f64::NAN, |f| spectrum::relative_phase_deg(prep_rb, f.k).0);
+    let (mx, rx) = fx.map_or((f64::NAN, f64::NAN), |f| phases.relative_phase_deg(f.k));
+    let my = fy.map_or(f64::NAN, |f| phases.relative_phase_deg(f.k).0);
     let colour = ColourPhaseReport {
         measured_x_deg: mx,
         measured_y_deg: my,

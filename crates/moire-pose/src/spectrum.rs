@@ -188,6 +188,9 @@ pub struct ClusterSearch {
     pub background_power: f64,
 }
 
+/// Most clusters [`find_clusters`] keeps (strongest first) before pairing mirror images.
+pub const MAX_CLUSTERS: usize = 256;
+
 /// Adaptive binarisation of the spectrum and its impulse clusters (§6.2.2).
 ///
 /// The log power is compared with its local mean (a Gaussian of σ = n/40 bins): bins more than
@@ -317,6 +320,9 @@ pub fn find_clusters(
     // Keep one member of each mirror pair, mapped to the canonical half-plane (the two members
     // can also be one component, joined through the window's leakage cross).
     clusters.sort_by(|a, b| b.peak_power.total_cmp(&a.peak_power));
+    // A noisy spectrum has thousands of one-bin clusters; only the strongest can be impulses,
+    // and the pairing below is quadratic in their number.
+    clusters.truncate(MAX_CLUSTERS);
     let bin = 1.5 / nx.min(ny) as f64;
     let mut out: Vec<Cluster> = Vec::new();
     for mut c in clusters {
@@ -349,26 +355,35 @@ pub fn dtft_derivs(
 ) -> (Complex64, [Complex64; 2], [Complex64; 3]) {
     let (w, h) = (prep.width, prep.height);
     let (xc, yc) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
-    let ex: Vec<Complex64> = (0..w)
-        .map(|x| Complex64::from_polar(1.0, -2.0 * PI * k[0] * (x as f64 - xc)))
-        .collect();
+    // Real arithmetic on split (re, im) kernels: six independent sums per row, no branches.
+    let xs: Vec<f64> = (0..w).map(|x| x as f64 - xc).collect();
+    let (er, ei): (Vec<f64>, Vec<f64>) = xs
+        .iter()
+        .map(|&xp| {
+            let (s, c) = (-2.0 * PI * k[0] * xp).sin_cos();
+            (c, s)
+        })
+        .unzip();
     let data = &prep.planes[plane];
     let zero = Complex64::new(0.0, 0.0);
     let (mut f, mut fx, mut fy, mut fxx, mut fxy, mut fyy) = (zero, zero, zero, zero, zero, zero);
     for y in 0..h {
         let row = &data[y * w..(y + 1) * w];
-        let (mut s0, mut s1, mut s2) = (zero, zero, zero);
-        for x in 0..w {
-            let v = row[x];
-            if v == 0.0 {
-                continue;
-            }
-            let xp = x as f64 - xc;
-            let e = ex[x] * v;
-            s0 += e;
-            s1 += e * xp;
-            s2 += e * (xp * xp);
+        let mut acc = [0.0f64; 6];
+        for (((&v, &xp), &c), &sn) in row.iter().zip(&xs).zip(&er).zip(&ei) {
+            let (a, b) = (v * c, v * sn);
+            acc[0] += a;
+            acc[1] += b;
+            acc[2] += a * xp;
+            acc[3] += b * xp;
+            acc[4] += a * (xp * xp);
+            acc[5] += b * (xp * xp);
         }
+        let (s0, s1, s2) = (
+            Complex64::new(acc[0], acc[1]),
+            Complex64::new(acc[2], acc[3]),
+            Complex64::new(acc[4], acc[5]),
+        );
         let yp = y as f64 - yc;
         let ey = Complex64::from_polar(1.0, -2.0 * PI * k[1] * yp);
         f += ey * s0;
@@ -385,7 +400,88 @@ pub fn dtft_derivs(
 
 /// DTFT of one prepared plane at `k` (phase relative to the region's centre).
 pub fn dtft(prep: &Prepared, plane: usize, k: [f64; 2]) -> Complex64 {
-    dtft_derivs(prep, plane, k).0
+    let (w, h) = (prep.width, prep.height);
+    let (xc, yc) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+    let (er, ei): (Vec<f64>, Vec<f64>) = (0..w)
+        .map(|x| {
+            let (s, c) = (-2.0 * PI * k[0] * (x as f64 - xc)).sin_cos();
+            (c, s)
+        })
+        .unzip();
+    let data = &prep.planes[plane];
+    let mut f = Complex64::new(0.0, 0.0);
+    for y in 0..h {
+        let row = &data[y * w..(y + 1) * w];
+        let (mut a, mut b) = (0.0, 0.0);
+        for ((&v, &c), &sn) in row.iter().zip(&er).zip(&ei) {
+            a += v * c;
+            b += v * sn;
+        }
+        let ey = Complex64::from_polar(1.0, -2.0 * PI * k[1] * (y as f64 - yc));
+        f += ey * Complex64::new(a, b);
+    }
+    f
+}
+
+/// A prepared region with its sub-bin refinements and colour phases memoised by frequency:
+/// the raster hypotheses of one photo share their peaks, and each evaluation is a pass over
+/// the region. A request at `−k` is served from `k`'s entry, mirrored (the planes are real).
+pub struct Memo<'a> {
+    /// The region.
+    pub prep: &'a Prepared,
+    refined: std::cell::RefCell<Vec<([f64; 2], RefinedPeak, f64)>>,
+    phases: std::cell::RefCell<Vec<([f64; 2], (f64, f64))>>,
+}
+
+impl<'a> Memo<'a> {
+    /// An empty memo over `prep`.
+    pub fn new(prep: &'a Prepared) -> Memo<'a> {
+        Memo {
+            prep,
+            refined: Default::default(),
+            phases: Default::default(),
+        }
+    }
+
+    /// [`refine_peak`] from `k` and [`power_at`] `k`.
+    pub fn refine(&self, k: [f64; 2]) -> (RefinedPeak, f64) {
+        let neg = [-k[0], -k[1]];
+        for (key, r, p0) in self.refined.borrow().iter() {
+            if *key == k {
+                return (*r, *p0);
+            }
+            if *key == neg {
+                let m = RefinedPeak {
+                    k: [-r.k[0], -r.k[1]],
+                    ..*r
+                };
+                return (m, *p0);
+            }
+        }
+        let r = refine_peak(self.prep, k);
+        let p0 = power_at(self.prep, k);
+        self.refined.borrow_mut().push((k, r, p0));
+        (r, p0)
+    }
+
+    /// [`relative_phase_deg`] at `k` (the prepared region holds the R and B planes).
+    pub fn relative_phase_deg(&self, k: [f64; 2]) -> (f64, f64) {
+        let neg = [-k[0], -k[1]];
+        for (key, (ph, ratio)) in self.phases.borrow().iter() {
+            if *key == k {
+                return (*ph, *ratio);
+            }
+            if *key == neg {
+                return (
+                    crate::geometry::wrap_pi((-ph).to_radians()).to_degrees(),
+                    *ratio,
+                );
+            }
+        }
+        let v = relative_phase_deg(self.prep, k);
+        self.phases.borrow_mut().push((k, v));
+        v
+    }
 }
 
 /// Summed DTFT power `Σ |F|²` over planes at `k`, with gradient and Hessian.
