@@ -10,7 +10,8 @@
 //!    origin.
 //! 3. Homography by normalised DLT, pose by its decomposition with `K` (principal point at the
 //!    image centre, the thin-lens image distance for the estimated distance, two rounds), refined by
-//!    Gauss–Newton on the reprojection error.
+//!    Gauss–Newton on the reprojection error ([`planar_pose`], shared with the ArUco baseline,
+//!    [`crate::aruco`]).
 
 use image::RgbImage;
 use moire_model::{Axes, Camera, Screen};
@@ -43,7 +44,7 @@ fn grey(img: &RgbImage) -> (Vec<f64>, usize, usize) {
 }
 
 /// Separable Gaussian blur restricted to the rectangle `[x0, x1) × [y0, y1)`.
-fn blur(v: &[f64], w: usize, h: usize, sigma: f64, r: [usize; 4]) -> Vec<f64> {
+pub(crate) fn blur(v: &[f64], w: usize, h: usize, sigma: f64, r: [usize; 4]) -> Vec<f64> {
     let rad = (3.0 * sigma).ceil() as isize;
     let k: Vec<f64> = (-rad..=rad)
         .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp())
@@ -136,7 +137,7 @@ pub fn saddle_points(img: &RgbImage, frac: f64, sigma_px: f64) -> Vec<[f64; 2]> 
 }
 
 /// Normalised DLT homography mapping `src` to `dst`.
-fn homography(src: &[[f64; 2]], dst: &[[f64; 2]]) -> Option<Matrix3<f64>> {
+pub(crate) fn homography(src: &[[f64; 2]], dst: &[[f64; 2]]) -> Option<Matrix3<f64>> {
     let norm = |p: &[[f64; 2]]| {
         let n = p.len() as f64;
         let (mx, my) = (
@@ -177,7 +178,7 @@ fn homography(src: &[[f64; 2]], dst: &[[f64; 2]]) -> Option<Matrix3<f64>> {
     Some(td.try_inverse()? * hn * ts)
 }
 
-fn apply(h: &Matrix3<f64>, p: [f64; 2]) -> [f64; 2] {
+pub(crate) fn apply(h: &Matrix3<f64>, p: [f64; 2]) -> [f64; 2] {
     let q = h * Vector3::new(p[0], p[1], 1.0);
     [q.x / q.z, q.y / q.z]
 }
@@ -275,7 +276,31 @@ pub fn checkerboard_pnp(
         .map(|(_, g)| [g[0] * s_mm, -g[1] * s_mm])
         .collect();
     let img_pts: Vec<[f64; 2]> = pairs.iter().map(|(p, _)| *p).collect();
-    let hmat = homography(&board, &img_pts).ok_or("degenerate homography")?;
+    planar_pose(&board, &img_pts, camera, [img.width(), img.height()])
+}
+
+/// Pose from screen-plane points and their images: homography by normalised DLT, decomposed with
+/// `K` (principal point at the centre of an image of `image_size_px`, the thin-lens image
+/// distance for the estimated distance, three rounds) and refined by Gauss–Newton on the
+/// reprojection error.
+///
+/// `board` holds the points in screen axes (X right, Y up; mm, Z = 0; any origin: the result is
+/// relative to the virtual origin), `img_pts` their images (px, OpenCV convention). At least
+/// four points, no three collinear.
+///
+/// # Errors
+/// A reason when the homography or the pose is degenerate.
+pub(crate) fn planar_pose(
+    board: &[[f64; 2]],
+    img_pts: &[[f64; 2]],
+    camera: &Camera,
+    image_size_px: [u32; 2],
+) -> Result<BaselinePose, String> {
+    let c = [
+        (image_size_px[0] as f64 - 1.0) / 2.0,
+        (image_size_px[1] as f64 - 1.0) / 2.0,
+    ];
+    let hmat = homography(board, img_pts).ok_or("degenerate homography")?;
     let pitch_mm = camera.output_pitch_um() * 1e-3;
     let mut f_px = camera.focal_length_mm / pitch_mm;
     let mut pose = None;
@@ -285,8 +310,8 @@ pub fn checkerboard_pnp(
         let (r, t) = refine(
             &decompose(&ki, &hmat).ok_or("degenerate pose")?,
             &k,
-            &board,
-            &img_pts,
+            board,
+            img_pts,
         );
         let centre = -(r.transpose() * t);
         let dir = r.transpose() * Vector3::z();
@@ -299,10 +324,12 @@ pub fn checkerboard_pnp(
         f_px = camera.image_distance_mm(d) / pitch_mm;
         pose = Some((r, t, centre - o, d, k));
     }
-    let (r, _t, rel, d, k) = pose.ok_or("no pose")?;
+    let (r, t, rel, d, k) = pose.ok_or("no pose")?;
+    if !(d.is_finite() && d > camera.focal_length_mm) {
+        return Err(format!("degenerate pose: distance {d} mm"));
+    }
     let rt = r.transpose();
     let col = |v: Vector3<f64>| [v.x, v.y, v.z];
-    let rms = reprojection_rms(&r, &_t, &k, &board, &img_pts);
     Ok(BaselinePose {
         position_mm: col(rel),
         axes: Axes {
@@ -311,8 +338,8 @@ pub fn checkerboard_pnp(
             w: col(-(rt * Vector3::z())),
         },
         distance_mm: d,
-        corners: pairs.len(),
-        rms_px: rms,
+        corners: board.len(),
+        rms_px: reprojection_rms(&r, &t, &k, board, img_pts),
     })
 }
 

@@ -8,6 +8,7 @@
 //! [`report`] (working ranges, tables, plots). [`check`] compares a run with a stored baseline.
 #![deny(missing_docs)]
 
+pub mod aruco;
 pub mod baselines;
 pub mod plan;
 pub mod report;
@@ -216,12 +217,7 @@ pub fn write_report(
     );
     let _ = writeln!(
         md,
-        "Estimators: `paper` (§5–§7 with thin-lens and ray corrections, sub-bin peaks, near/far from the colour phase), `paper-no-thumbnail` (the same without §6.3), `paper-literal` (the paper as printed: pinhole `f`, depth as distance, grid-bin peaks, near side assumed), `full` (least-squares fit of distance, tilts and roll to a grid of local moiré vectors), `checkerboard-pnp` (saddle-point corners of a checkerboard shown on the screen + homography PnP; only on photos of checkerboard content).\n"
-    );
-    let _ = writeln!(
-        md,
-        "Not in this build, so not reported: baselines {} (needs a marker on the screen and a decoder).\n",
-        runner::MISSING_BASELINES.join(", ")
+        "Estimators: `paper` (§5–§7 with thin-lens and ray corrections, sub-bin peaks, near/far from the colour phase), `paper-no-thumbnail` (the same without §6.3), `paper-literal` (the paper as printed: pinhole `f`, depth as distance, grid-bin peaks, near side assumed), `full` (least-squares fit of distance, tilts and roll to a grid of local moiré vectors), `checkerboard-pnp` (saddle-point corners of a checkerboard shown on the screen + homography PnP; only on photos of checkerboard content), `aruco-pnp` (the four sub-pixel outer corners of a decoded DICT_4X4_50 marker shown on the screen + the same homography PnP; only on photos of ArUco content).\n"
     );
     let _ = writeln!(
         md,
@@ -383,7 +379,11 @@ pub fn write_report(
     for (sweep, title, key) in [
         ("brightness", "Screen brightness", 0),
         ("content", "Screen content", 1),
-        ("baseline", "Moiré vs checkerboard + PnP (same photos)", 2),
+        (
+            "baseline",
+            "Moiré vs checkerboard + PnP and ArUco + PnP (same poses)",
+            2,
+        ),
         ("light", "Ambient light (dark / dim / well-lit room)", 3),
         (
             "display",
@@ -404,7 +404,7 @@ pub fn write_report(
             let level = match key {
                 0 => format!("{:.0} %", 100.0 * r.brightness),
                 1 => r.content.clone(),
-                2 => format!("{:.0} mm", r.distance_mm),
+                2 => format!("{:.0} mm, {}", r.distance_mm, r.content),
                 _ => r
                     .overrides
                     .replace("screen.pwm_frequency_hz=240.0", "240 Hz")

@@ -14,7 +14,8 @@ pub enum Sweep {
     Brightness,
     /// Screen contents (Fig. 15).
     Content,
-    /// Moiré vs checkerboard + PnP on a checkerboard, near and far (Fig. 18).
+    /// Moiré vs checkerboard + PnP and ArUco + PnP, on a checkerboard and on a marker at the same
+    /// poses, near and far (Fig. 18).
     Baseline,
     /// Dark, dim and well-lit room (§8.8).
     Light,
@@ -156,10 +157,19 @@ pub fn distance_for_moire_mm(screen: &Screen, camera: &Camera, f_m: f64, side: f
     f + ts * f / c * (1.0 / camera.cfa_period_px() as f64 + side * f_m)
 }
 
+/// The marker of the baseline sweep's ArUco photos: `DICT_4X4_50` id 0, 48 screen pixels per
+/// module (the scene default; 59 mm on S1).
+pub const ARUCO_CONTENT: &str = "aruco:0:48";
+
 /// Moiré frequency band the sweep covers, cycles per pixel, for a Bayer camera (scaled by
 /// `2/P` for other colour periods): from just off the critical distance to beyond the paper's
 /// thumbnail limit.
 pub const SWEEP_BAND_CPP: (f64, f64) = (0.015, 0.24);
+
+/// Scene seed of job `idx` of a plan seeded `seed`.
+fn job_seed(seed: u64, idx: usize) -> u64 {
+    seed.wrapping_mul(1_000_003).wrapping_add(idx as u64)
+}
 
 /// The jobs of a plan, in index order.
 ///
@@ -192,7 +202,7 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, String> {
             roll_deg: spec.max_roll_deg * (2.0 * rnd(idx, 3) - 1.0),
             content: content.into(),
             brightness,
-            seed: spec.seed.wrapping_mul(1_000_003).wrapping_add(idx as u64),
+            seed: job_seed(spec.seed, idx),
             overrides: overrides.iter().map(|o| o.to_string()).collect(),
         });
     };
@@ -275,7 +285,10 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, String> {
                 }
             }
         }
-        // The classical baseline on the same photos, near and far of the critical distance.
+        // The classical baselines, near and far of the critical distance: photos of a
+        // checkerboard, then photos of an ArUco marker at the same poses (the moiré estimators
+        // run on both).
+        let first = out.len();
         for side in [-1.0, 1.0] {
             let d = distance_for_moire_mm(
                 &screen,
@@ -286,6 +299,15 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, String> {
             for _ in 0..spec.photos_per_factor {
                 push(&mut out, Sweep::Baseline, s, c, d, "checkerboard:64", 1.0);
             }
+        }
+        for k in first..out.len() {
+            let idx = out.len();
+            out.push(Job {
+                index: idx,
+                content: ARUCO_CONTENT.into(),
+                seed: job_seed(spec.seed, idx),
+                ..out[k].clone()
+            });
         }
     }
     Ok(out)

@@ -20,6 +20,8 @@ pub enum Method {
     Moire(EstimateOptions),
     /// Checkerboard + PnP ([`crate::baselines`]); applies to photos of `checkerboard` content.
     CheckerboardPnp,
+    /// ArUco + PnP ([`crate::aruco`]); applies to photos of `aruco` content.
+    ArucoPnp,
 }
 
 /// An estimator under test.
@@ -72,6 +74,10 @@ pub fn estimators() -> Vec<Estimator> {
             name: "checkerboard-pnp",
             method: Method::CheckerboardPnp,
         },
+        Estimator {
+            name: "aruco-pnp",
+            method: Method::ArucoPnp,
+        },
     ]
 }
 
@@ -83,16 +89,23 @@ pub fn estimators_of(plan: &crate::PlanSpec) -> Vec<Estimator> {
         .collect()
 }
 
-/// Baselines that need screen content and detectors this build does not have yet; the report
-/// lists them as missing instead of inventing numbers.
-pub const MISSING_BASELINES: &[&str] = &["aruco-pnp"];
-
 /// Side of the checkerboard squares shown, screen pixels, or `None` when the content is not a
 /// checkerboard.
 pub fn checkerboard_square_px(content: &str) -> Option<u32> {
     match content.split_once(':') {
         None if content == "checkerboard" => Some(64),
         Some(("checkerboard", n)) => n.parse().ok(),
+        _ => None,
+    }
+}
+
+/// The ArUco marker shown, `(id, screen pixels per module)`, or `None` when the content is not
+/// `aruco[:ID[:M]]` (parsed as scenes parse it: id 0 and 48 px per module by default).
+pub fn aruco_marker(content: &str) -> Option<(u32, u32)> {
+    match moire_model::Content::parse(content, Path::new(".")) {
+        Ok(moire_model::Content::Pattern(moire_model::Pattern::Aruco { id, module_px })) => {
+            Some((id, module_px))
+        }
         _ => None,
     }
 }
@@ -261,54 +274,58 @@ pub fn run_job(
     truth.image_size = [w, h];
     // The estimators are independent: run them side by side (their times are then measured
     // under that load, as on a phone running other work).
-    let rows: Vec<Row> = est
-        .par_iter()
-        .map(|e| {
-            let t = Instant::now();
-            let blank = |skipped: bool, failure: Option<String>, time_ms: f64| Row {
-                job: job.clone(),
-                estimator: e.name.into(),
-                failure,
-                skipped,
-                errors: None,
-                est_distance_mm: f64::NAN,
-                sigma_distance_mm: f64::NAN,
-                time_ms,
-                render_s,
-            };
-            let row = match &e.method {
-                Method::Moire(options) => {
-                    match moire_pose::estimate(&img, &sc.camera, &sc.screen, options) {
-                        Ok(p) => Row {
-                            errors: Some(score(p.position_mm, &p.axes, p.distance_mm, &truth)),
-                            est_distance_mm: p.distance_mm,
-                            sigma_distance_mm: p.diagnostics.centre_sigma_distance_mm,
-                            ..blank(false, None, t.elapsed().as_secs_f64() * 1e3)
-                        },
-                        Err(err) => blank(
-                            false,
-                            Some(err.to_string()),
-                            t.elapsed().as_secs_f64() * 1e3,
-                        ),
-                    }
-                }
-                Method::CheckerboardPnp => match checkerboard_square_px(&job.content) {
+    let rows: Vec<Row> =
+        est.par_iter()
+            .map(|e| {
+                let t = Instant::now();
+                let blank = |skipped: bool, failure: Option<String>, time_ms: f64| Row {
+                    job: job.clone(),
+                    estimator: e.name.into(),
+                    failure,
+                    skipped,
+                    errors: None,
+                    est_distance_mm: f64::NAN,
+                    sigma_distance_mm: f64::NAN,
+                    time_ms,
+                    render_s,
+                };
+                // A board or marker baseline: skipped when the photo does not show its target.
+                let baseline = |r: Option<Result<crate::baselines::BaselinePose, String>>| match r {
                     None => blank(true, None, 0.0),
-                    Some(n) => {
-                        match crate::baselines::checkerboard_pnp(&img, &sc.camera, &sc.screen, n) {
+                    Some(Ok(p)) => Row {
+                        errors: Some(score(p.position_mm, &p.axes, p.distance_mm, &truth)),
+                        est_distance_mm: p.distance_mm,
+                        ..blank(false, None, t.elapsed().as_secs_f64() * 1e3)
+                    },
+                    Some(Err(err)) => blank(false, Some(err), t.elapsed().as_secs_f64() * 1e3),
+                };
+                match &e.method {
+                    Method::Moire(options) => {
+                        match moire_pose::estimate(&img, &sc.camera, &sc.screen, options) {
                             Ok(p) => Row {
                                 errors: Some(score(p.position_mm, &p.axes, p.distance_mm, &truth)),
                                 est_distance_mm: p.distance_mm,
+                                sigma_distance_mm: p.diagnostics.centre_sigma_distance_mm,
                                 ..blank(false, None, t.elapsed().as_secs_f64() * 1e3)
                             },
-                            Err(err) => blank(false, Some(err), t.elapsed().as_secs_f64() * 1e3),
+                            Err(err) => blank(
+                                false,
+                                Some(err.to_string()),
+                                t.elapsed().as_secs_f64() * 1e3,
+                            ),
                         }
                     }
-                },
-            };
-            row
-        })
-        .collect();
+                    Method::CheckerboardPnp => {
+                        baseline(checkerboard_square_px(&job.content).map(|n| {
+                            crate::baselines::checkerboard_pnp(&img, &sc.camera, &sc.screen, n)
+                        }))
+                    }
+                    Method::ArucoPnp => baseline(aruco_marker(&job.content).map(|(id, m)| {
+                        crate::aruco::aruco_pnp(&img, &sc.camera, &sc.screen, id, m)
+                    })),
+                }
+            })
+            .collect();
     Ok(rows)
 }
 
