@@ -81,6 +81,36 @@ fn moire_direction_follows_roll() {
 }
 
 #[test]
+fn truth_moire_vectors_match_the_rendered_moire_under_tilt_and_roll() {
+    let n = 256;
+    let win = centre_window(n);
+    let sc = scene(
+        S1_C1,
+        &[
+            &win,
+            "pose.distance_mm=380",
+            "pose.yaw_deg=9",
+            "pose.pitch_deg=-6",
+            "pose.roll_deg=22",
+        ],
+    );
+    let photo = render(&sc, Backend::Cpu).expect("render");
+    let raw: Vec<f32> = photo.raw_dn.iter().map(|&v| v as f32).collect();
+    let (sub, sw, sh) = sublattice(&raw, n as usize, n as usize, 2, (0, 0));
+    for (axis, k) in photo.truth.moire_vectors_cpp.iter().enumerate() {
+        // Only near the predicted vector (the two rasters' moiré have similar magnitudes).
+        let (kk, r) = (*k, 0.2 * k[0].hypot(k[1]));
+        let keep = move |fx: f64, fy: f64| (fx / 2.0 - kk[0]).hypot(fy / 2.0 - kk[1]) < r;
+        let f = 2.0 * k[0].hypot(k[1]);
+        let (fx, fy, _) = spectral_peak(&sub, sw, sh, 0.7 * f, 1.3 * f, &keep);
+        let m = [fx / 2.0, fy / 2.0];
+        let err = (m[0] - k[0]).hypot(m[1] - k[1]) / k[0].hypot(k[1]);
+        eprintln!("raster {axis}: measured {m:?}, truth {k:?}, rel. error {err:.2e}");
+        assert!(err < 3e-3, "raster {axis}: measured {m:?} vs truth {k:?}");
+    }
+}
+
+#[test]
 fn doubling_the_aperture_quadrature_changes_the_raw_image_by_less_than_0_1_percent() {
     // The PSF blur is in closed form; the aperture quadrature is the only discretisation.
     let default = std::fs::read_to_string(moire_tests::repo_root().join("scenes/default.toml"))
@@ -189,17 +219,8 @@ fn same_scene_and_seed_give_identical_bytes() {
 /// Projects a screen point (mm) through the truth's K, distortion, R_w2c, t_w2c — written here
 /// from the OpenCV model, independently of the renderer's geometry module.
 fn project_truth(t: &moire_model::Truth, p: [f64; 3]) -> [f64; 2] {
-    let r = t.R_w2c;
-    let c: Vec<f64> = (0..3)
-        .map(|i| r[i][0] * p[0] + r[i][1] * p[1] + r[i][2] * p[2] + t.t_w2c_mm[i])
-        .collect();
-    let (x, y) = (c[0] / c[2], c[1] / c[2]);
-    let [k1, k2, p1, p2, k3] = t.distortion;
-    let r2 = x * x + y * y;
-    let rad = 1.0 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2;
-    let xd = x * rad + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
-    let yd = y * rad + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
-    [t.K[0][0] * xd + t.K[0][2], t.K[1][1] * yd + t.K[1][2]]
+    t.project_px(p)
+        .expect("screen point in front of the camera")
 }
 
 #[test]

@@ -2,7 +2,8 @@
 //! - `demo`: render the built-in default scene (full 12 MP) and print where photo and truth are;
 //! - `test`: install what the tests need (Mesa lavapipe, when run as root on Debian) and run the
 //!   whole test suite in release mode (one shared build);
-//! - `bench`: the renderer's convergence and speed figures of `docs/performance.md`.
+//! - `bench`: the renderer's convergence and speed figures and the estimator's time per photo
+//!   and mode (`docs/performance.md`).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -115,6 +116,14 @@ fn bench() -> Result<()> {
         "moire-render",
         "--example",
         "convergence",
+    ]))?;
+    run(cargo().args([
+        "run",
+        "--release",
+        "-p",
+        "moire-bench",
+        "--example",
+        "bench_estimate",
     ]))?;
     run(cargo().args(["build", "--release", "-p", "moire-cli"]))?;
     let t = std::time::Instant::now();

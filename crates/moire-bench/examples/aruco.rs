@@ -11,13 +11,8 @@ use moire_model::{Scene, Truth};
 fn corners(t: &Truth) -> [[f64; 2]; 4] {
     let a = t.aruco.as_ref().expect("aruco truth");
     a.corners_mm.map(|q| {
-        let xc: Vec<f64> = (0..3)
-            .map(|r| (0..3).map(|c| t.R_w2c[r][c] * q[c]).sum::<f64>() + t.t_w2c_mm[r])
-            .collect();
-        [
-            t.K[0][0] * xc[0] / xc[2] + t.K[0][2],
-            t.K[1][1] * xc[1] / xc[2] + t.K[1][2],
-        ]
+        t.project_px(q)
+            .expect("marker corner in front of the camera")
     })
 }
 

@@ -134,6 +134,17 @@ fn main() {
             moire_pose::EstimateOptions {
                 mode: moire_pose::Mode::Full,
                 branch: moire_pose::BranchRule::ColourPhase,
+                // PROBE_EXTENT: the full grid's side as a fraction of the short side (the
+                // bench uses moire_bench::runner::FULL_EXTENT_FRAC).
+                full_extent_frac: std::env::var("PROBE_EXTENT")
+                    .ok()
+                    .and_then(|v| v.parse().ok())
+                    .unwrap_or(0.6),
+                // PROBE_MAXRES: the full model's residual gate (to see a rejected fit).
+                full_max_residual_cyc_per_px: std::env::var("PROBE_MAXRES")
+                    .ok()
+                    .and_then(|v| v.parse().ok())
+                    .unwrap_or(3e-3),
                 ..Default::default()
             },
         ),

@@ -108,13 +108,13 @@ pub fn run(config: &Config, out: &Path) -> Result<Outcome, BenchError> {
     let spec_path = out.join("plan.json");
     let spec_json =
         serde_json::to_vec_pretty(&config.plan).map_err(|e| BenchError::Io(e.to_string()))?;
-    if let Ok(old) = std::fs::read(&spec_path) {
-        if old != spec_json {
-            return Err(BenchError::Io(format!(
-                "{} holds a different plan: use another --out or delete it",
-                spec_path.display()
-            )));
-        }
+    if let Ok(old) = std::fs::read(&spec_path)
+        && old != spec_json
+    {
+        return Err(BenchError::Io(format!(
+            "{} holds a different plan: use another --out or delete it",
+            spec_path.display()
+        )));
     }
     write_atomic(&spec_path, &spec_json)?;
     let results = out.join("results.csv");
@@ -244,6 +244,44 @@ pub fn write_report(
             f(s.median_sigma_distance_mm, 4),
             f(s.median_abs_z_distance, 2),
             f(s.median_time_ms, 0)
+        );
+    }
+    // Success against the physics: is the photo's moiré (truth, tilt and roll included) inside
+    // the band a moiré estimator can resolve, `[f_lo, 0.49·f_c]`? Roll speeds the moiré up, so
+    // a swept distance can hold photos on both sides of the band edge.
+    let band_of = |r: &report::Rec| -> Option<bool> {
+        let cam = moire_model::Catalog::builtin().camera(&r.camera).ok()?;
+        let fc = 1.0 / cam.cfa_period_px() as f64;
+        let lo = 6.0 / (cam.output_size_px()[0].min(cam.output_size_px()[1]) as f64 / 3.0);
+        r.truth_moire_cpp
+            .is_finite()
+            .then_some(r.truth_moire_cpp >= lo && r.truth_moire_cpp <= 0.49 * fc)
+    };
+    let _ = writeln!(
+        md,
+        "\nBy the truth moiré (the faster raster's moiré vector at the image centre, tilt and roll included) against the resolvable band `[6 cycles per centre part, 0.49·f_c]`:\n\n| estimator | in band: photos | success | median pos. error (mm) | beyond the band: photos | success (should fail) |\n|---|---|---|---|---|---|"
+    );
+    for (e, rs) in {
+        let mut g: BTreeMap<&str, Vec<&report::Rec>> = BTreeMap::new();
+        for r in recs.iter().filter(|r| !r.skipped) {
+            g.entry(&r.estimator).or_default().push(r);
+        }
+        g
+    } {
+        let (inside, outside): (Vec<&report::Rec>, Vec<&report::Rec>) = rs
+            .iter()
+            .filter(|r| band_of(r).is_some())
+            .partition(|r| band_of(r) == Some(true));
+        let si = report::summarize(&inside);
+        let so = report::summarize(&outside);
+        let _ = writeln!(
+            md,
+            "| {e} | {} | {} | {} | {} | {} |",
+            si.n,
+            f(100.0 * si.success_rate, 0) + " %",
+            f(si.median_position_error_mm, 3),
+            so.n,
+            f(100.0 * so.success_rate, 0) + " %"
         );
     }
     let _ = writeln!(
@@ -414,6 +452,9 @@ pub fn write_report(
             };
             g.entry((level, r.estimator.clone())).or_default().push(r);
         }
+        let mut levels: Vec<String> = Vec::new();
+        let mut names: Vec<String> = Vec::new();
+        let mut sums: BTreeMap<(String, String), report::Summary> = BTreeMap::new();
         for ((level, e), v) in g {
             let s = report::summarize(&v);
             let _ = writeln!(
@@ -423,7 +464,55 @@ pub fn write_report(
                 f(s.median_position_error_mm, 3),
                 f(s.median_mae_deg, 3)
             );
+            if !levels.contains(&level) {
+                levels.push(level.clone());
+            }
+            if !names.contains(&e) {
+                names.push(e.clone());
+            }
+            sums.insert((level, e), s);
         }
+        // Bars per level (Figs. 14–19): median position error (log) and success rate.
+        let bars = |pick: &dyn Fn(&report::Summary) -> f64| -> Vec<(String, Vec<f64>)> {
+            names
+                .iter()
+                .map(|e| {
+                    let v = levels
+                        .iter()
+                        .map(|l| sums.get(&(l.clone(), e.clone())).map_or(f64::NAN, pick))
+                        .collect();
+                    (e.clone(), v)
+                })
+                .collect()
+        };
+        let err_name = format!("factor_{sweep}_error.svg");
+        let ok_name = format!("factor_{sweep}_success.svg");
+        write_atomic(
+            &out.join(&err_name),
+            report::svg_bars(
+                &format!("{title}: median position error"),
+                "median position error (mm, log)",
+                &levels,
+                &bars(&|s| s.median_position_error_mm),
+                true,
+            )
+            .as_bytes(),
+        )?;
+        write_atomic(
+            &out.join(&ok_name),
+            report::svg_bars(
+                &format!("{title}: success rate"),
+                "success (%)",
+                &levels,
+                &bars(&|s| 100.0 * s.success_rate),
+                false,
+            )
+            .as_bytes(),
+        )?;
+        let _ = writeln!(
+            md,
+            "\n![{title}: error]({err_name}) ![{title}: success]({ok_name})"
+        );
     }
     // Failure reasons.
     let mut reasons: BTreeMap<(String, String), usize> = BTreeMap::new();
@@ -483,7 +572,7 @@ pub fn check(base: &Baseline, now: &BTreeMap<String, Summary>) -> Vec<String> {
             ));
         }
         let worse = |now: f64, was: f64, abs: f64| {
-            !(now <= was * (1.0 + base.tolerance_relative) + abs) && was.is_finite()
+            was.is_finite() && (now.is_nan() || now > was * (1.0 + base.tolerance_relative) + abs)
         };
         if worse(
             n.median_position_error_mm,

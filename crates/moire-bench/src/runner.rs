@@ -140,14 +140,20 @@ pub struct Row {
     pub est_distance_mm: f64,
     /// The estimator's standard error of the centre distance (Cramér–Rao-style floor), mm.
     pub sigma_distance_mm: f64,
+    /// RMS residual of the estimator's model fit (full mode's moiré field), cycles/px; `NaN`
+    /// where the estimator reports none.
+    pub fit_residual_cyc_per_px: f64,
     /// Estimator wall time, ms.
     pub time_ms: f64,
     /// Render wall time of the photo, s.
     pub render_s: f64,
+    /// The faster of the two raster moiré vectors at the image centre (truth), cycles/px:
+    /// the frequency an estimator must resolve ([`moire_model::Truth::moire_vectors_cpp`]).
+    pub truth_moire_cpp: f64,
 }
 
 /// CSV header of `results.csv`.
-pub const HEADER: &str = "job,sweep,screen,camera,distance_mm,yaw_deg,pitch_deg,roll_deg,content,brightness,seed,overrides,estimator,status,error,est_distance_mm,position_error_mm,error_x_mm,error_y_mm,error_z_mm,error_u_deg,error_v_deg,error_w_deg,mae_deg,distance_error_mm,error_roll_deg,sigma_distance_mm,time_ms,render_s";
+pub const HEADER: &str = "job,sweep,screen,camera,distance_mm,yaw_deg,pitch_deg,roll_deg,content,brightness,seed,overrides,estimator,status,error,est_distance_mm,position_error_mm,error_x_mm,error_y_mm,error_z_mm,error_u_deg,error_v_deg,error_w_deg,mae_deg,distance_error_mm,error_roll_deg,sigma_distance_mm,fit_residual_cyc_per_px,time_ms,render_s,truth_moire_cpp";
 
 impl Row {
     /// The CSV line (no newline). Error texts are quoted with inner quotes doubled.
@@ -172,7 +178,7 @@ impl Row {
         let g = |pick: &dyn Fn(&Errors) -> f64| e.as_ref().map(|x| f(pick(x))).unwrap_or_default();
         let overrides = format!("\"{}\"", j.overrides.join(";").replace('"', "\"\""));
         format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             j.index,
             j.sweep.name(),
             j.screen,
@@ -200,8 +206,10 @@ impl Row {
             g(&|x| x.distance_mm),
             g(&|x| x.roll_deg),
             f(self.sigma_distance_mm),
+            f(self.fit_residual_cyc_per_px),
             f(self.time_ms),
-            f(self.render_s)
+            f(self.render_s),
+            f(self.truth_moire_cpp)
         )
     }
 }
@@ -244,15 +252,24 @@ pub fn scene(job: &Job) -> Result<Scene, BenchError> {
     .map_err(|e| BenchError::Scene(e.to_string()))
 }
 
-/// Renders a job and runs every estimator on it. Estimator failures are rows, not errors.
+/// A bench photo: the job's scene, the delivered image (the rendered window in a black frame
+/// of the camera's full size) and its truth.
+pub struct BenchPhoto {
+    /// The scene rendered.
+    pub scene: Scene,
+    /// The photo the estimators see, full camera size.
+    pub image: image::RgbImage,
+    /// Ground truth, with `image_size` that of `image`.
+    pub truth: moire_model::Truth,
+    /// Render wall time, s.
+    pub render_s: f64,
+}
+
+/// Renders a job as the bench does (GPU context when given, else the CPU reference).
 ///
 /// # Errors
-/// [`BenchError::Render`] when the photo cannot be rendered.
-pub fn run_job(
-    job: &Job,
-    gpu: Option<&moire_render::GpuContext>,
-    est: &[Estimator],
-) -> Result<Vec<Row>, BenchError> {
+/// [`BenchError::Scene`], [`BenchError::Render`].
+pub fn photo(job: &Job, gpu: Option<&moire_render::GpuContext>) -> Result<BenchPhoto, BenchError> {
     let sc = scene(job)?;
     let t0 = Instant::now();
     let photo = match gpu {
@@ -271,8 +288,36 @@ pub fn run_job(
         let row = (y0 + y) as usize * w as usize * 3 + x0 as usize * 3;
         img.as_mut()[row..row + src.len()].copy_from_slice(src);
     }
-    let mut truth = photo.truth.clone();
+    let mut truth = photo.truth;
     truth.image_size = [w, h];
+    Ok(BenchPhoto {
+        scene: sc,
+        image: img,
+        truth,
+        render_s,
+    })
+}
+
+/// Renders a job and runs every estimator on it. Estimator failures are rows, not errors.
+///
+/// # Errors
+/// [`BenchError::Render`] when the photo cannot be rendered.
+pub fn run_job(
+    job: &Job,
+    gpu: Option<&moire_render::GpuContext>,
+    est: &[Estimator],
+) -> Result<Vec<Row>, BenchError> {
+    let BenchPhoto {
+        scene: sc,
+        image: img,
+        truth,
+        render_s,
+    } = photo(job, gpu)?;
+    let truth_moire_cpp = truth
+        .moire_vectors_cpp
+        .iter()
+        .map(|k| k[0].hypot(k[1]))
+        .fold(0.0, f64::max);
     // The estimators are independent: run them side by side (their times are then measured
     // under that load, as on a phone running other work).
     let rows: Vec<Row> =
@@ -287,8 +332,10 @@ pub fn run_job(
                     errors: None,
                     est_distance_mm: f64::NAN,
                     sigma_distance_mm: f64::NAN,
+                    fit_residual_cyc_per_px: f64::NAN,
                     time_ms,
                     render_s,
+                    truth_moire_cpp,
                 };
                 // A board or marker baseline: skipped when the photo does not show its target.
                 let baseline = |r: Option<Result<crate::baselines::BaselinePose, String>>| match r {
@@ -306,7 +353,12 @@ pub fn run_job(
                             Ok(p) => Row {
                                 errors: Some(score(p.position_mm, &p.axes, p.distance_mm, &truth)),
                                 est_distance_mm: p.distance_mm,
-                                sigma_distance_mm: p.diagnostics.centre_sigma_distance_mm,
+                                sigma_distance_mm: p.sigma_distance_mm,
+                                fit_residual_cyc_per_px: p
+                                    .diagnostics
+                                    .full
+                                    .as_ref()
+                                    .map_or(f64::NAN, |f| f.residual_rms_cyc_per_px),
                                 ..blank(false, None, t.elapsed().as_secs_f64() * 1e3)
                             },
                             Err(err) => blank(

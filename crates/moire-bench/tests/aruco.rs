@@ -31,19 +31,10 @@ fn render(
 
 /// The truth's marker corners projected into the photo (OpenCV order), px.
 fn true_corners(t: &Truth) -> [[f64; 2]; 4] {
-    assert_eq!(
-        t.distortion, [0.0; 5],
-        "projection below ignores distortion"
-    );
     let a = t.aruco.as_ref().expect("aruco truth");
     a.corners_mm.map(|q| {
-        let xc: Vec<f64> = (0..3)
-            .map(|r| (0..3).map(|c| t.R_w2c[r][c] * q[c]).sum::<f64>() + t.t_w2c_mm[r])
-            .collect();
-        [
-            t.K[0][0] * xc[0] / xc[2] + t.K[0][2],
-            t.K[1][1] * xc[1] / xc[2] + t.K[1][2],
-        ]
+        t.project_px(q)
+            .expect("marker corner in front of the camera")
     })
 }
 

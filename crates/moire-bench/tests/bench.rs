@@ -45,8 +45,10 @@ fn row(j: &Job, est: &str, err_mm: Option<f64>) -> Row {
         }),
         est_distance_mm: j.distance_mm,
         sigma_distance_mm: 0.01,
+        fit_residual_cyc_per_px: f64::NAN,
         time_ms: 5.0,
         render_s: 1.0,
+        truth_moire_cpp: 0.1,
     }
 }
 

@@ -199,7 +199,7 @@ impl Screen {
     /// clusters; for PenTile 2 or 0 for R and B in a checkerboard (so the screen average is kept).
     pub fn layout_gain(&self, i: u32, j: u32) -> [f32; 3] {
         match self.layout {
-            SubpixelLayout::Pentile if (i + j) % 2 == 0 => [2.0, 1.0, 0.0],
+            SubpixelLayout::Pentile if (i + j).is_multiple_of(2) => [2.0, 1.0, 0.0],
             SubpixelLayout::Pentile => [0.0, 1.0, 2.0],
             _ => [1.0; 3],
         }
@@ -481,8 +481,8 @@ impl Camera {
                 ),
             ));
         }
-        if self.resolution_px[0] % (2 * self.cfa_cell) != 0
-            || self.resolution_px[1] % (2 * self.cfa_cell) != 0
+        if !self.resolution_px[0].is_multiple_of(2 * self.cfa_cell)
+            || !self.resolution_px[1].is_multiple_of(2 * self.cfa_cell)
         {
             return Err((
                 "resolution_px",

@@ -655,13 +655,13 @@ impl Scene {
                 ),
             );
         }
-        if let Some(s) = self.optics.focus_distance_mm {
-            if !(s.is_finite() && s > 2.0 * f) {
-                return err(
-                    &["optics", "focus_distance_mm"],
-                    format!("{s} mm must be a finite distance beyond twice the focal length"),
-                );
-            }
+        if let Some(s) = self.optics.focus_distance_mm
+            && !(s.is_finite() && s > 2.0 * f)
+        {
+            return err(
+                &["optics", "focus_distance_mm"],
+                format!("{s} mm must be a finite distance beyond twice the focal length"),
+            );
         }
         if !(self.optics.olpf_sigma_px.is_finite()
             && (0.0..=5.0).contains(&self.optics.olpf_sigma_px))
@@ -671,15 +671,15 @@ impl Scene {
                 format!("{} is outside [0, 5] px", self.optics.olpf_sigma_px),
             );
         }
-        if let Some(t) = self.sensor.exposure_ms {
-            if !(t.is_finite() && t > 0.0 && t <= 60_000.0) {
-                return err(
-                    &["sensor", "exposure_ms"],
-                    format!(
-                        "{t} ms must be in (0, 60000] (a fixed exposure turns auto exposure off; leave the key out for auto exposure)"
-                    ),
-                );
-            }
+        if let Some(t) = self.sensor.exposure_ms
+            && !(t.is_finite() && t > 0.0 && t <= 60_000.0)
+        {
+            return err(
+                &["sensor", "exposure_ms"],
+                format!(
+                    "{t} ms must be in (0, 60000] (a fixed exposure turns auto exposure off; leave the key out for auto exposure)"
+                ),
+            );
         }
         if !(self.sensor.auto_exposure_target > 0.0 && self.sensor.auto_exposure_target <= 1.0) {
             return err(
@@ -709,13 +709,13 @@ impl Scene {
                 );
             }
         }
-        if let Some(d) = self.pwm_duty {
-            if !(d.is_finite() && d > 0.0 && d <= 1.0) {
-                return err(
-                    &["screen", "pwm_duty"],
-                    format!("{d} is not a duty cycle in (0, 1]"),
-                );
-            }
+        if let Some(d) = self.pwm_duty
+            && !(d.is_finite() && d > 0.0 && d <= 1.0)
+        {
+            return err(
+                &["screen", "pwm_duty"],
+                format!("{d} is not a duty cycle in (0, 1]"),
+            );
         }
         if !(self.pwm_phase.is_finite() && (0.0..1.0).contains(&self.pwm_phase)) {
             return err(
@@ -754,13 +754,14 @@ impl Scene {
                 format!("{} is outside [0, 1]", self.light.room_reflectance),
             );
         }
-        if let Some([x0, y0, ww, hh]) = self.render.window_px {
-            if self.isp.jpeg && (ww > 65_535 || hh > 65_535) {
-                return err(
-                    &["isp", "jpeg"],
-                    format!("JPEG cannot hold {ww}×{hh} (≤ 65535) — window at ({x0}, {y0})"),
-                );
-            }
+        if let Some([x0, y0, ww, hh]) = self.render.window_px
+            && self.isp.jpeg
+            && (ww > 65_535 || hh > 65_535)
+        {
+            return err(
+                &["isp", "jpeg"],
+                format!("JPEG cannot hold {ww}×{hh} (≤ 65535) — window at ({x0}, {y0})"),
+            );
         }
         if !(1..=16).contains(&self.render.aperture_nodes) {
             return err(

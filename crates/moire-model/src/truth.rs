@@ -59,6 +59,13 @@ pub struct Truth {
     pub critical_distance_mm: f64,
     /// Analytic moiré frequency at the image centre, cycles per pixel, `|s_z/(T_s·f_x) − 1/P|`.
     pub moire_frequency_cpp: f64,
+    /// Moiré vectors of the X and Y raster fundamentals at the image centre, cycles/px
+    /// `[col, row]`: each projected fundamental (from the exact local Jacobian, tilt and roll
+    /// included) minus its nearest point of the colour lattice `(1/P)·ℤ²`. With roll the
+    /// moiré is faster than `moire_frequency_cpp` says; the larger of the two magnitudes is
+    /// what must lie in an estimator's band.
+    #[serde(default)]
+    pub moire_vectors_cpp: [[f64; 2]; 2],
     /// Exposure time used, ms.
     pub exposure_ms: f64,
     /// ISO used (analog gain × the camera's base ISO).
@@ -81,4 +88,29 @@ pub struct Truth {
     pub checkerboard: Option<CheckerboardTruth>,
     /// The fully resolved scene.
     pub scene: serde_json::Value,
+}
+
+impl Truth {
+    /// Pixel (full delivered image, OpenCV: pixel centres at integers) of screen point `p_mm`
+    /// (screen frame, mm), through `R_w2c`, `t_w2c_mm`, the Brown–Conrady `distortion` and `K`;
+    /// `None` behind the camera.
+    pub fn project_px(&self, p_mm: [f64; 3]) -> Option<[f64; 2]> {
+        let r = self.R_w2c;
+        let c: Vec<f64> = (0..3)
+            .map(|i| r[i][0] * p_mm[0] + r[i][1] * p_mm[1] + r[i][2] * p_mm[2] + self.t_w2c_mm[i])
+            .collect();
+        if c[2] <= 0.0 {
+            return None;
+        }
+        let (x, y) = (c[0] / c[2], c[1] / c[2]);
+        let [k1, k2, p1, p2, k3] = self.distortion;
+        let r2 = x * x + y * y;
+        let rad = 1.0 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2;
+        let xd = x * rad + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
+        let yd = y * rad + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
+        Some([
+            self.K[0][0] * xd + self.K[0][1] * yd + self.K[0][2],
+            self.K[1][1] * yd + self.K[1][2],
+        ])
+    }
 }

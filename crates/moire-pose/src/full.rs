@@ -237,8 +237,23 @@ fn roi_meas(
 ) -> Option<RoiMeas> {
     let c = rect.centre();
     let (fx, fy) = model.raster_frequencies(c, optics.screen_pitch_mm)?;
+    // Under tilt the moiré speeds up across the image: where a feature's predicted alias is
+    // beyond the resolvable band (toward the colour Nyquist) its local peak is not measurable.
+    let fc = optics.cfa_frequency();
+    let band_hi = options.max_thumbnail_frac * fc;
+    let labels: Vec<Feature> = track
+        .iter()
+        .filter(|f| {
+            let (_, k) = crate::lattice::alias(fx, fy, f.n, f.m, fc);
+            k[0].hypot(k[1]) <= band_hi
+        })
+        .copied()
+        .collect();
+    if labels.is_empty() {
+        return None;
+    }
     let local = spectrum
-        .features(options, track, fx, fy, optics.cfa_frequency(), region)
+        .features(options, &labels, fx, fy, fc, region)
         .ok()?;
     let snr = local.features.iter().map(|f| f.snr).fold(0.0, f64::max);
     Some(RoiMeas {
@@ -367,15 +382,50 @@ fn fit_measured(
     // Restart from the best vertex with a small simplex: Nelder–Mead can stall on a degenerate
     // simplex; a restart is the standard cure.
     let (p2, it2, problem) = nelder_mead(problem, p1, [1e-4, 1e-3, 1e-3, 1e-4])?;
-    // One pass of outlier rejection: a feature latched onto a wrong peak in an outer ROI
-    // (residual > 5× the median and > 2·10⁻⁴ cycles/px) is dropped and the fit repeated.
+    // One pass of outlier rejection, then the fit is repeated. A tracked label whose residuals
+    // are large in most ROIs (median > 5× the best label's and > 3·10⁻⁴ cycles/px: a harmonic
+    // whose peak is biased by a neighbouring alias) is dropped everywhere; then a feature
+    // latched onto a wrong peak in one ROI (residual > 5× the median of the remaining ones
+    // and > 2·10⁻⁴ cycles/px) is dropped there.
     let res0 = problem
         .residuals(problem.pose(&p2))
         .ok_or(EstimateError::NonFinite("full-model residuals"))?;
-    let mut norms: Vec<f64> = res0
+    let norm = |a: &[f64; 2]| a[0].hypot(a[1]);
+    let mut by_label: Vec<((i32, i32), Vec<f64>)> = Vec::new();
+    for (r, rr) in rois.iter().zip(&res0) {
+        for (f, (a, _)) in r.features.iter().zip(rr) {
+            match by_label.iter_mut().find(|(l, _)| *l == (f.n, f.m)) {
+                Some((_, v)) => v.push(norm(a)),
+                None => by_label.push(((f.n, f.m), vec![norm(a)])),
+            }
+        }
+    }
+    let label_median: Vec<((i32, i32), f64)> = by_label
+        .into_iter()
+        .map(|(l, mut v)| {
+            v.sort_by(f64::total_cmp);
+            (l, v[v.len() / 2])
+        })
+        .collect();
+    let best_label = label_median
         .iter()
-        .flatten()
-        .map(|(a, _)| a[0].hypot(a[1]))
+        .map(|x| x.1)
+        .fold(f64::INFINITY, f64::min);
+    let bad_label = |n: i32, m: i32| {
+        label_median
+            .iter()
+            .any(|&(l, med)| l == (n, m) && med > (5.0 * best_label).max(3e-4))
+    };
+    let mut norms: Vec<f64> = rois
+        .iter()
+        .zip(&res0)
+        .flat_map(|(r, rr)| {
+            r.features
+                .iter()
+                .zip(rr)
+                .filter(|(f, _)| !bad_label(f.n, f.m))
+                .map(|(_, (a, _))| norm(a))
+        })
         .collect();
     norms.sort_by(f64::total_cmp);
     let med = norms.get(norms.len() / 2).copied().unwrap_or(0.0);
@@ -385,8 +435,10 @@ fn fit_measured(
     for (r, rr) in kept.iter_mut().zip(&res0) {
         let before = r.features.len();
         let mut it = rr.iter();
-        r.features
-            .retain(|_| it.next().is_some_and(|(a, _)| a[0].hypot(a[1]) <= cut));
+        r.features.retain(|f| {
+            it.next()
+                .is_some_and(|(a, _)| norm(a) <= cut && !bad_label(f.n, f.m))
+        });
         dropped += before - r.features.len();
     }
     kept.retain(|r| !r.features.is_empty());

@@ -137,6 +137,11 @@ pub struct EstimateOptions {
     pub full_grid: usize,
     /// Full mode: side of the ROI grid as a fraction of the image's short side.
     pub full_extent_frac: f64,
+    /// Full mode: largest accepted RMS residual of the fit, cycles/px. A larger misfit means
+    /// the peaks are not one raster under one pose (typically a fundamental beyond the band,
+    /// leaving only harmonics): an [`EstimateError::Inconsistent`] instead of a pose. Good
+    /// fits on simulator photos stay below 10⁻³; misread ones are above 10⁻².
+    pub full_max_residual_cyc_per_px: f64,
 }
 
 impl Default for EstimateOptions {
@@ -159,6 +164,7 @@ impl Default for EstimateOptions {
             max_thumbnail_frac: 0.49,
             full_grid: 5,
             full_extent_frac: 0.6,
+            full_max_residual_cyc_per_px: 3e-3,
         }
     }
 }
@@ -207,6 +213,9 @@ impl EstimateOptions {
                 "need full_grid ≥ 2 and 0 < full_extent_frac ≤ 1",
             );
         }
+        if self.full_max_residual_cyc_per_px.is_nan() || self.full_max_residual_cyc_per_px <= 0.0 {
+            return bad("full_max_residual_cyc_per_px", "must be > 0");
+        }
         if let BranchRule::RangeMm { min_mm, max_mm } = self.branch
             && !(min_mm.is_finite() && max_mm.is_finite() && min_mm < max_mm)
         {
@@ -231,6 +240,11 @@ pub struct PoseEstimate {
     pub yaw_deg: f64,
     /// Pitch of the optical axis (moire_model::Pose convention), degrees.
     pub pitch_deg: f64,
+    /// Standard error of `distance_mm`, mm. Full mode: the least-squares error of the fit
+    /// (residual scatter through the Jacobian). Paper mode: the centre's Cramér–Rao-style
+    /// floor combined with half the disagreement between the centre's distance and the
+    /// multilateration's, the paper pipeline's only internal check of its own model error.
+    pub sigma_distance_mm: f64,
     /// Estimator used.
     pub mode: Mode,
     /// What was measured and decided.
@@ -383,10 +397,7 @@ pub fn estimate(
                 min_side_px: MIN_IMAGE_SIDE_PX,
             },
         )?;
-        let local = measure_features(
-            image,
-            rect,
-            channel,
+        let local = RoiSpectrum::measure(image, rect, channel, options).features(
             options,
             &track,
             fpx,
@@ -500,175 +511,204 @@ pub fn estimate(
         notes,
     };
 
-    let (position_mm, axes, distance_mm, roll_deg, yaw_deg, pitch_deg) = match options.mode {
-        Mode::Paper => {
-            let p = centre_pose.camera_position_rel_mm();
-            (
-                p.into(),
-                axes,
-                centre_pose.distance_mm,
-                roll.to_degrees(),
-                centre_pose.yaw_deg,
-                centre_pose.pitch_deg,
-            )
-        }
-        Mode::Full => {
-            // Other explanations of the centre's peaks (e.g. harmonics read as fundamentals, or
-            // the other raster's peak taken for this one), each with its own branch
-            // resolution: the moiré field over the image tells them apart where the centre
-            // cannot (a wrong raster implies a wrong tilt, hence a wrong perspective change).
-            let mut explanations = vec![hyp.clone()];
-            let top = hyps[0].score;
-            for alt in hyps
-                .iter()
-                .filter(|a| a.score >= FULL_ALTERNATIVE_SCORE_FRAC * top)
-            {
-                if explanations.len() > FULL_ALTERNATIVES {
-                    break;
-                }
-                let Ok((mut h, _, _)) = resolve_branch(
-                    std::slice::from_ref(alt),
-                    &prior,
-                    &phases,
-                    &layout,
-                    expected,
-                    &optics,
-                    options,
-                ) else {
-                    continue;
-                };
-                refine_hypothesis(&mut h, &centre_memo, options.subbin);
-                let same = |e: &lattice::Hypothesis| {
-                    geometry::dist2(e.fpx, h.fpx) < prior.tol
-                        && geometry::dist2(e.fpy, h.fpy) < prior.tol
-                };
-                if !explanations.iter().any(same) {
-                    explanations.push(h);
-                }
+    let (position_mm, axes, distance_mm, roll_deg, yaw_deg, pitch_deg, sigma_distance_mm) =
+        match options.mode {
+            Mode::Paper => {
+                let p = centre_pose.camera_position_rel_mm();
+                let disagreement = 0.5 * (centre_pose.distance_mm - dist_ml);
+                (
+                    p.into(),
+                    axes,
+                    centre_pose.distance_mm,
+                    roll.to_degrees(),
+                    centre_pose.yaw_deg,
+                    centre_pose.pitch_deg,
+                    centre_sigma.hypot(disagreement),
+                )
             }
-            // The centre fixes |tilt| but not its sign; the multilateration's sign can be wrong
-            // when the POI distances are close. Each explanation starts from both signs.
-            let mut starts: Vec<(usize, moire_model::Pose)> = Vec::new();
-            for (i, h) in explanations.iter().enumerate() {
-                let base = if i == 0 {
-                    centre_pose
-                } else {
-                    let (smin, _) = geometry::centre_singular_values(h.fpx, h.fpy);
-                    let (d, _) = optics.focused_distance_mm(smin, options.lens_correction);
-                    let p0 = moire_model::Pose {
-                        distance_mm: d,
-                        roll_deg: h.polar_roll().to_degrees(),
-                        ..ml_pose
-                    };
-                    full::fit_centre(camera, &optics, options, principal, h.fpx, h.fpy, p0)
-                        .unwrap_or(p0)
-                };
-                let mirrored = moire_model::Pose {
-                    yaw_deg: -base.yaw_deg,
-                    pitch_deg: -base.pitch_deg,
-                    ..base
-                };
-                let alt =
-                    full::fit_centre(camera, &optics, options, principal, h.fpx, h.fpy, mirrored)
-                        .unwrap_or(mirrored);
-                starts.push((i, base));
-                starts.push((i, alt));
-            }
-            let fit_from = |(i, pose): (usize, moire_model::Pose), opts: &EstimateOptions| {
-                let track = tracked_features(&explanations[i]);
-                full::fit(image, camera, &optics, opts, channel, &track, pose)
-            };
-            let better = |a: &full::Fitted, b: &full::Fitted| {
-                b.1.residual_rms_cyc_per_px < a.1.residual_rms_cyc_per_px
-            };
-            let (pose, report) = if starts.len() <= 2 {
-                let mut best: Option<full::Fitted> = None;
-                let mut first_err = None;
-                for st in starts {
-                    match fit_from(st, options) {
-                        Ok(f) if best.as_ref().is_none_or(|b| better(b, &f)) => best = Some(f),
-                        Ok(_) => {}
-                        Err(e) => {
-                            first_err.get_or_insert(e);
-                        }
-                    }
-                }
-                match (best, first_err) {
-                    (Some(b), _) => b,
-                    (None, Some(e)) => return Err(e),
-                    (None, None) => {
-                        return Err(EstimateError::Inconsistent("no full-model start".into()));
-                    }
-                }
-            } else {
-                // Screen every start on a coarse grid with FFT-bin peaks (a wrong explanation
-                // misfits by ~10⁻² cycles/px, a bin is ~10⁻³), then fit the best on the full
-                // grid with sub-bin peaks.
-                let coarse = EstimateOptions {
-                    full_grid: FULL_SCREEN_GRID.min(options.full_grid),
-                    subbin: false,
-                    ..*options
-                };
-                let tracks: Vec<(Vec<lattice::Feature>, moire_model::Pose)> = starts
+            Mode::Full => {
+                // Other explanations of the centre's peaks (e.g. harmonics read as fundamentals, or
+                // the other raster's peak taken for this one), each with its own branch
+                // resolution: the moiré field over the image tells them apart where the centre
+                // cannot (a wrong raster implies a wrong tilt, hence a wrong perspective change).
+                let mut explanations = vec![hyp.clone()];
+                let top = hyps[0].score;
+                for alt in hyps
                     .iter()
-                    .map(|&(i, pose)| (tracked_features(&explanations[i]), pose))
-                    .collect();
-                let fits = full::screen(image, camera, &optics, &coarse, channel, &tracks);
-                let mut screened = Vec::new();
-                let mut best: Option<(usize, full::Fitted)> = None;
-                let mut first_err = None;
-                for (st, fitted) in starts.iter().copied().zip(fits) {
-                    match fitted {
-                        Ok(f) => {
-                            screened.push(diagnostics::FullCandidate {
-                                distance_mm: f.0.distance_mm,
-                                roll_deg: f.0.roll_deg,
-                                tilt_deg: f.0.yaw_deg.hypot(f.0.pitch_deg),
-                                residual_rms_cyc_per_px: f.1.residual_rms_cyc_per_px,
-                                features: f.1.features,
-                            });
-                            if best.as_ref().is_none_or(|b| better(&b.1, &f)) {
-                                best = Some((st.0, f));
+                    .filter(|a| a.score >= FULL_ALTERNATIVE_SCORE_FRAC * top)
+                {
+                    if explanations.len() > FULL_ALTERNATIVES {
+                        break;
+                    }
+                    let Ok((mut h, alt_branch, _)) = resolve_branch(
+                        std::slice::from_ref(alt),
+                        &prior,
+                        &phases,
+                        &layout,
+                        expected,
+                        &optics,
+                        options,
+                    ) else {
+                        continue;
+                    };
+                    // Which peak is which raster is settled by the CFA-only colour phases where
+                    // the layout has them (a fronto-parallel field cannot tell a swapped reading).
+                    let id_of = |b: &BranchReport| b.candidates[b.chosen].identity_phase_error_deg;
+                    let best_id = id_of(&diag.branch).min(id_of(&alt_branch));
+                    if best_id <= IDENTITY_TRUST_DEG
+                        && id_of(&alt_branch) > id_of(&diag.branch) + IDENTITY_PHASE_MARGIN_DEG
+                    {
+                        continue;
+                    }
+                    refine_hypothesis(&mut h, &centre_memo, options.subbin);
+                    let same = |e: &lattice::Hypothesis| {
+                        geometry::dist2(e.fpx, h.fpx) < prior.tol
+                            && geometry::dist2(e.fpy, h.fpy) < prior.tol
+                    };
+                    if !explanations.iter().any(same) {
+                        explanations.push(h);
+                    }
+                }
+                // The centre fixes |tilt| but not its sign; the multilateration's sign can be wrong
+                // when the POI distances are close. Each explanation starts from both signs.
+                let mut starts: Vec<(usize, moire_model::Pose)> = Vec::new();
+                for (i, h) in explanations.iter().enumerate() {
+                    let base = if i == 0 {
+                        centre_pose
+                    } else {
+                        let (smin, _) = geometry::centre_singular_values(h.fpx, h.fpy);
+                        let (d, _) = optics.focused_distance_mm(smin, options.lens_correction);
+                        let p0 = moire_model::Pose {
+                            distance_mm: d,
+                            roll_deg: h.polar_roll().to_degrees(),
+                            ..ml_pose
+                        };
+                        full::fit_centre(camera, &optics, options, principal, h.fpx, h.fpy, p0)
+                            .unwrap_or(p0)
+                    };
+                    let mirrored = moire_model::Pose {
+                        yaw_deg: -base.yaw_deg,
+                        pitch_deg: -base.pitch_deg,
+                        ..base
+                    };
+                    let alt = full::fit_centre(
+                        camera, &optics, options, principal, h.fpx, h.fpy, mirrored,
+                    )
+                    .unwrap_or(mirrored);
+                    starts.push((i, base));
+                    starts.push((i, alt));
+                }
+                let fit_from = |(i, pose): (usize, moire_model::Pose), opts: &EstimateOptions| {
+                    let track = tracked_features(&explanations[i]);
+                    full::fit(image, camera, &optics, opts, channel, &track, pose)
+                };
+                let better = |a: &full::Fitted, b: &full::Fitted| {
+                    b.1.residual_rms_cyc_per_px < a.1.residual_rms_cyc_per_px
+                };
+                let (pose, report) = if starts.len() <= 2 {
+                    let mut best: Option<full::Fitted> = None;
+                    let mut first_err = None;
+                    for st in starts {
+                        match fit_from(st, options) {
+                            Ok(f) if best.as_ref().is_none_or(|b| better(b, &f)) => best = Some(f),
+                            Ok(_) => {}
+                            Err(e) => {
+                                first_err.get_or_insert(e);
                             }
                         }
-                        Err(e) => {
-                            screened.push(diagnostics::FullCandidate {
-                                distance_mm: st.1.distance_mm,
-                                roll_deg: st.1.roll_deg,
-                                tilt_deg: st.1.yaw_deg.hypot(st.1.pitch_deg),
-                                residual_rms_cyc_per_px: f64::NAN,
-                                features: 0,
-                            });
-                            first_err.get_or_insert(e);
+                    }
+                    match (best, first_err) {
+                        (Some(b), _) => b,
+                        (None, Some(e)) => return Err(e),
+                        (None, None) => {
+                            return Err(EstimateError::Inconsistent("no full-model start".into()));
                         }
                     }
-                }
-                let Some((i, (p, _))) = best else {
-                    return Err(first_err
-                        .unwrap_or(EstimateError::Inconsistent("no full-model start".into())));
-                };
-                if i != 0 {
-                    diag.notes.push(format!(
+                } else {
+                    // Screen every start on a coarse grid with FFT-bin peaks (a wrong explanation
+                    // misfits by ~10⁻² cycles/px, a bin is ~10⁻³), then fit the best on the full
+                    // grid with sub-bin peaks.
+                    let coarse = EstimateOptions {
+                        full_grid: FULL_SCREEN_GRID.min(options.full_grid),
+                        subbin: false,
+                        ..*options
+                    };
+                    let tracks: Vec<(Vec<lattice::Feature>, moire_model::Pose)> = starts
+                        .iter()
+                        .map(|&(i, pose)| (tracked_features(&explanations[i]), pose))
+                        .collect();
+                    let fits = full::screen(image, camera, &optics, &coarse, channel, &tracks);
+                    let mut screened = Vec::new();
+                    let mut best: Option<(usize, full::Fitted)> = None;
+                    let mut first_err = None;
+                    // The centre's own explanation keeps the lead unless a rival fits the field
+                    // clearly better (bin-limited residuals of two good fits differ by < 2×).
+                    let handicap = |i: usize| if i == 0 { 1.0 } else { FULL_RIVAL_MARGIN };
+                    let better = |a: &(usize, full::Fitted), i: usize, b: &full::Fitted| {
+                        b.1.residual_rms_cyc_per_px * handicap(i)
+                            < a.1.1.residual_rms_cyc_per_px * handicap(a.0)
+                    };
+                    for (st, fitted) in starts.iter().copied().zip(fits) {
+                        match fitted {
+                            Ok(f) => {
+                                screened.push(diagnostics::FullCandidate {
+                                    distance_mm: f.0.distance_mm,
+                                    roll_deg: f.0.roll_deg,
+                                    tilt_deg: f.0.yaw_deg.hypot(f.0.pitch_deg),
+                                    residual_rms_cyc_per_px: f.1.residual_rms_cyc_per_px,
+                                    features: f.1.features,
+                                });
+                                if best.as_ref().is_none_or(|b| better(b, st.0, &f)) {
+                                    best = Some((st.0, f));
+                                }
+                            }
+                            Err(e) => {
+                                screened.push(diagnostics::FullCandidate {
+                                    distance_mm: st.1.distance_mm,
+                                    roll_deg: st.1.roll_deg,
+                                    tilt_deg: st.1.yaw_deg.hypot(st.1.pitch_deg),
+                                    residual_rms_cyc_per_px: f64::NAN,
+                                    features: 0,
+                                });
+                                first_err.get_or_insert(e);
+                            }
+                        }
+                    }
+                    let Some((i, (p, _))) = best else {
+                        return Err(first_err
+                            .unwrap_or(EstimateError::Inconsistent("no full-model start".into())));
+                    };
+                    if i != 0 {
+                        diag.notes.push(format!(
                         "full model: the field over the image favours another explanation of the centre's peaks ({:.1} mm, roll {:.2}°) over the centre's ({:.1} mm)",
                         p.distance_mm, p.roll_deg, centre_pose.distance_mm
                     ));
+                    }
+                    let (pose, mut report) = fit_from((i, p), options)?;
+                    report.screened = screened;
+                    (pose, report)
+                };
+                let sigma = report.sigma[0];
+                let rms = report.residual_rms_cyc_per_px;
+                if rms.is_nan() || rms > options.full_max_residual_cyc_per_px {
+                    return Err(EstimateError::Inconsistent(format!(
+                        "the full model misfits the moiré field by {rms:.1e} cycles/px RMS (limit {:.0e}): its peaks are not one raster under one pose (a fundamental beyond the resolvable band leaves only harmonics)",
+                        options.full_max_residual_cyc_per_px
+                    )));
                 }
-                let (pose, mut report) = fit_from((i, p), options)?;
-                report.screened = screened;
-                (pose, report)
-            };
-            diag.full = Some(report);
-            let pos = pose.camera_position_rel_mm();
-            (
-                pos.into(),
-                pose.axes(),
-                pose.distance_mm,
-                pose.roll_deg,
-                pose.yaw_deg,
-                pose.pitch_deg,
-            )
-        }
-    };
+                diag.full = Some(report);
+                let pos = pose.camera_position_rel_mm();
+                (
+                    pos.into(),
+                    pose.axes(),
+                    pose.distance_mm,
+                    pose.roll_deg,
+                    pose.yaw_deg,
+                    pose.pitch_deg,
+                    sigma,
+                )
+            }
+        };
     for v in position_mm {
         finite(v, "position")?;
     }
@@ -680,6 +720,7 @@ pub fn estimate(
         roll_deg,
         yaw_deg,
         pitch_deg,
+        sigma_distance_mm,
         mode: options.mode,
         diagnostics: diag,
     })
@@ -970,6 +1011,9 @@ const FULL_ALTERNATIVES: usize = 3;
 /// as fundamentals).
 const FULL_ALTERNATIVE_SCORE_FRAC: f64 = 0.35;
 
+/// Factor by which a rival explanation's coarse residual must beat the centre's own.
+const FULL_RIVAL_MARGIN: f64 = 2.0;
+
 /// Side of the coarse ROI grid the full model screens explanations on.
 const FULL_SCREEN_GRID: usize = 3;
 
@@ -1010,10 +1054,14 @@ fn tracked_features(h: &lattice::Hypothesis) -> Vec<lattice::Feature> {
     {
         v.push(f);
     }
+    // A harmonic of the raster that was seen adds nothing about the missing one (and its peak
+    // is the one most biased by neighbouring aliases): only cross terms qualify.
+    let (has_x, has_y) = (h.best_pure(true).is_some(), h.best_pure(false).is_some());
     let mut rest: Vec<lattice::Feature> = h
         .features
         .iter()
         .filter(|f| !v.iter().any(|g| g.n == f.n && g.m == f.m))
+        .filter(|f| !(has_x && f.m == 0 || has_y && f.n == 0))
         .copied()
         .collect();
     rest.sort_by(|a, b| b.snr.total_cmp(&a.snr));
@@ -1052,27 +1100,6 @@ impl LocalFeatures {
         pick.or_else(|| self.reports.iter().flatten().next().copied())
             .unwrap_or(peak_report([0.0; 2], 0.0, f64::INFINITY))
     }
-}
-
-/// Measures the labelled features `labels` in the ROI `rect`, predicted from the local
-/// projected raster `(fpx, fpy)` ([`RoiSpectrum::features`] on a fresh [`RoiSpectrum`]).
-///
-/// # Errors
-/// As [`RoiSpectrum::features`].
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn measure_features(
-    image: &RgbImage,
-    rect: Rect,
-    channel: Channel,
-    options: &EstimateOptions,
-    labels: &[lattice::Feature],
-    fpx: [f64; 2],
-    fpy: [f64; 2],
-    fc: f64,
-    region: &str,
-) -> Result<LocalFeatures, EstimateError> {
-    RoiSpectrum::measure(image, rect, channel, options)
-        .features(options, labels, fpx, fpy, fc, region)
 }
 
 /// The windowed spectrum of one ROI and its background level, measured once and searched for
@@ -1277,11 +1304,17 @@ fn phase_error(
     (mean(se, sw), mean(ie, iw))
 }
 
-/// Largest excess of a hypothesis' CFA-only colour-phase error over the best hypothesis' for
-/// it to stay a candidate, degrees. These phases are measured to a few degrees where the
-/// moiré is resolvable (0.2–2° on S1 × C1 renders), while swapping which peak is which raster
-/// moves them by the subpixel term (±120° for an RGB stripe).
-const IDENTITY_PHASE_MARGIN_DEG: f64 = 40.0;
+/// The CFA-only colour phases decide which peak is which raster only when the best reading
+/// fits them within this, degrees. On 28 S1 × C1 renders examined (README) the true reading
+/// fitted within 0.1–7.8° in most cases, but by 24–64° in others (a weak Y raster near the
+/// colour Nyquist, where the demosaic's phase response and neighbouring aliases bend it), and
+/// there a wrong reading could fit better.
+const IDENTITY_TRUST_DEG: f64 = 10.0;
+
+/// When trusted, readings whose CFA-only phase error exceeds the best one's by more than this
+/// are dropped, degrees. Where the best fitted within 10°, swapped readings were 19° and more
+/// worse; the true reading was always the best.
+const IDENTITY_PHASE_MARGIN_DEG: f64 = 15.0;
 
 /// Resolves the near/far ambiguity (Eq. 14): the best-scoring raster hypothesis and its mirror
 /// explain the same peaks; the working-range rule or the colour phase picks one.
@@ -1338,8 +1371,8 @@ fn resolve_branch(
             identity_phase_error_deg: id_err.unwrap_or(f64::NAN),
         });
     }
-    // Which peak is which raster: hypotheses whose CFA-only phases fit clearly worse than the
-    // best one's are out (with a roll near ±45° the two rasters' peaks are otherwise
+    // Which peak is which raster: when some hypothesis fits its CFA-only phases closely, those
+    // that fit clearly worse are out (at large rolls the two rasters' peaks are otherwise
     // interchangeable). Hypotheses without such a feature are kept.
     let best_id = cands
         .iter()
@@ -1349,7 +1382,8 @@ fn resolve_branch(
     let keep: Vec<bool> = cands
         .iter()
         .map(|c| {
-            !c.identity_phase_error_deg.is_finite()
+            best_id > IDENTITY_TRUST_DEG
+                || !c.identity_phase_error_deg.is_finite()
                 || c.identity_phase_error_deg <= best_id + IDENTITY_PHASE_MARGIN_DEG
         })
         .collect();

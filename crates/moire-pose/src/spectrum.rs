@@ -423,6 +423,9 @@ pub fn dtft(prep: &Prepared, plane: usize, k: [f64; 2]) -> Complex64 {
     f
 }
 
+/// A memoised colour phase: frequency, (phase in degrees, amplitude ratio).
+type PhaseEntry = ([f64; 2], (f64, f64));
+
 /// A prepared region with its sub-bin refinements and colour phases memoised by frequency:
 /// the raster hypotheses of one photo share their peaks, and each evaluation is a pass over
 /// the region. A request at `−k` is served from `k`'s entry, mirrored (the planes are real).
@@ -430,7 +433,7 @@ pub struct Memo<'a> {
     /// The region.
     pub prep: &'a Prepared,
     refined: std::cell::RefCell<Vec<([f64; 2], RefinedPeak, f64)>>,
-    phases: std::cell::RefCell<Vec<([f64; 2], (f64, f64))>>,
+    phases: std::cell::RefCell<Vec<PhaseEntry>>,
 }
 
 impl<'a> Memo<'a> {

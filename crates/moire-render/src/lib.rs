@@ -210,6 +210,7 @@ pub fn truth(scene: &Scene, setup: &Setup) -> Truth {
         screen_pitch_um: scene.screen.pitch_um,
         critical_distance_mm: critical,
         moire_frequency_cpp: (pose.distance_mm / (ts_mm * p.f_px[0]) - 1.0 / period).abs(),
+        moire_vectors_cpp: centre_moire_vectors(p, ts_mm, period),
         exposure_ms: setup.exposure_ms,
         iso: setup.iso,
         conversion_gain_dn_per_e: sensor::Adc::new(scene, setup).gain_dn_per_e,
@@ -234,4 +235,20 @@ pub fn truth(scene: &Scene, setup: &Setup) -> Truth {
         },
         scene: scene.to_json(),
     }
+}
+
+/// The X and Y raster fundamentals' moiré vectors at the image centre, cycles/px: the
+/// projected fundamental `Jᵀ·e/T_s` (J = d(X, Y)/d(col, row) of the centre pixel's footprint;
+/// image rows run down, screen Y up) reduced by its nearest colour-lattice point `(1/P)·ℤ²`.
+/// Zero vectors when the centre does not see the screen plane.
+fn centre_moire_vectors(p: &geometry::Projection, pitch_mm: f64, period: f64) -> [[f64; 2]; 2] {
+    let Some(fp) = p.footprint(p.c_px[0], p.c_px[1]) else {
+        return [[0.0; 2]; 2];
+    };
+    let j = fp.jacobian_mm_per_px;
+    let alias = |f: [f64; 2]| f.map(|v| v - (v * period).round() / period);
+    [
+        alias([j[(0, 0)] / pitch_mm, j[(0, 1)] / pitch_mm]),
+        alias([j[(1, 0)] / pitch_mm, j[(1, 1)] / pitch_mm]),
+    ]
 }

@@ -152,10 +152,8 @@ pub fn apply(scene: &Scene, setup: &Setup, electrons: &[f32]) -> Vec<f32> {
                 let x = x0 + i as u32;
                 let k = setup.color_at(x, y);
                 let mut s = v as f64 * g + terms.glare_screen_e[k] * g + terms.glare_room_e[k];
-                if ambient {
-                    if let Some(ri) = on_screen(setup, x as f64, y as f64) {
-                        s += terms.reflection_e[k] * ri;
-                    }
+                if ambient && let Some(ri) = on_screen(setup, x as f64, y as f64) {
+                    s += terms.reflection_e[k] * ri;
                 }
                 *o = s as f32;
             }
