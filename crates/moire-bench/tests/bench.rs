@@ -181,3 +181,41 @@ fn the_repository_baseline_still_holds() {
     }
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn bar_charts_draw_one_bar_per_value_and_order_them_by_height() {
+    let levels = vec!["100 %".to_string(), "10 %".to_string()];
+    let series = vec![
+        ("full".to_string(), vec![0.05, 0.5]),
+        ("paper".to_string(), vec![5.0, f64::NAN]),
+    ];
+    let svg = moire_bench::report::svg_bars("t", "mm", &levels, &series, true);
+    // Bars carry their value as a tooltip; the missing one is a gap mark.
+    let heights: Vec<(f64, String)> = svg
+        .lines()
+        .filter(|l| l.starts_with("<rect x=") && l.contains("<title>"))
+        .map(|l| {
+            let h = l
+                .split("height=\"")
+                .nth(1)
+                .unwrap()
+                .split('"')
+                .next()
+                .unwrap();
+            let v = l
+                .split("<title>")
+                .nth(1)
+                .unwrap()
+                .split('<')
+                .next()
+                .unwrap();
+            (h.parse().unwrap(), v.to_string())
+        })
+        .collect();
+    assert_eq!(heights.len(), 3, "{svg}");
+    assert!(svg.contains(">–</text>"), "gap mark for the missing value");
+    let h = |v: &str| heights.iter().find(|x| x.1 == v).unwrap().0;
+    // Log scale: equal ratios give equal steps.
+    assert!(h("0.050") < h("0.500") && h("0.500") < h("5.00"));
+    assert!(((h("0.500") - h("0.050")) - (h("5.00") - h("0.500"))).abs() < 0.2);
+}
