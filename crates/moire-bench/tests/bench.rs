@@ -198,23 +198,23 @@ fn bar_charts_draw_one_bar_per_value_and_order_them_by_height() {
             let h = l
                 .split("height=\"")
                 .nth(1)
-                .unwrap()
+                .expect("height")
                 .split('"')
                 .next()
-                .unwrap();
+                .expect("bar attribute");
             let v = l
                 .split("<title>")
                 .nth(1)
-                .unwrap()
+                .expect("bar attribute")
                 .split('<')
                 .next()
-                .unwrap();
-            (h.parse().unwrap(), v.to_string())
+                .expect("bar attribute");
+            (h.parse().expect("bar attribute"), v.to_string())
         })
         .collect();
     assert_eq!(heights.len(), 3, "{svg}");
     assert!(svg.contains(">–</text>"), "gap mark for the missing value");
-    let h = |v: &str| heights.iter().find(|x| x.1 == v).unwrap().0;
+    let h = |v: &str| heights.iter().find(|x| x.1 == v).expect("bar attribute").0;
     // Log scale: equal ratios give equal steps.
     assert!(h("0.050") < h("0.500") && h("0.500") < h("5.00"));
     assert!(((h("0.500") - h("0.050")) - (h("5.00") - h("0.500"))).abs() < 0.2);
