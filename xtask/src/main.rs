@@ -82,28 +82,43 @@ fn demo() -> Result<()> {
     ensure_lavapipe()?;
     run(cargo().args(["build", "--release", "-p", "moire-cli"]))?;
     let out = Path::new("out/demo");
-    run(Command::new("target/release/moire")
+    let mut render = Command::new("target/release/moire");
+    render
         .args(["render", "scenes/default.toml", "--out"])
-        .arg(out))?;
+        .arg(out);
+    run(with_runtime_dir(&mut render)?)?;
+    // The estimator on the photo just made, in the full-model mode (JSON beside the photo).
+    let photo = out.join("photo.png");
+    let mut estimate = Command::new("target/release/moire");
+    estimate
+        .args(["estimate"])
+        .arg(&photo)
+        .args(["--camera", "C1", "--screen", "S1", "--mode", "full"]);
+    run(with_runtime_dir(&mut estimate)?)?;
     println!(
-        "\ndemo done: the photo, raw mosaic and ground truth of scenes/default.toml are in {}/",
+        "\ndemo done: the photo, raw mosaic and ground truth of scenes/default.toml are in {}/ (compare the estimate above with truth.json)",
         out.display()
     );
     Ok(())
 }
 
-fn test() -> Result<()> {
-    ensure_lavapipe()?;
-    let mut cmd = cargo();
-    cmd.args(["test", "--workspace", "--release"]);
-    // Mesa's Vulkan loader complains on stderr when there is no runtime dir (CI, containers).
+/// Gives `cmd` a private runtime dir when the environment has none: Mesa's Vulkan loader
+/// complains on stderr without one (CI, containers).
+fn with_runtime_dir(cmd: &mut Command) -> Result<&mut Command> {
     if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
         let dir = std::env::temp_dir().join(format!("moire-xdg-{}", std::process::id()));
         std::fs::create_dir_all(&dir)
             .with_context(|| format!("cannot create {}", dir.display()))?;
         cmd.env("XDG_RUNTIME_DIR", &dir);
     }
-    run(&mut cmd)?;
+    Ok(cmd)
+}
+
+fn test() -> Result<()> {
+    ensure_lavapipe()?;
+    let mut cmd = cargo();
+    cmd.args(["test", "--workspace", "--release"]);
+    run(with_runtime_dir(&mut cmd)?)?;
     Ok(())
 }
 
