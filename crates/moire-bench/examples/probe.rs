@@ -4,7 +4,14 @@
 //! Renders are cached under `/tmp/probe-cache/` keyed by the overrides (`PROBE_NOCACHE=1` to
 //! re-render). `PROBE_DIAG=1` prints the main diagnostics of each estimate.
 use moire_model::Scene;
+
+/// The environment variable `name` parsed, if set and valid.
+fn env<T: std::str::FromStr>(name: &str) -> Option<T> {
+    std::env::var(name).ok().and_then(|v| v.parse().ok())
+}
+
 fn main() {
+    let defaults = moire_pose::EstimateOptions::default();
     let mut args: Vec<String> = std::env::args().skip(1).collect();
     let text = std::fs::read_to_string("scenes/default.toml").expect("repo root");
     let sc0 =
@@ -12,9 +19,7 @@ fn main() {
     // PROBE_WINDOW=side: render a centred square window and pad it into a black full frame
     // (as the bench does).
     let full = sc0.camera.output_size_px();
-    let win: Option<u32> = std::env::var("PROBE_WINDOW")
-        .ok()
-        .and_then(|v| v.parse().ok());
+    let win: Option<u32> = env("PROBE_WINDOW");
     if let Some(side) = win {
         let p = sc0.camera.cfa_period_px();
         let side = side / (2 * p) * 2 * p;
@@ -136,15 +141,10 @@ fn main() {
                 branch: moire_pose::BranchRule::ColourPhase,
                 // PROBE_EXTENT: the full grid's side as a fraction of the short side (the
                 // bench uses moire_bench::runner::FULL_EXTENT_FRAC).
-                full_extent_frac: std::env::var("PROBE_EXTENT")
-                    .ok()
-                    .and_then(|v| v.parse().ok())
-                    .unwrap_or(0.6),
+                full_extent_frac: env("PROBE_EXTENT").unwrap_or(defaults.full_extent_frac),
                 // PROBE_MAXRES: the full model's residual gate (to see a rejected fit).
-                full_max_residual_cyc_per_px: std::env::var("PROBE_MAXRES")
-                    .ok()
-                    .and_then(|v| v.parse().ok())
-                    .unwrap_or(3e-3),
+                full_max_residual_cyc_per_px: env("PROBE_MAXRES")
+                    .unwrap_or(defaults.full_max_residual_cyc_per_px),
                 ..Default::default()
             },
         ),

@@ -246,32 +246,38 @@ pub fn write_report(
             f(s.median_time_ms, 0)
         );
     }
+    let mut by_e: BTreeMap<&str, Vec<&report::Rec>> = BTreeMap::new();
+    for r in recs {
+        by_e.entry(&r.estimator).or_default().push(r);
+    }
     // Success against the physics: is the photo's moiré (truth, tilt and roll included) inside
-    // the band a moiré estimator can resolve, `[f_lo, 0.49·f_c]`? Roll speeds the moiré up, so
-    // a swept distance can hold photos on both sides of the band edge.
+    // the band the moiré estimators resolve (their default `min_cycles` across the centre part
+    // up to `max_thumbnail_frac·f_c`)? Roll speeds the moiré up, so a swept distance can hold
+    // photos on both sides of the band edge.
+    let est = moire_pose::EstimateOptions::default();
     let band_of = |r: &report::Rec| -> Option<bool> {
         let cam = moire_model::Catalog::builtin().camera(&r.camera).ok()?;
-        let fc = 1.0 / cam.cfa_period_px() as f64;
-        let lo = 6.0 / (cam.output_size_px()[0].min(cam.output_size_px()[1]) as f64 / 3.0);
-        r.truth_moire_cpp
-            .is_finite()
-            .then_some(r.truth_moire_cpp >= lo && r.truth_moire_cpp <= 0.49 * fc)
+        let [w, h] = cam.output_size_px();
+        let lo = est.min_cycles / moire_pose::centre_part(w, h).width as f64;
+        let hi = est.max_thumbnail_frac / cam.cfa_period_px() as f64;
+        let f = r.truth_moire_cpp;
+        f.is_finite().then_some(f >= lo && f <= hi)
     };
     let _ = writeln!(
         md,
-        "\nBy the truth moiré (the faster raster's moiré vector at the image centre, tilt and roll included) against the resolvable band `[6 cycles per centre part, 0.49·f_c]`:\n\n| estimator | in band: photos | success | median pos. error (mm) | beyond the band: photos | success (should fail) |\n|---|---|---|---|---|---|"
+        "\nBy the truth moiré (the faster raster's moiré vector at the image centre, tilt and roll included) against the resolvable band `[{} cycles per centre part, {}·f_c]`:\n\n| estimator | in band: photos | success | median pos. error (mm) | beyond the band: photos | success (should fail) |\n|---|---|---|---|---|---|",
+        est.min_cycles, est.max_thumbnail_frac
     );
-    for (e, rs) in {
-        let mut g: BTreeMap<&str, Vec<&report::Rec>> = BTreeMap::new();
-        for r in recs.iter().filter(|r| !r.skipped) {
-            g.entry(&r.estimator).or_default().push(r);
+    for (e, rs) in &by_e {
+        let mut inside = Vec::new();
+        let mut outside = Vec::new();
+        for r in rs.iter().copied().filter(|r| !r.skipped) {
+            match band_of(r) {
+                Some(true) => inside.push(r),
+                Some(false) => outside.push(r),
+                None => {}
+            }
         }
-        g
-    } {
-        let (inside, outside): (Vec<&report::Rec>, Vec<&report::Rec>) = rs
-            .iter()
-            .filter(|r| band_of(r).is_some())
-            .partition(|r| band_of(r) == Some(true));
         let si = report::summarize(&inside);
         let so = report::summarize(&outside);
         let _ = writeln!(
@@ -288,10 +294,6 @@ pub fn write_report(
         md,
         "\nPer axis (median of |error| over successes):\n\n| estimator | X (mm) | Y (mm) | Z (mm) | u (°) | v (°) | w (°) |\n|---|---|---|---|---|---|---|"
     );
-    let mut by_e: BTreeMap<&str, Vec<&report::Rec>> = BTreeMap::new();
-    for r in recs {
-        by_e.entry(&r.estimator).or_default().push(r);
-    }
     for (e, rs) in &by_e {
         let ok: Vec<&&report::Rec> = rs.iter().filter(|r| r.ok).collect();
         let m = |g: &dyn Fn(&report::Rec) -> f64| {

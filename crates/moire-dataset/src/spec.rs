@@ -342,13 +342,9 @@ impl Spec {
     /// # Errors
     /// [`ModelError`] naming the file, key, line and column.
     pub fn load(path: &Path) -> Result<Spec, ModelError> {
-        let shown = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ModelError::Io {
-            path: shown.clone(),
-            source,
-        })?;
+        let text = moire_model::catalog::read_text(path)?;
         let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
-        Spec::from_toml(&text, &shown, &base)
+        Spec::from_toml(&text, &path.display().to_string(), &base)
     }
 
     /// Parses and checks spec text; relative content paths are taken from `base_dir`.

@@ -259,16 +259,24 @@ impl Validate for Camera {
     }
 }
 
+/// The text of the file at `path`.
+///
+/// # Errors
+/// [`ModelError::Io`] naming the file.
+pub fn read_text(path: &std::path::Path) -> Result<String, ModelError> {
+    std::fs::read_to_string(path).map_err(|source| ModelError::Io {
+        path: path.display().to_string(),
+        source,
+    })
+}
+
 /// Loads a stand-alone device file (`--camera my_phone.toml`): either `id = "C1"` plus overrides,
 /// or a complete custom description.
 ///
 /// # Errors
 /// Syntax and field errors naming the file, line and column.
 pub fn load_device_file<T: DeserializeOwned + DeviceTable>(path: &str) -> Result<T, ModelError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ModelError::Io {
-        path: path.into(),
-        source,
-    })?;
+    let text = read_text(std::path::Path::new(path))?;
     let table: toml::Table = toml::from_str(&text).map_err(|e| syntax(path, &text, &e))?;
     let none = BTreeMap::new();
     let src = DeviceSource {

@@ -468,13 +468,9 @@ impl Scene {
     /// # Errors
     /// [`ModelError`] naming the file (or override), key, line and column.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Scene, ModelError> {
-        let shown = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ModelError::Io {
-            path: shown.clone(),
-            source,
-        })?;
+        let text = crate::catalog::read_text(path)?;
         let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
-        Scene::from_toml(&text, &shown, &base, overrides)
+        Scene::from_toml(&text, &path.display().to_string(), &base, overrides)
     }
 
     /// Parses scene text. `path` is only used in messages; relative content paths are taken from

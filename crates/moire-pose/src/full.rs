@@ -63,6 +63,12 @@ impl<'a> FitProblem<'a> {
         }
     }
 
+    /// Whether parameters `p` are inside the fit's domain (distance factor > 0.1, tilts
+    /// < 1.4 rad): outside, the costs return a wall.
+    fn in_bounds(p: &[f64]) -> bool {
+        p[0] > -0.9 && p[1].abs() < 1.4 && p[2].abs() < 1.4
+    }
+
     fn pose(&self, p: &[f64]) -> Pose {
         Pose {
             target_mm: [0.0, 0.0],
@@ -116,7 +122,7 @@ impl CostFunction for FitProblem<'_> {
     type Param = Vec<f64>;
     type Output = f64;
     fn cost(&self, p: &Vec<f64>) -> Result<f64, argmin::core::Error> {
-        if !(p[0] > -0.9 && p[1].abs() < 1.4 && p[2].abs() < 1.4) {
+        if !FitProblem::in_bounds(p) {
             return Ok(1e30);
         }
         let Some(res) = self.residuals(self.pose(p)) else {
@@ -176,26 +182,15 @@ fn nelder_mead<P: CostFunction<Param = Vec<f64>, Output = f64>>(
 /// A fitted pose and its report.
 pub type Fitted = (Pose, FullReport);
 
-/// Pixels of the ROI grid's centres: `grid × grid` points over the central square of side
-/// `full_extent_frac` × the short side.
-fn grid_pixels(w: u32, h: u32, options: &EstimateOptions) -> Vec<(usize, usize, [f64; 2])> {
-    let principal_px = [(w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0];
-    let extent = options.full_extent_frac * w.min(h) as f64;
+/// Pixels of the ROI grid's centres: `grid × grid` points around `principal_px` over the
+/// central square of side `full_extent_frac` × the short side `short_px`.
+fn grid_pixels(principal_px: [f64; 2], short_px: f64, options: &EstimateOptions) -> Vec<[f64; 2]> {
+    let extent = options.full_extent_frac * short_px;
     let n = options.full_grid;
-    let mut out = Vec::new();
-    for j in 0..n {
-        for i in 0..n {
-            out.push((
-                i,
-                j,
-                [
-                    principal_px[0] + extent * (i as f64 / (n - 1) as f64 - 0.5),
-                    principal_px[1] + extent * (j as f64 / (n - 1) as f64 - 0.5),
-                ],
-            ));
-        }
-    }
-    out
+    let at = |k: usize| extent * (k as f64 / (n - 1) as f64 - 0.5);
+    (0..n)
+        .flat_map(|j| (0..n).map(move |i| [principal_px[0] + at(i), principal_px[1] + at(j)]))
+        .collect()
 }
 
 /// The ROI around grid pixel `px` for the tracked features under `model`: enough cycles of
@@ -225,7 +220,6 @@ fn grid_roi(
 
 /// The tracked features measured in one ROI's spectrum, predicted by `model` at the ROI's
 /// centre; `None` where the model does not see the screen there or nothing is found.
-#[allow(clippy::too_many_arguments)]
 fn roi_meas(
     spectrum: &RoiSpectrum,
     rect: Rect,
@@ -233,7 +227,6 @@ fn roi_meas(
     track: &[Feature],
     optics: &Optics,
     options: &EstimateOptions,
-    region: &str,
 ) -> Option<RoiMeas> {
     let c = rect.centre();
     let (fx, fy) = model.raster_frequencies(c, optics.screen_pitch_mm)?;
@@ -252,8 +245,9 @@ fn roi_meas(
     if labels.is_empty() {
         return None;
     }
+    // An ROI without a usable peak is skipped, so its error text is not kept.
     let local = spectrum
-        .features(options, &labels, fx, fy, fc, region)
+        .features(options, &labels, fx, fy, fc, "full-model ROI")
         .ok()?;
     let snr = local.features.iter().map(|f| f.snr).fold(0.0, f64::max);
     Some(RoiMeas {
@@ -289,22 +283,18 @@ pub fn fit(
     track: &[Feature],
     init: Pose,
 ) -> Result<Fitted, EstimateError> {
-    let (w, h) = image.dimensions();
-    let problem0 = FitProblem::new(camera, optics, options, (w, h), init);
-    let model0 = problem0.model(init);
-    let mut rois = Vec::new();
-    for (i, j, px) in grid_pixels(w, h, options) {
-        let Some(rect) = grid_roi(&model0, px, track, optics, options, (w, h)) else {
-            continue;
-        };
-        let spectrum = RoiSpectrum::measure(image, rect, channel, options);
-        let region = format!("full ROI {i},{j}");
-        if let Some(r) = roi_meas(&spectrum, rect, &model0, track, optics, options, &region) {
-            rois.push(r);
-        }
-    }
-    rois.push(centre_meas(problem0.principal_px, track));
-    fit_measured(rois, problem0, init, options)
+    screen(
+        image,
+        camera,
+        optics,
+        options,
+        channel,
+        &[(track.to_vec(), init)],
+    )
+    .pop()
+    .unwrap_or(Err(EstimateError::Inconsistent(
+        "no full-model start".into(),
+    )))
 }
 
 /// Fits each start (tracked features and initial pose, e.g. rival explanations of the centre's
@@ -324,17 +314,14 @@ pub fn screen(
     };
     let layout = FitProblem::new(camera, optics, options, (w, h), *init0);
     let model0 = layout.model(*init0);
-    let spectra: Vec<(Rect, RoiSpectrum, String)> = grid_pixels(w, h, options)
-        .into_iter()
-        .filter_map(|(i, j, px)| {
-            let rect = grid_roi(&model0, px, track0, optics, options, (w, h))?;
-            Some((
-                rect,
-                RoiSpectrum::measure(image, rect, channel, options),
-                format!("screening ROI {i},{j}"),
-            ))
-        })
-        .collect();
+    let spectra: Vec<(Rect, RoiSpectrum)> =
+        grid_pixels(layout.principal_px, w.min(h) as f64, options)
+            .into_iter()
+            .filter_map(|px| {
+                let rect = grid_roi(&model0, px, track0, optics, options, (w, h))?;
+                Some((rect, RoiSpectrum::measure(image, rect, channel, options)))
+            })
+            .collect();
     starts
         .iter()
         .map(|(track, init)| {
@@ -342,9 +329,7 @@ pub fn screen(
             let model = problem0.model(*init);
             let mut rois: Vec<RoiMeas> = spectra
                 .iter()
-                .filter_map(|(rect, sp, region)| {
-                    roi_meas(sp, *rect, &model, track, optics, options, region)
-                })
+                .filter_map(|(rect, sp)| roi_meas(sp, *rect, &model, track, optics, options))
                 .collect();
             rois.push(centre_meas(problem0.principal_px, track));
             fit_measured(rois, problem0, *init, options)
@@ -599,7 +584,7 @@ pub fn fit_centre(
         type Param = Vec<f64>;
         type Output = f64;
         fn cost(&self, p: &Vec<f64>) -> Result<f64, argmin::core::Error> {
-            if !(p[0] > -0.9 && p[1].abs() < 1.4 && p[2].abs() < 1.4) {
+            if !FitProblem::in_bounds(p) {
                 return Ok(1e30);
             }
             let m = self.base.model(self.base.pose(p));

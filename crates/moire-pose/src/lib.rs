@@ -644,32 +644,29 @@ pub fn estimate(
                     // The centre's own explanation keeps the lead unless a rival fits the field
                     // clearly better (bin-limited residuals of two good fits differ by < 2×).
                     let handicap = |i: usize| if i == 0 { 1.0 } else { FULL_RIVAL_MARGIN };
-                    let better = |a: &(usize, full::Fitted), i: usize, b: &full::Fitted| {
+                    let beats = |i: usize, b: &full::Fitted, a: &(usize, full::Fitted)| {
                         b.1.residual_rms_cyc_per_px * handicap(i)
                             < a.1.1.residual_rms_cyc_per_px * handicap(a.0)
                     };
                     for (st, fitted) in starts.iter().copied().zip(fits) {
+                        // A failed start is reported at its initial pose, with no residual.
+                        let (pose, rms, features) = match &fitted {
+                            Ok(f) => (f.0, f.1.residual_rms_cyc_per_px, f.1.features),
+                            Err(_) => (st.1, f64::NAN, 0),
+                        };
+                        screened.push(diagnostics::FullCandidate {
+                            distance_mm: pose.distance_mm,
+                            roll_deg: pose.roll_deg,
+                            tilt_deg: pose.yaw_deg.hypot(pose.pitch_deg),
+                            residual_rms_cyc_per_px: rms,
+                            features,
+                        });
                         match fitted {
-                            Ok(f) => {
-                                screened.push(diagnostics::FullCandidate {
-                                    distance_mm: f.0.distance_mm,
-                                    roll_deg: f.0.roll_deg,
-                                    tilt_deg: f.0.yaw_deg.hypot(f.0.pitch_deg),
-                                    residual_rms_cyc_per_px: f.1.residual_rms_cyc_per_px,
-                                    features: f.1.features,
-                                });
-                                if best.as_ref().is_none_or(|b| better(b, st.0, &f)) {
-                                    best = Some((st.0, f));
-                                }
+                            Ok(f) if best.as_ref().is_none_or(|b| beats(st.0, &f, b)) => {
+                                best = Some((st.0, f));
                             }
+                            Ok(_) => {}
                             Err(e) => {
-                                screened.push(diagnostics::FullCandidate {
-                                    distance_mm: st.1.distance_mm,
-                                    roll_deg: st.1.roll_deg,
-                                    tilt_deg: st.1.yaw_deg.hypot(st.1.pitch_deg),
-                                    residual_rms_cyc_per_px: f64::NAN,
-                                    features: 0,
-                                });
                                 first_err.get_or_insert(e);
                             }
                         }
@@ -1395,7 +1392,9 @@ fn resolve_branch(
     // Colour phase among a pool: conclusive when the best candidate fits (< 60°) and every
     // other one fits clearly worse (by > 35°).
     let layout_tells_side = expected.0.to_radians().sin().abs() > 0.3;
-    let by_phase = |pool: &[usize]| -> (Option<usize>, bool) {
+    // The pool's best colour-phase fit, and whether it is decisive: it fits (< 60°) and every
+    // other one fits worse by more than `margin`.
+    let decide = |pool: &[usize], margin: f64| -> (Option<usize>, bool) {
         let mut v: Vec<usize> = pool
             .iter()
             .copied()
@@ -1413,9 +1412,10 @@ fn resolve_branch(
         let ok = layout_tells_side
             && e0 < 60.0
             && v.get(1)
-                .is_none_or(|&j| cands[j].phase_error_deg - e0 > 35.0);
+                .is_none_or(|&j| cands[j].phase_error_deg - e0 > margin);
         (Some(best), ok)
     };
+    let by_phase = |pool: &[usize]| decide(pool, 35.0);
     let all: Vec<usize> = (0..cands.len()).collect();
     let (phase_pick, conclusive) = by_phase(&all);
     let indicated_side = if conclusive {
@@ -1478,29 +1478,9 @@ fn resolve_branch(
         .filter(|&i| excess(&hyp_of[i]) == 0.0)
         .filter(|&i| options.branch == BranchRule::ColourPhase || allowed(&cands[i], rule))
         .collect();
-    let natural_pick = {
-        let mut v: Vec<usize> = natural_pool
-            .iter()
-            .copied()
-            .filter(|&i| cands[i].phase_error_deg.is_finite())
-            .collect();
-        v.sort_by(|&i, &j| {
-            cands[i]
-                .phase_error_deg
-                .total_cmp(&cands[j].phase_error_deg)
-        });
-        match (v.first(), v.get(1)) {
-            (Some(&a), b)
-                if layout_tells_side
-                    && cands[a].phase_error_deg < 60.0
-                    && b.is_none_or(|&b| {
-                        cands[b].phase_error_deg - cands[a].phase_error_deg > 15.0
-                    }) =>
-            {
-                Some(a)
-            }
-            _ => None,
-        }
+    let natural_pick = match decide(&natural_pool, 15.0) {
+        (Some(a), true) => Some(a),
+        _ => None,
     };
     let chosen = match by_phase(&pool) {
         _ if natural_pick.is_some()

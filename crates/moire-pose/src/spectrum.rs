@@ -426,13 +426,16 @@ pub fn dtft(prep: &Prepared, plane: usize, k: [f64; 2]) -> Complex64 {
 /// A memoised colour phase: frequency, (phase in degrees, amplitude ratio).
 type PhaseEntry = ([f64; 2], (f64, f64));
 
+/// A memoised refinement: start frequency, (refined peak, power at the start).
+type RefineEntry = ([f64; 2], (RefinedPeak, f64));
+
 /// A prepared region with its sub-bin refinements and colour phases memoised by frequency:
 /// the raster hypotheses of one photo share their peaks, and each evaluation is a pass over
 /// the region. A request at `−k` is served from `k`'s entry, mirrored (the planes are real).
 pub struct Memo<'a> {
     /// The region.
     pub prep: &'a Prepared,
-    refined: std::cell::RefCell<Vec<([f64; 2], RefinedPeak, f64)>>,
+    refined: std::cell::RefCell<Vec<RefineEntry>>,
     phases: std::cell::RefCell<Vec<PhaseEntry>>,
 }
 
@@ -448,43 +451,60 @@ impl<'a> Memo<'a> {
 
     /// [`refine_peak`] from `k` and [`power_at`] `k`.
     pub fn refine(&self, k: [f64; 2]) -> (RefinedPeak, f64) {
-        let neg = [-k[0], -k[1]];
-        for (key, r, p0) in self.refined.borrow().iter() {
-            if *key == k {
-                return (*r, *p0);
-            }
-            if *key == neg {
-                let m = RefinedPeak {
-                    k: [-r.k[0], -r.k[1]],
-                    ..*r
-                };
-                return (m, *p0);
-            }
-        }
-        let r = refine_peak(self.prep, k);
-        let p0 = power_at(self.prep, k);
-        self.refined.borrow_mut().push((k, r, p0));
-        (r, p0)
+        memo_at(
+            &self.refined,
+            k,
+            |(r, p0)| {
+                (
+                    RefinedPeak {
+                        k: [-r.k[0], -r.k[1]],
+                        ..r
+                    },
+                    p0,
+                )
+            },
+            || (refine_peak(self.prep, k), power_at(self.prep, k)),
+        )
     }
 
     /// [`relative_phase_deg`] at `k` (the prepared region holds the R and B planes).
     pub fn relative_phase_deg(&self, k: [f64; 2]) -> (f64, f64) {
-        let neg = [-k[0], -k[1]];
-        for (key, (ph, ratio)) in self.phases.borrow().iter() {
-            if *key == k {
-                return (*ph, *ratio);
-            }
-            if *key == neg {
-                return (
+        memo_at(
+            &self.phases,
+            k,
+            |(ph, ratio)| {
+                (
                     crate::geometry::wrap_pi((-ph).to_radians()).to_degrees(),
-                    *ratio,
-                );
-            }
-        }
-        let v = relative_phase_deg(self.prep, k);
-        self.phases.borrow_mut().push((k, v));
-        v
+                    ratio,
+                )
+            },
+            || relative_phase_deg(self.prep, k),
+        )
     }
+}
+
+/// The memoised value at `k`, the one at `−k` passed through `mirror`, or `compute()` stored.
+fn memo_at<T: Copy>(
+    cell: &std::cell::RefCell<Vec<([f64; 2], T)>>,
+    k: [f64; 2],
+    mirror: impl Fn(T) -> T,
+    compute: impl FnOnce() -> T,
+) -> T {
+    let neg = [-k[0], -k[1]];
+    if let Some(v) = cell.borrow().iter().find_map(|(key, v)| {
+        if *key == k {
+            Some(*v)
+        } else if *key == neg {
+            Some(mirror(*v))
+        } else {
+            None
+        }
+    }) {
+        return v;
+    }
+    let v = compute();
+    cell.borrow_mut().push((k, v));
+    v
 }
 
 /// Summed DTFT power `Σ |F|²` over planes at `k`, with gradient and Hessian.

@@ -516,15 +516,7 @@ fn aruco_truth_matches_the_rendered_marker() {
     let t = &p.truth;
     let a = t.aruco.as_ref().expect("aruco truth");
     assert_eq!(a.id, 3);
-    let project = |q: [f64; 3]| {
-        let xc: Vec<f64> = (0..3)
-            .map(|r| (0..3).map(|c| t.R_w2c[r][c] * q[c]).sum::<f64>() + t.t_w2c_mm[r])
-            .collect();
-        [
-            t.K[0][0] * xc[0] / xc[2] + t.K[0][2],
-            t.K[1][1] * xc[1] / xc[2] + t.K[1][2],
-        ]
-    };
+    let project = |q: [f64; 3]| t.project_px(q).expect("marker in front of the camera");
     let c = a.corners_mm;
     let (mut white, mut black) = (Vec::new(), Vec::new());
     for row in 0..6u32 {
