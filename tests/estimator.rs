@@ -142,6 +142,40 @@ fn thumbnail_recovers_what_the_plain_method_cannot() {
     check(&c, &p, "thumbnail 210 paper");
 }
 
+#[test]
+fn rolled_25_degrees_read_by_the_field() {
+    // Near-fronto at roll 25°: the centre's peaks are explained as well by a reading at roll
+    // −19.5° and 217 mm, and the colour phases do not tell them apart; the moiré field does
+    // (paper: the POIs; full: sub-bin fits of the finalists).
+    let c = shoot(275.3, -1.27, -0.14, 25.28);
+    let p = run(&c, &paper()).expect("paper");
+    check(&c, &p, "roll 25 paper");
+    let f = run(&c, &full()).expect("full");
+    check(&c, &f, "roll 25 full");
+}
+
+#[test]
+fn beyond_the_band_is_refused_not_guessed() {
+    // 365 mm at roll −25.8°: the X moiré (0.2495 cycles/px) is past the resolvable band
+    // (0.245); what is left explains the centre but not the field.
+    let c = shoot(365.4, 0.88, -2.91, -25.77);
+    for (tag, opts) in [("paper", paper()), ("full", full())] {
+        match run(&c, &opts) {
+            Err(EstimateError::Inconsistent(_)) => {}
+            Ok(e) => {
+                let (ed, er) = errors(&c, &e);
+                assert!(
+                    ed < 5e-3 && er < 0.5,
+                    "{tag}: a wrong pose instead of an error: d {:.1} roll {:.2}",
+                    e.distance_mm,
+                    e.roll_deg
+                );
+            }
+            Err(e) => panic!("{tag}: {e}"),
+        }
+    }
+}
+
 /// Sweep (run with `--ignored --nocapture`): how often the colour phase puts the photo on the
 /// right side of d_c, and the paper-mode distance error against the estimator's own σ.
 #[test]

@@ -25,28 +25,47 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let moire_bench::runner::Method::Moire(opt) = &e.method else {
             continue;
         };
-        match moire_pose::estimate(&photo.image, &sc.camera, &sc.screen, opt) {
+        // REPLAY_MAXRES: the full model's residual gate (to see a rejected fit).
+        let mut opt = *opt;
+        if let Some(r) = std::env::var("REPLAY_MAXRES")
+            .ok()
+            .and_then(|v| v.parse().ok())
+        {
+            opt.max_residual_cyc_per_px = r;
+        }
+        match moire_pose::estimate(&photo.image, &sc.camera, &sc.screen, &opt) {
             Ok(p) => {
                 let d = &p.diagnostics;
                 println!(
-                    "{}: d {:.3} (true {:.3}) roll {:.3} (true {:.3}) σ_d {:.4} branch {} ({})",
+                    "{}: d {:.3} (true {:.3}) yaw {:.2} pitch {:.2} (true {:.2} {:.2}) roll {:.3} (true {:.3}) σ_d {:.4} branch {} ({})",
                     e.name,
                     p.distance_mm,
                     photo.truth.distance_mm,
+                    p.yaw_deg,
+                    p.pitch_deg,
+                    job.yaw_deg,
+                    job.pitch_deg,
                     p.roll_deg,
                     job.roll_deg,
                     p.sigma_distance_mm,
                     d.branch.decided_by,
                     d.branch.chosen
                 );
+                for f in &d.raster.features {
+                    println!(
+                        "    feature ({}, {}) g {:?} k {:?} snr {:.0}",
+                        f.n, f.m, f.g, f.k, f.snr
+                    );
+                }
                 for c in &d.branch.candidates {
                     println!(
-                        "    {:?} d {:.2} roll {:.2} phase err {:.1} identity {:.1}",
+                        "    {:?} d {:.2} roll {:.2} phase err {:.1} identity {:.1} poi {:.1e}",
                         c.side,
                         c.distance_mm,
                         c.roll_deg,
                         c.phase_error_deg,
-                        c.identity_phase_error_deg
+                        c.identity_phase_error_deg,
+                        c.poi_residual_cyc_per_px
                     );
                 }
                 if let Some(f) = &d.full {
@@ -54,8 +73,60 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                         "  full rms {:.2e} sigma {:?}",
                         f.residual_rms_cyc_per_px, f.sigma
                     );
+                    if std::env::var("REPLAY_ROIS").is_ok() {
+                        for r in &f.rois {
+                            println!(
+                                "    roi {:?} kx {:?} ky {:?} res_x {:?} res_y {:?} snr {:.0}",
+                                r.pixel, r.k_x, r.k_y, r.residual_x, r.residual_y, r.snr
+                            );
+                        }
+                    }
                     for c in &f.screened {
                         println!("    screened {c:?}");
+                    }
+                }
+                // REPLAY_AT_TRUTH: the full model fitted from the true pose with the estimate's
+                // tracked pure rasters (is a misfit a bad start or a bad model?).
+                if std::env::var("REPLAY_AT_TRUTH").is_ok() {
+                    let track: Vec<_> = [d.raster.best_pure(true), d.raster.best_pure(false)]
+                        .into_iter()
+                        .flatten()
+                        .collect();
+                    let optics = moire_pose::geometry::Optics::new(&sc.camera, &sc.screen);
+                    // REPLAY_INIT=d,yaw,pitch,roll overrides the start.
+                    let v: Vec<f64> = std::env::var("REPLAY_INIT")
+                        .map(|s| s.split(',').filter_map(|x| x.parse().ok()).collect())
+                        .unwrap_or_default();
+                    let (d0, y0, p0, r0) = match v[..] {
+                        [a, b, c, e] => (a, b, c, e),
+                        _ => (job.distance_mm, job.yaw_deg, job.pitch_deg, job.roll_deg),
+                    };
+                    let init = moire_model::Pose {
+                        target_mm: [0.0, 0.0],
+                        distance_mm: d0,
+                        yaw_deg: y0,
+                        pitch_deg: p0,
+                        roll_deg: r0,
+                    };
+                    match moire_pose::full::fit(
+                        &photo.image,
+                        &sc.camera,
+                        &optics,
+                        &opt,
+                        d.channel,
+                        &track,
+                        init,
+                    ) {
+                        Ok((p, r)) => println!(
+                            "  from truth: d {:.3} yaw {:.3} pitch {:.3} roll {:.3} rms {:.2e} ({} features)",
+                            p.distance_mm,
+                            p.yaw_deg,
+                            p.pitch_deg,
+                            p.roll_deg,
+                            r.residual_rms_cyc_per_px,
+                            r.features
+                        ),
+                        Err(e) => println!("  from truth: error {e}"),
                     }
                 }
                 for n in &d.notes {

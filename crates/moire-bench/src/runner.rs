@@ -140,8 +140,8 @@ pub struct Row {
     pub est_distance_mm: f64,
     /// The estimator's standard error of the centre distance (Cramér–Rao-style floor), mm.
     pub sigma_distance_mm: f64,
-    /// RMS residual of the estimator's model fit (full mode's moiré field), cycles/px; `NaN`
-    /// where the estimator reports none.
+    /// RMS misfit of the estimator's model of the moiré field, cycles/px: full mode's fit
+    /// residual, paper mode's POI check; `NaN` where the estimator reports none.
     pub fit_residual_cyc_per_px: f64,
     /// Estimator wall time, ms.
     pub time_ms: f64,
@@ -358,7 +358,9 @@ pub fn run_job(
                                     .diagnostics
                                     .full
                                     .as_ref()
-                                    .map_or(f64::NAN, |f| f.residual_rms_cyc_per_px),
+                                    .map_or(p.diagnostics.poi_residual_cyc_per_px, |f| {
+                                        f.residual_rms_cyc_per_px
+                                    }),
                                 ..blank(false, None, t.elapsed().as_secs_f64() * 1e3)
                             },
                             Err(err) => blank(

@@ -63,6 +63,10 @@ pub struct BranchCandidate {
     /// stripe): evidence on which peak is which raster, insensitive to colour crosstalk and
     /// demosaicing, degrees (NaN when there is no such feature).
     pub identity_phase_error_deg: f64,
+    /// RMS residual of one pose fitted to the centre and the four POIs under this reading, cycles/px
+    /// (`NaN` where it was not evaluated: the POIs are consulted only for the chosen reading,
+    /// and for the others where the colour phase did not decide or the chosen one misfits).
+    pub poi_residual_cyc_per_px: f64,
 }
 
 /// How the ambiguity of Eq. 14 (and the X/Y identity of the clusters) was resolved.
@@ -207,6 +211,9 @@ pub struct Diagnostics {
     pub pois: Vec<PoiReport>,
     /// Mean absolute residual of the multilateration (Eq. 10), mm.
     pub multilateration_residual_mm: f64,
+    /// RMS residual of one pose fitted to the moiré at the centre part and the four POIs,
+    /// cycles/px (`NaN` where the fit fails): the paper mode's consistency check.
+    pub poi_residual_cyc_per_px: f64,
     /// Distance `|P|` of the multilateration (Eq. 10), mm (the reported distance is the
     /// centre's, refined by the centre pose fit).
     pub multilateration_distance_mm: f64,

@@ -504,6 +504,32 @@ fn fit_measured(
     Ok((pose, report))
 }
 
+/// RMS residual (cycles/px) of the full model fitted from `init` to features measured at a few
+/// image pixels (the paper mode's POIs) and the centre part's `track`: a consistency check of
+/// a reading, without the full mode's ROI grid. `NaN` where the fit fails.
+pub fn refit_rms(
+    camera: &Camera,
+    optics: &Optics,
+    options: &EstimateOptions,
+    size: (u32, u32),
+    init: Pose,
+    track: &[Feature],
+    measured: &[([f64; 2], Vec<Feature>)],
+) -> f64 {
+    let problem0 = FitProblem::new(camera, optics, options, size, init);
+    let mut rois: Vec<RoiMeas> = measured
+        .iter()
+        .map(|(pixel, features)| RoiMeas {
+            pixel: *pixel,
+            features: features.clone(),
+            snr: features.iter().map(|f| f.snr).fold(0.0, f64::max),
+            weight: 1.0,
+        })
+        .collect();
+    rois.push(centre_meas(problem0.principal_px, track));
+    fit_measured(rois, problem0, init, options).map_or(f64::NAN, |f| f.1.residual_rms_cyc_per_px)
+}
+
 /// Standard errors of `[distance (mm), yaw, pitch, roll (degrees)]` at the optimum `p` of
 /// `problem`: the Jacobian of the weighted residual vector by central differences, and
 /// `cov = s²·(JᵀJ)⁻¹` with `s² = Σ r²/(N − 4)`. `NaN` where the fit has no redundancy or the

@@ -62,6 +62,10 @@ impl Feature {
     }
 }
 
+/// How much weaker than a raster's strongest pure feature another may be and still be chosen to
+/// represent the raster ([`Hypothesis::best_pure`]).
+pub const PURE_SNR_SPAN: f64 = 4.0;
+
 /// A hypothesis for the centre's projected raster and the peaks it explains.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Hypothesis {
@@ -105,11 +109,19 @@ impl Hypothesis {
     }
 
     /// The strongest explained feature of a pure raster (`m = 0` for X, `n = 0` for Y),
-    /// ranked by `order²·SNR` (the precision of `f_p` from order `n` scales as `n·√SNR`).
+    /// ranked by `order²·SNR` (the precision of `f_p` from order `n` scales as `n·√SNR`)
+    /// among those within [`PURE_SNR_SPAN`] of the raster's strongest: a weak harmonic's peak
+    /// is the one most biased by neighbouring aliases (a Y-raster 3rd harmonic at SNR 38 beat
+    /// its fundamental at SNR 325 on `order²·SNR` and misled every ROI at 436 mm, tilt 12.9°).
     pub fn best_pure(&self, x_raster: bool) -> Option<Feature> {
-        self.features
-            .iter()
-            .filter(|f| if x_raster { f.m == 0 } else { f.n == 0 })
+        let pure = || {
+            self.features
+                .iter()
+                .filter(move |f| if x_raster { f.m == 0 } else { f.n == 0 })
+        };
+        let strongest = pure().map(|f| f.snr).fold(0.0, f64::max);
+        pure()
+            .filter(|f| f.snr * PURE_SNR_SPAN >= strongest)
             .copied()
             .max_by(|a, b| {
                 let sa = (a.order() as f64).powi(2) * a.snr;

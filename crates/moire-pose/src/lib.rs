@@ -93,6 +93,20 @@ pub enum BranchRule {
     ColourPhase,
 }
 
+impl BranchRule {
+    /// Whether the rule admits candidate `c` (the colour-phase rule admits all).
+    fn allows(&self, c: &BranchCandidate) -> bool {
+        match *self {
+            BranchRule::Near => c.side == Side::Near,
+            BranchRule::Far => c.side == Side::Far,
+            BranchRule::RangeMm { min_mm, max_mm } => {
+                c.distance_mm >= min_mm && c.distance_mm <= max_mm
+            }
+            BranchRule::ColourPhase => true,
+        }
+    }
+}
+
 /// Options of [`estimate`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct EstimateOptions {
@@ -137,11 +151,14 @@ pub struct EstimateOptions {
     pub full_grid: usize,
     /// Full mode: side of the ROI grid as a fraction of the image's short side.
     pub full_extent_frac: f64,
-    /// Full mode: largest accepted RMS residual of the fit, cycles/px. A larger misfit means
-    /// the peaks are not one raster under one pose (typically a fundamental beyond the band,
+    /// Largest accepted RMS residual of the pose fitted to the moiré field, cycles/px: the
+    /// full mode's ROI grid, the paper mode's centre + four POIs. A larger misfit means the
+    /// peaks are not one raster under one pose (typically a fundamental beyond the band,
     /// leaving only harmonics): an [`EstimateError::Inconsistent`] instead of a pose. Good
-    /// fits on simulator photos stay below 10⁻³; misread ones are above 10⁻².
-    pub full_max_residual_cyc_per_px: f64,
+    /// fits on simulator photos stay below 10⁻³; misread ones are above 10⁻². The paper mode
+    /// also consults its POIs on the rival readings of the centre where the chosen one fits
+    /// worse than this.
+    pub max_residual_cyc_per_px: f64,
 }
 
 impl Default for EstimateOptions {
@@ -164,7 +181,7 @@ impl Default for EstimateOptions {
             max_thumbnail_frac: 0.49,
             full_grid: 5,
             full_extent_frac: 0.6,
-            full_max_residual_cyc_per_px: 3e-3,
+            max_residual_cyc_per_px: 3e-3,
         }
     }
 }
@@ -213,8 +230,8 @@ impl EstimateOptions {
                 "need full_grid ≥ 2 and 0 < full_extent_frac ≤ 1",
             );
         }
-        if self.full_max_residual_cyc_per_px.is_nan() || self.full_max_residual_cyc_per_px <= 0.0 {
-            return bad("full_max_residual_cyc_per_px", "must be > 0");
+        if self.max_residual_cyc_per_px.is_nan() || self.max_residual_cyc_per_px <= 0.0 {
+            return bad("max_residual_cyc_per_px", "must be > 0");
         }
         if let BranchRule::RangeMm { min_mm, max_mm } = self.branch
             && !(min_mm.is_finite() && max_mm.is_finite() && min_mm < max_mm)
@@ -330,9 +347,463 @@ pub fn estimate(
                 .collect::<Vec<_>>()
         )));
     }
-    let (mut hyp, branch, colour) =
-        resolve_branch(&hyps, &prior, &phases, &layout, expected, &optics, options)?;
+    let Branch {
+        mut hyp,
+        report: mut branch,
+        colour,
+        conclusive,
+        variants,
+    } = resolve_branch(&hyps, &prior, &phases, &layout, expected, &optics, options)?;
     refine_hypothesis(&mut hyp, &centre_memo, options.subbin);
+    let ctx = Ctx {
+        image,
+        camera,
+        optics: &optics,
+        options,
+        channel,
+        centre,
+        principal,
+        prep: &centre_meas.prep,
+    };
+    let mut reading = read_centre(&ctx, &hyp)?;
+    branch.candidates[branch.chosen].poi_residual_cyc_per_px = reading.poi_residual;
+    // Where the colour phase did not decide, or the reading misfits the POIs, the POIs decide
+    // among the readings the rule admits: each predicts the moiré at the four POIs through its
+    // own pose, and only the photo's raster predicts the perspective change between them.
+    let misfits =
+        reading.poi_residual.is_nan() || reading.poi_residual > options.max_residual_cyc_per_px;
+    if !conclusive || misfits {
+        let mut best: Option<(usize, lattice::Hypothesis, CentreReading)> = None;
+        for (i, alt) in variants.iter().enumerate() {
+            if i == branch.chosen || !options.branch.allows(&branch.candidates[i]) {
+                continue;
+            }
+            let mut alt = alt.clone();
+            refine_hypothesis(&mut alt, &centre_memo, options.subbin);
+            let Ok(r) = read_centre(&ctx, &alt) else {
+                continue;
+            };
+            branch.candidates[i].poi_residual_cyc_per_px = r.poi_residual;
+            let lead = best
+                .as_ref()
+                .map_or(reading.poi_residual / POI_RIVAL_MARGIN, |b| {
+                    b.2.poi_residual
+                });
+            if r.poi_residual < lead || (lead.is_nan() && r.poi_residual.is_finite()) {
+                best = Some((i, alt, r));
+            }
+        }
+        if let Some((i, alt, r)) = best {
+            branch.chosen = i;
+            branch.side = branch.candidates[i].side;
+            branch.decided_by = format!(
+                "POI field check ({}: {:.1e} vs {:.1e} cycles/px)",
+                branch.decided_by, r.poi_residual, reading.poi_residual
+            );
+            hyp = alt;
+            reading = r;
+        }
+    }
+    notes.extend(reading.notes.iter().cloned());
+    let CentreReading {
+        k_x,
+        k_y,
+        snr_x,
+        snr_y,
+        sigma_fx,
+        sigma_fy,
+        d0,
+        v,
+        centre_sigma,
+        centre_tilt_deg,
+        roll_x,
+        roll_y,
+        pois,
+        ml_residual,
+        dist_ml,
+        ml_pose,
+        centre_pose,
+        poi_residual,
+        roll_eq12,
+        ..
+    } = reading;
+    let mut diag = Diagnostics {
+        image_size_px: [w, h],
+        centre_part: centre,
+        channel,
+        channel_scores,
+        enhanced: options.enhance,
+        band_cyc_per_px: [
+            band_lo,
+            if options.thumbnail {
+                band_hi
+            } else {
+                options.max_direct_frac * fc
+            },
+        ],
+        centre_x: peak_report(k_x, snr_x, sigma_fx),
+        centre_y: peak_report(k_y, snr_y, sigma_fy),
+        centre_clusters: centre_meas.clusters.clone(),
+        thumbnail: centre_meas.thumbnail.clone(),
+        colour_phase: colour,
+        branch,
+        raster: hyp.clone(),
+        image_distance_mm: v,
+        critical_distance_mm: optics.critical_distance_mm(options.lens_correction),
+        centre_distance_mm: d0,
+        centre_sigma_distance_mm: centre_sigma,
+        centre_tilt_deg,
+        pois,
+        multilateration_residual_mm: ml_residual,
+        poi_residual_cyc_per_px: poi_residual,
+        multilateration_distance_mm: dist_ml,
+        roll_eq12_deg: roll_eq12,
+        roll_vectors_deg: [roll_x.to_degrees(), roll_y.to_degrees()],
+        full: None,
+        confidence: 0.0,
+        notes,
+    };
+
+    let (position_mm, axes, distance_mm, roll_deg, yaw_deg, pitch_deg, sigma_distance_mm) =
+        match options.mode {
+            Mode::Paper => {
+                if poi_residual > options.max_residual_cyc_per_px {
+                    return Err(EstimateError::Inconsistent(format!(
+                        "no pose explains the moiré at the centre and the four POIs (fit residual {poi_residual:.1e} cycles/px RMS, limit {:.0e}) under any reading of the centre's peaks: a fundamental beyond the resolvable band leaves only harmonics and neighbouring aliases",
+                        options.max_residual_cyc_per_px
+                    )));
+                }
+                let p = centre_pose.camera_position_rel_mm();
+                let disagreement = 0.5 * (centre_pose.distance_mm - dist_ml);
+                (
+                    p.into(),
+                    centre_pose.axes(),
+                    centre_pose.distance_mm,
+                    centre_pose.roll_deg,
+                    centre_pose.yaw_deg,
+                    centre_pose.pitch_deg,
+                    centre_sigma.hypot(disagreement),
+                )
+            }
+            Mode::Full => {
+                // Other explanations of the centre's peaks (e.g. harmonics read as fundamentals, or
+                // the other raster's peak taken for this one), each with its own branch
+                // resolution: the moiré field over the image tells them apart where the centre
+                // cannot (a wrong raster implies a wrong tilt, hence a wrong perspective change).
+                let mut explanations = vec![hyp.clone()];
+                let top = hyps[0].score;
+                for alt in hyps
+                    .iter()
+                    .filter(|a| a.score >= FULL_ALTERNATIVE_SCORE_FRAC * top)
+                {
+                    if explanations.len() > FULL_ALTERNATIVES {
+                        break;
+                    }
+                    let Ok(Branch {
+                        hyp: mut h,
+                        report: alt_branch,
+                        ..
+                    }) = resolve_branch(
+                        std::slice::from_ref(alt),
+                        &prior,
+                        &phases,
+                        &layout,
+                        expected,
+                        &optics,
+                        options,
+                    )
+                    else {
+                        continue;
+                    };
+                    // Which peak is which raster is settled by the CFA-only colour phases where
+                    // the layout has them (a fronto-parallel field cannot tell a swapped reading).
+                    let id_of = |b: &BranchReport| b.candidates[b.chosen].identity_phase_error_deg;
+                    let best_id = id_of(&diag.branch).min(id_of(&alt_branch));
+                    if best_id <= IDENTITY_TRUST_DEG
+                        && id_of(&alt_branch) > id_of(&diag.branch) + IDENTITY_PHASE_MARGIN_DEG
+                    {
+                        continue;
+                    }
+                    refine_hypothesis(&mut h, &centre_memo, options.subbin);
+                    let same = |e: &lattice::Hypothesis| {
+                        geometry::dist2(e.fpx, h.fpx) < prior.tol
+                            && geometry::dist2(e.fpy, h.fpy) < prior.tol
+                    };
+                    if !explanations.iter().any(same) {
+                        explanations.push(h);
+                    }
+                }
+                // The centre fixes |tilt| but not its sign; the multilateration's sign can be wrong
+                // when the POI distances are close. Each explanation starts from both signs.
+                let mut starts: Vec<(usize, moire_model::Pose)> = Vec::new();
+                for (i, h) in explanations.iter().enumerate() {
+                    let base = if i == 0 {
+                        centre_pose
+                    } else {
+                        let (smin, _) = geometry::centre_singular_values(h.fpx, h.fpy);
+                        let (d, _) = optics.focused_distance_mm(smin, options.lens_correction);
+                        let p0 = moire_model::Pose {
+                            distance_mm: d,
+                            roll_deg: h.polar_roll().to_degrees(),
+                            ..ml_pose
+                        };
+                        full::fit_centre(camera, &optics, options, principal, h.fpx, h.fpy, p0)
+                            .unwrap_or(p0)
+                    };
+                    if h.best_pure(true).is_none() || h.best_pure(false).is_none() {
+                        // One raster seen: the other was assumed a quarter turn of it, so the
+                        // centre says nothing about the tilt's axis, and the multilateration's
+                        // axis can be off by more than the fit's basin (on a 14.6° tilt at
+                        // 436 mm, a start 95° off the true axis stalled at 2·10⁻² cycles/px RMS,
+                        // one 10° off converged). Starts on a ring of axes.
+                        let tilt = base
+                            .yaw_deg
+                            .hypot(base.pitch_deg)
+                            .max(FULL_RING_MIN_TILT_DEG);
+                        for k in 0..FULL_RING_STARTS {
+                            let phi = std::f64::consts::TAU * k as f64 / FULL_RING_STARTS as f64;
+                            starts.push((
+                                i,
+                                moire_model::Pose {
+                                    yaw_deg: tilt * phi.cos(),
+                                    pitch_deg: tilt * phi.sin(),
+                                    ..base
+                                },
+                            ));
+                        }
+                        continue;
+                    }
+                    let mirrored = moire_model::Pose {
+                        yaw_deg: -base.yaw_deg,
+                        pitch_deg: -base.pitch_deg,
+                        ..base
+                    };
+                    let alt = full::fit_centre(
+                        camera, &optics, options, principal, h.fpx, h.fpy, mirrored,
+                    )
+                    .unwrap_or(mirrored);
+                    starts.push((i, base));
+                    starts.push((i, alt));
+                }
+                let fit_from = |(i, pose): (usize, moire_model::Pose), opts: &EstimateOptions| {
+                    let track = full_track(&explanations[i]);
+                    full::fit(image, camera, &optics, opts, channel, &track, pose)
+                };
+                let better = |a: &full::Fitted, b: &full::Fitted| {
+                    b.1.residual_rms_cyc_per_px < a.1.residual_rms_cyc_per_px
+                };
+                let (pose, report) = if starts.len() <= 2 {
+                    let mut best: Option<full::Fitted> = None;
+                    let mut first_err = None;
+                    for st in starts {
+                        match fit_from(st, options) {
+                            Ok(f) if best.as_ref().is_none_or(|b| better(b, &f)) => best = Some(f),
+                            Ok(_) => {}
+                            Err(e) => {
+                                first_err.get_or_insert(e);
+                            }
+                        }
+                    }
+                    match (best, first_err) {
+                        (Some(b), _) => b,
+                        (None, Some(e)) => return Err(e),
+                        (None, None) => {
+                            return Err(EstimateError::Inconsistent("no full-model start".into()));
+                        }
+                    }
+                } else {
+                    // Screen every start on a coarse grid with FFT-bin peaks (a wrong explanation
+                    // misfits by ~10⁻² cycles/px, a bin is ~10⁻³), then fit the best on the full
+                    // grid with sub-bin peaks.
+                    let coarse = EstimateOptions {
+                        full_grid: FULL_SCREEN_GRID.min(options.full_grid),
+                        subbin: false,
+                        ..*options
+                    };
+                    let tracks: Vec<(Vec<lattice::Feature>, moire_model::Pose)> = starts
+                        .iter()
+                        .map(|&(i, pose)| (full_track(&explanations[i]), pose))
+                        .collect();
+                    let fits = full::screen(image, camera, &optics, &coarse, channel, &tracks);
+                    let mut screened = Vec::new();
+                    let mut coarse_fits: Vec<(usize, moire_model::Pose, f64)> = Vec::new();
+                    let mut best: Option<(usize, full::Fitted)> = None;
+                    let mut first_err = None;
+                    // The centre's own explanation keeps the lead unless a rival fits the field
+                    // clearly better (bin-limited residuals of two good fits differ by < 2×).
+                    let handicap = |i: usize| if i == 0 { 1.0 } else { FULL_RIVAL_MARGIN };
+                    let beats = |i: usize, b: &full::Fitted, a: &(usize, full::Fitted)| {
+                        b.1.residual_rms_cyc_per_px * handicap(i)
+                            < a.1.1.residual_rms_cyc_per_px * handicap(a.0)
+                    };
+                    for (st, fitted) in starts.iter().copied().zip(fits) {
+                        // A failed start is reported at its initial pose, with no residual.
+                        let (pose, rms, features) = match &fitted {
+                            Ok(f) => (f.0, f.1.residual_rms_cyc_per_px, f.1.features),
+                            Err(_) => (st.1, f64::NAN, 0),
+                        };
+                        screened.push(diagnostics::FullCandidate {
+                            distance_mm: pose.distance_mm,
+                            roll_deg: pose.roll_deg,
+                            tilt_deg: pose.yaw_deg.hypot(pose.pitch_deg),
+                            residual_rms_cyc_per_px: rms,
+                            features,
+                        });
+                        if fitted.is_ok() {
+                            coarse_fits.push((st.0, pose, rms));
+                        }
+                        match fitted {
+                            Ok(f) if best.as_ref().is_none_or(|b| beats(st.0, &f, b)) => {
+                                best = Some((st.0, f));
+                            }
+                            Ok(_) => {}
+                            Err(e) => {
+                                first_err.get_or_insert(e);
+                            }
+                        }
+                    }
+                    let Some((i, (p, coarse_best))) = best else {
+                        return Err(first_err
+                            .unwrap_or(EstimateError::Inconsistent("no full-model start".into())));
+                    };
+                    // Finalists: the leader, and the distinct poses whose coarse residual is
+                    // within the rival margin of it. Bin-level peaks cannot tell such poses
+                    // apart (a nearly fronto-parallel view at roll 25° read two ways fitted to
+                    // 2.2·10⁻³ and 2.8·10⁻³); sub-bin peaks over the full grid can (the wrong
+                    // reading then misfits by 10⁻³, the right one by 3·10⁻⁵).
+                    let near_rms = FULL_RIVAL_MARGIN * coarse_best.residual_rms_cyc_per_px;
+                    let mut finalists: Vec<(usize, moire_model::Pose)> = vec![(i, p)];
+                    let mut by_rms = coarse_fits.clone();
+                    by_rms.sort_by(|a, b| a.2.total_cmp(&b.2));
+                    for (j, q, rms) in by_rms {
+                        let distinct = finalists.iter().all(|(_, f)| {
+                            (f.distance_mm - q.distance_mm).abs() > 0.01 * f.distance_mm
+                                || geometry::wrap_pi((f.roll_deg - q.roll_deg).to_radians()).abs()
+                                    > 1f64.to_radians()
+                        });
+                        if rms < near_rms && distinct && finalists.len() < FULL_FINALISTS {
+                            finalists.push((j, q));
+                        }
+                    }
+                    let mut chosen: Option<(usize, full::Fitted)> = None;
+                    let mut last_err = None;
+                    for (j, q) in finalists {
+                        match fit_from((j, q), options) {
+                            Ok(f) if chosen.as_ref().is_none_or(|c| beats(j, &f, c)) => {
+                                chosen = Some((j, f));
+                            }
+                            Ok(_) => {}
+                            Err(e) => last_err = Some(e),
+                        }
+                    }
+                    let Some((i, (pose, mut report))) = chosen else {
+                        return Err(last_err
+                            .unwrap_or(EstimateError::Inconsistent("no full-model start".into())));
+                    };
+                    if i != 0 {
+                        diag.notes.push(format!(
+                        "full model: the field over the image favours another explanation of the centre's peaks ({:.1} mm, roll {:.2}°) over the centre's ({:.1} mm)",
+                        pose.distance_mm, pose.roll_deg, centre_pose.distance_mm
+                    ));
+                    }
+                    report.screened = screened;
+                    (pose, report)
+                };
+                let sigma = report.sigma[0];
+                let rms = report.residual_rms_cyc_per_px;
+                if rms.is_nan() || rms > options.max_residual_cyc_per_px {
+                    return Err(EstimateError::Inconsistent(format!(
+                        "the full model misfits the moiré field by {rms:.1e} cycles/px RMS (limit {:.0e}): its peaks are not one raster under one pose (a fundamental beyond the resolvable band leaves only harmonics)",
+                        options.max_residual_cyc_per_px
+                    )));
+                }
+                diag.full = Some(report);
+                let pos = pose.camera_position_rel_mm();
+                (
+                    pos.into(),
+                    pose.axes(),
+                    pose.distance_mm,
+                    pose.roll_deg,
+                    pose.yaw_deg,
+                    pose.pitch_deg,
+                    sigma,
+                )
+            }
+        };
+    for v in position_mm {
+        finite(v, "position")?;
+    }
+    diag.confidence = confidence(&diag, options, distance_mm);
+    Ok(PoseEstimate {
+        position_mm,
+        axes,
+        distance_mm,
+        roll_deg,
+        yaw_deg,
+        pitch_deg,
+        sigma_distance_mm,
+        mode: options.mode,
+        diagnostics: diag,
+    })
+}
+
+/// What the photo gives the paper's pipeline for one reading of the centre's peaks.
+struct Ctx<'a> {
+    image: &'a RgbImage,
+    camera: &'a Camera,
+    optics: &'a Optics,
+    options: &'a EstimateOptions,
+    channel: Channel,
+    centre: Rect,
+    principal: [f64; 2],
+    prep: &'a spectrum::Prepared,
+}
+
+/// The paper's pipeline (§6) for one reading `hyp` of the centre's peaks: centre distance and
+/// its σ, the POIs and their distances, the multilateration, the centre pose, and the POI
+/// field check.
+struct CentreReading {
+    k_x: [f64; 2],
+    k_y: [f64; 2],
+    snr_x: f64,
+    snr_y: f64,
+    sigma_fx: f64,
+    sigma_fy: f64,
+    d0: f64,
+    v: f64,
+    centre_sigma: f64,
+    centre_tilt_deg: f64,
+    roll_x: f64,
+    roll_y: f64,
+    pois: Vec<PoiReport>,
+    ml_residual: f64,
+    dist_ml: f64,
+    ml_pose: moire_model::Pose,
+    centre_pose: moire_model::Pose,
+    poi_residual: f64,
+    roll_eq12: Option<f64>,
+    notes: Vec<String>,
+}
+
+/// Runs [`CentreReading`]'s steps for `hyp`.
+///
+/// # Errors
+/// A POI outside the image, a non-finite intermediate, or a POI without moiré.
+fn read_centre(ctx: &Ctx<'_>, hyp: &lattice::Hypothesis) -> Result<CentreReading, EstimateError> {
+    let Ctx {
+        image,
+        camera,
+        optics,
+        options,
+        channel,
+        centre,
+        principal,
+        prep,
+    } = *ctx;
+    let optics = *optics;
+    let (w, h) = image.dimensions();
+    let fc = optics.cfa_frequency();
+    let mut notes = Vec::new();
     let fx = hyp
         .best_pure(true)
         .or_else(|| hyp.features.first().copied())
@@ -351,10 +822,9 @@ pub fn estimate(
     let f_px = optics.focal_px(v);
     let snr_x = fx.snr;
     let snr_y = fy.map_or(snr_x, |f| f.snr);
-    let sigma_fx =
-        spectrum::crb_sigma_frequency(&centre_meas.prep, snr_x) / fx.order().max(1) as f64;
+    let sigma_fx = spectrum::crb_sigma_frequency(prep, snr_x) / fx.order().max(1) as f64;
     let sigma_fy = fy.map_or(sigma_fx, |f| {
-        spectrum::crb_sigma_frequency(&centre_meas.prep, f.snr) / f.order().max(1) as f64
+        spectrum::crb_sigma_frequency(prep, f.snr) / f.order().max(1) as f64
     });
     let sigma_f0 = sigma_fx.max(sigma_fy);
     let k_to_mm = v * optics.screen_pitch_mm / optics.pixel_pitch_mm;
@@ -381,9 +851,10 @@ pub fn estimate(
         ("I_L", [principal[0] - rho, principal[1]], true),
         ("I_R", [principal[0] + rho, principal[1]], true),
     ];
-    let track = tracked_features(&hyp);
+    let track = tracked_features(hyp);
     let has_y = hyp.features.iter().any(|f| f.m != 0);
     let mut pois = Vec::new();
+    let mut poi_features = Vec::new();
     let mut screen_pts = Vec::new();
     let mut dists = Vec::new();
     for (name, px, horizontal) in pois_px {
@@ -415,6 +886,7 @@ pub fn estimate(
         let peak = local.primary(use_y);
         let depth = optics.depth_mm(f_p, v);
         let c = rect.centre();
+        poi_features.push((c, local.features.clone()));
         let rho_i = ((c[0] - principal[0]).powi(2) + (c[1] - principal[1]).powi(2)).sqrt();
         let ray = if options.ray_correction {
             (1.0 + (rho_i / f_px).powi(2)).sqrt()
@@ -464,8 +936,21 @@ pub fn estimate(
     };
     let centre_pose =
         full::fit_centre(camera, &optics, options, principal, fpx, fpy, ml_pose).unwrap_or(ml_pose);
-    let roll = centre_pose.roll_deg.to_radians();
-    let axes = centre_pose.axes();
+    // The paper's POIs double as a field check: one pose must explain the moiré at the centre
+    // and at all four. A reading of the centre that is not the photo's raster (a fundamental
+    // beyond the band, leaving a harmonic or a neighbouring alias) implies the wrong
+    // perspective change between them. (The centre pose's own prediction is not the test: its
+    // tilt is only as good as the multilateration, a few degrees, which alone misfits the POIs
+    // by up to 3·10⁻³ cycles/px.)
+    let poi_residual = full::refit_rms(
+        camera,
+        &optics,
+        options,
+        (w, h),
+        centre_pose,
+        &track,
+        &poi_features,
+    );
     let theta_m = (-k_x[1]).atan2(k_x[0]);
     let roll_eq12 = if fx.n == 1 && fx.m == 0 {
         geometry::roll_from_eq12(theta_m, optics.projected_frequency(d0, v), fc)
@@ -475,251 +960,27 @@ pub fn estimate(
         None
     };
 
-    let mut diag = Diagnostics {
-        image_size_px: [w, h],
-        centre_part: centre,
-        channel,
-        channel_scores,
-        enhanced: options.enhance,
-        band_cyc_per_px: [
-            band_lo,
-            if options.thumbnail {
-                band_hi
-            } else {
-                options.max_direct_frac * fc
-            },
-        ],
-        centre_x: peak_report(k_x, snr_x, sigma_fx),
-        centre_y: peak_report(k_y, snr_y, sigma_fy),
-        centre_clusters: centre_meas.clusters.clone(),
-        thumbnail: centre_meas.thumbnail.clone(),
-        colour_phase: colour,
-        branch,
-        raster: hyp.clone(),
-        image_distance_mm: v,
-        critical_distance_mm: optics.critical_distance_mm(options.lens_correction),
-        centre_distance_mm: d0,
-        centre_sigma_distance_mm: centre_sigma,
+    Ok(CentreReading {
+        k_x,
+        k_y,
+        snr_x,
+        snr_y,
+        sigma_fx,
+        sigma_fy,
+        d0,
+        v,
+        centre_sigma,
         centre_tilt_deg,
+        roll_x,
+        roll_y,
         pois,
-        multilateration_residual_mm: ml_residual,
-        multilateration_distance_mm: dist_ml,
-        roll_eq12_deg: roll_eq12,
-        roll_vectors_deg: [roll_x.to_degrees(), roll_y.to_degrees()],
-        full: None,
-        confidence: 0.0,
+        ml_residual,
+        dist_ml,
+        ml_pose,
+        centre_pose,
+        poi_residual,
+        roll_eq12,
         notes,
-    };
-
-    let (position_mm, axes, distance_mm, roll_deg, yaw_deg, pitch_deg, sigma_distance_mm) =
-        match options.mode {
-            Mode::Paper => {
-                let p = centre_pose.camera_position_rel_mm();
-                let disagreement = 0.5 * (centre_pose.distance_mm - dist_ml);
-                (
-                    p.into(),
-                    axes,
-                    centre_pose.distance_mm,
-                    roll.to_degrees(),
-                    centre_pose.yaw_deg,
-                    centre_pose.pitch_deg,
-                    centre_sigma.hypot(disagreement),
-                )
-            }
-            Mode::Full => {
-                // Other explanations of the centre's peaks (e.g. harmonics read as fundamentals, or
-                // the other raster's peak taken for this one), each with its own branch
-                // resolution: the moiré field over the image tells them apart where the centre
-                // cannot (a wrong raster implies a wrong tilt, hence a wrong perspective change).
-                let mut explanations = vec![hyp.clone()];
-                let top = hyps[0].score;
-                for alt in hyps
-                    .iter()
-                    .filter(|a| a.score >= FULL_ALTERNATIVE_SCORE_FRAC * top)
-                {
-                    if explanations.len() > FULL_ALTERNATIVES {
-                        break;
-                    }
-                    let Ok((mut h, alt_branch, _)) = resolve_branch(
-                        std::slice::from_ref(alt),
-                        &prior,
-                        &phases,
-                        &layout,
-                        expected,
-                        &optics,
-                        options,
-                    ) else {
-                        continue;
-                    };
-                    // Which peak is which raster is settled by the CFA-only colour phases where
-                    // the layout has them (a fronto-parallel field cannot tell a swapped reading).
-                    let id_of = |b: &BranchReport| b.candidates[b.chosen].identity_phase_error_deg;
-                    let best_id = id_of(&diag.branch).min(id_of(&alt_branch));
-                    if best_id <= IDENTITY_TRUST_DEG
-                        && id_of(&alt_branch) > id_of(&diag.branch) + IDENTITY_PHASE_MARGIN_DEG
-                    {
-                        continue;
-                    }
-                    refine_hypothesis(&mut h, &centre_memo, options.subbin);
-                    let same = |e: &lattice::Hypothesis| {
-                        geometry::dist2(e.fpx, h.fpx) < prior.tol
-                            && geometry::dist2(e.fpy, h.fpy) < prior.tol
-                    };
-                    if !explanations.iter().any(same) {
-                        explanations.push(h);
-                    }
-                }
-                // The centre fixes |tilt| but not its sign; the multilateration's sign can be wrong
-                // when the POI distances are close. Each explanation starts from both signs.
-                let mut starts: Vec<(usize, moire_model::Pose)> = Vec::new();
-                for (i, h) in explanations.iter().enumerate() {
-                    let base = if i == 0 {
-                        centre_pose
-                    } else {
-                        let (smin, _) = geometry::centre_singular_values(h.fpx, h.fpy);
-                        let (d, _) = optics.focused_distance_mm(smin, options.lens_correction);
-                        let p0 = moire_model::Pose {
-                            distance_mm: d,
-                            roll_deg: h.polar_roll().to_degrees(),
-                            ..ml_pose
-                        };
-                        full::fit_centre(camera, &optics, options, principal, h.fpx, h.fpy, p0)
-                            .unwrap_or(p0)
-                    };
-                    let mirrored = moire_model::Pose {
-                        yaw_deg: -base.yaw_deg,
-                        pitch_deg: -base.pitch_deg,
-                        ..base
-                    };
-                    let alt = full::fit_centre(
-                        camera, &optics, options, principal, h.fpx, h.fpy, mirrored,
-                    )
-                    .unwrap_or(mirrored);
-                    starts.push((i, base));
-                    starts.push((i, alt));
-                }
-                let fit_from = |(i, pose): (usize, moire_model::Pose), opts: &EstimateOptions| {
-                    let track = tracked_features(&explanations[i]);
-                    full::fit(image, camera, &optics, opts, channel, &track, pose)
-                };
-                let better = |a: &full::Fitted, b: &full::Fitted| {
-                    b.1.residual_rms_cyc_per_px < a.1.residual_rms_cyc_per_px
-                };
-                let (pose, report) = if starts.len() <= 2 {
-                    let mut best: Option<full::Fitted> = None;
-                    let mut first_err = None;
-                    for st in starts {
-                        match fit_from(st, options) {
-                            Ok(f) if best.as_ref().is_none_or(|b| better(b, &f)) => best = Some(f),
-                            Ok(_) => {}
-                            Err(e) => {
-                                first_err.get_or_insert(e);
-                            }
-                        }
-                    }
-                    match (best, first_err) {
-                        (Some(b), _) => b,
-                        (None, Some(e)) => return Err(e),
-                        (None, None) => {
-                            return Err(EstimateError::Inconsistent("no full-model start".into()));
-                        }
-                    }
-                } else {
-                    // Screen every start on a coarse grid with FFT-bin peaks (a wrong explanation
-                    // misfits by ~10⁻² cycles/px, a bin is ~10⁻³), then fit the best on the full
-                    // grid with sub-bin peaks.
-                    let coarse = EstimateOptions {
-                        full_grid: FULL_SCREEN_GRID.min(options.full_grid),
-                        subbin: false,
-                        ..*options
-                    };
-                    let tracks: Vec<(Vec<lattice::Feature>, moire_model::Pose)> = starts
-                        .iter()
-                        .map(|&(i, pose)| (tracked_features(&explanations[i]), pose))
-                        .collect();
-                    let fits = full::screen(image, camera, &optics, &coarse, channel, &tracks);
-                    let mut screened = Vec::new();
-                    let mut best: Option<(usize, full::Fitted)> = None;
-                    let mut first_err = None;
-                    // The centre's own explanation keeps the lead unless a rival fits the field
-                    // clearly better (bin-limited residuals of two good fits differ by < 2×).
-                    let handicap = |i: usize| if i == 0 { 1.0 } else { FULL_RIVAL_MARGIN };
-                    let beats = |i: usize, b: &full::Fitted, a: &(usize, full::Fitted)| {
-                        b.1.residual_rms_cyc_per_px * handicap(i)
-                            < a.1.1.residual_rms_cyc_per_px * handicap(a.0)
-                    };
-                    for (st, fitted) in starts.iter().copied().zip(fits) {
-                        // A failed start is reported at its initial pose, with no residual.
-                        let (pose, rms, features) = match &fitted {
-                            Ok(f) => (f.0, f.1.residual_rms_cyc_per_px, f.1.features),
-                            Err(_) => (st.1, f64::NAN, 0),
-                        };
-                        screened.push(diagnostics::FullCandidate {
-                            distance_mm: pose.distance_mm,
-                            roll_deg: pose.roll_deg,
-                            tilt_deg: pose.yaw_deg.hypot(pose.pitch_deg),
-                            residual_rms_cyc_per_px: rms,
-                            features,
-                        });
-                        match fitted {
-                            Ok(f) if best.as_ref().is_none_or(|b| beats(st.0, &f, b)) => {
-                                best = Some((st.0, f));
-                            }
-                            Ok(_) => {}
-                            Err(e) => {
-                                first_err.get_or_insert(e);
-                            }
-                        }
-                    }
-                    let Some((i, (p, _))) = best else {
-                        return Err(first_err
-                            .unwrap_or(EstimateError::Inconsistent("no full-model start".into())));
-                    };
-                    if i != 0 {
-                        diag.notes.push(format!(
-                        "full model: the field over the image favours another explanation of the centre's peaks ({:.1} mm, roll {:.2}°) over the centre's ({:.1} mm)",
-                        p.distance_mm, p.roll_deg, centre_pose.distance_mm
-                    ));
-                    }
-                    let (pose, mut report) = fit_from((i, p), options)?;
-                    report.screened = screened;
-                    (pose, report)
-                };
-                let sigma = report.sigma[0];
-                let rms = report.residual_rms_cyc_per_px;
-                if rms.is_nan() || rms > options.full_max_residual_cyc_per_px {
-                    return Err(EstimateError::Inconsistent(format!(
-                        "the full model misfits the moiré field by {rms:.1e} cycles/px RMS (limit {:.0e}): its peaks are not one raster under one pose (a fundamental beyond the resolvable band leaves only harmonics)",
-                        options.full_max_residual_cyc_per_px
-                    )));
-                }
-                diag.full = Some(report);
-                let pos = pose.camera_position_rel_mm();
-                (
-                    pos.into(),
-                    pose.axes(),
-                    pose.distance_mm,
-                    pose.roll_deg,
-                    pose.yaw_deg,
-                    pose.pitch_deg,
-                    sigma,
-                )
-            }
-        };
-    for v in position_mm {
-        finite(v, "position")?;
-    }
-    diag.confidence = confidence(&diag, options, distance_mm);
-    Ok(PoseEstimate {
-        position_mm,
-        axes,
-        distance_mm,
-        roll_deg,
-        yaw_deg,
-        pitch_deg,
-        sigma_distance_mm,
-        mode: options.mode,
-        diagnostics: diag,
     })
 }
 
@@ -1008,8 +1269,21 @@ const FULL_ALTERNATIVES: usize = 3;
 /// as fundamentals).
 const FULL_ALTERNATIVE_SCORE_FRAC: f64 = 0.35;
 
+/// Factor by which a rival reading's POI misfit must beat the chosen one's to replace it.
+const POI_RIVAL_MARGIN: f64 = 2.0;
+
 /// Factor by which a rival explanation's coarse residual must beat the centre's own.
 const FULL_RIVAL_MARGIN: f64 = 2.0;
+
+/// Most screened poses fitted on the full grid with sub-bin peaks (the leader and the distinct
+/// poses within [`FULL_RIVAL_MARGIN`] of its coarse residual).
+const FULL_FINALISTS: usize = 2;
+
+/// Starts on a ring of tilt axes where only one raster is seen.
+const FULL_RING_STARTS: usize = 8;
+
+/// Least tilt of the ring starts, degrees (a start at zero tilt has no axis to move along).
+const FULL_RING_MIN_TILT_DEG: f64 = 8.0;
 
 /// Side of the coarse ROI grid the full model screens explanations on.
 const FULL_SCREEN_GRID: usize = 3;
@@ -1074,6 +1348,18 @@ fn tracked_features(h: &lattice::Hypothesis) -> Vec<lattice::Feature> {
         }
     }
     v
+}
+
+/// The features the full model follows over the image: [`tracked_features`], except that
+/// with one raster seen it follows that raster alone. The other raster's cross terms hang on
+/// the centre's guess of it: on a 14.6° tilt at 436 mm a weak (2, −1) label set every start's
+/// fit off by 10⁻²–2·10⁻² cycles/px RMS, while the seen raster's field alone fitted from the
+/// same starts to 4·10⁻⁵ (it fixes distance, tilt and roll through the perspective).
+fn full_track(h: &lattice::Hypothesis) -> Vec<lattice::Feature> {
+    match (h.best_pure(true), h.best_pure(false)) {
+        (Some(f), None) | (None, Some(f)) => vec![f],
+        _ => tracked_features(h),
+    }
 }
 
 /// Features measured in one ROI.
@@ -1323,7 +1609,7 @@ fn resolve_branch(
     expected: (f64, f64),
     optics: &Optics,
     options: &EstimateOptions,
-) -> Result<(lattice::Hypothesis, BranchReport, ColourPhaseReport), EstimateError> {
+) -> Result<Branch, EstimateError> {
     let fc = optics.cfa_frequency();
     let side_of = |h: &lattice::Hypothesis| {
         let mean_fp = (h.fpx[0].hypot(h.fpx[1]) + h.fpy[0].hypot(h.fpy[1])) / 2.0;
@@ -1366,6 +1652,7 @@ fn resolve_branch(
             distance_mm: dist_of(h),
             phase_error_deg: err.unwrap_or(f64::NAN),
             identity_phase_error_deg: id_err.unwrap_or(f64::NAN),
+            poi_residual_cyc_per_px: f64::NAN,
         });
     }
     // Which peak is which raster: when some hypothesis fits its CFA-only phases closely, those
@@ -1429,14 +1716,7 @@ fn resolve_branch(
             .min_by(|&i, &j| cands[i].roll_deg.abs().total_cmp(&cands[j].roll_deg.abs()))
     };
 
-    let allowed = |c: &BranchCandidate, rule: BranchRule| match rule {
-        BranchRule::Near => c.side == Side::Near,
-        BranchRule::Far => c.side == Side::Far,
-        BranchRule::RangeMm { min_mm, max_mm } => {
-            c.distance_mm >= min_mm && c.distance_mm <= max_mm
-        }
-        BranchRule::ColourPhase => true,
-    };
+    let allowed = |c: &BranchCandidate, rule: BranchRule| rule.allows(c);
     // The paper's model: the X fundamental aliases against g_X and the Y one against g_Y
     // (`natural`); a variant whose fundamental lies just across the alias cell (roll ≈ ±25°
     // near d_c) stays a contender, decided by the colour phase.
@@ -1548,5 +1828,25 @@ fn resolve_branch(
         candidates: cands,
         chosen,
     };
-    Ok((h, report, colour))
+    Ok(Branch {
+        hyp: h,
+        report,
+        colour,
+        conclusive: decided_by.starts_with("colour phase"),
+        variants: hyp_of,
+    })
+}
+
+/// The outcome of [`resolve_branch`].
+struct Branch {
+    /// The chosen reading.
+    hyp: lattice::Hypothesis,
+    /// The decision, for the diagnostics.
+    report: BranchReport,
+    /// The colour phases behind it.
+    colour: ColourPhaseReport,
+    /// Whether the colour phase decided (not a working-range assumption or the least roll).
+    conclusive: bool,
+    /// Every candidate reading, in the order of `report.candidates`.
+    variants: Vec<lattice::Hypothesis>,
 }
