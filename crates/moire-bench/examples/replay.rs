@@ -33,7 +33,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         {
             opt.max_residual_cyc_per_px = r;
         }
-        match moire_pose::estimate(&photo.image, &sc.camera, &sc.screen, &opt) {
+        let t = std::time::Instant::now();
+        let res = moire_pose::estimate(&photo.image, &sc.camera, &sc.screen, &opt);
+        println!("{}: {:.0} ms", e.name, t.elapsed().as_secs_f64() * 1e3);
+        match res {
             Ok(p) => {
                 let d = &p.diagnostics;
                 println!(

@@ -364,6 +364,7 @@ pub fn estimate(
         centre,
         principal,
         prep: &centre_meas.prep,
+        rois: Default::default(),
     };
     let mut reading = read_centre(&ctx, &hyp)?;
     branch.candidates[branch.chosen].poi_residual_cyc_per_px = reading.poi_residual;
@@ -757,6 +758,26 @@ struct Ctx<'a> {
     centre: Rect,
     principal: [f64; 2],
     prep: &'a spectrum::Prepared,
+    /// POI spectra measured so far: rival readings of the same peaks mostly ask for the same
+    /// POI rectangles.
+    rois: std::cell::RefCell<Vec<(Rect, std::rc::Rc<RoiSpectrum>)>>,
+}
+
+impl Ctx<'_> {
+    /// The spectrum of `rect`, measured once.
+    fn roi_spectrum(&self, rect: Rect) -> std::rc::Rc<RoiSpectrum> {
+        if let Some((_, sp)) = self.rois.borrow().iter().find(|(r, _)| *r == rect) {
+            return sp.clone();
+        }
+        let sp = std::rc::Rc::new(RoiSpectrum::measure(
+            self.image,
+            rect,
+            self.channel,
+            self.options,
+        ));
+        self.rois.borrow_mut().push((rect, sp.clone()));
+        sp
+    }
 }
 
 /// The paper's pipeline (§6) for one reading `hyp` of the centre's peaks: centre distance and
@@ -795,10 +816,10 @@ fn read_centre(ctx: &Ctx<'_>, hyp: &lattice::Hypothesis) -> Result<CentreReading
         camera,
         optics,
         options,
-        channel,
         centre,
         principal,
         prep,
+        ..
     } = *ctx;
     let optics = *optics;
     let (w, h) = image.dimensions();
@@ -852,6 +873,7 @@ fn read_centre(ctx: &Ctx<'_>, hyp: &lattice::Hypothesis) -> Result<CentreReading
         ("I_R", [principal[0] + rho, principal[1]], true),
     ];
     let track = tracked_features(hyp);
+    let check_labels = full_track(hyp);
     let has_y = hyp.features.iter().any(|f| f.m != 0);
     let mut pois = Vec::new();
     let mut poi_features = Vec::new();
@@ -868,7 +890,7 @@ fn read_centre(ctx: &Ctx<'_>, hyp: &lattice::Hypothesis) -> Result<CentreReading
                 min_side_px: MIN_IMAGE_SIDE_PX,
             },
         )?;
-        let local = RoiSpectrum::measure(image, rect, channel, options).features(
+        let local = ctx.roi_spectrum(rect).features(
             options,
             &track,
             fpx,
@@ -886,7 +908,15 @@ fn read_centre(ctx: &Ctx<'_>, hyp: &lattice::Hypothesis) -> Result<CentreReading
         let peak = local.primary(use_y);
         let depth = optics.depth_mm(f_p, v);
         let c = rect.centre();
-        poi_features.push((c, local.features.clone()));
+        // The check follows the full model's labels (a lone raster alone: the cross terms hang
+        // on the centre's guess of the other raster).
+        let checked: Vec<lattice::Feature> = local
+            .features
+            .iter()
+            .filter(|f| check_labels.iter().any(|g| (g.n, g.m) == (f.n, f.m)))
+            .copied()
+            .collect();
+        poi_features.push((c, checked));
         let rho_i = ((c[0] - principal[0]).powi(2) + (c[1] - principal[1]).powi(2)).sqrt();
         let ray = if options.ray_correction {
             (1.0 + (rho_i / f_px).powi(2)).sqrt()
@@ -948,7 +978,7 @@ fn read_centre(ctx: &Ctx<'_>, hyp: &lattice::Hypothesis) -> Result<CentreReading
         options,
         (w, h),
         centre_pose,
-        &track,
+        &check_labels,
         &poi_features,
     );
     let theta_m = (-k_x[1]).atan2(k_x[0]);
