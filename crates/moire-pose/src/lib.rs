@@ -873,7 +873,6 @@ fn read_centre(ctx: &Ctx<'_>, hyp: &lattice::Hypothesis) -> Result<CentreReading
         ("I_R", [principal[0] + rho, principal[1]], true),
     ];
     let track = tracked_features(hyp);
-    let check_labels = full_track(hyp);
     let has_y = hyp.features.iter().any(|f| f.m != 0);
     let mut pois = Vec::new();
     let mut poi_features = Vec::new();
@@ -908,15 +907,7 @@ fn read_centre(ctx: &Ctx<'_>, hyp: &lattice::Hypothesis) -> Result<CentreReading
         let peak = local.primary(use_y);
         let depth = optics.depth_mm(f_p, v);
         let c = rect.centre();
-        // The check follows the full model's labels (a lone raster alone: the cross terms hang
-        // on the centre's guess of the other raster).
-        let checked: Vec<lattice::Feature> = local
-            .features
-            .iter()
-            .filter(|f| check_labels.iter().any(|g| (g.n, g.m) == (f.n, f.m)))
-            .copied()
-            .collect();
-        poi_features.push((c, checked));
+        poi_features.push((c, local.features.clone()));
         let rho_i = ((c[0] - principal[0]).powi(2) + (c[1] - principal[1]).powi(2)).sqrt();
         let ray = if options.ray_correction {
             (1.0 + (rho_i / f_px).powi(2)).sqrt()
@@ -967,7 +958,10 @@ fn read_centre(ctx: &Ctx<'_>, hyp: &lattice::Hypothesis) -> Result<CentreReading
     let centre_pose =
         full::fit_centre(camera, &optics, options, principal, fpx, fpy, ml_pose).unwrap_or(ml_pose);
     // The paper's POIs double as a field check: one pose must explain the moiré at the centre
-    // and at all four. A reading of the centre that is not the photo's raster (a fundamental
+    // and at all four, under every label the reading tracks. (Checking a lone raster's labels
+    // only, as the full model fits, let readings built on a wrong cross term pass: 436 mm, tilt
+    // 14.6°, +1.8 %; it also returned two photos refused with all labels, S2 × C7 and S3 × C3,
+    // right to −0.64 % and −0.12 %. A wrong pose is the worse outcome.) A reading of the centre that is not the photo's raster (a fundamental
     // beyond the band, leaving a harmonic or a neighbouring alias) implies the wrong
     // perspective change between them. (The centre pose's own prediction is not the test: its
     // tilt is only as good as the multilateration, a few degrees, which alone misfits the POIs
@@ -978,7 +972,7 @@ fn read_centre(ctx: &Ctx<'_>, hyp: &lattice::Hypothesis) -> Result<CentreReading
         options,
         (w, h),
         centre_pose,
-        &check_labels,
+        &track,
         &poi_features,
     );
     let theta_m = (-k_x[1]).atan2(k_x[0]);
