@@ -288,6 +288,10 @@ fn explain(
     (feats, idx)
 }
 
+/// Relative variance floor of a peak's position (in units of the variance at SNR 1): peaks
+/// stronger than its inverse are not trusted more.
+const PEAK_VARIANCE_FLOOR: f64 = 1e-6;
+
 /// Normal equations `A u = b` of the weighted least-squares problem for the raster frequencies
 /// `u = (fpx0, fpx1, fpy0, fpy1)`.
 struct NormalEquations {
@@ -297,14 +301,19 @@ struct NormalEquations {
 
 impl NormalEquations {
     /// Each labelled feature `(n, m)` observes `n·f_pX + m·f_pY` (both components), weighted by
-    /// `ln SNR`.
+    /// the inverse variance of its peak position: a peak's centroid scatters as `1/SNR`
+    /// (white noise), down to a floor ([`PEAK_VARIANCE_FLOOR`]) set by neighbouring aliases'
+    /// leakage. The order's leverage (`n`, `m` in the row) is the rest of the statistics: a
+    /// harmonic's peak pins the raster `n` times finer, but a weak one under a wrong label must
+    /// not drag the fundamentals (a weight growing only as `ln SNR` let a third harmonic at SNR
+    /// 116 move a fundamental at SNR 1.5·10⁵ by two bins).
     fn from_features(features: &[Feature]) -> NormalEquations {
         let mut ne = NormalEquations {
             a: Matrix4::zeros(),
             b: Vector4::zeros(),
         };
         for f in features {
-            let w = f.snr.max(1.0).ln().max(0.1);
+            let w = 1.0 / (1.0 / f.snr.max(1.0) + PEAK_VARIANCE_FLOOR);
             let r = f.raster();
             let (n, m) = (f.n as f64, f.m as f64);
             ne.add([n, 0.0, m, 0.0], r[0], w);
@@ -332,7 +341,7 @@ impl NormalEquations {
     }
 }
 
-/// Weighted least squares for `M` from labelled features (weights `ln SNR`), with a weak prior `f_pY ≈ J·f_pX`
+/// Weighted least squares for `M` from labelled features (inverse-variance weights), with a weak prior `f_pY ≈ J·f_pX`
 /// (the fronto-parallel quarter turn) so that X-only feature sets stay determined.
 pub fn solve_features(features: &[Feature], prior_weight: f64) -> Option<([f64; 2], [f64; 2])> {
     // Unknowns u = (fpx0, fpx1, fpy0, fpy1).
@@ -490,12 +499,19 @@ pub fn search(peaks: &[Peak], prior: &Prior) -> Vec<Hypothesis> {
         }
     }
     let mut out: Vec<Hypothesis> = Vec::new();
-    for &(fpx0, fpy0, fronto) in &starts {
+    // A fronto seed is refined twice: loosely matched first (a tilt moves the high orders past
+    // the tight tolerance of a fronto-parallel prediction), and tightly only (loosely matched
+    // weak peaks under wrong high-order labels can drag a right seed off its own fundamentals).
+    let runs = starts.iter().flat_map(|&(fpx0, fpy0, fronto)| {
+        let both: &[bool] = if fronto { &[true, false] } else { &[false] };
+        both.iter().map(move |&loose_first| (fpx0, fpy0, loose_first))
+    });
+    for (fpx0, fpy0, loose_first) in runs {
         let (mut fpx, mut fpy) = (fpx0, fpy0);
         let mut feats = Vec::new();
         let mut idx = Vec::new();
         for it in 0..4 {
-            let use_loose = fronto && it < 2;
+            let use_loose = loose_first && it < 2;
             let (f, i) = if use_loose {
                 explain(fpx, fpy, peaks, fc, &loose)
             } else {
