@@ -106,12 +106,32 @@ fn demo() -> Result<()> {
 /// complains on stderr without one (CI, containers).
 fn with_runtime_dir(cmd: &mut Command) -> Result<&mut Command> {
     if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
-        let dir = std::env::temp_dir().join(format!("moire-xdg-{}", std::process::id()));
+        // One folder per user, reused by every run (a folder per process would pile up).
+        let dir = std::env::temp_dir().join(format!("moire-xdg-{}", user_id()));
         std::fs::create_dir_all(&dir)
             .with_context(|| format!("cannot create {}", dir.display()))?;
+        // The runtime dir must be private (the XDG spec; Mesa warns otherwise).
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700))
+                .with_context(|| format!("cannot restrict {}", dir.display()))?;
+        }
         cmd.env("XDG_RUNTIME_DIR", &dir);
     }
     Ok(cmd)
+}
+
+/// The user's numeric id (`id -u`), or `user` where it cannot be read.
+fn user_id() -> String {
+    Command::new("id")
+        .arg("-u")
+        .output()
+        .ok()
+        .and_then(|o| String::from_utf8(o.stdout).ok())
+        .map(|s| s.trim().to_string())
+        .filter(|s| !s.is_empty())
+        .unwrap_or_else(|| "user".into())
 }
 
 fn test() -> Result<()> {

@@ -10,6 +10,8 @@ const REPEATS: usize = 3;
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let ctx = moire_render::GpuContext::new().ok();
     let mut plan = moire_bench::PlanSpec::quick();
+    // Both sides per pair, so that every pair's second photo is its far-side one.
+    plan.alternate_sides = false;
     plan.pairs = ["C1", "C5", "C6"]
         .iter()
         .map(|c| ("S1".to_string(), c.to_string()))

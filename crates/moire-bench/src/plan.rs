@@ -90,6 +90,11 @@ pub struct PlanSpec {
     /// Estimators to run, by name (see `runner::estimators`); empty = all.
     #[serde(default)]
     pub estimators: Vec<String>,
+    /// One side of the critical distance per pair instead of both: the near side for the
+    /// even pairs of `pairs`, the far side for the odd ones (so that across the matrix every
+    /// camera and every screen is seen on both sides).
+    #[serde(default)]
+    pub alternate_sides: bool,
 }
 
 impl PlanSpec {
@@ -121,11 +126,13 @@ impl PlanSpec {
             max_roll_deg: 30.0,
             seed: 1,
             estimators: Vec::new(),
+            alternate_sides: false,
         }
     }
 
-    /// `--quick`: every pair at one distance per side, no factor sweeps, and the main estimators
-    /// only (the paper's pipeline and the full-model fit).
+    /// `--quick`: every pair at one distance on one side (alternating), no factor sweeps, and
+    /// the main estimators only (the paper's pipeline and the full-model fit): 28 photos, ten
+    /// minutes on two cores.
     pub fn quick() -> PlanSpec {
         PlanSpec {
             pairs: Self::all_pairs(),
@@ -136,6 +143,7 @@ impl PlanSpec {
             max_roll_deg: 30.0,
             seed: 1,
             estimators: vec!["paper".into(), "full".into()],
+            alternate_sides: true,
         }
     }
 }
@@ -210,12 +218,17 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, String> {
         |out: &mut Vec<Job>, sweep, s: &str, c: &str, d: f64, content: &str, brightness: f64| {
             push_with(out, sweep, s, c, d, content, brightness, &[])
         };
-    for (s, c) in &spec.pairs {
+    for (pair, (s, c)) in spec.pairs.iter().enumerate() {
         let screen = cat.screen(s).map_err(|e| e.to_string())?;
         let camera = cat.camera(c).map_err(|e| e.to_string())?;
         let scale = 2.0 / camera.cfa_period_px() as f64;
         let (lo, hi) = (SWEEP_BAND_CPP.0 * scale, SWEEP_BAND_CPP.1 * scale);
-        for side in [-1.0, 1.0] {
+        let sides: &[f64] = match (spec.alternate_sides, pair % 2) {
+            (false, _) => &[-1.0, 1.0],
+            (true, 0) => &[-1.0],
+            (true, _) => &[1.0],
+        };
+        for &side in sides {
             for k in 0..spec.distances_per_side {
                 // Midpoints of equal steps in moiré frequency (linear in distance).
                 let t = (k as f64 + 0.5) / spec.distances_per_side as f64;

@@ -7,7 +7,6 @@ use std::time::Instant;
 
 use moire_model::{Catalog, Scene};
 use moire_pose::{BranchRule, EstimateOptions, Mode};
-use rayon::prelude::*;
 
 use crate::BenchError;
 use crate::plan::Job;
@@ -318,69 +317,74 @@ pub fn run_job(
         .iter()
         .map(|k| k[0].hypot(k[1]))
         .fold(0.0, f64::max);
-    // The estimators are independent: run them side by side (their times are then measured
-    // under that load, as on a phone running other work).
-    let rows: Vec<Row> =
-        est.par_iter()
-            .map(|e| {
-                let t = Instant::now();
-                let blank = |skipped: bool, failure: Option<String>, time_ms: f64| Row {
-                    job: job.clone(),
-                    estimator: e.name.into(),
-                    failure,
-                    skipped,
-                    errors: None,
-                    est_distance_mm: f64::NAN,
-                    sigma_distance_mm: f64::NAN,
-                    fit_residual_cyc_per_px: f64::NAN,
-                    time_ms,
-                    render_s,
-                    truth_moire_cpp,
-                };
-                // A board or marker baseline: skipped when the photo does not show its target.
-                let baseline = |r: Option<Result<crate::baselines::BaselinePose, String>>| match r {
-                    None => blank(true, None, 0.0),
-                    Some(Ok(p)) => Row {
+    // The estimators are independent: run them side by side, each on a thread of its own
+    // whatever `--jobs` is (their times are then measured under that load, as on a phone
+    // running other work).
+    let one = |e: &Estimator| -> Row {
+        let t = Instant::now();
+        let blank = |skipped: bool, failure: Option<String>, time_ms: f64| Row {
+            job: job.clone(),
+            estimator: e.name.into(),
+            failure,
+            skipped,
+            errors: None,
+            est_distance_mm: f64::NAN,
+            sigma_distance_mm: f64::NAN,
+            fit_residual_cyc_per_px: f64::NAN,
+            time_ms,
+            render_s,
+            truth_moire_cpp,
+        };
+        // A board or marker baseline: skipped when the photo does not show its target.
+        let baseline = |r: Option<Result<crate::baselines::BaselinePose, String>>| match r {
+            None => blank(true, None, 0.0),
+            Some(Ok(p)) => Row {
+                errors: Some(score(p.position_mm, &p.axes, p.distance_mm, &truth)),
+                est_distance_mm: p.distance_mm,
+                ..blank(false, None, t.elapsed().as_secs_f64() * 1e3)
+            },
+            Some(Err(err)) => blank(false, Some(err), t.elapsed().as_secs_f64() * 1e3),
+        };
+        match &e.method {
+            Method::Moire(options) => {
+                match moire_pose::estimate(&img, &sc.camera, &sc.screen, options) {
+                    Ok(p) => Row {
                         errors: Some(score(p.position_mm, &p.axes, p.distance_mm, &truth)),
                         est_distance_mm: p.distance_mm,
+                        sigma_distance_mm: p.sigma_distance_mm,
+                        fit_residual_cyc_per_px: p
+                            .diagnostics
+                            .full
+                            .as_ref()
+                            .map_or(p.diagnostics.poi_residual_cyc_per_px, |f| {
+                                f.residual_rms_cyc_per_px
+                            }),
                         ..blank(false, None, t.elapsed().as_secs_f64() * 1e3)
                     },
-                    Some(Err(err)) => blank(false, Some(err), t.elapsed().as_secs_f64() * 1e3),
-                };
-                match &e.method {
-                    Method::Moire(options) => {
-                        match moire_pose::estimate(&img, &sc.camera, &sc.screen, options) {
-                            Ok(p) => Row {
-                                errors: Some(score(p.position_mm, &p.axes, p.distance_mm, &truth)),
-                                est_distance_mm: p.distance_mm,
-                                sigma_distance_mm: p.sigma_distance_mm,
-                                fit_residual_cyc_per_px: p
-                                    .diagnostics
-                                    .full
-                                    .as_ref()
-                                    .map_or(p.diagnostics.poi_residual_cyc_per_px, |f| {
-                                        f.residual_rms_cyc_per_px
-                                    }),
-                                ..blank(false, None, t.elapsed().as_secs_f64() * 1e3)
-                            },
-                            Err(err) => blank(
-                                false,
-                                Some(err.to_string()),
-                                t.elapsed().as_secs_f64() * 1e3,
-                            ),
-                        }
-                    }
-                    Method::CheckerboardPnp => {
-                        baseline(checkerboard_square_px(&job.content).map(|n| {
-                            crate::baselines::checkerboard_pnp(&img, &sc.camera, &sc.screen, n)
-                        }))
-                    }
-                    Method::ArucoPnp => baseline(aruco_marker(&job.content).map(|(id, m)| {
-                        crate::aruco::aruco_pnp(&img, &sc.camera, &sc.screen, id, m)
-                    })),
+                    Err(err) => blank(
+                        false,
+                        Some(err.to_string()),
+                        t.elapsed().as_secs_f64() * 1e3,
+                    ),
                 }
-            })
-            .collect();
+            }
+            Method::CheckerboardPnp => baseline(
+                checkerboard_square_px(&job.content)
+                    .map(|n| crate::baselines::checkerboard_pnp(&img, &sc.camera, &sc.screen, n)),
+            ),
+            Method::ArucoPnp => baseline(
+                aruco_marker(&job.content)
+                    .map(|(id, m)| crate::aruco::aruco_pnp(&img, &sc.camera, &sc.screen, id, m)),
+            ),
+        }
+    };
+    let rows = std::thread::scope(|scope| {
+        let handles: Vec<_> = est.iter().map(|e| scope.spawn(move || one(e))).collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+            .collect()
+    });
     Ok(rows)
 }
 

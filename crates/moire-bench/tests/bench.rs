@@ -219,3 +219,27 @@ fn bar_charts_draw_one_bar_per_value_and_order_them_by_height() {
     assert!(h("0.050") < h("0.500") && h("0.500") < h("5.00"));
     assert!(((h("0.500") - h("0.050")) - (h("5.00") - h("0.500"))).abs() < 0.2);
 }
+
+#[test]
+fn the_quick_plan_sees_every_pair_once_and_every_device_on_both_sides() {
+    let plan = moire_bench::PlanSpec::quick();
+    let jobs = moire_bench::plan::jobs(&plan).expect("jobs");
+    let cat = moire_model::Catalog::builtin();
+    assert_eq!(jobs.len(), plan.pairs.len());
+    let mut sides: BTreeMap<String, [bool; 2]> = BTreeMap::new();
+    for (job, (s, c)) in jobs.iter().zip(&plan.pairs) {
+        assert_eq!((&job.screen, &job.camera), (s, c));
+        let d_c = moire_bench::plan::critical_distance_mm(
+            &cat.screen(s).expect("screen"),
+            &cat.camera(c).expect("camera"),
+        );
+        let far = usize::from(job.distance_mm > d_c);
+        for device in [s, c] {
+            sides.entry(device.clone()).or_default()[far] = true;
+        }
+    }
+    assert_eq!(sides.len(), 4 + 7);
+    for (device, seen) in sides {
+        assert_eq!(seen, [true, true], "{device}: near, far");
+    }
+}

@@ -27,9 +27,11 @@ fn parse(args: &[&str]) -> Result<DatasetArgs, clap::Error> {
 
 #[test]
 fn cli_run_shard_merge_verify() {
-    let d = std::env::temp_dir().join(format!("moire-ds-cli-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
+    let guard = tempfile::Builder::new()
+        .prefix("moire-ds-cli-")
+        .tempdir()
+        .unwrap();
+    let d = guard.path();
     let spec = d.join("spec.toml");
     std::fs::write(
         &spec,

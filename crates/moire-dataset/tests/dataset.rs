@@ -8,11 +8,12 @@ use std::path::{Path, PathBuf};
 
 use moire_dataset::{BackendChoice, Options, PhotoParams, Spec};
 
-fn tmp(tag: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("moire-ds-{}-{tag}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// A fresh folder under the system temp dir, removed when the guard drops.
+fn tmp(tag: &str) -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("moire-ds-{tag}-"))
+        .tempdir()
+        .unwrap()
 }
 
 const SPEC: &str = r#"
@@ -50,8 +51,9 @@ noise = true
 "#;
 
 /// A spec folder with SPEC (or `text`) and an `imgs/` folder of two small images.
-fn spec_dir(tag: &str, text: &str) -> (PathBuf, Spec) {
-    let d = tmp(tag);
+fn spec_dir(tag: &str, text: &str) -> (tempfile::TempDir, Spec) {
+    let dir = tmp(tag);
+    let d = dir.path();
     let imgs = d.join("imgs");
     std::fs::create_dir_all(&imgs).unwrap();
     for (name, v) in [("a.png", 40u8), ("b.png", 200u8)] {
@@ -63,7 +65,7 @@ fn spec_dir(tag: &str, text: &str) -> (PathBuf, Spec) {
     let p = d.join("spec.toml");
     std::fs::write(&p, text).unwrap();
     let spec = Spec::load(&p).unwrap_or_else(|e| panic!("{e}"));
-    (d, spec)
+    (dir, spec)
 }
 
 fn opts() -> Options {
@@ -112,18 +114,19 @@ fn assert_same(a: &Path, b: &Path) {
     }
 }
 
-fn reference(tag: &str) -> (PathBuf, Spec, PathBuf) {
-    let (d, spec) = spec_dir(tag, SPEC);
-    let out = d.join("ref");
+fn reference(tag: &str) -> (tempfile::TempDir, Spec, PathBuf) {
+    let (dir, spec) = spec_dir(tag, SPEC);
+    let out = dir.path().join("ref");
     let s = moire_dataset::run(&spec, &out, &opts()).unwrap();
     assert!(s.complete);
     assert_eq!(s.photos, 12);
-    (d, spec, out)
+    (dir, spec, out)
 }
 
 #[test]
 fn layout_determinism_and_jobs() {
-    let (d, spec, a) = reference("det");
+    let (dir, spec, a) = reference("det");
+    let d = dir.path();
     // Layout: BOP files per split, manifest in index order, one line per photo.
     let t = tree(&a);
     for f in ["dataset.json", "spec.toml", "manifest.jsonl"] {
@@ -225,7 +228,8 @@ fn params_depend_on_seed_and_index_only() {
 
 #[test]
 fn shards_merge_equals_unsharded() {
-    let (d, spec, full) = reference("shard");
+    let (dir, spec, full) = reference("shard");
+    let d = dir.path();
     let mut dirs = Vec::new();
     for k in 0..3u64 {
         let out = d.join(format!("shard{k}"));
@@ -294,7 +298,8 @@ fn read_manifest(dir: &Path) -> (Vec<u64>, String) {
 
 #[test]
 fn resume_after_simulated_crash_equals_uninterrupted() {
-    let (d, spec, full) = reference("resume");
+    let (dir, spec, full) = reference("resume");
+    let d = dir.path();
     let out = d.join("crashed");
     // A run that stops after 7 photos, with 2 jobs (manifest in completion order).
     let s = moire_dataset::run(
@@ -357,7 +362,8 @@ fn resume_after_kill9_equals_uninterrupted() {
     let text = SPEC
         .replace("count = 12", "count = 40")
         .replace("window_center_px = [32, 32]", "window_center_px = [64, 64]");
-    let (d, spec) = spec_dir("kill", &text);
+    let (dir, spec) = spec_dir("kill", &text);
+    let d = dir.path();
     let full = d.join("ref");
     moire_dataset::run(&spec, &full, &opts()).unwrap();
     let out = d.join("killed");
@@ -518,7 +524,8 @@ fn bad_specs_name_the_key() {
     for (what, from, to, key) in cases {
         assert!(SPEC.contains(from), "{what}: `{from}` not in SPEC");
         let text = SPEC.replacen(from, to, 1);
-        let d = tmp(&format!("bad-{}", what.replace(' ', "_")));
+        let dir = tmp(&format!("bad-{}", what.replace(' ', "_")));
+        let d = dir.path();
         std::fs::create_dir_all(d.join("imgs")).unwrap();
         std::fs::create_dir_all(d.join("empty")).unwrap();
         image::RgbImage::new(4, 4)
@@ -549,7 +556,8 @@ fn jpeg_and_dng_outputs_are_written_and_verified() {
         "[output]\nphoto = [\"jpeg\"]\nraw = [\"dng\"]\n[render]",
         1,
     );
-    let (d, spec) = spec_dir("jpegdng", &text);
+    let (dir, spec) = spec_dir("jpegdng", &text);
+    let d = dir.path();
     let out = d.join("out");
     moire_dataset::run(&spec, &out, &opts()).unwrap();
     let t = tree(&out);

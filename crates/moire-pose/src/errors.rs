@@ -31,6 +31,17 @@ pub enum EstimateError {
         /// What is wrong with it.
         message: String,
     },
+    /// The device is valid but of a kind the estimator does not model (it refuses rather than
+    /// read the photo with the wrong raster).
+    #[error("unsupported {device}: field `{field}`: {message}")]
+    UnsupportedDevice {
+        /// `camera` or `screen`.
+        device: &'static str,
+        /// The field whose value is not modelled.
+        field: &'static str,
+        /// What is not modelled, and what is.
+        message: String,
+    },
     /// No spectral peak stands out of the background in the analysed region: no moiré.
     #[error("no moiré found in {region}: best peak SNR {best_snr:.1} below {min_snr:.1}")]
     NoMoire {

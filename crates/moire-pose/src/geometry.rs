@@ -378,6 +378,17 @@ impl PinholeModel {
 
     /// Screen point (mm) seen at pixel `px`, or `None` if the ray misses the screen plane.
     pub fn back_project(&self, px: [f64; 2]) -> Option<[f64; 2]> {
+        self.back_project_with(&self.pose.r_w2c(), &self.pose.camera_center_mm(), px)
+    }
+
+    /// [`Self::back_project`] with the world→camera rotation and the optical centre (screen
+    /// frame, mm) computed once by the caller.
+    fn back_project_with(
+        &self,
+        r_w2c: &Matrix3<f64>,
+        centre_mm: &Vector3<f64>,
+        px: [f64; 2],
+    ) -> Option<[f64; 2]> {
         let xd = (px[0] - self.principal_px[0]) / self.focal_px;
         let yd = (px[1] - self.principal_px[1]) / self.focal_px;
         // Undistort by fixed-point iteration (distortion is small at phone-lens levels).
@@ -391,9 +402,8 @@ impl PinholeModel {
                 break;
             }
         }
-        let r_c2w = self.pose.r_w2c().transpose();
-        let c = self.pose.camera_center_mm();
-        let d = r_c2w * Vector3::new(x, y, 1.0);
+        let c = centre_mm;
+        let d = r_w2c.transpose() * Vector3::new(x, y, 1.0);
         if d.z.abs() < 1e-12 {
             return None;
         }
@@ -409,9 +419,12 @@ impl PinholeModel {
     /// pitch `pitch_mm`: `J^{-T}·(1/T_s, 0)` and `J^{-T}·(0, 1/T_s)` with `J = ∂pixel/∂(X, Y)`
     /// (central differences).
     pub fn raster_frequencies(&self, px: [f64; 2], pitch_mm: f64) -> Option<([f64; 2], [f64; 2])> {
-        let s = self.back_project(px)?;
+        // One rotation for the five uses below: it costs more trigonometry than they do.
+        let r = self.pose.r_w2c();
+        let c = self.pose.camera_center_mm();
+        let t = -(r * c);
+        let s = self.back_project_with(&r, &c, px)?;
         let h = 1e-3 * pitch_mm.max(1e-3);
-        let (r, t) = (self.pose.r_w2c(), self.pose.t_w2c_mm());
         let pxp = self.project_with(&r, &t, [s[0] + h, s[1]])?;
         let pxm = self.project_with(&r, &t, [s[0] - h, s[1]])?;
         let pyp = self.project_with(&r, &t, [s[0], s[1] + h])?;

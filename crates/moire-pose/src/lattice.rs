@@ -504,7 +504,8 @@ pub fn search(peaks: &[Peak], prior: &Prior) -> Vec<Hypothesis> {
     // weak peaks under wrong high-order labels can drag a right seed off its own fundamentals).
     let runs = starts.iter().flat_map(|&(fpx0, fpy0, fronto)| {
         let both: &[bool] = if fronto { &[true, false] } else { &[false] };
-        both.iter().map(move |&loose_first| (fpx0, fpy0, loose_first))
+        both.iter()
+            .map(move |&loose_first| (fpx0, fpy0, loose_first))
     });
     for (fpx0, fpy0, loose_first) in runs {
         let (mut fpx, mut fpy) = (fpx0, fpy0);

@@ -275,7 +275,7 @@ pub const MIN_IMAGE_SIDE_PX: u32 = 192;
 ///
 /// # Errors
 /// [`EstimateError::ImageTooSmall`], [`EstimateError::InvalidDevice`],
-/// [`EstimateError::InvalidOption`], [`EstimateError::NoMoire`], [`EstimateError::OutOfBand`],
+/// [`EstimateError::UnsupportedDevice`] (PenTile screens), [`EstimateError::InvalidOption`], [`EstimateError::NoMoire`], [`EstimateError::OutOfBand`],
 /// [`EstimateError::Inconsistent`], [`EstimateError::NonFinite`], [`EstimateError::Solver`].
 pub fn estimate(
     image: &RgbImage,
@@ -298,6 +298,15 @@ pub fn estimate(
             field,
             message,
         })?;
+    if screen.layout == moire_model::SubpixelLayout::Pentile {
+        // Its R and B emitters form a checkerboard: the chroma raster is the diagonal lattice
+        // of pitch √2·T at 45°, which the stripe model would read as another distance and roll.
+        return Err(EstimateError::UnsupportedDevice {
+            device: "screen",
+            field: "layout",
+            message: "PenTile is not modelled (stripe and LED-cluster rasters are)".into(),
+        });
+    }
     let (w, h) = image.dimensions();
     if w.min(h) < MIN_IMAGE_SIDE_PX {
         return Err(EstimateError::ImageTooSmall {
@@ -1541,13 +1550,14 @@ impl RoiSpectrum {
                 best.1
             };
             let snr = spectrum::power_at(prep, k) / bg;
-            if !(snr.is_finite() && snr >= options.min_snr) {
-                out.reports.push(None);
-                continue;
-            }
+            // The best SNR over every label, accepted or not: the error below reports it.
             if snr > best_snr {
                 best_snr = snr;
                 best_f = k[0].hypot(k[1]);
+            }
+            if !(snr.is_finite() && snr >= options.min_snr) {
+                out.reports.push(None);
+                continue;
             }
             out.features.push(lattice::Feature {
                 n: lab.n,
