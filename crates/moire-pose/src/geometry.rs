@@ -402,16 +402,15 @@ impl PinholeModel {
                 break;
             }
         }
-        let c = centre_mm;
         let d = r_w2c.transpose() * Vector3::new(x, y, 1.0);
         if d.z.abs() < 1e-12 {
             return None;
         }
-        let t = -c.z / d.z;
+        let t = -centre_mm.z / d.z;
         if t <= 0.0 {
             return None;
         }
-        let s = c + d * t;
+        let s = centre_mm + d * t;
         Some([s.x, s.y])
     }
 

@@ -275,8 +275,9 @@ pub const MIN_IMAGE_SIDE_PX: u32 = 192;
 ///
 /// # Errors
 /// [`EstimateError::ImageTooSmall`], [`EstimateError::InvalidDevice`],
-/// [`EstimateError::UnsupportedDevice`] (PenTile screens), [`EstimateError::InvalidOption`], [`EstimateError::NoMoire`], [`EstimateError::OutOfBand`],
-/// [`EstimateError::Inconsistent`], [`EstimateError::NonFinite`], [`EstimateError::Solver`].
+/// [`EstimateError::UnsupportedDevice`] (PenTile screens), [`EstimateError::InvalidOption`],
+/// [`EstimateError::NoMoire`], [`EstimateError::OutOfBand`], [`EstimateError::Inconsistent`],
+/// [`EstimateError::NonFinite`], [`EstimateError::Solver`].
 pub fn estimate(
     image: &RgbImage,
     camera: &Camera,
