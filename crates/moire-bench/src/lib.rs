@@ -56,7 +56,8 @@ pub struct Config {
     pub plan: PlanSpec,
     /// Photos rendered concurrently.
     pub jobs: usize,
-    /// Use the GPU backend when an adapter exists.
+    /// Render on a hardware GPU when one exists, else on the simd backend; `false`: on the f64
+    /// reference (slow, for checks that must not depend on the machine's adapter).
     pub gpu: bool,
     /// Draw a progress bar on stderr.
     pub progress: bool,
@@ -120,15 +121,20 @@ pub fn run(config: &Config, out: &Path) -> Result<Outcome, BenchError> {
     let results = out.join("results.csv");
     let (file, done) = runner::ResultsFile::open(&results, est.len())?;
     let todo: Vec<&Job> = jobs.iter().filter(|j| !done.contains(&j.index)).collect();
-    let gpu = if config.gpu {
+    let gpu = if config.gpu && moire_render::Backend::Auto.resolve() == moire_render::Backend::Gpu {
         moire_render::GpuContext::new().ok()
     } else {
         None
     };
-    let backend = if gpu.is_some() {
-        "gpu (wgpu/Vulkan)"
-    } else {
-        "cpu reference"
+    let how = match (&gpu, config.gpu) {
+        (Some(ctx), _) => runner::Render::Gpu(ctx),
+        (None, true) => runner::Render::Simd,
+        (None, false) => runner::Render::Reference,
+    };
+    let backend = match how {
+        runner::Render::Gpu(_) => "gpu (wgpu/Vulkan)",
+        runner::Render::Simd => "simd (f32 tile kernel on the CPU)",
+        runner::Render::Reference => "cpu reference",
     }
     .to_string();
     let file = std::sync::Mutex::new(file);
@@ -141,7 +147,7 @@ pub fn run(config: &Config, out: &Path) -> Result<Outcome, BenchError> {
     pool.install(|| {
         todo.par_iter()
             .try_for_each(|job| -> Result<(), BenchError> {
-                let rows = runner::run_job(job, gpu.as_ref(), &est)?;
+                let rows = runner::run_job(job, how, &est)?;
                 file.lock()
                     .map_err(|_| BenchError::Io("results lock".into()))?
                     .append(&rows)?;

@@ -264,16 +264,36 @@ pub struct BenchPhoto {
     pub render_s: f64,
 }
 
-/// Renders a job as the bench does (GPU context when given, else the CPU reference).
+/// How the bench renders its photos.
+#[derive(Debug, Clone, Copy)]
+pub enum Render<'a> {
+    /// The f64 CPU reference (slow; `moire bench --cpu`).
+    Reference,
+    /// The f32 tile kernel on the CPU cores.
+    Simd,
+    /// The wgpu twin on this context.
+    Gpu(&'a moire_render::GpuContext),
+}
+
+/// Renders a job as the bench does (on the GPU context when given, else the simd backend).
 ///
 /// # Errors
 /// [`BenchError::Scene`], [`BenchError::Render`].
 pub fn photo(job: &Job, gpu: Option<&moire_render::GpuContext>) -> Result<BenchPhoto, BenchError> {
+    photo_with(job, gpu.map_or(Render::Simd, Render::Gpu))
+}
+
+/// Renders a job as the bench does, on the given backend.
+///
+/// # Errors
+/// [`BenchError::Scene`], [`BenchError::Render`].
+pub fn photo_with(job: &Job, how: Render<'_>) -> Result<BenchPhoto, BenchError> {
     let sc = scene(job)?;
     let t0 = Instant::now();
-    let photo = match gpu {
-        Some(ctx) => moire_render::render_with(&sc, ctx),
-        None => moire_render::render(&sc, moire_render::Backend::Cpu),
+    let photo = match how {
+        Render::Gpu(ctx) => moire_render::render_with(&sc, ctx),
+        Render::Simd => moire_render::render(&sc, moire_render::Backend::Simd),
+        Render::Reference => moire_render::render(&sc, moire_render::Backend::Cpu),
     }
     .map_err(|e| BenchError::Render(format!("job {}: {e}", job.index)))?;
     let render_s = t0.elapsed().as_secs_f64();
@@ -301,17 +321,13 @@ pub fn photo(job: &Job, gpu: Option<&moire_render::GpuContext>) -> Result<BenchP
 ///
 /// # Errors
 /// [`BenchError::Render`] when the photo cannot be rendered.
-pub fn run_job(
-    job: &Job,
-    gpu: Option<&moire_render::GpuContext>,
-    est: &[Estimator],
-) -> Result<Vec<Row>, BenchError> {
+pub fn run_job(job: &Job, how: Render<'_>, est: &[Estimator]) -> Result<Vec<Row>, BenchError> {
     let BenchPhoto {
         scene: sc,
         image: img,
         truth,
         render_s,
-    } = photo(job, gpu)?;
+    } = photo_with(job, how)?;
     let truth_moire_cpp = truth
         .moire_vectors_cpp
         .iter()

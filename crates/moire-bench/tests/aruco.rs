@@ -4,7 +4,7 @@
 
 use moire_bench::aruco::{Detection, aruco_pnp, detect};
 use moire_bench::plan::{ARUCO_CONTENT, PlanSpec, jobs};
-use moire_bench::runner::{aruco_marker, estimators, run_job};
+use moire_bench::runner::{Render, aruco_marker, estimators, run_job};
 use moire_bench::score::score;
 use moire_bench::{Job, Sweep};
 use moire_model::{Scene, Truth};
@@ -152,7 +152,7 @@ fn the_bench_runs_aruco_pnp_on_marker_photos_at_the_checkerboard_poses() {
         content: "aruco:1:48".into(),
         ..markers[0].clone()
     };
-    let rows = run_job(&job, None, &est).expect("job");
+    let rows = run_job(&job, Render::Reference, &est).expect("job");
     let row = |n: &str| rows.iter().find(|r| r.estimator == n).expect("row");
     assert!(row("checkerboard-pnp").skipped);
     let a = row("aruco-pnp");
@@ -164,7 +164,7 @@ fn the_bench_runs_aruco_pnp_on_marker_photos_at_the_checkerboard_poses() {
     );
     assert!(e.position_mm < 1.0 && e.mae_deg < 0.1, "{e:?}");
     // Its checkerboard twin: the board baseline shares the planar pose solver.
-    let rows = run_job(boards[0], None, &est).expect("job");
+    let rows = run_job(boards[0], Render::Reference, &est).expect("job");
     let row = |n: &str| rows.iter().find(|r| r.estimator == n).expect("row");
     assert!(row("aruco-pnp").skipped);
     let c = row("checkerboard-pnp");

@@ -33,6 +33,12 @@ enum Command {
         /// Integration backend.
         #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
         backend: BackendArg,
+        /// Files to write, comma-separated: photo, raw, dng, truth (default: all).
+        #[arg(long, default_value = "all", value_parser = parse_outputs)]
+        outputs: moire_render::output::Outputs,
+        /// Print the wall time of every stage (a Markdown table on stderr).
+        #[arg(long)]
+        timings: bool,
     },
     /// Estimate the camera pose from one photo of a screen.
     Estimate {
@@ -106,15 +112,33 @@ enum Command {
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum BackendArg {
-    /// The f64 CPU reference.
+    /// The f64 CPU reference (exact, slow).
     Cpu,
+    /// The f32 tile kernel on the CPU cores (within 1 DN of the reference).
+    Simd,
     /// The wgpu compute twin (Vulkan; Mesa lavapipe on CPU-only machines).
     Gpu,
-    /// GPU when a Vulkan adapter exists, else CPU (with a note on stderr).
+    /// GPU on a hardware Vulkan adapter, else simd.
     Auto,
 }
 
+fn parse_outputs(s: &str) -> Result<moire_render::output::Outputs, String> {
+    moire_render::output::Outputs::parse(s)
+}
+
+/// Points Mesa's Vulkan driver at a private runtime folder when the environment has none, so
+/// that stderr carries only this tool's messages.
+#[allow(unsafe_code)]
+fn set_runtime_dir() {
+    if let Some(dir) = moire_render::gpu::private_runtime_dir() {
+        // SAFETY: called first thing in `main`, before any other thread exists, so nothing can
+        // read the environment concurrently.
+        unsafe { std::env::set_var("XDG_RUNTIME_DIR", dir) };
+    }
+}
+
 fn main() -> ExitCode {
+    set_runtime_dir();
     let cli = Cli::parse();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
@@ -132,16 +156,25 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             out,
             set,
             backend,
+            outputs,
+            timings,
         } => {
-            let scene = moire_model::Scene::load(&scene, &set)?;
+            let t0 = std::time::Instant::now();
+            let mut tm = moire_render::Timings::default();
+            let scene = tm.time("scene: parse, catalog, content", || {
+                moire_model::Scene::load(&scene, &set)
+            })?;
             let backend = match backend {
                 BackendArg::Cpu => moire_render::Backend::Cpu,
+                BackendArg::Simd => moire_render::Backend::Simd,
                 BackendArg::Gpu => moire_render::Backend::Gpu,
                 BackendArg::Auto => moire_render::Backend::Auto,
             };
-            let t0 = std::time::Instant::now();
-            let photo = moire_render::render(&scene, backend)?;
-            let written = moire_render::write_photo(&photo, &out)?;
+            let photo = moire_render::render_timed(&scene, backend, &mut tm)?;
+            let written = moire_render::output::write_photo_with(&photo, &out, outputs, &mut tm)?;
+            if timings {
+                eprintln!("{}", tm.table());
+            }
             let t = &photo.truth;
             println!(
                 "rendered {} × {} ({} on {}) at {:.1} mm in {:.2} s; predicted moiré {:.4} cycles/px, critical distance {:.1} mm",
@@ -154,18 +187,27 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 t.moire_frequency_cpp,
                 t.critical_distance_mm
             );
-            println!("photo: {}", written.photo.display());
-            println!(
-                "raw:   {} (DNG: {})",
-                written.raw.display(),
-                written.dng.display()
-            );
-            println!(
-                "truth: {} (BOP: {}, {})",
-                written.truth.display(),
-                written.bop_camera.display(),
-                written.bop_gt.display()
-            );
+            if outputs.photo {
+                println!("photo: {}", written.photo.display());
+            }
+            if outputs.raw || outputs.dng {
+                let mut raws = Vec::new();
+                if outputs.raw {
+                    raws.push(written.raw.display().to_string());
+                }
+                if outputs.dng {
+                    raws.push(written.dng.display().to_string());
+                }
+                println!("raw:   {}", raws.join(", "));
+            }
+            if outputs.truth {
+                println!(
+                    "truth: {} (BOP: {}, {})",
+                    written.truth.display(),
+                    written.bop_camera.display(),
+                    written.bop_gt.display()
+                );
+            }
             Ok(())
         }
         Command::Estimate {

@@ -19,6 +19,7 @@ fn main() {
     let jobs = a.get(3).and_then(|s| s.parse().ok()).unwrap_or(1);
     let backend = match a.get(4).map(String::as_str) {
         Some("cpu") => moire_dataset::BackendChoice::Cpu,
+        Some("simd") => moire_dataset::BackendChoice::Simd,
         Some("gpu") => moire_dataset::BackendChoice::Gpu,
         _ => moire_dataset::BackendChoice::Auto,
     };

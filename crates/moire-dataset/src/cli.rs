@@ -52,8 +52,13 @@ enum DatasetCommand {
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum Backend {
+    /// The f64 CPU reference (exact, slow).
     Cpu,
+    /// The f32 tile kernel on the CPU cores (within 1 DN of the reference).
+    Simd,
+    /// The wgpu compute twin (Vulkan; Mesa lavapipe on CPU-only machines).
     Gpu,
+    /// GPU on a hardware Vulkan adapter, else simd.
     Auto,
 }
 
@@ -127,6 +132,7 @@ pub fn run(args: DatasetArgs) -> Result<(), DatasetError> {
                 jobs: args.jobs,
                 backend: match args.backend {
                     Backend::Cpu => BackendChoice::Cpu,
+                    Backend::Simd => BackendChoice::Simd,
                     Backend::Gpu => BackendChoice::Gpu,
                     Backend::Auto => BackendChoice::Auto,
                 },

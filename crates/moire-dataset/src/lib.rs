@@ -76,9 +76,11 @@ pub enum DatasetError {
 pub enum BackendChoice {
     /// The f64 CPU reference.
     Cpu,
+    /// The f32 tile kernel on the CPU cores (`moire_render::Backend::Simd`).
+    Simd,
     /// The wgpu twin (fails without a Vulkan adapter).
     Gpu,
-    /// GPU when an adapter exists, else CPU.
+    /// GPU on a hardware Vulkan adapter, else simd.
     #[default]
     Auto,
 }
@@ -176,6 +178,7 @@ pub struct Summary {
 
 enum Renderer {
     Cpu,
+    Simd,
     Gpu(GpuContext),
 }
 
@@ -184,16 +187,11 @@ impl Renderer {
         let gpu = || GpuContext::new().map_err(|source| DatasetError::Render { index: 0, source });
         match b {
             BackendChoice::Cpu => Ok(Renderer::Cpu),
+            BackendChoice::Simd => Ok(Renderer::Simd),
             BackendChoice::Gpu => Ok(Renderer::Gpu(gpu()?)),
-            BackendChoice::Auto => match GpuContext::new() {
-                Ok(c) => Ok(Renderer::Gpu(c)),
-                Err(RenderError::NoGpu(_)) => {
-                    eprintln!(
-                        "note: no Vulkan adapter found, rendering on the CPU reference backend"
-                    );
-                    Ok(Renderer::Cpu)
-                }
-                Err(source) => Err(DatasetError::Render { index: 0, source }),
+            BackendChoice::Auto => match moire_render::Backend::Auto.resolve() {
+                moire_render::Backend::Gpu => Ok(Renderer::Gpu(gpu()?)),
+                _ => Ok(Renderer::Simd),
             },
         }
     }
@@ -201,6 +199,7 @@ impl Renderer {
     fn name(&self) -> &'static str {
         match self {
             Renderer::Cpu => "cpu",
+            Renderer::Simd => "simd",
             Renderer::Gpu(_) => "gpu",
         }
     }
@@ -208,6 +207,7 @@ impl Renderer {
     fn render(&self, scene: &moire_model::Scene) -> Result<Photo, RenderError> {
         match self {
             Renderer::Cpu => moire_render::render(scene, moire_render::Backend::Cpu),
+            Renderer::Simd => moire_render::render(scene, moire_render::Backend::Simd),
             Renderer::Gpu(ctx) => moire_render::render_with(scene, ctx),
         }
     }

@@ -44,6 +44,33 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         rayon::current_num_threads()
     );
 
+    let mut simd_times = Vec::new();
+    let mut simd = Vec::new();
+    for _ in 0..gpu_reps {
+        let t = Instant::now();
+        let (e, tm) = moire_render::spectral::expected_electrons_timed(&setup)?;
+        simd_times.push(t.elapsed().as_secs_f64());
+        simd = e;
+        println!(
+            "simd: {:.3} s, tiles {:?} harmonics {:?} general px {:?}",
+            tm.total_s, tm.tiles, tm.harmonics, tm.general_pixels
+        );
+    }
+    println!("simd median {:.3} s", median(simd_times.clone()));
+    if std::env::var_os("NOCMP").is_some() {
+        return Ok(());
+    }
+    if std::env::var_os("SIMD_ONLY").is_some() {
+        let cpu = setup.expected_electrons_cpu()?;
+        let fw = setup.full_well_e;
+        let max = cpu
+            .iter()
+            .zip(&simd)
+            .map(|(a, b)| (*a as f64 - *b as f64).abs())
+            .fold(0.0, f64::max);
+        println!("simd vs reference max {:.2e} FW", max / fw);
+        return Ok(());
+    }
     let ctx = GpuContext::new()?;
     println!("adapter: {}", ctx.adapter);
     let (warm, warm_tm) = ctx.expected_electrons_timed(&setup)?;

@@ -135,6 +135,70 @@ fn gpu_err(e: impl std::fmt::Display) -> RenderError {
 pub const NO_GPU: &str =
     "no Vulkan adapter found: install mesa-vulkan-drivers (lavapipe) or use --backend cpu";
 
+/// A private runtime folder for Mesa's Vulkan driver when the environment has no valid
+/// `XDG_RUNTIME_DIR` (CI, containers, `sudo`; without one every Vulkan instance prints
+/// "XDG_RUNTIME_DIR is invalid or not set" on stderr), or `None` when it has one or the folder
+/// cannot be made. The folder, `moire-xdg-UID` under the system temp folder, is created mode
+/// 0700 as the XDG spec requires and reused by every run. A binary sets the variable to it at
+/// the start of `main`, before any thread exists.
+pub fn private_runtime_dir() -> Option<std::path::PathBuf> {
+    let valid = std::env::var_os("XDG_RUNTIME_DIR")
+        .map(std::path::PathBuf::from)
+        .is_some_and(|p| p.is_absolute() && p.is_dir());
+    if valid {
+        return None;
+    }
+    #[cfg(unix)]
+    let uid = {
+        use std::os::unix::fs::MetadataExt;
+        std::fs::metadata("/proc/self")
+            .map(|m| m.uid().to_string())
+            .ok()?
+    };
+    #[cfg(not(unix))]
+    let uid = "user".to_string();
+    let dir = std::env::temp_dir().join(format!("moire-xdg-{uid}"));
+    std::fs::create_dir_all(&dir).ok()?;
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)).ok()?;
+    }
+    Some(dir)
+}
+
+/// Whether a hardware Vulkan adapter (discrete, integrated or virtual GPU; not a CPU driver
+/// such as lavapipe) exists. Enumerates adapters without opening a device.
+pub fn hardware_adapter_present() -> bool {
+    // On Linux a hardware Vulkan driver needs a DRM render node or NVIDIA's device files:
+    // without either, skip the ~0.1 s instance creation and driver scan.
+    #[cfg(target_os = "linux")]
+    {
+        let has = |dir: &str, prefix: &str| {
+            std::fs::read_dir(dir).is_ok_and(|d| {
+                d.flatten()
+                    .any(|e| e.file_name().to_string_lossy().starts_with(prefix))
+            })
+        };
+        if !has("/dev/dri", "renderD") && !has("/dev", "nvidia") {
+            return false;
+        }
+    }
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+    desc.backends = wgpu::Backends::VULKAN;
+    let instance = wgpu::Instance::new(desc);
+    pollster::block_on(instance.enumerate_adapters(wgpu::Backends::VULKAN))
+        .iter()
+        .any(|a| {
+            matches!(
+                a.get_info().device_type,
+                wgpu::DeviceType::DiscreteGpu
+                    | wgpu::DeviceType::IntegratedGpu
+                    | wgpu::DeviceType::VirtualGpu
+            )
+        })
+}
+
 impl GpuContext {
     /// Opens the first Vulkan adapter (any kind: discrete, integrated or CPU such as lavapipe)
     /// and compiles the kernel.
@@ -618,13 +682,44 @@ pub fn footprint_values(setup: &Setup, x: f64, y: f64) -> Option<[f64; 10]> {
 }
 
 /// Node spacing of a tile `n` pixels wide: nodes at 0, m, 2m (pixel offsets in the tile).
-fn node_spacing(n: u32) -> f64 {
+pub(crate) fn node_spacing(n: u32) -> f64 {
     ((n as f64 - 1.0) / 2.0).max(0.5)
 }
 
 /// The biquadratic Lagrange weights of the three nodes at `t ∈ [−1, 1]`.
-fn lagrange(t: f64) -> [f64; 3] {
+pub(crate) fn lagrange(t: f64) -> [f64; 3] {
     [0.5 * t * (t - 1.0), 1.0 - t * t, 0.5 * t * (t + 1.0)]
+}
+
+/// The exact f64 footprint ([`footprint_values`]) at the 3 × 3 nodes of the tile whose first
+/// pixel is window pixel `(px, py)` and whose size is `nw × nh` (nodes at pixel offsets 0, m, 2m
+/// with m = [`node_spacing`]; node `3b + a` is the a-th along x and b-th along y).
+///
+/// # Errors
+/// [`RenderError::NotInView`] when a node misses the screen plane.
+pub(crate) fn tile_nodes(
+    setup: &Setup,
+    px: u32,
+    py: u32,
+    nw: u32,
+    nh: u32,
+) -> Result<[[f64; 10]; 9], RenderError> {
+    let [x0, y0, _, _] = setup.window_px;
+    let (mx, my) = (node_spacing(nw), node_spacing(nh));
+    let mut nodes = [[0.0f64; 10]; 9];
+    for b in 0..3 {
+        for a in 0..3 {
+            let (x, y) = (
+                (x0 + px) as f64 + a as f64 * mx,
+                (y0 + py) as f64 + b as f64 * my,
+            );
+            nodes[b * 3 + a] = footprint_values(setup, x, y).ok_or(RenderError::NotInView {
+                x: (x.round() as u32).min(x0 + px + nw - 1),
+                y: (y.round() as u32).min(y0 + py + nh - 1),
+            })?;
+        }
+    }
+    Ok(nodes)
 }
 
 /// One band's tile records and tile classes.
@@ -642,13 +737,13 @@ pub struct Band {
 
 /// Safety margins of the tile classification: cells added to every reach, and the relative
 /// growth of the Jacobian, σ and reach bounds over the tile's nodes.
-const CLASS_MARGIN_CELLS: f64 = 0.05;
+pub(crate) const CLASS_MARGIN_CELLS: f64 = 0.05;
 const CLASS_GROWTH: f64 = 1.02;
 /// Below this σ (px) at a node the tile counts as possibly PSF-free (exact box path).
 const SIGMA_ZERO_PX: f64 = 1e-6;
 
 /// The conservative per-tile decision of which paths the kernel's pixels can take.
-struct Classifier<'a> {
+pub(crate) struct Classifier<'a> {
     res: [i64; 2],
     /// Per primary: [lo, hi] of the subpixel rectangle along x and y (cells).
     rects: [[[f64; 2]; 2]; 3],
@@ -662,7 +757,7 @@ struct Classifier<'a> {
 }
 
 impl<'a> Classifier<'a> {
-    fn new(setup: &'a Setup) -> Classifier<'a> {
+    pub(crate) fn new(setup: &'a Setup) -> Classifier<'a> {
         let r = &setup.screen.rects;
         Classifier {
             res: setup.screen.resolution_px.map(i64::from),
@@ -686,7 +781,7 @@ impl<'a> Classifier<'a> {
 
     /// Class of a tile from its nine f64 footprint nodes ([`footprint_values`]), and whether
     /// its nodes have σ > 0 / σ ≈ 0.
-    fn classify(&self, nodes: &[[f64; 10]; 9]) -> (TileClass, bool, bool) {
+    pub(crate) fn classify(&self, nodes: &[[f64; 10]; 9]) -> (TileClass, bool, bool) {
         let mut q = [[f64::MAX, f64::MIN]; 2];
         let mut jsum = [0.0f64; 2];
         let mut jn = [[f64::MAX, 0.0f64]; 2];
@@ -760,7 +855,7 @@ impl<'a> Classifier<'a> {
 /// [`RenderError::NotInView`] when a node misses the screen plane.
 pub fn prepare_band(setup: &Setup, row0: u32, rows: u32) -> Result<Band, RenderError> {
     use rayon::prelude::*;
-    let [x0, y0, w, _] = setup.window_px;
+    let [_, _, w, _] = setup.window_px;
     let tiles_x = w.div_ceil(TILE);
     let tiles_y = rows.div_ceil(TILE);
     let n_tiles = (tiles_x * tiles_y) as usize;
@@ -776,20 +871,7 @@ pub fn prepare_band(setup: &Setup, row0: u32, rows: u32) -> Result<Band, RenderE
             let (px, py) = (tx * TILE, row0 + ty * TILE);
             let (nw, nh) = (TILE.min(w - px), TILE.min(rows - ty * TILE));
             let (mx, my) = (node_spacing(nw), node_spacing(nh));
-            let mut nodes = [[0.0f64; 10]; 9];
-            for b in 0..3 {
-                for a in 0..3 {
-                    let (x, y) = (
-                        (x0 + px) as f64 + a as f64 * mx,
-                        (y0 + py) as f64 + b as f64 * my,
-                    );
-                    nodes[b * 3 + a] =
-                        footprint_values(setup, x, y).ok_or(RenderError::NotInView {
-                            x: (x.round() as u32).min(x0 + w - 1),
-                            y: (y.round() as u32).min(y0 + row0 + rows - 1),
-                        })?;
-                }
-            }
+            let nodes = tile_nodes(setup, px, py, nw, nh)?;
             *cl = classifier.classify(&nodes);
             let (oi, oj) = (nodes[4][0].floor(), nodes[4][1].floor());
             rec[0] = f32::from_bits(oi as i32 as u32);

@@ -102,68 +102,106 @@ pub fn demosaic_malvar(m: &Mosaic<'_>) -> Planes {
     if m.cell != 1 {
         return demosaic_bilinear(m);
     }
-    // Kernels ×8, indexed [dy + 2][dx + 2].
-    const G_AT_RB: [[f32; 5]; 5] = [
-        [0.0, 0.0, -1.0, 0.0, 0.0],
-        [0.0, 0.0, 2.0, 0.0, 0.0],
-        [-1.0, 2.0, 4.0, 2.0, -1.0],
-        [0.0, 0.0, 2.0, 0.0, 0.0],
-        [0.0, 0.0, -1.0, 0.0, 0.0],
-    ];
-    const RB_AT_G_ROW: [[f32; 5]; 5] = [
-        [0.0, 0.0, 0.5, 0.0, 0.0],
-        [0.0, -1.0, 0.0, -1.0, 0.0],
-        [-1.0, 4.0, 5.0, 4.0, -1.0],
-        [0.0, -1.0, 0.0, -1.0, 0.0],
-        [0.0, 0.0, 0.5, 0.0, 0.0],
-    ];
-    const RB_AT_G_COL: [[f32; 5]; 5] = [
-        [0.0, 0.0, -1.0, 0.0, 0.0],
-        [0.0, -1.0, 4.0, -1.0, 0.0],
-        [0.5, 0.0, 5.0, 0.0, 0.5],
-        [0.0, -1.0, 4.0, -1.0, 0.0],
-        [0.0, 0.0, -1.0, 0.0, 0.0],
-    ];
-    const RB_AT_BR: [[f32; 5]; 5] = [
-        [0.0, 0.0, -1.5, 0.0, 0.0],
-        [0.0, 2.0, 0.0, 2.0, 0.0],
-        [-1.5, 0.0, 6.0, 0.0, -1.5],
-        [0.0, 2.0, 0.0, 2.0, 0.0],
-        [0.0, 0.0, -1.5, 0.0, 0.0],
-    ];
-    let apply = |k: &[[f32; 5]; 5], x: isize, y: isize| -> f32 {
-        let mut s = 0.0;
-        for (dy, row) in k.iter().enumerate() {
-            for (dx, w) in row.iter().enumerate() {
-                if *w != 0.0 {
-                    s += w * m.at(x + dx as isize - 2, y + dy as isize - 2);
-                }
+    let (w, h) = (m.width, m.height);
+    let mut colour = [[0usize; 2]; 2];
+    for (y, row) in colour.iter_mut().enumerate() {
+        for (x, v) in row.iter_mut().enumerate() {
+            *v = m.color_wrapped(x as isize, y as isize);
+        }
+    }
+    let mut planes = Planes {
+        width: w,
+        height: h,
+        rgb: [vec![0.0; w * h], vec![0.0; w * h], vec![0.0; w * h]],
+    };
+    let [pr, pg, pb] = &mut planes.rgb;
+    pr.par_chunks_mut(w)
+        .zip(pg.par_chunks_mut(w))
+        .zip(pb.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(y, ((r, g), b))| {
+            let yi = y as isize;
+            let interior_y = y >= 2 && y + 2 < h;
+            for x in 0..w {
+                let xi = x as isize;
+                let c = colour[y & 1][x & 1];
+                let row_c = colour[y & 1][(x + 1) & 1];
+                // The interior reads the mosaic directly, the 2-pixel border through the
+                // CFA-preserving fold; both sum the taps in the same order (same bits).
+                let out = if interior_y && x >= 2 && x + 2 < w {
+                    malvar_pixel(
+                        |dx, dy| m.values[(yi + dy) as usize * w + (xi + dx) as usize],
+                        c,
+                        row_c,
+                    )
+                } else {
+                    malvar_pixel(|dx, dy| m.at(xi + dx, yi + dy), c, row_c)
+                };
+                (r[x], g[x], b[x]) = (out[0], out[1], out[2]);
+            }
+        });
+    planes
+}
+
+// Malvar–He–Cutler kernels ×8, indexed [dy + 2][dx + 2].
+const G_AT_RB: [[f32; 5]; 5] = [
+    [0.0, 0.0, -1.0, 0.0, 0.0],
+    [0.0, 0.0, 2.0, 0.0, 0.0],
+    [-1.0, 2.0, 4.0, 2.0, -1.0],
+    [0.0, 0.0, 2.0, 0.0, 0.0],
+    [0.0, 0.0, -1.0, 0.0, 0.0],
+];
+const RB_AT_G_ROW: [[f32; 5]; 5] = [
+    [0.0, 0.0, 0.5, 0.0, 0.0],
+    [0.0, -1.0, 0.0, -1.0, 0.0],
+    [-1.0, 4.0, 5.0, 4.0, -1.0],
+    [0.0, -1.0, 0.0, -1.0, 0.0],
+    [0.0, 0.0, 0.5, 0.0, 0.0],
+];
+const RB_AT_G_COL: [[f32; 5]; 5] = [
+    [0.0, 0.0, -1.0, 0.0, 0.0],
+    [0.0, -1.0, 4.0, -1.0, 0.0],
+    [0.5, 0.0, 5.0, 0.0, 0.5],
+    [0.0, -1.0, 4.0, -1.0, 0.0],
+    [0.0, 0.0, -1.0, 0.0, 0.0],
+];
+const RB_AT_BR: [[f32; 5]; 5] = [
+    [0.0, 0.0, -1.5, 0.0, 0.0],
+    [0.0, 2.0, 0.0, 2.0, 0.0],
+    [-1.5, 0.0, 6.0, 0.0, -1.5],
+    [0.0, 2.0, 0.0, 2.0, 0.0],
+    [0.0, 0.0, -1.5, 0.0, 0.0],
+];
+
+/// One Malvar pixel of filter colour `c` (`row_c`: the colour of its right neighbour), reading
+/// the mosaic at offsets through `at`.
+#[inline(always)]
+fn malvar_pixel(at: impl Fn(isize, isize) -> f32, c: usize, row_c: usize) -> [f32; 3] {
+    let mut out = [0.0f32; 3];
+    out[c] = at(0, 0);
+    if c == 1 {
+        // Green: the colour sharing this row, and the other one in the column.
+        out[row_c] = malvar_apply(&RB_AT_G_ROW, &at);
+        out[2 - row_c] = malvar_apply(&RB_AT_G_COL, &at);
+    } else {
+        out[1] = malvar_apply(&G_AT_RB, &at);
+        out[2 - c] = malvar_apply(&RB_AT_BR, &at);
+    }
+    out
+}
+
+/// One kernel's taps summed in row-major order, ÷ 8 (unrolled: the kernels are constants).
+#[inline(always)]
+fn malvar_apply(k: &[[f32; 5]; 5], at: &impl Fn(isize, isize) -> f32) -> f32 {
+    let mut s = 0.0;
+    for (dy, row) in k.iter().enumerate() {
+        for (dx, wt) in row.iter().enumerate() {
+            if *wt != 0.0 {
+                s += wt * at(dx as isize - 2, dy as isize - 2);
             }
         }
-        s / 8.0
-    };
-    let px: Vec<[f32; 3]> = (0..m.width * m.height)
-        .into_par_iter()
-        .map(|i| {
-            let (x, y) = ((i % m.width) as isize, (i / m.width) as isize);
-            let c = m.color_wrapped(x, y);
-            let v = m.at(x, y);
-            let mut out = [0.0; 3];
-            out[c] = v;
-            if c == 1 {
-                // Which colour shares this row?
-                let row_c = m.color_wrapped(x + 1, y);
-                let col_c = 2 - row_c;
-                out[row_c] = apply(&RB_AT_G_ROW, x, y);
-                out[col_c] = apply(&RB_AT_G_COL, x, y);
-            } else {
-                out[1] = apply(&G_AT_RB, x, y);
-                out[2 - c] = apply(&RB_AT_BR, x, y);
-            }
-            out
-        })
-        .collect();
-    to_planes(m.width, m.height, &px)
+    }
+    s / 8.0
 }
 
 /// Hamilton–Adams edge-directed demosaic (US patent 5,629,734, 1997) for Bayer mosaics: green at
@@ -258,6 +296,69 @@ pub fn srgb_encode(v: f64) -> f64 {
         12.92 * v
     } else {
         1.055 * v.powf(1.0 / 2.4) - 0.055
+    }
+}
+
+/// The tone curve and 8-bit rounding of [`Isp::encode`] without sharpening, as a lookup: the
+/// byte is a non-decreasing step function of the linear value, so it is the number of its 255
+/// step thresholds at or below the value. The thresholds are found by bisection over the f32
+/// values themselves, so the lookup gives the same bytes as the direct formula for every input
+/// (tested).
+struct Quantiser {
+    tone: Tone,
+    /// `thr[n]`: the smallest f32 whose byte is ≥ n (`thr[0]` = 0, `thr[256]` = +∞).
+    thr: [f32; 257],
+    /// Byte at the start of each of [`Quantiser::BUCKETS`] buckets of [0, 1].
+    lut: Vec<u8>,
+}
+
+impl Quantiser {
+    const BUCKETS: usize = 4096;
+
+    /// The direct formula of [`Isp::encode`] with no detail term.
+    fn direct(tone: Tone, v: f32) -> u8 {
+        let v = v as f64;
+        let t = (match tone {
+            Tone::Srgb => srgb_encode(v),
+            Tone::Linear => v.clamp(0.0, 1.0),
+        }) as f32;
+        ((t + 0.0).clamp(0.0, 1.0) * 255.0).round() as u8
+    }
+
+    fn new(tone: Tone) -> Quantiser {
+        let mut thr = [f32::INFINITY; 257];
+        thr[0] = 0.0;
+        for n in 1..=255u8 {
+            // Positive f32 order = bit-pattern order: bisect on the bits in [0, 2.0].
+            let (mut lo, mut hi) = (0u32, 2.0f32.to_bits());
+            while lo < hi {
+                let mid = lo + (hi - lo) / 2;
+                if Self::direct(tone, f32::from_bits(mid)) >= n {
+                    hi = mid;
+                } else {
+                    lo = mid + 1;
+                }
+            }
+            thr[n as usize] = f32::from_bits(lo);
+        }
+        let lut = (0..=Self::BUCKETS)
+            .map(|i| Self::direct(tone, i as f32 / Self::BUCKETS as f32))
+            .collect();
+        Quantiser { tone, thr, lut }
+    }
+
+    #[inline]
+    fn byte(&self, v: f32) -> u8 {
+        if !(v > 0.0) {
+            // Zero, negative, NaN: rare, and the formula settles them.
+            return Self::direct(self.tone, v);
+        }
+        let i = ((v * Self::BUCKETS as f32) as usize).min(Self::BUCKETS);
+        let mut b = self.lut[i];
+        while b < 255 && v >= self.thr[b as usize + 1] {
+            b += 1;
+        }
+        b
     }
 }
 
@@ -387,6 +488,19 @@ impl Isp {
     pub fn encode(&self, planes: &Planes) -> Vec<u8> {
         let (w, h) = (planes.width, planes.height);
         let tone = self.settings.tone;
+        if self.settings.sharpen <= 0.0 {
+            // No unsharp mask: each byte is a monotone step function of its linear value.
+            let q = Quantiser::new(tone);
+            let mut out = vec![0u8; w * h * 3];
+            out.par_chunks_mut(3 * w).enumerate().for_each(|(y, row)| {
+                for (x, px) in row.chunks_exact_mut(3).enumerate() {
+                    for k in 0..3 {
+                        px[k] = q.byte(planes.rgb[k][y * w + x]);
+                    }
+                }
+            });
+            return out;
+        }
         let toned: Vec<[f32; 3]> = (0..w * h)
             .into_par_iter()
             .map(|i| {
@@ -433,6 +547,24 @@ impl Isp {
         out
     }
 
+    /// [`Isp::process`], recording the wall time of its two halves in `tm`.
+    pub fn process_timed(
+        &self,
+        dn: &[u16],
+        width: usize,
+        height: usize,
+        color: &(dyn Fn(usize, usize) -> usize + Sync),
+        cell: usize,
+        tm: &mut crate::Timings,
+    ) -> Vec<u8> {
+        let planes = tm.time("isp: black level, demosaic, WB, CCM", || {
+            self.linear(dn, width, height, color, cell)
+        });
+        tm.time("isp: tone curve, sharpening, 8-bit", || {
+            self.encode(&planes)
+        })
+    }
+
     /// DN mosaic → 8-bit RGB photo (row-major): [`Isp::linear`] then [`Isp::encode`].
     pub fn process(
         &self,
@@ -449,6 +581,42 @@ impl Isp {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The tone lookup gives the direct formula's byte for every input: around each step
+    /// threshold, on a fine sweep of [−0.1, 1.2], and for the special values.
+    #[test]
+    fn quantiser_matches_the_formula() {
+        for tone in [Tone::Srgb, Tone::Linear] {
+            let q = Quantiser::new(tone);
+            let mut checked = 0u64;
+            let mut check = |v: f32| {
+                assert_eq!(q.byte(v), Quantiser::direct(tone, v), "{tone:?} at {v:e}");
+                checked += 1;
+            };
+            for &t in &q.thr[1..256] {
+                let b = t.to_bits();
+                for d in 0..4 {
+                    check(f32::from_bits(b + d));
+                    check(f32::from_bits(b - d));
+                }
+            }
+            for i in 0..2_000_000 {
+                check(-0.1 + 1.3 * i as f32 / 2e6);
+            }
+            for v in [
+                0.0,
+                -0.0,
+                f32::NAN,
+                f32::INFINITY,
+                f32::NEG_INFINITY,
+                1.0,
+                1e-30,
+            ] {
+                check(v);
+            }
+            assert!(checked > 2_000_000);
+        }
+    }
 
     fn rggb(x: usize, y: usize) -> usize {
         moire_model::CfaPattern::Rggb.color_at(x as u32, y as u32)

@@ -41,24 +41,42 @@ pub mod optics;
 pub mod output;
 pub mod screen;
 pub mod sensor;
+pub mod spectral;
+pub mod timings;
 
 pub use errors::RenderError;
 pub use gpu::GpuContext;
 pub use output::{Written, write_photo};
 pub use sensor::Setup;
+pub use timings::Timings;
 
 use moire_model::{Scene, Truth};
 
 /// Which implementation integrates the per-pixel irradiance.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Backend {
-    /// The f64 CPU reference (rayon).
+    /// The f64 CPU reference (rayon): exact, slow.
     Cpu,
+    /// The f32 tile kernel on the CPU cores ([`spectral`]): the reference's aperture rule as a
+    /// per-tile sum of 2-D harmonics, within 1 DN of [`Backend::Cpu`].
+    Simd,
     /// The wgpu compute twin (any Vulkan adapter, e.g. Mesa lavapipe); see [`gpu`].
     Gpu,
-    /// [`Backend::Gpu`] when a Vulkan adapter exists, else [`Backend::Cpu`] with a one-line
-    /// note on stderr.
+    /// [`Backend::Gpu`] on a hardware Vulkan adapter (discrete, integrated or virtual GPU),
+    /// else [`Backend::Simd`] (on a CPU-only machine lavapipe runs the same cores slower).
     Auto,
+}
+
+impl Backend {
+    /// The backend [`Backend::Auto`] stands for on this machine (others are returned as they
+    /// are). Looks for a hardware Vulkan adapter without opening a device.
+    pub fn resolve(self) -> Backend {
+        match self {
+            Backend::Auto if gpu::hardware_adapter_present() => Backend::Gpu,
+            Backend::Auto => Backend::Simd,
+            b => b,
+        }
+    }
 }
 
 /// A rendered photo with its ground truth, in memory.
@@ -86,20 +104,41 @@ pub struct Photo {
 /// # Errors
 /// [`RenderError`] when the content cannot be read or a pixel misses the screen plane.
 pub fn render(scene: &Scene, backend: Backend) -> Result<Photo, RenderError> {
-    let setup = Setup::new(scene)?;
+    render_timed(scene, backend, &mut Timings::default())
+}
+
+/// [`render`], recording the wall time of every stage in `tm`.
+///
+/// # Errors
+/// As [`render`].
+pub fn render_timed(
+    scene: &Scene,
+    backend: Backend,
+    tm: &mut Timings,
+) -> Result<Photo, RenderError> {
+    let backend = tm.time("backend choice (adapter scan)", || backend.resolve());
+    let setup = tm.time("setup (screen drive, projection, exposure)", || {
+        Setup::new(scene)
+    })?;
     let electrons = match backend {
-        Backend::Cpu => setup.expected_electrons_cpu()?,
-        Backend::Gpu => GpuContext::new()?.expected_electrons(&setup)?,
-        Backend::Auto => match GpuContext::new() {
-            Ok(ctx) => ctx.expected_electrons(&setup)?,
-            Err(RenderError::NoGpu(_)) => {
-                eprintln!("note: no Vulkan adapter found, rendering on the CPU reference backend");
-                setup.expected_electrons_cpu()?
-            }
-            Err(e) => return Err(e),
-        },
+        Backend::Cpu => tm.time("integral: f64 reference", || setup.expected_electrons_cpu())?,
+        Backend::Gpu => {
+            let ctx = tm.time(
+                "gpu: instance, adapter, device, shader module",
+                GpuContext::new,
+            )?;
+            integrate_gpu(&ctx, &setup, tm)?
+        }
+        _ => {
+            let (e, st) = spectral::expected_electrons_timed(&setup)?;
+            tm.add(
+                "integral: tiles, harmonics, border pixels (simd)",
+                st.total_s,
+            );
+            e
+        }
     };
-    finish(scene, &setup, electrons)
+    finish_timed(scene, &setup, electrons, tm)
 }
 
 /// Renders a scene on an existing [`GpuContext`] (create it once for many renders).
@@ -107,9 +146,24 @@ pub fn render(scene: &Scene, backend: Backend) -> Result<Photo, RenderError> {
 /// # Errors
 /// As [`render`].
 pub fn render_with(scene: &Scene, ctx: &GpuContext) -> Result<Photo, RenderError> {
-    let setup = Setup::new(scene)?;
-    let electrons = ctx.expected_electrons(&setup)?;
-    finish(scene, &setup, electrons)
+    let mut tm = Timings::default();
+    let setup = tm.time("setup", || Setup::new(scene))?;
+    let electrons = integrate_gpu(ctx, &setup, &mut tm)?;
+    finish_timed(scene, &setup, electrons, &mut tm)
+}
+
+fn integrate_gpu(
+    ctx: &GpuContext,
+    setup: &Setup,
+    tm: &mut Timings,
+) -> Result<Vec<f32>, RenderError> {
+    let (e, g) = ctx.expected_electrons_timed(setup)?;
+    tm.add("gpu: pipeline builds", g.compile_s);
+    tm.add("gpu: tile records and classification (CPU)", g.tiles_s);
+    tm.add("gpu: uploads", g.upload_s);
+    tm.add("gpu: kernel", g.kernel_s);
+    tm.add("gpu: readback", g.readback_s);
+    Ok(e)
 }
 
 /// The stages after the irradiance integral, shared by every backend, in data-path order:
@@ -119,39 +173,64 @@ pub fn render_with(scene: &Scene, ctx: &GpuContext) -> Result<Photo, RenderError
 /// # Errors
 /// [`RenderError::Encode`] when the JPEG cannot be encoded or decoded.
 pub fn finish(scene: &Scene, setup: &Setup, electrons: Vec<f32>) -> Result<Photo, RenderError> {
+    finish_timed(scene, setup, electrons, &mut Timings::default())
+}
+
+/// [`finish`], recording the wall time of every stage in `tm`.
+///
+/// # Errors
+/// As [`finish`].
+pub fn finish_timed(
+    scene: &Scene,
+    setup: &Setup,
+    electrons: Vec<f32>,
+    tm: &mut Timings,
+) -> Result<Photo, RenderError> {
     let [x0, y0, w, h] = setup.window_px;
-    let signal_e = light::apply(scene, setup, &electrons);
+    let signal_e = tm.time("light: temporal gain, ambient, glare", || {
+        light::apply(scene, setup, &electrons)
+    });
     let adc = sensor::Adc::new(scene, setup);
     let full_w = scene.camera.output_size_px()[0];
-    let raw_dn = adc.convert(&signal_e, setup.window_px, full_w);
+    let raw_dn = tm.time("sensor: noise and ADC", || {
+        adc.convert(&signal_e, setup.window_px, full_w)
+    });
     let isp = isp::Isp::new(scene, setup.electrons_per_unit, adc.gain_dn_per_e);
     let color = |x: usize, y: usize| setup.color_at(x0 + x as u32, y0 + y as u32);
-    let mut rgb = isp.process(
+    let mut rgb = isp.process_timed(
         &raw_dn,
         w as usize,
         h as usize,
         &color,
         setup.cfa_cell as usize,
+        tm,
     );
     let jpeg = if scene.isp.jpeg {
         let enc = |reason: String| RenderError::Encode {
             path: "photo.jpg".into(),
             reason,
         };
-        let bytes = jpeg::encode_rgb8(
-            &rgb,
-            w,
-            h,
-            scene.isp.jpeg_quality,
-            scene.isp.chroma_subsampling,
-        )
-        .map_err(enc)?;
-        rgb = jpeg::decode_rgb8(&bytes).map_err(enc)?;
+        let bytes = tm
+            .time("jpeg: encode", || {
+                jpeg::encode_rgb8(
+                    &rgb,
+                    w,
+                    h,
+                    scene.isp.jpeg_quality,
+                    scene.isp.chroma_subsampling,
+                )
+            })
+            .map_err(enc)?;
+        rgb = tm
+            .time("jpeg: decode (the photo a reader sees)", || {
+                jpeg::decode_rgb8(&bytes)
+            })
+            .map_err(enc)?;
         Some(bytes)
     } else {
         None
     };
-    let mut truth = truth(scene, setup);
+    let mut truth = tm.time("truth", || truth(scene, setup));
     truth.conversion_gain_dn_per_e = adc.gain_dn_per_e;
     Ok(Photo {
         rgb,

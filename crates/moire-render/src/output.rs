@@ -96,13 +96,95 @@ pub fn dng_info(photo: &Photo) -> crate::dng::DngInfo {
     }
 }
 
-/// Writes a rendered photo into `dir` (created if missing).
+/// Which files [`write_photo_with`] writes (default: all).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Outputs {
+    /// `photo.png` / `photo.jpg`.
+    pub photo: bool,
+    /// `raw.png`.
+    pub raw: bool,
+    /// `raw.dng`.
+    pub dng: bool,
+    /// `truth.json`, `scene_camera.json`, `scene_gt.json`.
+    pub truth: bool,
+}
+
+impl Default for Outputs {
+    fn default() -> Outputs {
+        Outputs {
+            photo: true,
+            raw: true,
+            dng: true,
+            truth: true,
+        }
+    }
+}
+
+impl Outputs {
+    /// Parses a comma-separated list of `photo`, `raw`, `dng`, `truth` (or `all`).
+    ///
+    /// # Errors
+    /// The unknown name, with the accepted ones.
+    pub fn parse(list: &str) -> Result<Outputs, String> {
+        let mut o = Outputs {
+            photo: false,
+            raw: false,
+            dng: false,
+            truth: false,
+        };
+        for name in list.split(',').map(str::trim).filter(|n| !n.is_empty()) {
+            match name {
+                "photo" => o.photo = true,
+                "raw" => o.raw = true,
+                "dng" => o.dng = true,
+                "truth" => o.truth = true,
+                "all" => o = Outputs::default(),
+                other => {
+                    return Err(format!(
+                        "unknown output `{other}` (expected photo, raw, dng, truth or all)"
+                    ));
+                }
+            }
+        }
+        if o == (Outputs {
+            photo: false,
+            raw: false,
+            dng: false,
+            truth: false,
+        }) {
+            return Err("no output named (expected photo, raw, dng, truth or all)".into());
+        }
+        Ok(o)
+    }
+}
+
+/// Writes a rendered photo into `dir` (created if missing): every file of [`Outputs`].
 ///
 /// # Errors
 /// [`RenderError::Write`] / [`RenderError::Encode`]; files already renamed into place by this
 /// call are removed again, so either all files are new or none is. A stale `photo.png` /
 /// `photo.jpg` of the other format is removed after a successful write.
 pub fn write_photo(photo: &Photo, dir: &Path) -> Result<Written, RenderError> {
+    write_photo_with(
+        photo,
+        dir,
+        Outputs::default(),
+        &mut crate::Timings::default(),
+    )
+}
+
+/// [`write_photo`] of the files `outputs` names (the `Written` paths of the others are where
+/// they would be, and are not touched), recording each encoder's and the writes' wall time in
+/// `tm`. The three image encoders run side by side.
+///
+/// # Errors
+/// As [`write_photo`].
+pub fn write_photo_with(
+    photo: &Photo,
+    dir: &Path,
+    outputs: Outputs,
+    tm: &mut crate::Timings,
+) -> Result<Written, RenderError> {
     let werr = |p: &Path| {
         let p = p.display().to_string();
         move |source| RenderError::Write {
@@ -112,21 +194,54 @@ pub fn write_photo(photo: &Photo, dir: &Path) -> Result<Written, RenderError> {
     };
     std::fs::create_dir_all(dir).map_err(werr(dir))?;
     let [w, h] = photo.truth.image_size;
-    let (photo_name, png) = match &photo.jpeg {
-        Some(j) => ("photo.jpg", j.clone()),
-        None => (
-            "photo.png",
-            encode_png_rgb8(&photo.rgb, w, h).map_err(|reason| RenderError::Encode {
-                path: "photo.png".into(),
-                reason,
-            })?,
-        ),
+    let photo_name = if photo.jpeg.is_some() {
+        "photo.jpg"
+    } else {
+        "photo.png"
     };
-    let raw = encode_png_l16(&photo.raw_dn, w, h).map_err(|reason| RenderError::Encode {
-        path: "raw.png".into(),
-        reason,
-    })?;
-    let dng = crate::dng::encode(&photo.raw_dn, &dng_info(photo));
+    let enc_err = |path: &str| {
+        let path = path.to_string();
+        move |reason| RenderError::Encode { path, reason }
+    };
+    let timed = |f: &dyn Fn() -> Result<Vec<u8>, RenderError>| {
+        let t = std::time::Instant::now();
+        f().map(|v| (v, t.elapsed().as_secs_f64()))
+    };
+    let encode_photo = || -> Result<Vec<u8>, RenderError> {
+        match &photo.jpeg {
+            Some(j) => Ok(j.clone()),
+            None => encode_png_rgb8(&photo.rgb, w, h).map_err(enc_err("photo.png")),
+        }
+    };
+    let encode_raw = || encode_png_l16(&photo.raw_dn, w, h).map_err(enc_err("raw.png"));
+    let encode_dng = || Ok(crate::dng::encode(&photo.raw_dn, &dng_info(photo)));
+    let none = || Ok(Vec::new());
+    let t_enc = std::time::Instant::now();
+    let (png, (raw, dng)) = rayon::join(
+        || timed(if outputs.photo { &encode_photo } else { &none }),
+        || {
+            rayon::join(
+                || timed(if outputs.raw { &encode_raw } else { &none }),
+                || timed(if outputs.dng { &encode_dng } else { &none }),
+            )
+        },
+    );
+    let (png, png_s) = png?;
+    let (raw, raw_s) = raw?;
+    let (dng, dng_s) = dng?;
+    if outputs.photo {
+        tm.add(&format!("· encode {photo_name}"), png_s);
+    }
+    if outputs.raw {
+        tm.add("· encode raw.png", raw_s);
+    }
+    if outputs.dng {
+        tm.add("· encode raw.dng", dng_s);
+    }
+    tm.add(
+        "encoders (side by side), wall time",
+        t_enc.elapsed().as_secs_f64(),
+    );
     let json = |v: &serde_json::Value, name: &str| {
         serde_json::to_vec_pretty(v)
             .map(|mut b| {
@@ -138,6 +253,7 @@ pub fn write_photo(photo: &Photo, dir: &Path) -> Result<Written, RenderError> {
                 reason: e.to_string(),
             })
     };
+    let t_json = std::time::Instant::now();
     let (bop_cam, bop_gt) = bop_json(&photo.truth);
     let bop_cam = json(&bop_cam, "scene_camera.json")?;
     let bop_gt = json(&bop_gt, "scene_gt.json")?;
@@ -146,16 +262,24 @@ pub fn write_photo(photo: &Photo, dir: &Path) -> Result<Written, RenderError> {
         reason: e.to_string(),
     })?;
     truth.push(b'\n');
-    let files: [(&str, &[u8]); 6] = [
-        (photo_name, &png),
-        ("raw.png", &raw),
-        ("raw.dng", &dng),
-        ("truth.json", &truth),
-        ("scene_camera.json", &bop_cam),
-        ("scene_gt.json", &bop_gt),
+    if outputs.truth {
+        tm.add(
+            "encode truth.json + BOP JSON",
+            t_json.elapsed().as_secs_f64(),
+        );
+    }
+    let all: [(&str, &[u8], bool); 6] = [
+        (photo_name, &png, outputs.photo),
+        ("raw.png", &raw, outputs.raw),
+        ("raw.dng", &dng, outputs.dng),
+        ("truth.json", &truth, outputs.truth),
+        ("scene_camera.json", &bop_cam, outputs.truth),
+        ("scene_gt.json", &bop_gt, outputs.truth),
     ];
+    let files: Vec<(&str, &[u8])> = all.iter().filter(|f| f.2).map(|f| (f.0, f.1)).collect();
+    let t_write = std::time::Instant::now();
     let mut temps = Vec::new();
-    for (name, bytes) in files {
+    for &(name, bytes) in &files {
         let tmp = dir.join(format!(".{name}.partial"));
         let res = std::fs::File::create(&tmp).and_then(|mut f| {
             f.write_all(bytes)?;
@@ -182,19 +306,22 @@ pub fn write_photo(photo: &Photo, dir: &Path) -> Result<Written, RenderError> {
             return Err(werr(fin)(e));
         }
     }
-    let stale = if photo.jpeg.is_some() {
-        "photo.png"
-    } else {
-        "photo.jpg"
-    };
-    let _ = std::fs::remove_file(dir.join(stale));
+    if outputs.photo {
+        let stale = if photo.jpeg.is_some() {
+            "photo.png"
+        } else {
+            "photo.jpg"
+        };
+        let _ = std::fs::remove_file(dir.join(stale));
+    }
+    tm.add("write, fsync, rename", t_write.elapsed().as_secs_f64());
     Ok(Written {
-        photo: finals[0].clone(),
-        raw: finals[1].clone(),
-        dng: finals[2].clone(),
-        truth: finals[3].clone(),
-        bop_camera: finals[4].clone(),
-        bop_gt: finals[5].clone(),
+        photo: dir.join(photo_name),
+        raw: dir.join("raw.png"),
+        dng: dir.join("raw.dng"),
+        truth: dir.join("truth.json"),
+        bop_camera: dir.join("scene_camera.json"),
+        bop_gt: dir.join("scene_gt.json"),
     })
 }
 

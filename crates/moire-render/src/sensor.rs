@@ -134,17 +134,17 @@ impl Setup {
     /// `(x, y)`, and the relative illumination there. `None` when the pixel misses the screen
     /// plane.
     pub fn primaries_at(&self, x: u32, y: u32) -> Option<([f64; 3], f64)> {
-        self.primaries_with(&Harmonics::new(&self.screen.rects), x, y, false)
+        self.primaries_with::<ExactErf>(&Harmonics::new(&self.screen.rects), x, y, false)
     }
 
     /// [`Setup::primaries_at`] by the original method, erf steps everywhere (no Fourier path):
     /// the reference the fast path is tested against.
     #[doc(hidden)]
     pub fn primaries_at_erf(&self, x: u32, y: u32) -> Option<([f64; 3], f64)> {
-        self.primaries_with(&Harmonics::new(&self.screen.rects), x, y, true)
+        self.primaries_with::<ExactErf>(&Harmonics::new(&self.screen.rects), x, y, true)
     }
 
-    fn primaries_with(
+    fn primaries_with<E: Erf>(
         &self,
         h: &Harmonics,
         x: u32,
@@ -171,9 +171,9 @@ impl Setup {
                 let sx = sigma * (jq[0][0].powi(2) + jq[0][1].powi(2)).sqrt();
                 let sy = sigma * (jq[1][0].powi(2) + jq[1][1].powi(2)).sqrt();
                 if erf_only {
-                    self.psf_aperture_general(q0, jq, sx, sy, p)
+                    self.psf_aperture_general::<E>(q0, jq, sx, sy, p)
                 } else {
-                    self.psf_aperture(h, &mut phases, q0, jq, [sx, sy], p)
+                    self.psf_aperture::<E>(h, &mut phases, q0, jq, [sx, sy], p)
                 }
             } else {
                 let area_par = (jq[0][0] * jq[1][1] - jq[0][1] * jq[1][0]).abs() * a * a;
@@ -192,7 +192,7 @@ impl Setup {
     /// each axis is evaluated from its Fourier series (see [`Harmonics`]); near the border, or
     /// when σ is so small that more than [`FOURIER_K_MAX`] harmonics would be needed, from the
     /// erf steps clamped to the screen. Otherwise (patterned content) the erf double sum.
-    fn psf_aperture(
+    fn psf_aperture<E: Erf>(
         &self,
         h: &Harmonics,
         phases: &mut Option<NodePhases>,
@@ -225,7 +225,7 @@ impl Setup {
             Some(_) => None,
         };
         let Some(d) = drive else {
-            return self.psf_aperture_general(q0, jq, s[0], s[1], p);
+            return self.psf_aperture_general::<E>(q0, jq, s[0], s[1], p);
         };
         if d == 0.0 {
             return 0.0;
@@ -290,7 +290,7 @@ impl Setup {
                         for (val, &(u, v)) in vals[ax].iter_mut().zip(&uv).take(len) {
                             let (du, dv) = (a * self.nodes[u].0, a * self.nodes[v].0);
                             let t = q0[ax] + jq[ax][0] * du + jq[ax][1] * dv;
-                            *val = clamped_step_sum(t, s[ax], lo[ax], hi[ax], res[ax]);
+                            *val = clamped_step_sum::<E>(t, s[ax], lo[ax], hi[ax], res[ax]);
                         }
                     }
                 }
@@ -329,7 +329,7 @@ impl Setup {
 
     /// The aperture rule over the erf-blurred raster, node by node (the original method; any
     /// content).
-    fn psf_aperture_general(
+    fn psf_aperture_general<E: Erf>(
         &self,
         q0: [f64; 2],
         jq: [[f64; 2]; 2],
@@ -347,7 +347,7 @@ impl Setup {
                     q0[0] + jq[0][0] * du + jq[0][1] * dv,
                     q0[1] + jq[1][0] * du + jq[1][1] * dv,
                 ];
-                acc += wu * wv * self.blurred_raster(q, sx, sy, rect, p);
+                acc += wu * wv * self.blurred_raster::<E>(q, sx, sy, rect, p);
             }
         }
         acc
@@ -355,13 +355,20 @@ impl Setup {
 
     /// Radiance of primary `p` at cell point `q` after a Gaussian blur of σ = (`sx`, `sy`)
     /// cells: each axis-aligned subpixel rectangle blurs to a product of two erf steps.
-    fn blurred_raster(&self, q: [f64; 2], sx: f64, sy: f64, rect: SubpixelRect, p: usize) -> f64 {
+    fn blurred_raster<E: Erf>(
+        &self,
+        q: [f64; 2],
+        sx: f64,
+        sy: f64,
+        rect: SubpixelRect,
+        p: usize,
+    ) -> f64 {
         let [w, h] = self.screen.resolution_px.map(i64::from);
         let Some(drive) = &self.screen.drive else {
             // Uniform drive: the double sum separates, except at the screen's border.
             return self.screen.uniform[p] as f64
-                * clamped_step_sum(q[0], sx, rect.x0, rect.x1, w)
-                * clamped_step_sum(q[1], sy, rect.y0, rect.y1, h);
+                * clamped_step_sum::<E>(q[0], sx, rect.x0, rect.x1, w)
+                * clamped_step_sum::<E>(q[1], sy, rect.y0, rect.y1, h);
         };
         // Beyond 6σ the erf tails are below 1e-9.
         let reach_x = REACH_SIGMAS * sx;
@@ -385,11 +392,11 @@ impl Setup {
         };
         for (k, hx) in hxs.iter_mut().enumerate() {
             let i = i0 + k as i64;
-            *hx = step(i as f64 + rect.x0, i as f64 + rect.x1, q[0], sx);
+            *hx = step::<E>(i as f64 + rect.x0, i as f64 + rect.x1, q[0], sx);
         }
         let mut acc = 0.0;
         for j in j0..=j1 {
-            let vy = step(j as f64 + rect.y0, j as f64 + rect.y1, q[1], sy);
+            let vy = step::<E>(j as f64 + rect.y0, j as f64 + rect.y1, q[1], sy);
             if vy == 0.0 {
                 continue;
             }
@@ -462,17 +469,32 @@ impl Setup {
                 let y = y0 + r as u32;
                 for (i, v) in row.iter_mut().enumerate() {
                     let x = x0 + i as u32;
-                    let (prim, ri) = self
-                        .primaries_with(&harmonics, x, y, false)
+                    *v = self
+                        .pixel_electrons(&harmonics, x, y)
                         .ok_or(RenderError::NotInView { x, y })?;
-                    let k = self.color_at(x, y);
-                    let m = self.crosstalk[k];
-                    let s = m[0] * prim[0] + m[1] * prim[1] + m[2] * prim[2];
-                    *v = (self.electrons_per_unit * ri * s) as f32;
                 }
                 Ok(())
             })?;
         Ok(out)
+    }
+
+    /// Expected photo-electrons of full-image pixel `(x, y)` by the reference method; `None`
+    /// when it misses the screen plane.
+    pub(crate) fn pixel_electrons(&self, harmonics: &Harmonics, x: u32, y: u32) -> Option<f32> {
+        self.pixel_electrons_with::<ExactErf>(harmonics, x, y)
+    }
+
+    /// [`Setup::pixel_electrons`] with the erf steps evaluated by `E`.
+    pub(crate) fn pixel_electrons_with<E: Erf>(
+        &self,
+        harmonics: &Harmonics,
+        x: u32,
+        y: u32,
+    ) -> Option<f32> {
+        let (prim, ri) = self.primaries_with::<E>(harmonics, x, y, false)?;
+        let m = self.crosstalk[self.color_at(x, y)];
+        let s = m[0] * prim[0] + m[1] * prim[1] + m[2] * prim[2];
+        Some((self.electrons_per_unit * ri * s) as f32)
     }
 }
 
@@ -507,7 +529,7 @@ pub fn gauss_legendre(n: usize) -> Vec<(f64, f64)> {
 }
 
 /// Erf steps beyond this many σ are dropped (tails below 1e-9).
-const REACH_SIGMAS: f64 = 6.0;
+pub(crate) const REACH_SIGMAS: f64 = 6.0;
 /// Highest harmonic the Fourier path evaluates; a blur that would need more (σ below
 /// ≈ 0.043 cell) uses the erf steps instead.
 pub const FOURIER_K_MAX: usize = 24;
@@ -583,7 +605,7 @@ fn cmul(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
 /// Number of harmonics of the Fourier path for a blur of `s` cells, `None` when more than
 /// [`FOURIER_K_MAX`] would be needed.
 #[inline]
-fn fourier_terms(s: f64) -> Option<usize> {
+pub(crate) fn fourier_terms(s: f64) -> Option<usize> {
     let beta = 2.0 * std::f64::consts::PI.powi(2) * s * s;
     let k = (FOURIER_CUT / beta).sqrt();
     (k <= FOURIER_K_MAX as f64).then_some(k as usize)
@@ -627,22 +649,55 @@ fn clenshaw_block(
     }
 }
 
+/// An implementation of the error function for the erf steps.
+pub(crate) trait Erf {
+    fn erf(x: f64) -> f64;
+}
+
+/// The reference's erf (libm, correctly rounded to within an ulp or so).
+pub(crate) struct ExactErf;
+
+impl Erf for ExactErf {
+    #[inline]
+    fn erf(x: f64) -> f64 {
+        libm::erf(x)
+    }
+}
+
+/// Abramowitz & Stegun 7.1.26 (|error| ≤ 1.5·10⁻⁷), the GPU kernel's erf: a few times cheaper
+/// than libm's, for the fast backend's screen-border pixels.
+pub(crate) struct FastErf;
+
+impl Erf for FastErf {
+    #[inline]
+    fn erf(x: f64) -> f64 {
+        let z = x.abs();
+        let t = 1.0 / (1.0 + 0.327_591_1 * z);
+        let poly = t
+            * (0.254_829_592
+                + t * (-0.284_496_736
+                    + t * (1.421_413_741 + t * (-1.453_152_027 + t * 1.061_405_429))));
+        let r = 1.0 - poly * (-z * z).exp();
+        if x >= 0.0 { r } else { -r }
+    }
+}
+
 /// Gaussian-blurred box `[lo, hi]` at `t`: `½ (erf((hi − t)/(√2 s)) − erf((lo − t)/(√2 s)))`.
 #[inline]
-fn step(lo: f64, hi: f64, t: f64, s: f64) -> f64 {
+fn step<E: Erf>(lo: f64, hi: f64, t: f64, s: f64) -> f64 {
     let k = std::f64::consts::FRAC_1_SQRT_2 / s;
-    0.5 * (libm::erf((hi - t) * k) - libm::erf((lo - t) * k))
+    0.5 * (E::erf((hi - t) * k) - E::erf((lo - t) * k))
 }
 
 /// `Σ_i step(i + lo, i + hi; t, s)` over the cells `0 ≤ i < n` within reach (the screen's
 /// cells along one axis).
 #[inline]
-fn clamped_step_sum(t: f64, s: f64, lo: f64, hi: f64, n: i64) -> f64 {
+fn clamped_step_sum<E: Erf>(t: f64, s: f64, lo: f64, hi: f64, n: i64) -> f64 {
     let reach = REACH_SIGMAS * s;
     let i0 = ((t - reach - hi).floor() as i64).max(0);
     let i1 = ((t + reach - lo).floor() as i64).min(n - 1);
     (i0..=i1)
-        .map(|i| step(i as f64 + lo, i as f64 + hi, t, s))
+        .map(|i| step::<E>(i as f64 + lo, i as f64 + hi, t, s))
         .sum()
 }
 
@@ -951,7 +1006,7 @@ mod tests {
                     let mut out = [0.0; BLOCK];
                     clenshaw_block(&coef, k, h.width[p][ax], &x, &mut out);
                     for (t, f) in ts.iter().zip(out) {
-                        let e = clamped_step_sum(*t, s, lo, hi, 1000);
+                        let e = clamped_step_sum::<ExactErf>(*t, s, lo, hi, 1000);
                         worst = worst.max((f - e).abs());
                     }
                 }

@@ -1,6 +1,10 @@
-//! Parity of the wgpu kernel with the f64 CPU reference: expected electrons (noise off) within
-//! 10⁻³ of full well (max) and 10⁻⁴ (RMS), and the same moiré peak frequency to 0.1 %, across
-//! the device matrix. Skips, with a printed reason, when no Vulkan adapter exists.
+//! Parity of the two fast backends with the f64 CPU reference across the device matrix, noise
+//! off: the simd tile kernel's expected electrons within 10⁻⁴ of full well (max) and 10⁻⁵
+//! (RMS); the wgpu kernel's within 10⁻³ (max) and 10⁻⁴ (RMS) — 1 DN of a 10-bit ADC is ≈ 10⁻³;
+//! both with the same moiré peak
+//! frequency to 0.1 %; and on two full 12 MP frames, every raw-mosaic pixel of both within
+//! 1 DN of the reference. The GPU halves skip, with a printed reason, when no Vulkan adapter
+//! exists.
 
 use std::path::Path;
 use std::sync::OnceLock;
@@ -136,15 +140,38 @@ struct Case {
     overrides: Vec<&'static str>,
 }
 
-fn check(ctx: &GpuContext, case: &Case) -> (f64, f64) {
+/// Checks the simd backend, and the GPU one when `ctx` is given, against the reference; the
+/// GPU's max and RMS difference (fractions of full well), or the simd's without a GPU.
+fn check(ctx: Option<&GpuContext>, case: &Case) -> (f64, f64) {
     let sc = scene(&case.text, &case.overrides);
     let setup = Setup::new(&sc).expect("setup");
     let cpu = setup.expected_electrons_cpu().expect("cpu");
-    let (gpu, tm) = ctx.expected_electrons_timed(&setup).expect("gpu");
+    let simd = moire_render::spectral::expected_electrons(&setup).expect("simd");
+    let simd_err = compare(&setup, case, "simd", &cpu, &simd, 0.0, [1e-4, 1e-5]);
+    match ctx {
+        Some(ctx) => {
+            let (gpu, tm) = ctx.expected_electrons_timed(&setup).expect("gpu");
+            compare(&setup, case, "gpu", &cpu, &gpu, tm.kernel_s, [1e-3, 1e-4])
+        }
+        None => simd_err,
+    }
+}
+
+/// Max and RMS |fast − reference| as fractions of full well, asserted within `limits`, and the
+/// moiré peak frequency within 0.1 %.
+fn compare(
+    setup: &Setup,
+    case: &Case,
+    backend: &str,
+    cpu: &[f32],
+    gpu: &[f32],
+    kernel_s: f64,
+    limits: [f64; 2],
+) -> (f64, f64) {
     assert_eq!(cpu.len(), gpu.len());
     let fw = setup.full_well_e;
     let (mut max, mut ss, mut mean) = (0.0f64, 0.0f64, 0.0f64);
-    for (a, b) in cpu.iter().zip(&gpu) {
+    for (a, b) in cpu.iter().zip(gpu) {
         let d = (*a as f64 - *b as f64).abs();
         max = max.max(d);
         ss += d * d;
@@ -152,11 +179,11 @@ fn check(ctx: &GpuContext, case: &Case) -> (f64, f64) {
     }
     let rms = (ss / cpu.len() as f64).sqrt();
     mean /= cpu.len() as f64;
-    let (pc, pg) = (moire_peak(&setup, &cpu), moire_peak(&setup, &gpu));
+    let (pc, pg) = (moire_peak(setup, cpu), moire_peak(setup, gpu));
     let (fc, fg) = (pc[0].hypot(pc[1]), pg[0].hypot(pg[1]));
     let rel = (fg - fc).abs() / fc;
     eprintln!(
-        "{:<28} {}x{} mean {:8.1} e  max|Δ| {:.2e} FW  RMS {:.2e} FW  peak cpu [{:+.5}, {:+.5}] gpu [{:+.5}, {:+.5}] cyc/px (Δ {:.1e})  gpu kernel {:.3} s",
+        "{:<28} {backend:<4} {}x{} mean {:8.1} e  max|Δ| {:.2e} FW  RMS {:.2e} FW  peak cpu [{:+.5}, {:+.5}] {backend} [{:+.5}, {:+.5}] cyc/px (Δ {:.1e})  kernel {:.3} s",
         case.name,
         setup.window_px[2],
         setup.window_px[3],
@@ -168,7 +195,7 @@ fn check(ctx: &GpuContext, case: &Case) -> (f64, f64) {
         pg[0],
         pg[1],
         rel,
-        tm.kernel_s
+        kernel_s
     );
     assert!(
         mean > 0.01 * fw,
@@ -176,18 +203,20 @@ fn check(ctx: &GpuContext, case: &Case) -> (f64, f64) {
         case.name
     );
     assert!(
-        max <= 1e-3 * fw,
-        "{}: max |GPU − CPU| = {max} e > 1e-3 of full well {fw}",
-        case.name
+        max <= limits[0] * fw,
+        "{} ({backend}): max |Δ| = {max} e > {:e} of full well {fw}",
+        case.name,
+        limits[0]
     );
     assert!(
-        rms <= 1e-4 * fw,
-        "{}: RMS |GPU − CPU| = {rms} e > 1e-4 of full well {fw}",
-        case.name
+        rms <= limits[1] * fw,
+        "{} ({backend}): RMS |Δ| = {rms} e > {:e} of full well {fw}",
+        case.name,
+        limits[1]
     );
     assert!(
         rel <= 1e-3,
-        "{}: moiré peak {fg} vs CPU {fc} cycles/px",
+        "{} ({backend}): moiré peak {fg} vs CPU {fc} cycles/px",
         case.name
     );
     (max / fw, rms / fw)
@@ -201,7 +230,7 @@ fn inline(screen: &str, camera: &str, distance: f64, extra: &str) -> String {
 
 #[test]
 fn default_scene_window_matches_cpu() {
-    let Some(ctx) = context() else { return };
+    let ctx = context();
     let case = Case {
         name: "default S1/C1 350 mm",
         text: default_text(),
@@ -212,7 +241,7 @@ fn default_scene_window_matches_cpu() {
 
 #[test]
 fn device_matrix_matches_cpu() {
-    let Some(ctx) = context() else { return };
+    let ctx = context();
     let cases = [
         Case {
             name: "S4 LED wall 3 m / C1",
@@ -291,7 +320,7 @@ fn device_matrix_matches_cpu() {
 /// tile, rendered whole (several bands on a 12 MP-wide sensor is covered by the bench).
 #[test]
 fn ragged_window_matches_cpu() {
-    let Some(ctx) = context() else { return };
+    let ctx = context();
     let case = Case {
         name: "default ragged 250x90",
         text: default_text(),
@@ -305,7 +334,7 @@ fn ragged_window_matches_cpu() {
 /// dispatch still matches the CPU.
 #[test]
 fn screen_corner_window_matches_cpu() {
-    let Some(ctx) = context() else { return };
+    let ctx = context();
     let text = default_text();
     let full = Setup::new(&scene(&text, &[])).expect("setup");
     let t = full.screen.pitch_mm;
@@ -321,15 +350,16 @@ fn screen_corner_window_matches_cpu() {
     let window = format!("render.window_px=[{x0}, {y0}, {side}, {side}]");
     let sc = scene(&text, &[window.as_str()]);
     let setup = Setup::new(&sc).expect("setup");
-    let (_, tm) = ctx.expected_electrons_timed(&setup).expect("gpu");
+    let (_, st) = moire_render::spectral::expected_electrons_timed(&setup).expect("simd");
     eprintln!(
-        "corner window [{x0}, {y0}]: tiles zero / Fourier / general {:?}",
-        tm.tiles
+        "corner window [{x0}, {y0}]: tiles zero / Fourier / general {:?}, general-tile pixels harmonics / reference / zero {:?}",
+        st.tiles, st.general_pixels
     );
     assert!(
-        tm.tiles.iter().all(|&n| n > 0),
-        "expected every tile class in the corner window, got {:?}",
-        tm.tiles
+        st.tiles.iter().all(|&n| n > 0) && st.general_pixels.iter().all(|&n| n > 0),
+        "expected every tile class and pixel path in the corner window, got {:?} {:?}",
+        st.tiles,
+        st.general_pixels
     );
     let overrides: &'static str = Box::leak(window.into_boxed_str());
     let case = Case {
@@ -338,4 +368,77 @@ fn screen_corner_window_matches_cpu() {
         overrides: vec![overrides],
     };
     check(ctx, &case);
+}
+
+/// Whole 12 MP frames, noise off, through the full pipeline: every pixel of the raw mosaic of the
+/// simd and (when an adapter exists) the GPU backend within 1 DN of the f64 reference's, for a
+/// strongly tilted and rolled S1 and for the S4 LED wall at 3.3 m.
+#[test]
+fn full_frame_raw_mosaics_within_one_dn() {
+    let ctx = context();
+    let cases = [
+        (
+            "S1 x C1 360 mm, yaw 7, pitch -5, roll 21",
+            default_text(),
+            vec![
+                "pose.distance_mm=360.0",
+                "pose.yaw_deg=7.0",
+                "pose.pitch_deg=-5.0",
+                "pose.roll_deg=21.0",
+            ],
+        ),
+        (
+            "S4 x C1 3300 mm, yaw -4, roll 3",
+            inline("S4", "C1", 3300.0, ""),
+            vec![
+                "pose.yaw_deg=-4.0",
+                "pose.pitch_deg=0.0",
+                "pose.roll_deg=3.0",
+            ],
+        ),
+    ];
+    for (name, text, overrides) in &cases {
+        let sc = scene(text, overrides);
+        let reference = moire_render::render(&sc, moire_render::Backend::Cpu).expect("cpu");
+        let mut fast = vec![(
+            "simd",
+            moire_render::render(&sc, moire_render::Backend::Simd).expect("simd"),
+        )];
+        if let Some(ctx) = ctx {
+            fast.push(("gpu", moire_render::render_with(&sc, ctx).expect("gpu")));
+        }
+        let lit = reference
+            .raw_dn
+            .iter()
+            .filter(|&&v| v > 2 * sc.camera.black_level_dn as u16)
+            .count();
+        assert!(
+            lit > reference.raw_dn.len() / 4,
+            "{name}: the screen fills too little of the frame"
+        );
+        for (backend, photo) in &fast {
+            let (mut worst, mut off) = (0i32, 0usize);
+            for (a, b) in reference.raw_dn.iter().zip(&photo.raw_dn) {
+                let d = (*a as i32 - *b as i32).abs();
+                worst = worst.max(d);
+                off += usize::from(d > 0);
+            }
+            let fw = Setup::new(&sc).expect("setup").full_well_e;
+            let e_max = reference
+                .electrons
+                .iter()
+                .zip(&photo.electrons)
+                .map(|(a, b)| (*a as f64 - *b as f64).abs())
+                .fold(0.0, f64::max)
+                / fw;
+            eprintln!(
+                "{name} ({backend}): max |Δ raw| {worst} DN, {off} of {} pixels differ, max |Δ electrons| {e_max:.2e} FW",
+                reference.raw_dn.len()
+            );
+            assert!(
+                worst <= 1,
+                "{name} ({backend}): a raw pixel is {worst} DN off the reference"
+            );
+        }
+    }
 }

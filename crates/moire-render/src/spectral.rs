@@ -1,0 +1,972 @@
+//! The sensor stage's aperture integral on the CPU cores in f32, tile by tile, as a sum of 2-D
+//! screen harmonics: the fast CPU twin of the f64 reference ([`Setup::expected_electrons_cpu`]).
+//!
+//! **Why it is exact algebra, not a new model.** Where a primary is separable (locally one
+//! drive value `d`, both axes on the Fourier series: the GPU's [`TileClass::Fourier`] tiles), the
+//! reference evaluates `d · Σ_{u,v} w_u w_v Sx(qx(u, v)) Sy(qy(u, v))` over the `n × n`
+//! Gauss–Legendre nodes of the aperture, with `S(t) = w + Σ_k A_k cos 2πk(t − c)` and
+//! `q(u, v) = q₀ + J·a·(t_u, t_v)`. Expanding both series, the node sum of one 2-D harmonic
+//! `e^{2πi (kx qx + ky qy)}` factorises into `e^{2πi k·q₀} · G(f_u) · G(f_v)` with
+//! `f_u = kx J₀₀ + ky J₁₀`, `f_v = kx J₀₁ + ky J₁₁` (cycles/px) and
+//! `G(f) = Σ_n w_n cos(2π f a t_n)`, the rule's transfer function of the box aperture. So the
+//! reference's pixel value is exactly
+//!
+//! `Σ_p m_p [wx wy + 2 Σ_{(kx,ky) half-plane} ax_|kx| ay_|ky| G(f_u) G(f_v) cos 2π(kx(qx − cx) + ky(qy − cy))]`
+//!
+//! (`m_p` = crosstalk × drive / subpixel area of the pixel's filter). Per tile the amplitudes are
+//! combined over the primaries into one complex coefficient per harmonic and filter colour, so a
+//! pixel costs two `sincos`, a few powers and one complex multiply-add per harmonic, instead of
+//! 3 primaries × 2 axes × 16 nodes × K Clenshaw steps.
+//!
+//! **What is approximated, and how much** (bounded by `tests::matches_reference_on_full_frames`
+//! and the parity tests): the amplitudes use the Jacobian and σ of the tile's centre (they change
+//! by ≈ 10⁻⁴ relative over 8 px); harmonics whose combined amplitude is below [`TERM_CUT`] are
+//! dropped; the footprint is the GPU kernel's biquadratic per-tile interpolation; the sum is in
+//! f32. Tiles that are not separable (screen border, patterned content that is not locally flat,
+//! tiny σ, no PSF) are computed pixel by pixel by the f64 reference itself, and tiles whose every
+//! reach is off the screen are exactly zero, as on the GPU.
+
+use rayon::prelude::*;
+
+use crate::errors::RenderError;
+use crate::gpu::{
+    CLASS_MARGIN_CELLS, Classifier, TILE, TileClass, lagrange, node_spacing, tile_nodes,
+};
+use crate::sensor::{FOURIER_K_MAX, FastErf, Harmonics, REACH_SIGMAS, Setup, fourier_terms};
+
+/// Harmonics whose coefficient (relative radiance, the cell average of full white = 1) is below
+/// this in every filter colour are dropped: a bound far below 1 DN of any catalogue camera
+/// (10-bit ADC: 1 DN ≈ 10⁻³ of full scale) even when hundreds are dropped.
+pub const TERM_CUT: f64 = 1e-7;
+/// A harmonic's change across the tile (its gradient times the half tile) below this is
+/// dropped: the gradients correct ≈ 10⁻⁴ relative changes of the amplitudes, so far fewer of
+/// them matter than harmonics.
+pub const GRADIENT_CUT: f64 = 1e-6;
+/// SIMD lanes: pixels of one filter colour evaluated together.
+const LANES: usize = 8;
+/// Highest harmonic index + 1 of the power tables.
+const KN: usize = FOURIER_K_MAX + 1;
+
+/// Where the time of one render on this backend went, seconds of wall time, and its tiles.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SpectralTimings {
+    /// The whole integral (tiles are independent: setup, classification and evaluation
+    /// interleave on the thread pool).
+    pub total_s: f64,
+    /// Tiles of each class, [zero, Fourier, general].
+    pub tiles: [u64; 3],
+    /// Harmonics kept per tile and filter colour, summed over the tiles evaluated by
+    /// harmonics: [coefficients, gradients].
+    pub harmonics: [u64; 2],
+    /// Pixels evaluated by harmonics, by the reference, and set to zero (every reach off the
+    /// screen) inside the general tiles.
+    pub general_pixels: [u64; 3],
+}
+
+/// Per-render constants.
+struct Frame<'a> {
+    setup: &'a Setup,
+    harmonics: Harmonics,
+    classifier: Classifier<'a>,
+    /// Per primary: `e^{−2πi (kx cx + ky cy)}` at `[ky][kx + K]` (`c` the subpixel centre).
+    rot: Vec<[[[f64; 2]; 2 * KN - 1]; KN]>,
+    /// Per filter colour k and primary p: crosstalk / subpixel area.
+    mix: [[f64; 3]; 3],
+    /// The CPU runs AVX2 ([`eval_lanes_best`]).
+    avx2: bool,
+}
+
+/// Expected photo-electrons of every pixel of the window (row-major), as
+/// [`Setup::expected_electrons_cpu`] to well within 1 DN.
+///
+/// # Errors
+/// [`RenderError::NotInView`] when a pixel misses the screen plane.
+pub fn expected_electrons(setup: &Setup) -> Result<Vec<f32>, RenderError> {
+    expected_electrons_timed(setup).map(|(e, _)| e)
+}
+
+/// [`expected_electrons`] with its timing and tile counts.
+///
+/// # Errors
+/// As [`expected_electrons`].
+pub fn expected_electrons_timed(setup: &Setup) -> Result<(Vec<f32>, SpectralTimings), RenderError> {
+    integrate(setup, has_avx2())
+}
+
+/// The integral with the AVX2 evaluation (`avx2`, when the CPU has it) or the baseline one.
+fn integrate(setup: &Setup, avx2: bool) -> Result<(Vec<f32>, SpectralTimings), RenderError> {
+    let t0 = std::time::Instant::now();
+    let mut frame = Frame::new(setup);
+    frame.avx2 = avx2 && has_avx2();
+    let [_, _, w, h] = setup.window_px;
+    let (w, h) = (w as usize, h as usize);
+    let mut out = vec![0.0f32; w * h];
+    let band = TILE as usize * w;
+    let parts: Vec<SpectralTimings> = out
+        .par_chunks_mut(band)
+        .enumerate()
+        .map(|(ty, rows)| frame.tile_row(ty as u32 * TILE, rows))
+        .collect::<Result<_, _>>()?;
+    let mut tm = SpectralTimings::default();
+    for p in parts {
+        for k in 0..3 {
+            tm.tiles[k] += p.tiles[k];
+            tm.general_pixels[k] += p.general_pixels[k];
+        }
+        for k in 0..2 {
+            tm.harmonics[k] += p.harmonics[k];
+        }
+    }
+    tm.total_s = t0.elapsed().as_secs_f64();
+    Ok((out, tm))
+}
+
+/// The harmonics of one tile for one filter colour: per `ky` row, the `kx` values and their
+/// coefficients. A pixel's value is `dc + Re Σ C · e^{2πi (kx qx + ky qy)}` (q relative to the
+/// tile's origin cell); `C` holds `[Re C, Im C]`, or for the gradient list
+/// `[Re ∂C/∂u, Im ∂C/∂u, Re ∂C/∂v, Im ∂C/∂v]` per pixel of offset from the tile's centre.
+#[derive(Default)]
+struct Terms<const N: usize> {
+    dc: f32,
+    /// (ky, first term, end) per row.
+    rows: Vec<(usize, usize, usize)>,
+    kx: Vec<i32>,
+    c: Vec<[f32; N]>,
+    kx_max: usize,
+    ky_max: usize,
+}
+
+impl<const N: usize> Terms<N> {
+    fn clear(&mut self) {
+        self.dc = 0.0;
+        self.rows.clear();
+        self.kx.clear();
+        self.c.clear();
+        self.kx_max = 0;
+        self.ky_max = 0;
+    }
+
+    fn push(&mut self, kx: i64, ky: usize, c: [f32; N]) {
+        match self.rows.last_mut() {
+            Some(r) if r.0 == ky => r.2 += 1,
+            _ => self.rows.push((ky, self.kx.len(), self.kx.len() + 1)),
+        }
+        self.kx.push(kx as i32);
+        self.c.push(c);
+        self.kx_max = self.kx_max.max(kx.unsigned_abs() as usize);
+        self.ky_max = self.ky_max.max(ky);
+    }
+}
+
+/// The amplitude model of a tile at one footprint node: what the harmonic coefficients depend on
+/// besides the phase (the Jacobian through the aperture transfer and the blur, σ).
+struct Model {
+    /// Per primary and axis: the half-amplitudes `a_k` (`a_0` = the subpixel width), zero past
+    /// the tile's harmonic count.
+    amp: [[[f64; KN]; 2]; 3],
+    /// Per node with `t ≥ 0`, column (0: `f_u`, 1: `f_v`) and axis: `e^{2πi J[ax][col] a t}^k`.
+    pw: Vec<[[[[f64; 2]; KN]; 2]; 2]>,
+    /// Weight of each such node in `G`: `2 w` (`w` for the middle node of an odd rule).
+    gw: Vec<f64>,
+}
+
+impl Model {
+    fn new() -> Model {
+        Model {
+            amp: [[[0.0; KN]; 2]; 3],
+            pw: Vec::new(),
+            gw: Vec::new(),
+        }
+    }
+
+    /// Sets the model from a node's footprint values ([`crate::gpu::footprint_values`]) with
+    /// `k[p][ax]` harmonics.
+    fn set(&mut self, frame: &Frame<'_>, node: &[f64; 10], k: &[[usize; 2]; 3]) {
+        let s = frame.setup;
+        let jq = [[node[2], node[3]], [node[4], node[5]]];
+        for p in 0..3 {
+            for ax in 0..2 {
+                let sc = node[6 + p] * blur_norm(jq[ax][0], jq[ax][1]);
+                let beta = 2.0 * std::f64::consts::PI.powi(2) * sc * sc;
+                let a = &mut self.amp[p][ax];
+                *a = [0.0; KN];
+                a[0] = frame.harmonics.width[p][ax];
+                // exp(−βk²) by the ratio recurrence.
+                let e = (-beta).exp();
+                let (mut g, mut r) = (1.0, e);
+                for kk in 1..=k[p][ax] {
+                    g *= r;
+                    r *= e * e;
+                    a[kk] = 0.5 * frame.harmonics.amp[p][ax][kk] * g;
+                }
+            }
+        }
+        let kmax = [0, 1].map(|ax| (0..3).map(|p| k[p][ax]).max().unwrap_or(0));
+        let half: Vec<(f64, f64)> = s.nodes.iter().copied().filter(|n| n.0 >= 0.0).collect();
+        self.pw.resize(half.len(), [[[[0.0; 2]; KN]; 2]; 2]);
+        self.gw.clear();
+        for (i, &(t, w)) in half.iter().enumerate() {
+            self.gw.push(if t == 0.0 { w } else { 2.0 * w });
+            for col in 0..2 {
+                for ax in 0..2 {
+                    let z = cis_turns(jq[ax][col] * s.aperture_px * t);
+                    let mut acc = [1.0, 0.0];
+                    for kk in 0..=kmax[ax] {
+                        self.pw[i][col][ax][kk] = acc;
+                        acc = cmul(acc, z);
+                    }
+                }
+            }
+        }
+    }
+
+    /// The aperture rule's transfer `G(f)` at `f = kx J[0][col] + ky J[1][col]`.
+    fn g(&self, kx: i64, ky: usize, col: usize) -> f64 {
+        let ukx = kx.unsigned_abs() as usize;
+        let mut sum = 0.0;
+        for (table, w) in self.pw.iter().zip(&self.gw) {
+            let x = table[col][0][ukx];
+            let xi = if kx < 0 { -x[1] } else { x[1] };
+            let y = table[col][1][ky];
+            sum += w * (x[0] * y[0] - xi * y[1]);
+        }
+        sum
+    }
+
+    /// Per primary: the complex amplitude `2 a_x a_y G(f_u) G(f_v) e^{−2πi (kx cx + ky cy)}`.
+    fn primaries(&self, frame: &Frame<'_>, kx: i64, ky: usize) -> [[f64; 2]; 3] {
+        let ukx = kx.unsigned_abs() as usize;
+        let gg = self.g(kx, ky, 0) * self.g(kx, ky, 1);
+        let i = (kx + FOURIER_K_MAX as i64) as usize;
+        [0, 1, 2].map(|p| {
+            let a = 2.0 * self.amp[p][0][ukx] * self.amp[p][1][ky] * gg;
+            let r = frame.rot[p][ky][i];
+            [a * r[0], a * r[1]]
+        })
+    }
+}
+
+/// Where a tile's harmonics are taken: the footprint values at the anchor and at the points
+/// `spacing` pixels to its right (`u`) and below (`v`), for the gradients.
+struct Anchor<'n> {
+    at: &'n [f64; 10],
+    u: &'n [f64; 10],
+    v: &'n [f64; 10],
+    spacing: [f64; 2],
+}
+
+/// Per-worker buffers, reused from tile to tile.
+struct Scratch {
+    terms: [Terms<2>; 3],
+    grads: [Terms<4>; 3],
+    models: [Model; 3],
+    powers: Box<Powers>,
+    /// Per filter colour: (output index, qx, qy, relative illumination, du, dv).
+    pixels: [Vec<(usize, [f32; 5])>; 3],
+}
+
+impl Scratch {
+    fn new() -> Scratch {
+        Scratch {
+            terms: Default::default(),
+            grads: Default::default(),
+            models: [Model::new(), Model::new(), Model::new()],
+            powers: Powers::new(),
+            pixels: Default::default(),
+        }
+    }
+}
+
+impl<'a> Frame<'a> {
+    fn new(setup: &'a Setup) -> Frame<'a> {
+        let harmonics = Harmonics::new(&setup.screen.rects);
+        let mut axis = [[[[0.0; 2]; KN]; 2]; 3];
+        for p in 0..3 {
+            for ax in 0..2 {
+                let z = harmonics.rot[p][ax];
+                let mut acc = [1.0, 0.0];
+                for k in 0..KN {
+                    axis[p][ax][k] = acc;
+                    acc = cmul(acc, z);
+                }
+            }
+        }
+        let mut rot = vec![[[[0.0; 2]; 2 * KN - 1]; KN]; 3];
+        for (p, table) in rot.iter_mut().enumerate() {
+            for (ky, row) in table.iter_mut().enumerate() {
+                for (i, v) in row.iter_mut().enumerate() {
+                    let kx = i as i64 - FOURIER_K_MAX as i64;
+                    let rx = axis[p][0][kx.unsigned_abs() as usize];
+                    let rx = if kx < 0 { [rx[0], -rx[1]] } else { rx };
+                    *v = cmul(rx, axis[p][1][ky]);
+                }
+            }
+        }
+        let mix = [0, 1, 2]
+            .map(|k| [0, 1, 2].map(|p| setup.crosstalk[k][p] / setup.screen.rects[p].area()));
+        Frame {
+            setup,
+            harmonics,
+            classifier: Classifier::new(setup),
+            rot,
+            mix,
+            avx2: has_avx2(),
+        }
+    }
+
+    /// One row of tiles: `rows` holds the window rows `row0 ..` (up to [`TILE`] of them).
+    /// One row of tiles: `rows` holds the window rows `row0 ..` (up to [`TILE`] of them).
+    /// Two neighbouring Fourier tiles of the same drive share one set of harmonics (anchored
+    /// between them, with gradients across both): the amplitudes change by ≈ 10⁻⁴ over 16 px.
+    fn tile_row(&self, row0: u32, rows: &mut [f32]) -> Result<SpectralTimings, RenderError> {
+        let [_, _, w, _] = self.setup.window_px;
+        let nh = (rows.len() / w as usize) as u32;
+        let mut st = SpectralTimings::default();
+        let mut sc = Scratch::new();
+        let tiles_x = w.div_ceil(TILE);
+        let tile_at = |tx: u32| -> Result<([u32; 4], [[f64; 10]; 9], TileClass), RenderError> {
+            let px = tx * TILE;
+            let tile = [px, row0, TILE.min(w - px), nh];
+            let nodes = tile_nodes(self.setup, px, row0, tile[2], nh)?;
+            let class = self.classifier.classify(&nodes).0;
+            Ok((tile, nodes, class))
+        };
+        let mut next = None;
+        let mut tx = 0;
+        while tx < tiles_x {
+            let (tile, nodes, class) = match next.take() {
+                Some(t) => t,
+                None => tile_at(tx)?,
+            };
+            let (mx, my) = (node_spacing(tile[2]), node_spacing(nh));
+            if class == TileClass::Fourier && tile[2] == TILE && tx + 1 < tiles_x {
+                let right = tile_at(tx + 1)?;
+                if right.2 == TileClass::Fourier
+                    && right.0[2] == TILE
+                    && self.same_drive(&nodes[4], &right.1[4])
+                {
+                    // Anchor at the right-middle node of the left tile (pixel (2m, m)); the u
+                    // gradient from the right tile's right-middle node one tile further, the v
+                    // gradient from the left tile's bottom-right node.
+                    let anchor = Anchor {
+                        at: &nodes[5],
+                        u: &right.1[5],
+                        v: &nodes[8],
+                        spacing: [TILE as f64, my],
+                    };
+                    if self.tile_terms(&anchor, &mut sc, &mut st) {
+                        st.tiles[1] += 2;
+                        self.eval_tile(&nodes, tile, [2.0 * mx, my], rows, &mut sc, None)?;
+                        let (rt, rn, _) = &right;
+                        self.eval_tile(rn, *rt, [2.0 * mx - TILE as f64, my], rows, &mut sc, None)?;
+                        tx += 2;
+                        continue;
+                    }
+                }
+                next = Some(right);
+            }
+            let anchor = Anchor {
+                at: &nodes[4],
+                u: &nodes[5],
+                v: &nodes[7],
+                spacing: [mx, my],
+            };
+            match class {
+                TileClass::Zero => st.tiles[0] += 1,
+                TileClass::Fourier if self.tile_terms(&anchor, &mut sc, &mut st) => {
+                    st.tiles[1] += 1;
+                    self.eval_tile(&nodes, tile, [mx, my], rows, &mut sc, None)?;
+                }
+                TileClass::General
+                    if self.setup.screen.drive.is_none()
+                        && self.tile_terms(&anchor, &mut sc, &mut st) =>
+                {
+                    // Uniform content at the screen's border: the pixels whose every primary
+                    // the reference itself sums by the Fourier series go to the harmonics.
+                    st.tiles[2] += 1;
+                    let route = Some(&mut st.general_pixels);
+                    self.eval_tile(&nodes, tile, [mx, my], rows, &mut sc, route)?;
+                }
+                _ => {
+                    st.tiles[2] += 1;
+                    st.general_pixels[1] += (tile[2] * nh) as u64;
+                    self.reference_tile(tile, rows)?;
+                }
+            }
+            tx += 1;
+        }
+        Ok(st)
+    }
+
+    /// The drive (per primary) of the cells under two footprint nodes: one value when uniform.
+    fn same_drive(&self, a: &[f64; 10], b: &[f64; 10]) -> bool {
+        let s = &self.setup.screen;
+        s.drive.is_none()
+            || s.drive_at(a[0].floor() as i64, a[1].floor() as i64)
+                == s.drive_at(b[0].floor() as i64, b[1].floor() as i64)
+    }
+
+    /// A tile pixel by pixel with the f64 reference.
+    fn reference_tile(
+        &self,
+        [px, row0, nw, nh]: [u32; 4],
+        rows: &mut [f32],
+    ) -> Result<(), RenderError> {
+        for v in 0..nh {
+            for u in 0..nw {
+                self.reference_pixel(px + u, row0 + v, rows)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Window pixel `(x, y)` (row `y` relative to the tile row) by the f64 reference.
+    fn reference_pixel(&self, x: u32, y: u32, rows: &mut [f32]) -> Result<(), RenderError> {
+        let s = self.setup;
+        let [x0, y0, w, _] = s.window_px;
+        let row0 = y - y % TILE;
+        let (gx, gy) = (x0 + x, y0 + y);
+        rows[((y - row0) * w + x) as usize] = s
+            .pixel_electrons_with::<FastErf>(&self.harmonics, gx, gy)
+            .ok_or(RenderError::NotInView { x: gx, y: gy })?;
+        Ok(())
+    }
+
+    /// The harmonic coefficients per filter colour at an anchor node, and their gradients from
+    /// the anchor's right and lower nodes; `false` when a primary at the anchor has no PSF or
+    /// needs more harmonics than the Fourier path has (the tile then goes to the reference).
+    fn tile_terms(&self, anchor: &Anchor<'_>, sc: &mut Scratch, st: &mut SpectralTimings) -> bool {
+        let s = self.setup;
+        let c = anchor.at;
+        let (oi, oj) = (c[0].floor(), c[1].floor());
+        let mut k = [[0usize; 2]; 3];
+        let mut drive = [0.0f64; 3];
+        for p in 0..3 {
+            drive[p] = match &s.screen.drive {
+                None => s.screen.uniform[p] as f64,
+                // Flat over the tile's reach (the classifier checked): the centre cell's value.
+                Some(_) => s.screen.drive_at(oi as i64, oj as i64)[p] as f64,
+            };
+            for ax in 0..2 {
+                let sigma = c[6 + p] * blur_norm(c[2 + 2 * ax], c[3 + 2 * ax]);
+                match fourier_terms(sigma) {
+                    Some(n) if c[6 + p] > 0.0 => k[p][ax] = n,
+                    _ => return false,
+                }
+            }
+        }
+        let [m0, mu, mv] = &mut sc.models;
+        m0.set(self, c, &k);
+        mu.set(self, anchor.u, &k);
+        mv.set(self, anchor.v, &k);
+        let spacing = anchor.spacing;
+        let weights: [[f64; 3]; 3] =
+            [0, 1, 2].map(|k| [0, 1, 2].map(|p| self.mix[k][p] * drive[p]));
+        let wmax = [0, 1, 2].map(|p| (0..3).map(|k| weights[k][p].abs()).fold(0.0, f64::max));
+        for (col, (t, g)) in sc.terms.iter_mut().zip(sc.grads.iter_mut()).enumerate() {
+            t.clear();
+            g.clear();
+            t.dc = (0..3)
+                .map(|p| weights[col][p] * m0.amp[p][0][0] * m0.amp[p][1][0])
+                .sum::<f64>() as f32;
+        }
+        let kmax = [0, 1].map(|ax| (0..3).map(|p| k[p][ax]).max().unwrap_or(0));
+        // 2 |a_x a_y| w bounds each primary's term (|G| ≤ 1): rows and terms that cannot pass
+        // the cut skip the transfer functions.
+        let bx = [0, 1, 2].map(|p| m0.amp[p][0].map(|a| (2.0 * a * wmax[p]).abs()));
+        let bx_max = bx.map(|b| b.iter().fold(0.0f64, |m, &v| m.max(v)));
+        for ky in 0..=kmax[1] {
+            let ay = [0, 1, 2].map(|p| m0.amp[p][1][ky].abs());
+            if (0..3).map(|p| bx_max[p] * ay[p]).sum::<f64>() < TERM_CUT {
+                continue;
+            }
+            let kx_lo = if ky == 0 { 1 } else { -(kmax[0] as i64) };
+            for kx in kx_lo..=kmax[0] as i64 {
+                let ukx = kx.unsigned_abs() as usize;
+                let bound = bx[0][ukx] * ay[0] + bx[1][ukx] * ay[1] + bx[2][ukx] * ay[2];
+                if bound < TERM_CUT {
+                    continue;
+                }
+                let z0 = m0.primaries(self, kx, ky);
+                let mut zg: Option<([[f64; 2]; 3], [[f64; 2]; 3])> = None;
+                for col in 0..3 {
+                    let mix = |z: &[[f64; 2]; 3]| {
+                        let mut v = [0.0f64; 2];
+                        for p in 0..3 {
+                            v[0] += weights[col][p] * z[p][0];
+                            v[1] += weights[col][p] * z[p][1];
+                        }
+                        v
+                    };
+                    let c0 = mix(&z0);
+                    if c0[0].abs() + c0[1].abs() < TERM_CUT {
+                        continue;
+                    }
+                    sc.terms[col].push(kx, ky, [c0[0] as f32, c0[1] as f32]);
+                    let (zu, zv) = zg.get_or_insert_with(|| {
+                        (mu.primaries(self, kx, ky), mv.primaries(self, kx, ky))
+                    });
+                    let (cu, cv) = (mix(zu), mix(zv));
+                    let du = [(cu[0] - c0[0]) / spacing[0], (cu[1] - c0[1]) / spacing[0]];
+                    let dv = [(cv[0] - c0[0]) / spacing[1], (cv[1] - c0[1]) / spacing[1]];
+                    let reach = (du[0].abs() + du[1].abs()) * spacing[0]
+                        + (dv[0].abs() + dv[1].abs()) * spacing[1];
+                    if reach >= GRADIENT_CUT {
+                        sc.grads[col].push(kx, ky, [du[0], du[1], dv[0], dv[1]].map(|v| v as f32));
+                    }
+                }
+            }
+        }
+        for (t, g) in sc.terms.iter().zip(&sc.grads) {
+            st.harmonics[0] += t.kx.len() as u64;
+            st.harmonics[1] += g.kx.len() as u64;
+        }
+        true
+    }
+
+    /// Evaluates a tile's pixels from the harmonics in `sc`, colour by colour, [`LANES`] at a
+    /// time; `anchor_px` is where (in pixels from the tile's first pixel) the harmonics' anchor
+    /// lies, from which the gradients count.
+    /// With `route`, each pixel is first checked to be one the reference sums by the Fourier
+    /// series for every primary and both axes; the others are computed by the reference.
+    /// `tile` = `[px, row0, nw, nh]`: its first column and row in the window, and its size.
+    fn eval_tile(
+        &self,
+        nodes: &[[f64; 10]; 9],
+        [px, row0, nw, nh]: [u32; 4],
+        anchor_px: [f64; 2],
+        rows: &mut [f32],
+        sc: &mut Scratch,
+        mut route: Option<&mut [u64; 3]>,
+    ) -> Result<(), RenderError> {
+        let s = self.setup;
+        let [x0, y0, w, _] = s.window_px;
+        let (mx, my) = (node_spacing(nw), node_spacing(nh));
+        let (oi, oj) = (nodes[4][0].floor(), nodes[4][1].floor());
+        for list in sc.pixels.iter_mut() {
+            list.clear();
+        }
+        // The interpolated values: q relative to the origin cell and the relative illumination.
+        let rel = nodes.map(|n| [n[0] - oi, n[1] - oj, n[9]]);
+        let wxs: Vec<[f64; 3]> = (0..nw).map(|u| lagrange((u as f64 - mx) / mx)).collect();
+        for v in 0..nh {
+            let wy = lagrange((v as f64 - my) / my);
+            for (u, wx) in (0..nw).zip(&wxs) {
+                let mut q = [0.0f64; 3];
+                for b in 0..3 {
+                    for a in 0..3 {
+                        let wgt = wx[a] * wy[b];
+                        let nd = &rel[b * 3 + a];
+                        for c in 0..3 {
+                            q[c] += wgt * nd[c];
+                        }
+                    }
+                }
+                if let Some(count) = route.as_deref_mut() {
+                    let mut f = [0.0f64; 10];
+                    for b in 0..3 {
+                        for a in 0..3 {
+                            let wgt = wx[a] * wy[b];
+                            for (fc, nc) in f.iter_mut().zip(&nodes[b * 3 + a]) {
+                                *fc += wgt * nc;
+                            }
+                        }
+                    }
+                    match self.pixel_path(&f) {
+                        PixelPath::Harmonics => count[0] += 1,
+                        PixelPath::Reference => {
+                            count[1] += 1;
+                            self.reference_pixel(px + u, row0 + v, rows)?;
+                            continue;
+                        }
+                        PixelPath::Zero => {
+                            count[2] += 1;
+                            rows[(v * w + px + u) as usize] = 0.0;
+                            continue;
+                        }
+                    }
+                }
+                let k = s.color_at(x0 + px + u, y0 + row0 + v);
+                sc.pixels[k].push((
+                    (v * w + px + u) as usize,
+                    [
+                        q[0] as f32,
+                        q[1] as f32,
+                        q[2] as f32,
+                        (u as f64 - anchor_px[0]) as f32,
+                        (v as f64 - anchor_px[1]) as f32,
+                    ],
+                ));
+            }
+        }
+        let e = s.electrons_per_unit as f32;
+        for (k, pixels) in sc.pixels.iter().enumerate() {
+            for chunk in pixels.chunks(LANES) {
+                let mut lanes = [[0.0f32; LANES]; 4];
+                for (l, (_, q)) in chunk.iter().enumerate() {
+                    lanes[0][l] = q[0];
+                    lanes[1][l] = q[1];
+                    lanes[2][l] = q[3];
+                    lanes[3][l] = q[4];
+                }
+                let val = eval_lanes_best(
+                    self.avx2,
+                    &sc.terms[k],
+                    &sc.grads[k],
+                    &lanes,
+                    &mut sc.powers,
+                );
+                for (l, &(idx, q)) in chunk.iter().enumerate() {
+                    rows[idx] = e * q[2] * val[l];
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// How a pixel of a general tile with uniform content, footprint values `f`, is computed:
+    /// by harmonics when the reference sums every primary by the Fourier series along both
+    /// axes (σ > 0, within the harmonic limit, every cell its nodes' blur reaches on the screen,
+    /// with a margin); zero when every primary's reach lies off the screen along some axis
+    /// (the reference's clamped sums are then empty); else by the reference.
+    fn pixel_path(&self, f: &[f64; 10]) -> PixelPath {
+        let s = self.setup;
+        let res = s.screen.resolution_px.map(f64::from);
+        let tm = s.aperture_px * s.nodes.first().map_or(0.0, |n| n.0.abs());
+        let (mut inside, mut off) = (true, true);
+        for p in 0..3 {
+            let r = s.screen.rects[p];
+            let (lo, hi) = ([r.x0, r.y0], [r.x1, r.y1]);
+            let mut p_off = false;
+            for ax in 0..2 {
+                let (ja, jb) = (f[2 + 2 * ax], f[3 + 2 * ax]);
+                let sc = f[6 + p] * blur_norm(ja, jb);
+                let reach = REACH_SIGMAS * sc + tm * (ja.abs() + jb.abs()) + CLASS_MARGIN_CELLS;
+                let (c0, c1) = (
+                    (f[ax] - reach - hi[ax]).floor(),
+                    (f[ax] + reach - lo[ax]).floor(),
+                );
+                inside &=
+                    f[6 + p] > 0.0 && fourier_terms(sc).is_some() && c0 >= 0.0 && c1 < res[ax];
+                p_off |= f[6 + p] > 0.0 && (c1 < 0.0 || c0 >= res[ax]);
+            }
+            off &= p_off;
+        }
+        if inside {
+            PixelPath::Harmonics
+        } else if off {
+            PixelPath::Zero
+        } else {
+            PixelPath::Reference
+        }
+    }
+}
+
+/// How [`Frame::pixel_path`] computes one pixel.
+enum PixelPath {
+    Harmonics,
+    Reference,
+    Zero,
+}
+
+/// Per-worker power tables of [`eval_lanes`]: `e^{2πi k qx}` for `k = −K..=K` at index
+/// `k + K`, and `e^{2πi k qy}` for `k = 0..=K`.
+struct Powers {
+    xr: [[f32; LANES]; 2 * KN + 1],
+    xi: [[f32; LANES]; 2 * KN + 1],
+    yr: [[f32; LANES]; KN],
+    yi: [[f32; LANES]; KN],
+}
+
+impl Powers {
+    fn new() -> Box<Powers> {
+        Box::new(Powers {
+            xr: [[0.0; LANES]; 2 * KN + 1],
+            xi: [[0.0; LANES]; 2 * KN + 1],
+            yr: [[0.0; LANES]; KN],
+            yi: [[0.0; LANES]; KN],
+        })
+    }
+}
+
+/// [`eval_lanes`] compiled for AVX2 when the CPU has it (one instruction per lane group instead
+/// of two SSE2 ones), else for the baseline. The two give the same bits: Rust contracts no
+/// multiply-add into an FMA, and the lanes are independent.
+fn eval_lanes_best(
+    avx2: bool,
+    t: &Terms<2>,
+    g: &Terms<4>,
+    lanes: &[[f32; LANES]; 4],
+    pw: &mut Powers,
+) -> [f32; LANES] {
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        return eval_lanes_avx2_call(t, g, lanes, pw);
+    }
+    let _ = avx2;
+    eval_lanes(t, g, lanes, pw)
+}
+
+/// Whether [`eval_lanes_best`] may take the AVX2 path on this CPU.
+fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+fn eval_lanes_avx2_call(
+    t: &Terms<2>,
+    g: &Terms<4>,
+    lanes: &[[f32; LANES]; 4],
+    pw: &mut Powers,
+) -> [f32; LANES] {
+    // SAFETY: only called when `has_avx2()` found the feature on this CPU.
+    unsafe { eval_lanes_avx2(t, g, lanes, pw) }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn eval_lanes_avx2(
+    t: &Terms<2>,
+    g: &Terms<4>,
+    lanes: &[[f32; LANES]; 4],
+    pw: &mut Powers,
+) -> [f32; LANES] {
+    eval_lanes(t, g, lanes, pw)
+}
+
+/// `dc + Re Σ C e^{2πi (kx qx + ky qy)} + du · Re Σ ∂C/∂u e^{…} + dv · Re Σ ∂C/∂v e^{…}` for
+/// [`LANES`] pixels; `lanes` = qx, qy, du, dv.
+#[inline(always)]
+fn eval_lanes(
+    t: &Terms<2>,
+    g: &Terms<4>,
+    lanes: &[[f32; LANES]; 4],
+    pw: &mut Powers,
+) -> [f32; LANES] {
+    let kxn = t.kx_max.max(g.kx_max);
+    let kyn = t.ky_max.max(g.ky_max);
+    let Powers { xr, xi, yr, yi } = pw;
+    let ex = cis_lanes(&lanes[0]);
+    let ey = cis_lanes(&lanes[1]);
+    powers(&ex, kxn, &mut xr[kxn..], &mut xi[kxn..]);
+    for k in 1..=kxn {
+        xr[kxn - k] = xr[kxn + k];
+        xi[kxn - k] = xi[kxn + k].map(|v| -v);
+    }
+    powers(&ey, kyn, yr, yi);
+    let mut acc = [t.dc; LANES];
+    for &(ky, a, b) in &t.rows {
+        let mut ir = [0.0f32; LANES];
+        let mut ii = [0.0f32; LANES];
+        for j in a..b {
+            let idx = (t.kx[j] + kxn as i32) as usize;
+            let [cr, ci] = t.c[j];
+            let (pr, pi) = (&xr[idx], &xi[idx]);
+            for l in 0..LANES {
+                ir[l] += cr * pr[l] - ci * pi[l];
+                ii[l] += cr * pi[l] + ci * pr[l];
+            }
+        }
+        let (pr, pi) = (&yr[ky], &yi[ky]);
+        for l in 0..LANES {
+            acc[l] += ir[l] * pr[l] - ii[l] * pi[l];
+        }
+    }
+    let (du, dv) = (&lanes[2], &lanes[3]);
+    for &(ky, a, b) in &g.rows {
+        let mut ir = [0.0f32; LANES];
+        let mut ii = [0.0f32; LANES];
+        for j in a..b {
+            let idx = (g.kx[j] + kxn as i32) as usize;
+            let [ur, ui, vr, vi] = g.c[j];
+            let (pr, pi) = (&xr[idx], &xi[idx]);
+            for l in 0..LANES {
+                // The coefficient at this pixel's offset from the centre, times e^{2πi kx qx}.
+                let (cr, ci) = (ur * du[l] + vr * dv[l], ui * du[l] + vi * dv[l]);
+                ir[l] += cr * pr[l] - ci * pi[l];
+                ii[l] += cr * pi[l] + ci * pr[l];
+            }
+        }
+        let (pr, pi) = (&yr[ky], &yi[ky]);
+        for l in 0..LANES {
+            acc[l] += ir[l] * pr[l] - ii[l] * pi[l];
+        }
+    }
+    acc
+}
+
+/// `out[k] = z^k` for `k = 0..=n` (real parts in `re`, imaginary in `im`).
+#[inline(always)]
+fn powers(
+    z: &([f32; LANES], [f32; LANES]),
+    n: usize,
+    re: &mut [[f32; LANES]],
+    im: &mut [[f32; LANES]],
+) {
+    re[0] = [1.0; LANES];
+    im[0] = [0.0; LANES];
+    for k in 1..=n {
+        let (pr, pi) = (re[k - 1], im[k - 1]);
+        for l in 0..LANES {
+            re[k][l] = pr[l] * z.0[l] - pi[l] * z.1[l];
+            im[k][l] = pr[l] * z.1[l] + pi[l] * z.0[l];
+        }
+    }
+}
+
+/// `e^{2πi x}` per lane: the turn is reduced to [−½, ½], a quarter of it evaluated by Taylor
+/// polynomials (|θ| ≤ π/4, error < 3·10⁻⁸) and squared twice.
+#[inline(always)]
+fn cis_lanes(x: &[f32; LANES]) -> ([f32; LANES], [f32; LANES]) {
+    let mut c = [0.0f32; LANES];
+    let mut s = [0.0f32; LANES];
+    for l in 0..LANES {
+        // Round to nearest by the 1.5·2²³ trick (|x| ≪ 2²²: q is relative to the tile).
+        let r = x[l] - ((x[l] + 12_582_912.0) - 12_582_912.0);
+        let t = r * (std::f32::consts::TAU / 4.0);
+        let t2 = t * t;
+        let mut cl = 1.0
+            + t2 * (-1.0 / 2.0
+                + t2 * (1.0 / 24.0
+                    + t2 * (-1.0 / 720.0 + t2 * (1.0 / 40320.0 - t2 * (1.0 / 3628800.0)))));
+        let mut sl = t
+            * (1.0
+                + t2 * (-1.0 / 6.0
+                    + t2 * (1.0 / 120.0 + t2 * (-1.0 / 5040.0 + t2 * (1.0 / 362880.0)))));
+        for _ in 0..2 {
+            (cl, sl) = (cl * cl - sl * sl, 2.0 * cl * sl);
+        }
+        c[l] = cl;
+        s[l] = sl;
+    }
+    (c, s)
+}
+
+/// Length of a Jacobian row, as the reference computes it for the pulled-back blur (the same
+/// bits, so both decide the harmonic count alike).
+#[inline]
+fn blur_norm(a: f64, b: f64) -> f64 {
+    (a.powi(2) + b.powi(2)).sqrt()
+}
+
+/// `e^{2πi x}` as `[cos, sin]`, reduced to one turn first.
+fn cis_turns(x: f64) -> [f64; 2] {
+    let (s, c) = (std::f64::consts::TAU * (x - x.round())).sin_cos();
+    [c, s]
+}
+
+fn cmul(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
+    [a[0] * b[0] - a[1] * b[1], a[0] * b[1] + a[1] * b[0]]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn setup(extra: &[&str]) -> Setup {
+        let text = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../scenes/default.toml"
+        ))
+        .expect("default scene");
+        let ov: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+        let scene =
+            moire_model::Scene::from_toml(&text, "default.toml", std::path::Path::new("."), &ov)
+                .expect("scene");
+        Setup::new(&scene).expect("setup")
+    }
+
+    /// Largest and RMS |fast − reference| as a fraction of the full well, and the tile counts.
+    fn compare(extra: &[&str]) -> (f64, f64, [u64; 3]) {
+        let s = setup(extra);
+        let (fast, tm) = expected_electrons_timed(&s).expect("fast");
+        let reference = s.expected_electrons_cpu().expect("reference");
+        let (mut max, mut sq) = (0.0f64, 0.0f64);
+        for (a, b) in fast.iter().zip(&reference) {
+            let d = (*a as f64 - *b as f64).abs() / s.full_well_e;
+            max = max.max(d);
+            sq += d * d;
+        }
+        (max, (sq / fast.len() as f64).sqrt(), tm.tiles)
+    }
+
+    /// The tile kernel agrees with the f64 reference far inside 1 DN (10⁻³ of full scale at
+    /// 10 bits) on windows that take every tile class: the screen's interior, its corner, a
+    /// strong tilt with distortion, a rolled LED wall, a flat-patterned content and a Quad
+    /// Bayer sensor.
+    #[test]
+    fn matches_reference_on_windows() {
+        let cases: [&[&str]; 6] = [
+            &["render.window_px=[1888,1384,128,128]"],
+            &["render.window_px=[0,0,256,256]", "pose.distance_mm=300"],
+            &[
+                "render.window_px=[1500,900,128,128]",
+                "camera.distortion=[0.05,-0.02,0.001,0.0005,0.0]",
+                "pose.yaw_deg=25.0",
+                "pose.pitch_deg=-15.0",
+                "pose.roll_deg=21.0",
+            ],
+            &[
+                "screen.id=\"S4\"",
+                "pose.distance_mm=3300",
+                "pose.yaw_deg=-4.0",
+                "pose.roll_deg=3.0",
+                "render.window_px=[1950,1450,128,128]",
+            ],
+            &[
+                "screen.content=\"checkerboard:64\"",
+                "render.window_px=[1900,1400,128,128]",
+            ],
+            &["camera.id=\"C6\"", "render.window_px=[3900,2900,128,128]"],
+        ];
+        for extra in cases {
+            let (max, rms, tiles) = compare(extra);
+            eprintln!("{extra:?}: max {max:.2e}, RMS {rms:.2e} of full well, tiles {tiles:?}");
+            assert!(
+                max < 2e-5 && rms < 5e-6,
+                "{extra:?}: max {max:.2e}, RMS {rms:.2e}"
+            );
+        }
+    }
+
+    /// The AVX2 and baseline evaluations give the same bits (no FMA contraction, independent
+    /// lanes), so a photo does not depend on the CPU it was rendered on.
+    #[test]
+    fn avx2_and_baseline_agree_bit_for_bit() {
+        if !has_avx2() {
+            eprintln!("SKIPPED: this CPU has no AVX2");
+            return;
+        }
+        let s = setup(&["render.window_px=[1500,900,128,128]", "pose.roll_deg=21.0"]);
+        let (a, _) = integrate(&s, false).expect("baseline");
+        let (b, _) = integrate(&s, true).expect("avx2");
+        assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
+    }
+
+    /// The vector `sincos` is accurate to a few f32 ulps over whole turns.
+    #[test]
+    fn cis_lanes_is_accurate() {
+        let mut worst = 0.0f64;
+        for i in 0..10_000 {
+            let x: [f32; LANES] = std::array::from_fn(|l| (i * LANES + l) as f32 * 7.3e-4 - 29.0);
+            let (c, s) = cis_lanes(&x);
+            for l in 0..LANES {
+                let a = std::f64::consts::TAU * x[l] as f64;
+                worst = worst.max(
+                    (c[l] as f64 - a.cos())
+                        .abs()
+                        .max((s[l] as f64 - a.sin()).abs()),
+                );
+            }
+        }
+        assert!(worst < 2e-6, "worst error {worst:.2e}");
+    }
+}
