@@ -3,10 +3,17 @@
 //! - `test`: install what the tests need (Mesa lavapipe, when run as root on Debian) and run the
 //!   whole test suite in release mode (one shared build);
 //! - `bench`: the renderer's convergence and speed figures and the estimator's time per photo
-//!   and mode (`docs/performance.md`).
+//!   and mode (`docs/performance.md`), then the yardstick (5 runs of each side);
+//! - `yardstick [REPS]`: the render-speed yardstick alone: the whole-process time of
+//!   `moire render scenes/default.toml` against that of the classic non-physical synthetic-moiré
+//!   pipeline (numpy + OpenCV, `xtask/classic_recipe.py`) at the same 4032 × 3024 size, REPS runs
+//!   of each (default 5), alternating, on this machine in this run; prints a Markdown table and
+//!   the ratio of the medians. Sets up a Python venv in `target/yardstick-venv` (skipped with a
+//!   note where Python or pip is unavailable).
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Stdio};
+use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 
@@ -18,8 +25,19 @@ fn main() -> Result<()> {
         "demo" => demo(),
         "test" => test(),
         "bench" => bench(),
+        "yardstick" => {
+            let reps = match std::env::args().nth(2) {
+                None => YARDSTICK_REPS,
+                Some(n) => n
+                    .parse::<usize>()
+                    .ok()
+                    .filter(|&n| n > 0)
+                    .with_context(|| format!("REPS must be a positive integer, not `{n}`"))?,
+            };
+            yardstick(reps)
+        }
         _ => {
-            eprintln!("usage: cargo xtask <demo|test|bench>");
+            eprintln!("usage: cargo xtask <demo|test|bench|yardstick [REPS]>");
             bail!("unknown task `{task}`")
         }
     }
@@ -174,5 +192,262 @@ fn bench() -> Result<()> {
         "default 12 MP scene, CPU reference, wall time incl. start-up and PNG writing: {:.1} s",
         t.elapsed().as_secs_f64()
     );
+    yardstick(YARDSTICK_REPS)
+}
+
+/// Runs of each side of the yardstick when none are asked for (and in `bench`).
+const YARDSTICK_REPS: usize = 5;
+/// The yardstick's Python packages (PyPI name, module, version), pinned: both install as
+/// wheels on CPython 3.11 (x86-64 Linux checked); they are reinstalled when the venv's differ.
+const YARDSTICK_PINS: [(&str, &str, &str); 2] = [
+    ("numpy", "numpy", "2.4.6"),
+    ("opencv-python-headless", "cv2", "4.14.0.94"),
+];
+
+/// The render-speed yardstick: our renderer's whole-process time ÷ the classic non-physical
+/// synthetic-moiré pipeline's (`xtask/classic_recipe.py`, numpy + OpenCV), both making a
+/// 4032 × 3024 photo, on this machine in this run. `reps` runs of each, alternating (so that
+/// load from other work falls on both alike), after one warm-up run of each that is not
+/// counted. Both are timed as whole processes, spawn to exit: start-up, imports and PNG writing
+/// are what a user pays.
+fn yardstick(reps: usize) -> Result<()> {
+    let Some(python) = yardstick_python()? else {
+        return Ok(());
+    };
+    run(cargo().args(["build", "--release", "-p", "moire-cli"]))?;
+    let out = Path::new("out/yardstick");
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let moire = || -> Result<Command> {
+        let mut cmd = Command::new("target/release/moire");
+        cmd.args(["render", "scenes/default.toml", "--out"])
+            .arg(out.join("moire"));
+        with_runtime_dir(&mut cmd)?;
+        Ok(cmd)
+    };
+    // The Python child gets the environment as it is, OPENBLAS_CORETYPE and OPENBLAS_L2_SIZE
+    // included where they are set: the recipe calls no BLAS routine (numpy's element-wise ops,
+    // its generator and OpenCV's own kernels), and whole-process times with and without
+    // OPENBLAS_CORETYPE=Haswell OPENBLAS_L2_SIZE=262144 were alike within the run-to-run
+    // spread here (1.6–2.8 s either way), so unsetting them would not make numpy faster.
+    let classic = || {
+        let mut cmd = Command::new(&python);
+        cmd.arg("xtask/classic_recipe.py")
+            .arg(out.join("classic.png"))
+            .args(["4032", "3024"]);
+        cmd
+    };
+    for var in ["OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE"] {
+        if let Some(v) = std::env::var_os(var) {
+            eprintln!(
+                "note: {var}={} is set; the classic recipe runs with it",
+                v.to_string_lossy()
+            );
+        }
+    }
+    let load_before = load_average();
+    eprintln!("+ {:?}", moire()?);
+    eprintln!("+ {:?}", classic());
+    eprintln!("yardstick: one warm-up run of each, then {reps} of each, alternating");
+    let mut last_moire = timed(&mut moire()?)?;
+    let mut last_classic = timed(&mut classic())?;
+    let (mut t_moire, mut t_classic) = (Vec::new(), Vec::new());
+    for i in 0..reps {
+        last_moire = timed(&mut moire()?)?;
+        last_classic = timed(&mut classic())?;
+        eprintln!(
+            "  run {}/{reps}: moire {:.2} s, classic {:.2} s",
+            i + 1,
+            last_moire.secs,
+            last_classic.secs
+        );
+        t_moire.push(last_moire.secs);
+        t_classic.push(last_classic.secs);
+    }
+    let load_after = load_average();
+    let (m, c) = (Spread::of(&mut t_moire), Spread::of(&mut t_classic));
+    println!("\n## Render-speed yardstick (4032 × 3024, whole process, {reps} runs each)\n");
+    println!("| command | median s | min s | max s |");
+    println!("|---|---:|---:|---:|");
+    println!(
+        "| `moire render scenes/default.toml` | {:.2} | {:.2} | {:.2} |",
+        m.median, m.min, m.max
+    );
+    println!(
+        "| classic recipe (numpy + OpenCV, `xtask/classic_recipe.py`) | {:.2} | {:.2} | {:.2} |",
+        c.median, c.min, c.max
+    );
+    println!(
+        "\nratio moire / classic (medians): {:.1}×\n",
+        m.median / c.median
+    );
+    println!("- load average before: {load_before}; after: {load_after}");
+    let notes: Vec<&str> = last_moire
+        .stderr
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect();
+    if notes.is_empty() {
+        println!("- moire backend: `auto`, no note on stderr (it found a Vulkan adapter)");
+    } else {
+        println!("- moire backend: `auto`; its stderr: {}", notes.join(" / "));
+    }
+    if let Some(line) = last_moire
+        .stdout
+        .lines()
+        .find(|l| l.starts_with("rendered"))
+    {
+        println!("- moire's own line (last run): {}", line.trim());
+    }
+    if let Some(line) = last_classic.stdout.lines().find(|l| !l.trim().is_empty()) {
+        println!("- {} (last run)", line.trim());
+    }
     Ok(())
+}
+
+/// The venv's Python with the pinned packages, made or updated when needed; `None` (after a
+/// note) where Python, venv or pip is unavailable, so that the yardstick is skipped.
+fn yardstick_python() -> Result<Option<PathBuf>> {
+    let venv = Path::new("target/yardstick-venv");
+    let python = venv.join(if cfg!(windows) {
+        "Scripts/python.exe"
+    } else {
+        "bin/python"
+    });
+    // Prints the installed versions, `numpy==… opencv-python-headless==…`.
+    let probe = format!(
+        "import importlib.metadata as m, {}; print(' '.join(f'{{p}}=={{m.version(p)}}' for p in {:?}))",
+        YARDSTICK_PINS.map(|(_, module, _)| module).join(", "),
+        YARDSTICK_PINS.map(|(package, _, _)| package)
+    );
+    let pins: Vec<String> = YARDSTICK_PINS
+        .iter()
+        .map(|(package, _, version)| format!("{package}=={version}"))
+        .collect();
+    let ready = || {
+        Command::new(&python)
+            .args(["-c", &probe])
+            .stderr(Stdio::null())
+            .output()
+            .map(|o| {
+                o.status.success() && String::from_utf8_lossy(&o.stdout).trim() == pins.join(" ")
+            })
+            .unwrap_or(false)
+    };
+    if ready() {
+        return Ok(Some(python));
+    }
+    let skip = |why: String| -> Result<Option<PathBuf>> {
+        eprintln!(
+            "note: {why}; skipping the yardstick (it needs Python 3 with venv and pip, and PyPI)"
+        );
+        Ok(None)
+    };
+    if !python.exists()
+        && let Err(e) = run(Command::new("python3").args(["-m", "venv"]).arg(venv))
+    {
+        // A half-made venv would be taken for a broken one next time: remove it.
+        let _ = std::fs::remove_dir_all(venv);
+        return skip(format!(
+            "cannot make a Python venv in {} ({e:#})",
+            venv.display()
+        ));
+    }
+    let mut pip = Command::new(&python);
+    pip.args([
+        "-m",
+        "pip",
+        "install",
+        "--quiet",
+        "--disable-pip-version-check",
+    ])
+    .args(&pins);
+    if let Err(e) = run(&mut pip) {
+        return skip(format!(
+            "cannot install {} ({e:#}; remove {} to start afresh)",
+            pins.join(" "),
+            venv.display()
+        ));
+    }
+    if !ready() {
+        return skip(format!(
+            "{} does not import {}",
+            python.display(),
+            pins.join(" ")
+        ));
+    }
+    Ok(Some(python))
+}
+
+/// A finished child: its wall time from spawn to exit, and what it wrote.
+struct Timed {
+    secs: f64,
+    stdout: String,
+    stderr: String,
+}
+
+/// Runs `cmd` to the end, its output captured, and times it from spawn to exit.
+fn timed(cmd: &mut Command) -> Result<Timed> {
+    cmd.stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let t = Instant::now();
+    let child = cmd
+        .spawn()
+        .with_context(|| format!("cannot start {cmd:?}"))?;
+    let out = child
+        .wait_with_output()
+        .with_context(|| format!("cannot wait for {cmd:?}"))?;
+    let secs = t.elapsed().as_secs_f64();
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    if !out.status.success() {
+        bail!("{cmd:?} failed with {}:\n{stderr}", out.status);
+    }
+    Ok(Timed {
+        secs,
+        stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
+        stderr,
+    })
+}
+
+/// Median, least and greatest of some run times.
+struct Spread {
+    median: f64,
+    min: f64,
+    max: f64,
+}
+
+impl Spread {
+    fn of(t: &mut [f64]) -> Self {
+        t.sort_by(f64::total_cmp);
+        let n = t.len();
+        let median = if n % 2 == 1 {
+            t[n / 2]
+        } else {
+            0.5 * (t[n / 2 - 1] + t[n / 2])
+        };
+        Spread {
+            median,
+            min: t[0],
+            max: t[n - 1],
+        }
+    }
+}
+
+/// `uptime`'s load averages (1, 5, 15 min), or `/proc/loadavg`'s where `uptime` is missing.
+fn load_average() -> String {
+    Command::new("uptime")
+        .output()
+        .ok()
+        .and_then(|o| {
+            let s = String::from_utf8_lossy(&o.stdout).into_owned();
+            s.split_once("load average")
+                .map(|(_, l)| l.trim_start_matches(['s', ':', ' ']).trim().to_string())
+        })
+        .or_else(|| {
+            std::fs::read_to_string("/proc/loadavg")
+                .ok()
+                .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(", "))
+        })
+        .unwrap_or_else(|| "unknown".into())
 }
