@@ -288,7 +288,7 @@ fn yardstick(reps: usize) -> Result<()> {
         .filter(|l| !l.is_empty())
         .collect();
     if notes.is_empty() {
-        println!("- moire backend: `auto`, no note on stderr (it found a Vulkan adapter)");
+        println!("- moire backend: `auto` (the default), no note on stderr");
     } else {
         println!("- moire backend: `auto`; its stderr: {}", notes.join(" / "));
     }
