@@ -129,13 +129,9 @@ pub fn demosaic_malvar(m: &Mosaic<'_>) -> Planes {
                 // The interior reads the mosaic directly, the 2-pixel border through the
                 // CFA-preserving fold; both sum the taps in the same order (same bits).
                 let out = if interior_y && x >= 2 && x + 2 < w {
-                    malvar_pixel(
-                        |dx, dy| m.values[(yi + dy) as usize * w + (xi + dx) as usize],
-                        c,
-                        row_c,
-                    )
+                    malvar_pixel(&Direct { v: m.values, i: y * w + x, w }, c, row_c)
                 } else {
-                    malvar_pixel(|dx, dy| m.at(xi + dx, yi + dy), c, row_c)
+                    malvar_pixel(&Folded { m, x: xi, y: yi }, c, row_c)
                 };
                 (r[x], g[x], b[x]) = (out[0], out[1], out[2]);
             }
@@ -173,31 +169,63 @@ const RB_AT_BR: [[f32; 5]; 5] = [
     [0.0, 0.0, -1.5, 0.0, 0.0],
 ];
 
-/// One Malvar pixel of filter colour `c` (`row_c`: the colour of its right neighbour), reading
-/// the mosaic at offsets through `at`.
+/// Mosaic values around one pixel, at offsets `(dx, dy)`.
+trait Taps {
+    fn at(&self, dx: isize, dy: isize) -> f32;
+}
+
+/// An interior pixel (index `i`): direct reads.
+struct Direct<'a> {
+    v: &'a [f32],
+    i: usize,
+    w: usize,
+}
+
+impl Taps for Direct<'_> {
+    #[inline(always)]
+    fn at(&self, dx: isize, dy: isize) -> f32 {
+        self.v[(self.i as isize + dy * self.w as isize + dx) as usize]
+    }
+}
+
+/// A pixel within 2 of the border: reads folded by whole CFA periods ([`Mosaic::at`]).
+struct Folded<'a, 'm> {
+    m: &'a Mosaic<'m>,
+    x: isize,
+    y: isize,
+}
+
+impl Taps for Folded<'_, '_> {
+    #[inline(always)]
+    fn at(&self, dx: isize, dy: isize) -> f32 {
+        self.m.at(self.x + dx, self.y + dy)
+    }
+}
+
+/// One Malvar pixel of filter colour `c` (`row_c`: the colour of its right neighbour).
 #[inline(always)]
-fn malvar_pixel(at: impl Fn(isize, isize) -> f32, c: usize, row_c: usize) -> [f32; 3] {
+fn malvar_pixel(t: &impl Taps, c: usize, row_c: usize) -> [f32; 3] {
     let mut out = [0.0f32; 3];
-    out[c] = at(0, 0);
+    out[c] = t.at(0, 0);
     if c == 1 {
         // Green: the colour sharing this row, and the other one in the column.
-        out[row_c] = malvar_apply(&RB_AT_G_ROW, &at);
-        out[2 - row_c] = malvar_apply(&RB_AT_G_COL, &at);
+        out[row_c] = malvar_apply(&RB_AT_G_ROW, t);
+        out[2 - row_c] = malvar_apply(&RB_AT_G_COL, t);
     } else {
-        out[1] = malvar_apply(&G_AT_RB, &at);
-        out[2 - c] = malvar_apply(&RB_AT_BR, &at);
+        out[1] = malvar_apply(&G_AT_RB, t);
+        out[2 - c] = malvar_apply(&RB_AT_BR, t);
     }
     out
 }
 
 /// One kernel's taps summed in row-major order, ÷ 8 (unrolled: the kernels are constants).
 #[inline(always)]
-fn malvar_apply(k: &[[f32; 5]; 5], at: &impl Fn(isize, isize) -> f32) -> f32 {
+fn malvar_apply(k: &[[f32; 5]; 5], t: &impl Taps) -> f32 {
     let mut s = 0.0;
     for (dy, row) in k.iter().enumerate() {
         for (dx, wt) in row.iter().enumerate() {
             if *wt != 0.0 {
-                s += wt * at(dx as isize - 2, dy as isize - 2);
+                s += wt * t.at(dx as isize - 2, dy as isize - 2);
             }
         }
     }
@@ -456,7 +484,7 @@ impl Isp {
         } else {
             0.0
         };
-        let lin: Vec<f32> = dn.iter().map(|&v| (v as f32 - black) * scale).collect();
+        let lin: Vec<f32> = dn.par_iter().map(|&v| (v as f32 - black) * scale).collect();
         let wb = self.gains(&lin, width, color);
         let mosaic = Mosaic {
             width,
