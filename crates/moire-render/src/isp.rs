@@ -76,24 +76,64 @@ impl Mosaic<'_> {
 /// a tent of radius `2·cell` for Quad Bayer).
 pub fn demosaic_bilinear(m: &Mosaic<'_>) -> Planes {
     let r = 2 * m.cell as isize;
-    let planes: Vec<[f32; 3]> = (0..m.width * m.height)
-        .into_par_iter()
-        .map(|i| {
-            let (x, y) = ((i % m.width) as isize, (i / m.width) as isize);
-            let mut acc = [0.0f64; 3];
+    let p = r as usize;
+    let (w, h) = (m.width, m.height);
+    // Per CFA phase (x mod p, y mod p): the taps in the order they are summed, their colours
+    // and tent weights, and the weight sum per colour (the same at every pixel of a phase).
+    let mut taps: Vec<Vec<(isize, isize, f64, usize)>> = Vec::with_capacity(p * p);
+    let mut wsums: Vec<[f64; 3]> = Vec::with_capacity(p * p);
+    for py in 0..p as isize {
+        for px in 0..p as isize {
+            let mut list = Vec::new();
             let mut wsum = [0.0f64; 3];
             for dy in -(r - 1)..r {
                 for dx in -(r - 1)..r {
-                    let w = ((r - dx.abs()) * (r - dy.abs())) as f64;
-                    let c = m.color_wrapped(x + dx, y + dy);
-                    acc[c] += w * m.at(x + dx, y + dy) as f64;
-                    wsum[c] += w;
+                    let wt = ((r - dx.abs()) * (r - dy.abs())) as f64;
+                    let c = m.color_wrapped(px + dx, py + dy);
+                    list.push((dx, dy, wt, c));
+                    wsum[c] += wt;
                 }
             }
-            [0, 1, 2].map(|c| (acc[c] / wsum[c]) as f32)
-        })
-        .collect();
-    to_planes(m.width, m.height, &planes)
+            taps.push(list);
+            wsums.push(wsum);
+        }
+    }
+    let mut planes = Planes {
+        width: w,
+        height: h,
+        rgb: [vec![0.0; w * h], vec![0.0; w * h], vec![0.0; w * h]],
+    };
+    let reach = (r - 1) as usize;
+    let [pr, pg, pb] = &mut planes.rgb;
+    pr.par_chunks_mut(w)
+        .zip(pg.par_chunks_mut(w))
+        .zip(pb.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(y, ((rr, gg), bb))| {
+            let interior_y = y >= reach && y + reach < h;
+            for x in 0..w {
+                let phase = (y % p) * p + x % p;
+                let mut acc = [0.0f64; 3];
+                if interior_y && x >= reach && x + reach < w {
+                    let t = Direct { v: m.values, i: y * w + x, w };
+                    for &(dx, dy, wt, c) in &taps[phase] {
+                        acc[c] += wt * t.at(dx, dy) as f64;
+                    }
+                } else {
+                    let t = Folded { m, x: x as isize, y: y as isize };
+                    for &(dx, dy, wt, c) in &taps[phase] {
+                        acc[c] += wt * t.at(dx, dy) as f64;
+                    }
+                }
+                let ws = &wsums[phase];
+                (rr[x], gg[x], bb[x]) = (
+                    (acc[0] / ws[0]) as f32,
+                    (acc[1] / ws[1]) as f32,
+                    (acc[2] / ws[2]) as f32,
+                );
+            }
+        });
+    planes
 }
 
 /// Malvar–He–Cutler (ICASSP 2004) gradient-corrected bilinear demosaic, for Bayer mosaics.
