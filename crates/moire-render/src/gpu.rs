@@ -45,8 +45,6 @@ pub const SHADER: &str = include_str!("../../../shaders/integrate.wgsl");
 const MAX_BINDING: u64 = 128 << 20;
 /// Target size of one band's output, bytes.
 const BAND_BYTES: u64 = 32 << 20;
-/// Words of the uniform block (69 vec4).
-const PARAM_WORDS: usize = 69 * 4;
 /// Workgroups per row of a tile-list dispatch (`LIST_STRIDE` in the shader).
 const LIST_STRIDE: u32 = 32768;
 
@@ -406,7 +404,7 @@ impl GpuContext {
         );
         let params_buf = self.buffer(
             "params",
-            PARAM_WORDS as u64 * 4,
+            std::mem::size_of::<Params>() as u64,
             wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
         );
         let out_buf = self.buffer(
@@ -510,9 +508,9 @@ impl GpuContext {
                     .write_buffer(&list_buf, 0, bytemuck::cast_slice(&list));
             }
             let mut pv = params(setup, row0, rows, tiles_x);
-            pv[PARAM_WORDS - 4..].copy_from_slice(&[n_fourier, n_general, LIST_STRIDE, 0]);
+            pv.list = [n_fourier, n_general, LIST_STRIDE, 0];
             self.queue
-                .write_buffer(&params_buf, 0, bytemuck::cast_slice(&pv));
+                .write_buffer(&params_buf, 0, bytemuck::bytes_of(&pv));
             tm.upload_s += t.elapsed().as_secs_f64();
 
             let t = Instant::now();
@@ -599,64 +597,102 @@ impl GpuContext {
     }
 }
 
-/// The uniform block of one band (layout of `Params` in the shader).
-fn params(setup: &Setup, row0: u32, rows: u32, tiles_x: u32) -> Vec<u32> {
+/// The kernel's uniform block, field for field the WGSL `Params` struct of
+/// `shaders/integrate.wgsl` (every field a 16-byte vec4 or array of them, so the std140 layout
+/// is the C layout; `params_struct_matches_the_shader` checks names and offsets with naga).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Params {
+    /// Window width, first row of this band (window-relative), rows in this band, tiles across.
+    pub win: [u32; 4],
+    /// Screen width, screen height (cells), uniform-drive flag, Gauss–Legendre nodes per axis.
+    pub screen: [i32; 4],
+    /// CFA colour of 2×2 block position (c, r) at index r · 2 + c.
+    pub cfa: [u32; 4],
+    /// CFA cell side (px), window x0, window y0 (full image), unused.
+    pub cfa2: [u32; 4],
+    /// Uniform drive r, g, b; electrons per unit.
+    pub uni: [f32; 4],
+    /// Half aperture (px), aperture side² (px²), aperture side (px), unused.
+    pub aper: [f32; 4],
+    /// Subpixel rectangle per primary: x0, y0, x1, y1 (cells).
+    pub rects: [[f32; 4]; 3],
+    /// Subpixel rectangle areas (cells²).
+    pub rect_area: [f32; 4],
+    /// Crosstalk row per filter colour k: its response to primaries 0..2.
+    pub xtalk: [[f32; 4]; 3],
+    /// Gauss–Legendre nodes on [−½, ½]: (t, w, 0, 0).
+    pub nodes: [[f32; 4]; 16],
+    /// Per primary p and axis a, the harmonic amplitudes `2 sin(πkw)/(πk)`, k = 1..K_MAX, at
+    /// flat index (p · 2 + a) · K_MAX + k − 1.
+    pub harm: [[f32; 4]; 36],
+    /// Per primary: `e^{−2πi c}` of the subpixel centre along x (cos, sin) and y (cos, sin).
+    pub rot: [[f32; 4]; 3],
+    /// Tile list: Fourier tiles, general tiles, workgroups per dispatch row, unused.
+    pub list: [u32; 4],
+}
+
+/// The uniform block of one band.
+fn params(setup: &Setup, row0: u32, rows: u32, tiles_x: u32) -> Params {
     let [x0, y0, w, _] = setup.window_px;
     let s = &setup.screen;
-    let mut v = Vec::with_capacity(PARAM_WORDS);
-    let f = |x: f64| (x as f32).to_bits();
-    v.extend([w, row0, rows, tiles_x]);
+    let f = |x: f64| x as f32;
     let nodes = &setup.nodes;
-    v.extend([
-        s.resolution_px[0],
-        s.resolution_px[1],
-        u32::from(s.drive.is_none()),
-        nodes.len().min(16) as u32,
-    ]);
-    v.extend([0, 1, 2, 3].map(|k: u32| setup.cfa.color_at(k & 1, k >> 1) as u32));
-    v.extend([setup.cfa_cell, x0, y0, 0]);
-    v.extend([
-        f(s.uniform[0] as f64),
-        f(s.uniform[1] as f64),
-        f(s.uniform[2] as f64),
-        f(setup.electrons_per_unit),
-    ]);
-    v.extend([
-        f(setup.aperture_px / 2.0),
-        f(setup.aperture_px * setup.aperture_px),
-        f(setup.aperture_px),
-        0,
-    ]);
-    for r in &s.rects {
-        v.extend([f(r.x0), f(r.y0), f(r.x1), f(r.y1)]);
-    }
-    v.extend([
-        f(s.rects[0].area()),
-        f(s.rects[1].area()),
-        f(s.rects[2].area()),
-        0,
-    ]);
-    for row in &setup.crosstalk {
-        v.extend([f(row[0]), f(row[1]), f(row[2]), 0]);
-    }
-    for k in 0..16 {
+    let mut p = Params {
+        win: [w, row0, rows, tiles_x],
+        screen: [
+            s.resolution_px[0] as i32,
+            s.resolution_px[1] as i32,
+            i32::from(s.drive.is_none()),
+            nodes.len().min(16) as i32,
+        ],
+        cfa: [0, 1, 2, 3].map(|k: u32| setup.cfa.color_at(k & 1, k >> 1) as u32),
+        cfa2: [setup.cfa_cell, x0, y0, 0],
+        uni: [
+            s.uniform[0],
+            s.uniform[1],
+            s.uniform[2],
+            f(setup.electrons_per_unit),
+        ],
+        aper: [
+            f(setup.aperture_px / 2.0),
+            f(setup.aperture_px * setup.aperture_px),
+            f(setup.aperture_px),
+            0.0,
+        ],
+        rects: s.rects.map(|r| [f(r.x0), f(r.y0), f(r.x1), f(r.y1)]),
+        rect_area: [
+            f(s.rects[0].area()),
+            f(s.rects[1].area()),
+            f(s.rects[2].area()),
+            0.0,
+        ],
+        xtalk: setup
+            .crosstalk
+            .map(|row| [f(row[0]), f(row[1]), f(row[2]), 0.0]),
+        nodes: [[0.0; 4]; 16],
+        harm: [[0.0; 4]; 36],
+        rot: [[0.0; 4]; 3],
+        list: [0, 0, LIST_STRIDE, 0],
+    };
+    for (k, n) in p.nodes.iter_mut().enumerate() {
         let (t, wt) = nodes.get(k).copied().unwrap_or((0.0, 0.0));
-        v.extend([f(t), f(wt), 0, 0]);
+        *n = [f(t), f(wt), 0.0, 0.0];
     }
-    // Fourier path: harmonic amplitudes per primary and axis, then e^{−2πi c} per primary.
     let h = Harmonics::new(&s.rects);
-    for p in 0..3 {
+    let flat: &mut [f32] = bytemuck::cast_slice_mut(&mut p.harm);
+    for pr in 0..3 {
         for ax in 0..2 {
-            v.extend(h.amp[p][ax][1..=FOURIER_K_MAX].iter().map(|&a| f(a)));
+            let base = (pr * 2 + ax) * FOURIER_K_MAX;
+            for k in 1..=FOURIER_K_MAX {
+                flat[base + k - 1] = f(h.amp[pr][ax][k]);
+            }
         }
     }
-    for r in &h.rot {
-        v.extend([f(r[0][0]), f(r[0][1]), f(r[1][0]), f(r[1][1])]);
-    }
-    // Tile-list counts (set per band by the caller).
-    v.extend([0, 0, LIST_STRIDE, 0]);
-    debug_assert_eq!(v.len(), PARAM_WORDS);
-    v
+    p.rot = h
+        .rot
+        .map(|r| [f(r[0][0]), f(r[0][1]), f(r[1][0]), f(r[1][1])]);
+    p
 }
 
 /// Footprint data of full-image pixel position `(x, y)` (may be fractional): cell coordinates
@@ -973,6 +1009,74 @@ mod tests {
         )
         .validate(&module)
         .expect("integrate.wgsl validates");
+    }
+
+    /// `Params` has the WGSL struct's members, in order, at the same byte offsets, and its size.
+    #[test]
+    fn params_struct_matches_the_shader() {
+        let module = naga::front::wgsl::parse_str(SHADER).expect("integrate.wgsl parses");
+        let (members, span) = module
+            .types
+            .iter()
+            .find_map(|(_, t)| match (&t.name, &t.inner) {
+                (Some(n), naga::TypeInner::Struct { members, span }) if n == "Params" => {
+                    Some((members.clone(), *span))
+                }
+                _ => None,
+            })
+            .expect("struct Params");
+        let host = [
+            ("win", std::mem::offset_of!(Params, win)),
+            ("screen", std::mem::offset_of!(Params, screen)),
+            ("cfa", std::mem::offset_of!(Params, cfa)),
+            ("cfa2", std::mem::offset_of!(Params, cfa2)),
+            ("uni", std::mem::offset_of!(Params, uni)),
+            ("aper", std::mem::offset_of!(Params, aper)),
+            ("rects", std::mem::offset_of!(Params, rects)),
+            ("rect_area", std::mem::offset_of!(Params, rect_area)),
+            ("xtalk", std::mem::offset_of!(Params, xtalk)),
+            ("nodes", std::mem::offset_of!(Params, nodes)),
+            ("harm", std::mem::offset_of!(Params, harm)),
+            ("rot", std::mem::offset_of!(Params, rot)),
+            ("list", std::mem::offset_of!(Params, list)),
+        ];
+        assert_eq!(members.len(), host.len());
+        for (m, (name, offset)) in members.iter().zip(host) {
+            assert_eq!(m.name.as_deref(), Some(name));
+            assert_eq!(m.offset as usize, offset, "{name}");
+        }
+        assert_eq!(span as usize, std::mem::size_of::<Params>());
+    }
+
+    /// The constants the kernel shares with the host are the host's: every `const` of the WGSL
+    /// that mirrors one here has the same value (the shader cannot import Rust constants).
+    #[test]
+    fn shader_constants_match_the_host() {
+        let wgsl = |name: &str| -> f64 {
+            let line = SHADER
+                .lines()
+                .find(|l| l.starts_with(&format!("const {name}:")))
+                .unwrap_or_else(|| panic!("const {name} in integrate.wgsl"));
+            let value = line.split('=').nth(1).expect("a value").trim();
+            let value = value.trim_end_matches(';').trim_end_matches('u');
+            value
+                .parse()
+                .unwrap_or_else(|e| panic!("{name} = {value}: {e}"))
+        };
+        let pairs: [(&str, f64); 6] = [
+            ("TILE", TILE as f64),
+            ("TILE_STRIDE", TILE_STRIDE as f64),
+            ("LIST_STRIDE", LIST_STRIDE as f64),
+            ("K_MAX", FOURIER_K_MAX as f64),
+            ("FOURIER_CUT", crate::sensor::FOURIER_CUT),
+            ("REACH", crate::sensor::REACH_SIGMAS),
+        ];
+        for (name, host) in pairs {
+            assert_eq!(wgsl(name), host, "{name}: WGSL vs host");
+        }
+        // 2π² and 2π as the shader spells them, to f32 precision.
+        assert!((wgsl("TWO_PI_SQ") - 2.0 * std::f64::consts::PI.powi(2)).abs() < 1e-5);
+        assert!((wgsl("TAU") - std::f64::consts::TAU).abs() < 1e-6);
     }
 
     fn setup(extra: &[&str]) -> Setup {

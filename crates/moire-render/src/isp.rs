@@ -115,12 +115,20 @@ pub fn demosaic_bilinear(m: &Mosaic<'_>) -> Planes {
                 let phase = (y % p) * p + x % p;
                 let mut acc = [0.0f64; 3];
                 if interior_y && x >= reach && x + reach < w {
-                    let t = Direct { v: m.values, i: y * w + x, w };
+                    let t = Direct {
+                        v: m.values,
+                        i: y * w + x,
+                        w,
+                    };
                     for &(dx, dy, wt, c) in &taps[phase] {
                         acc[c] += wt * t.at(dx, dy) as f64;
                     }
                 } else {
-                    let t = Folded { m, x: x as isize, y: y as isize };
+                    let t = Folded {
+                        m,
+                        x: x as isize,
+                        y: y as isize,
+                    };
                     for &(dx, dy, wt, c) in &taps[phase] {
                         acc[c] += wt * t.at(dx, dy) as f64;
                     }
@@ -169,7 +177,15 @@ pub fn demosaic_malvar(m: &Mosaic<'_>) -> Planes {
                 // The interior reads the mosaic directly, the 2-pixel border through the
                 // CFA-preserving fold; both sum the taps in the same order (same bits).
                 let out = if interior_y && x >= 2 && x + 2 < w {
-                    malvar_pixel(&Direct { v: m.values, i: y * w + x, w }, c, row_c)
+                    malvar_pixel(
+                        &Direct {
+                            v: m.values,
+                            i: y * w + x,
+                            w,
+                        },
+                        c,
+                        row_c,
+                    )
                 } else {
                     malvar_pixel(&Folded { m, x: xi, y: yi }, c, row_c)
                 };

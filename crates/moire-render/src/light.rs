@@ -21,11 +21,6 @@ use rayon::prelude::*;
 
 use crate::sensor::Setup;
 
-/// Luminance (cd/m²) that the screen surface reflects from the ambient light.
-pub fn reflected_nits(scene: &Scene) -> f64 {
-    scene.screen.surface_reflectance * scene.light.ambient_lux / std::f64::consts::PI
-}
-
 /// Fraction of the time window `[t0_s, t0_s + t_exp_s]` during which a PWM signal of frequency
 /// `f_hz`, duty `duty` and phase `phase` (periods; on while `frac(f·t + phase) < duty`) is on.
 /// Exact: the on-time integral is `G(u) = ⌊u⌋·D + min(frac(u), D)` in periods.
@@ -108,7 +103,7 @@ impl LightTerms {
     pub fn new(scene: &Scene, setup: &Setup, mean_drive: [f64; 3]) -> LightTerms {
         let m = setup.crosstalk;
         let white = [0, 1, 2].map(|k| m[k].iter().sum::<f64>());
-        let refl = reflected_nits(scene);
+        let refl = crate::screen::reflected_nits(scene);
         let room = scene.light.room_reflectance * scene.light.ambient_lux / std::f64::consts::PI;
         let glare = scene.camera.veiling_glare;
         let coverage = if glare > 0.0 {

@@ -9,6 +9,13 @@ use moire_model::{Content, Pattern, Scene, SubpixelRect};
 
 use crate::errors::RenderError;
 
+/// Luminance (cd/m²) that the screen surface reflects from the room's ambient light (a
+/// Lambertian reflector of the catalogue's surface reflectance): the sensor meters it, the
+/// light stage adds it to the signal.
+pub fn reflected_nits(scene: &Scene) -> f64 {
+    scene.screen.surface_reflectance * scene.light.ambient_lux / std::f64::consts::PI
+}
+
 /// What every screen pixel emits: per primary, the linear relative radiance of its subpixel
 /// normalised so that the cell *average* of full white is 1.
 #[derive(Debug, Clone)]

@@ -95,7 +95,7 @@ impl Setup {
         // Meter the screen: the mean drive of the content through each filter, plus the ambient
         // light its surface reflects; the brightest channel is what auto exposure aims.
         let mean = mean_drive(&screen);
-        let reflected_nits = crate::light::reflected_nits(scene);
+        let reflected_nits = crate::screen::reflected_nits(scene);
         let metered_e_per_ms = (0..3)
             .map(|k| {
                 let row = cam.crosstalk[k];
