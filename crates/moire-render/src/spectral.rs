@@ -263,6 +263,8 @@ struct Scratch {
     powers: Box<Powers>,
     /// Per filter colour: (output index, qx, qy, relative illumination, du, dv).
     pixels: [Vec<(usize, [f32; 5])>; 3],
+    /// The drive the harmonics in `terms` were computed for.
+    drive: [f32; 3],
 }
 
 impl Scratch {
@@ -273,6 +275,7 @@ impl Scratch {
             models: [Model::new(), Model::new(), Model::new()],
             powers: Powers::new(),
             pixels: Default::default(),
+            drive: [0.0; 3],
         }
     }
 }
@@ -377,12 +380,10 @@ impl<'a> Frame<'a> {
                     st.tiles[1] += 1;
                     self.eval_tile(&nodes, tile, [mx, my], rows, &mut sc, None)?;
                 }
-                TileClass::General
-                    if self.setup.screen.drive.is_none()
-                        && self.tile_terms(&anchor, &mut sc, &mut st) =>
-                {
-                    // Uniform content at the screen's border: the pixels whose every primary
-                    // the reference itself sums by the Fourier series go to the harmonics.
+                TileClass::General if self.tile_terms(&anchor, &mut sc, &mut st) => {
+                    // The screen's border, or an edge of the content: the pixels whose every
+                    // primary the reference itself sums by the Fourier series, with the drive of
+                    // the tile's harmonics, go to the harmonics.
                     st.tiles[2] += 1;
                     let route = Some(&mut st.general_pixels);
                     self.eval_tile(&nodes, tile, [mx, my], rows, &mut sc, route)?;
@@ -455,6 +456,7 @@ impl<'a> Frame<'a> {
                 }
             }
         }
+        sc.drive = drive.map(|d| d as f32);
         let [m0, mu, mv] = &mut sc.models;
         m0.set(self, c, &k);
         mu.set(self, anchor.u, &k);
@@ -572,7 +574,7 @@ impl<'a> Frame<'a> {
                             }
                         }
                     }
-                    match self.pixel_path(&f) {
+                    match self.pixel_path(&f, &sc.drive) {
                         PixelPath::Harmonics => count[0] += 1,
                         PixelPath::Reference => {
                             count[1] += 1;
@@ -624,37 +626,57 @@ impl<'a> Frame<'a> {
         Ok(())
     }
 
-    /// How a pixel of a general tile with uniform content, footprint values `f`, is computed:
-    /// by harmonics when the reference sums every primary by the Fourier series along both
-    /// axes (σ > 0, within the harmonic limit, every cell its nodes' blur reaches on the screen,
-    /// with a margin); zero when every primary's reach lies off the screen along some axis
-    /// (the reference's clamped sums are then empty); else by the reference.
-    fn pixel_path(&self, f: &[f64; 10]) -> PixelPath {
+    /// How a pixel of a general tile, footprint values `f`, is computed: by the harmonics
+    /// (computed for the drive `drive`) when the reference sums every primary by the Fourier
+    /// series along both axes — σ > 0, within the harmonic limit, every cell its nodes' blur
+    /// reaches (plus a margin) on the screen and of that one drive value; zero when every
+    /// primary's reach lies off the screen or holds only cells of zero drive (the reference's
+    /// sums are then exactly 0); else by the reference.
+    fn pixel_path(&self, f: &[f64; 10], drive: &[f32; 3]) -> PixelPath {
         let s = self.setup;
-        let res = s.screen.resolution_px.map(f64::from);
+        let [w, h] = s.screen.resolution_px.map(i64::from);
+        let res = [w, h];
         let tm = s.aperture_px * s.nodes.first().map_or(0.0, |n| n.0.abs());
-        let (mut inside, mut off) = (true, true);
+        let (mut harmonics, mut zero) = (true, true);
         for p in 0..3 {
             let r = s.screen.rects[p];
             let (lo, hi) = ([r.x0, r.y0], [r.x1, r.y1]);
-            let mut p_off = false;
+            let mut range = [[0i64; 2]; 2];
+            let mut p_inside = f[6 + p] > 0.0;
             for ax in 0..2 {
                 let (ja, jb) = (f[2 + 2 * ax], f[3 + 2 * ax]);
                 let sc = f[6 + p] * blur_norm(ja, jb);
                 let reach = REACH_SIGMAS * sc + tm * (ja.abs() + jb.abs()) + CLASS_MARGIN_CELLS;
-                let (c0, c1) = (
-                    (f[ax] - reach - hi[ax]).floor(),
-                    (f[ax] + reach - lo[ax]).floor(),
-                );
-                inside &=
-                    f[6 + p] > 0.0 && fourier_terms(sc).is_some() && c0 >= 0.0 && c1 < res[ax];
-                p_off |= f[6 + p] > 0.0 && (c1 < 0.0 || c0 >= res[ax]);
+                let c0 = (f[ax] - reach - hi[ax]).floor() as i64;
+                let c1 = (f[ax] + reach - lo[ax]).floor() as i64;
+                p_inside &= fourier_terms(sc).is_some() && c0 >= 0 && c1 < res[ax];
+                range[ax] = [c0.max(0), c1.min(res[ax] - 1)];
             }
-            off &= p_off;
+            // The drive over the reach (clamped to the screen): one value, or none.
+            let [[i0, i1], [j0, j1]] = range;
+            let value = if i1 < i0 || j1 < j0 {
+                Some(0.0)
+            } else {
+                match &s.screen.drive {
+                    None => Some(s.screen.uniform[p]),
+                    Some(d) => {
+                        let v = d[(j0 * w + i0) as usize][p];
+                        (j0..=j1)
+                            .all(|j| {
+                                d[(j * w + i0) as usize..=(j * w + i1) as usize]
+                                    .iter()
+                                    .all(|c| c[p] == v)
+                            })
+                            .then_some(v)
+                    }
+                }
+            };
+            harmonics &= p_inside && value == Some(drive[p]);
+            zero &= f[6 + p] > 0.0 && value == Some(0.0);
         }
-        if inside {
+        if harmonics {
             PixelPath::Harmonics
-        } else if off {
+        } else if zero {
             PixelPath::Zero
         } else {
             PixelPath::Reference
