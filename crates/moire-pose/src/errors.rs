@@ -9,6 +9,10 @@ pub enum EstimateError {
     /// The bytes are not a decodable PNG/JPEG image (or exceed the decoder limits).
     #[error("cannot decode the photo: {0}")]
     Decode(String),
+    /// The pixel buffer does not match the layout it was described with (too short, or a
+    /// stride shorter than a row).
+    #[error("invalid image buffer: {0}")]
+    InvalidImage(String),
     /// The image is too small for a centre part and ROIs of useful size.
     #[error(
         "image is {width_px}×{height_px} px; at least {min_side_px} px on the short side are needed"

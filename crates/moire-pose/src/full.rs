@@ -7,14 +7,15 @@
 
 use argmin::core::{CostFunction, Executor, State};
 use argmin::solver::neldermead::NelderMead;
-use image::RgbImage;
 use moire_model::{Camera, Pose};
 
 use crate::diagnostics::{FullReport, FullRoiReport};
 use crate::errors::EstimateError;
 use crate::geometry::{Optics, PinholeModel};
 use crate::image_ops::{Channel, Rect};
+use crate::image_view::ImageView;
 use crate::lattice::Feature;
+use crate::spectrum::Fft;
 use crate::{EstimateOptions, RoiSpectrum, roi_side_px};
 
 /// One ROI's measurement: the labelled raster features found there.
@@ -97,10 +98,12 @@ impl<'a> FitProblem<'a> {
     /// `w = ln SNR` (returned alongside).
     fn residuals(&self, pose: Pose) -> Option<Vec<Residuals>> {
         let m = self.model(pose);
+        let frame = m.frame();
         self.rois
             .iter()
             .map(|r| {
-                let (fx, fy) = m.raster_frequencies(r.pixel, self.optics.screen_pitch_mm)?;
+                let (fx, fy) =
+                    m.raster_frequencies_in(&frame, r.pixel, self.optics.screen_pitch_mm)?;
                 Some(
                     r.features
                         .iter()
@@ -275,7 +278,8 @@ fn centre_meas(principal_px: [f64; 2], track: &[Feature]) -> RoiMeas {
 /// [`EstimateError::NoMoire`] if fewer than 3 ROIs have a usable moiré,
 /// [`EstimateError::Solver`] / [`EstimateError::NonFinite`] if the fit fails.
 pub fn fit(
-    image: &RgbImage,
+    image: ImageView<'_>,
+    fft: &Fft,
     camera: &Camera,
     optics: &Optics,
     options: &EstimateOptions,
@@ -285,6 +289,7 @@ pub fn fit(
 ) -> Result<Fitted, EstimateError> {
     screen(
         image,
+        fft,
         camera,
         optics,
         options,
@@ -301,7 +306,8 @@ pub fn fit(
 /// peaks) on one shared set of ROI spectra, laid out for the first start: the image is
 /// transformed once, however many starts are compared.
 pub fn screen(
-    image: &RgbImage,
+    image: ImageView<'_>,
+    fft: &Fft,
     camera: &Camera,
     optics: &Optics,
     options: &EstimateOptions,
@@ -319,7 +325,7 @@ pub fn screen(
             .into_iter()
             .filter_map(|px| {
                 let rect = grid_roi(&model0, px, track0, optics, options, (w, h))?;
-                Some((rect, RoiSpectrum::measure(image, rect, channel, options)))
+                Some((rect, RoiSpectrum::measure(image, fft, rect, channel, options)))
             })
             .collect();
     starts

@@ -327,6 +327,15 @@ pub fn expected_phases_deg(camera: &Camera, screen: &Screen) -> (f64, f64) {
     (wrap_pi(dx).to_degrees(), wrap_pi(dy).to_degrees())
 }
 
+/// A pose's world→camera rotation `r`, optical centre `c` (screen frame, mm) and translation
+/// `t = −r·c` (mm), computed once per pose ([`PinholeModel::frame`]).
+#[derive(Debug, Clone, Copy)]
+pub struct PoseFrame {
+    r: Matrix3<f64>,
+    c: Vector3<f64>,
+    t: Vector3<f64>,
+}
+
 /// A full pinhole (plus Brown–Conrady distortion) model of the camera looking at the screen,
 /// with the virtual origin at the screen origin.
 #[derive(Debug, Clone, Copy)]
@@ -414,20 +423,44 @@ impl PinholeModel {
         Some([s.x, s.y])
     }
 
+    /// The pose's world→camera rotation, optical centre and translation, for any number of
+    /// [`Self::raster_frequencies_in`] calls (one rotation costs more trigonometry than a
+    /// projection).
+    pub fn frame(&self) -> PoseFrame {
+        let r_uvw = self.pose.rotation_uvw();
+        // OpenCV camera axes in screen coordinates: x = u, y = −v, z = −w (as `Pose::r_w2c`).
+        let c2w = Matrix3::from_columns(&[
+            r_uvw.column(0).into_owned(),
+            -r_uvw.column(1),
+            -r_uvw.column(2),
+        ]);
+        let r = c2w.transpose();
+        let c = self.pose.virtual_origin_mm() + r_uvw.column(2) * self.pose.distance_mm;
+        let t = -(r * c);
+        PoseFrame { r, c, t }
+    }
+
     /// Local projected raster frequencies `(f_pX, f_pY)` (cycles/px) at pixel `px` for screen
     /// pitch `pitch_mm`: `J^{-T}·(1/T_s, 0)` and `J^{-T}·(0, 1/T_s)` with `J = ∂pixel/∂(X, Y)`
     /// (central differences).
     pub fn raster_frequencies(&self, px: [f64; 2], pitch_mm: f64) -> Option<([f64; 2], [f64; 2])> {
-        // One rotation for the five uses below: it costs more trigonometry than they do.
-        let r = self.pose.r_w2c();
-        let c = self.pose.camera_center_mm();
-        let t = -(r * c);
-        let s = self.back_project_with(&r, &c, px)?;
+        self.raster_frequencies_in(&self.frame(), px, pitch_mm)
+    }
+
+    /// [`Self::raster_frequencies`] with the pose's [`PoseFrame`] computed once by the caller.
+    pub fn raster_frequencies_in(
+        &self,
+        frame: &PoseFrame,
+        px: [f64; 2],
+        pitch_mm: f64,
+    ) -> Option<([f64; 2], [f64; 2])> {
+        let PoseFrame { r, c, t } = frame;
+        let s = self.back_project_with(r, c, px)?;
         let h = 1e-3 * pitch_mm.max(1e-3);
-        let pxp = self.project_with(&r, &t, [s[0] + h, s[1]])?;
-        let pxm = self.project_with(&r, &t, [s[0] - h, s[1]])?;
-        let pyp = self.project_with(&r, &t, [s[0], s[1] + h])?;
-        let pym = self.project_with(&r, &t, [s[0], s[1] - h])?;
+        let pxp = self.project_with(r, t, [s[0] + h, s[1]])?;
+        let pxm = self.project_with(r, t, [s[0] - h, s[1]])?;
+        let pyp = self.project_with(r, t, [s[0], s[1] + h])?;
+        let pym = self.project_with(r, t, [s[0], s[1] - h])?;
         let j = Matrix2::new(
             (pxp[0] - pxm[0]) / (2.0 * h),
             (pyp[0] - pym[0]) / (2.0 * h),

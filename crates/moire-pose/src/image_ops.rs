@@ -156,37 +156,6 @@ impl Plane {
     }
 }
 
-/// sRGB code value (0–255) → linear intensity in [0, 1].
-fn srgb_lut() -> [f64; 256] {
-    let mut lut = [0.0; 256];
-    for (i, v) in lut.iter_mut().enumerate() {
-        let c = i as f64 / 255.0;
-        *v = if c <= 0.04045 {
-            c / 12.92
-        } else {
-            ((c + 0.055) / 1.055).powf(2.4)
-        };
-    }
-    lut
-}
-
-/// The linear R, G, B planes of `rect` (undoing the sRGB encoding so that the moiré is a linear
-/// superposition again; the frequency does not depend on it, the harmonic content does).
-pub fn rgb_planes(image: &RgbImage, rect: Rect) -> [Plane; 3] {
-    let lut = srgb_lut();
-    let (w, h) = (rect.width as usize, rect.height as usize);
-    let mut planes = [Plane::zeros(w, h), Plane::zeros(w, h), Plane::zeros(w, h)];
-    for y in 0..h {
-        for x in 0..w {
-            let p = image.get_pixel(rect.x0 + x as u32, rect.y0 + y as u32);
-            for c in 0..3 {
-                planes[c].data[y * w + x] = lut[p[c] as usize];
-            }
-        }
-    }
-    planes
-}
-
 /// Which image signal the spectrum is taken of.
 ///
 /// The CFA moiré is mostly chromatic: the R and B samples sit on their own square lattices of
@@ -335,10 +304,16 @@ fn box_blur(p: &Plane, r_px: usize) -> Plane {
 /// Gaussian blur of standard deviation `sigma_px`, approximated by three box passes (the
 /// variance of three boxes of width `2r+1` is `(2r+1)²−1)/4`).
 pub fn gaussian_blur(p: &Plane, sigma_px: f64) -> Plane {
-    let r = (((4.0 * sigma_px * sigma_px + 1.0).sqrt() - 1.0) / 2.0)
-        .round()
-        .max(0.0) as usize;
+    let r = gaussian_box_radius_px(sigma_px);
     box_blur(&box_blur(&box_blur(p, r), r), r)
+}
+
+/// Radius of each of the three box passes of [`gaussian_blur`] for `sigma_px` (three boxes of
+/// radius `r` have variance `r(r + 1)`); the blur reads `3r` samples either side.
+pub fn gaussian_box_radius_px(sigma_px: f64) -> usize {
+    (((4.0 * sigma_px * sigma_px + 1.0).sqrt() - 1.0) / 2.0)
+        .round()
+        .max(0.0) as usize
 }
 
 /// Multi-scale Gaussian illumination estimate and adaptive gamma correction: the illumination

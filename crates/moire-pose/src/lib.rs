@@ -37,6 +37,7 @@ pub mod errors;
 pub mod full;
 pub mod geometry;
 pub mod image_ops;
+pub mod image_view;
 pub mod lattice;
 pub mod spectrum;
 pub mod thumbnail;
@@ -46,13 +47,13 @@ mod tests;
 #[cfg(test)]
 mod testutil;
 
-use image::RgbImage;
 use moire_model::{Axes, Camera, Screen};
 use serde::Serialize;
 
 pub use diagnostics::Diagnostics;
 pub use errors::EstimateError;
 pub use image_ops::{Channel, Rect, centre_part, decode_photo};
+pub use image_view::ImageView;
 
 use diagnostics::{BranchCandidate, BranchReport, ColourPhaseReport, PeakReport, PoiReport};
 use errors::finite;
@@ -271,43 +272,94 @@ pub struct PoseEstimate {
 /// Smallest accepted short side of the photo, px (centre part ≥ 64 px).
 pub const MIN_IMAGE_SIDE_PX: u32 = 192;
 
-/// Estimates the camera pose from a photo of the screen.
+/// Estimates the camera pose from a photo of the screen: [`Estimator::new`] then
+/// [`Estimator::estimate`] (a caller estimating many photos of the same devices keeps the
+/// [`Estimator`], which keeps its FFT plans).
 ///
 /// # Errors
-/// [`EstimateError::ImageTooSmall`], [`EstimateError::InvalidDevice`],
-/// [`EstimateError::UnsupportedDevice`] (PenTile screens), [`EstimateError::InvalidOption`],
-/// [`EstimateError::NoMoire`], [`EstimateError::OutOfBand`], [`EstimateError::Inconsistent`],
-/// [`EstimateError::NonFinite`], [`EstimateError::Solver`].
-pub fn estimate(
-    image: &RgbImage,
+/// As [`Estimator::new`] and [`Estimator::estimate`].
+pub fn estimate<'a>(
+    image: impl Into<ImageView<'a>>,
     camera: &Camera,
     screen: &Screen,
     options: &EstimateOptions,
 ) -> Result<PoseEstimate, EstimateError> {
-    options.validate()?;
-    camera
-        .validate()
-        .map_err(|(field, message)| EstimateError::InvalidDevice {
-            device: "camera",
-            field,
-            message,
-        })?;
-    screen
-        .validate()
-        .map_err(|(field, message)| EstimateError::InvalidDevice {
-            device: "screen",
-            field,
-            message,
-        })?;
-    if screen.layout == moire_model::SubpixelLayout::Pentile {
-        // Its R and B emitters form a checkerboard: the chroma raster is the diagonal lattice
-        // of pitch √2·T at 45°, which the stripe model would read as another distance and roll.
-        return Err(EstimateError::UnsupportedDevice {
-            device: "screen",
-            field: "layout",
-            message: "PenTile is not modelled (stripe and LED-cluster rasters are)".into(),
-        });
+    Estimator::new(camera, screen, options)?.estimate(&image.into())
+}
+
+/// The estimator for one camera, screen and option set, built once and used for any number of
+/// photos: it keeps the FFT plans of the region sizes it has seen.
+pub struct Estimator {
+    camera: Camera,
+    screen: Screen,
+    options: EstimateOptions,
+    fft: spectrum::Fft,
+}
+
+impl Estimator {
+    /// Validates the devices and options.
+    ///
+    /// # Errors
+    /// [`EstimateError::InvalidDevice`], [`EstimateError::UnsupportedDevice`] (PenTile screens),
+    /// [`EstimateError::InvalidOption`].
+    pub fn new(
+        camera: &Camera,
+        screen: &Screen,
+        options: &EstimateOptions,
+    ) -> Result<Estimator, EstimateError> {
+        options.validate()?;
+        camera
+            .validate()
+            .map_err(|(field, message)| EstimateError::InvalidDevice {
+                device: "camera",
+                field,
+                message,
+            })?;
+        screen
+            .validate()
+            .map_err(|(field, message)| EstimateError::InvalidDevice {
+                device: "screen",
+                field,
+                message,
+            })?;
+        if screen.layout == moire_model::SubpixelLayout::Pentile {
+            // Its R and B emitters form a checkerboard: the chroma raster is the diagonal lattice
+            // of pitch √2·T at 45°, which the stripe model would read as another distance and
+            // roll.
+            return Err(EstimateError::UnsupportedDevice {
+                device: "screen",
+                field: "layout",
+                message: "PenTile is not modelled (stripe and LED-cluster rasters are)".into(),
+            });
+        }
+        Ok(Estimator {
+            camera: camera.clone(),
+            screen: screen.clone(),
+            options: *options,
+            fft: spectrum::Fft::default(),
+        })
     }
+
+    /// Estimates the camera pose from a photo of the screen, reading only the centre part and
+    /// the ROIs of `image`.
+    ///
+    /// # Errors
+    /// [`EstimateError::ImageTooSmall`], [`EstimateError::NoMoire`],
+    /// [`EstimateError::OutOfBand`], [`EstimateError::Inconsistent`],
+    /// [`EstimateError::NonFinite`], [`EstimateError::Solver`].
+    pub fn estimate(&self, image: &ImageView<'_>) -> Result<PoseEstimate, EstimateError> {
+        run(*image, &self.camera, &self.screen, &self.options, &self.fft)
+    }
+}
+
+/// The pipeline of [`Estimator::estimate`] on validated devices and options.
+fn run(
+    image: ImageView<'_>,
+    camera: &Camera,
+    screen: &Screen,
+    options: &EstimateOptions,
+    fft: &spectrum::Fft,
+) -> Result<PoseEstimate, EstimateError> {
     let (w, h) = image.dimensions();
     if w.min(h) < MIN_IMAGE_SIDE_PX {
         return Err(EstimateError::ImageTooSmall {
@@ -323,14 +375,14 @@ pub fn estimate(
     let mut notes = Vec::new();
 
     // Step 1: centre part, channel.
-    let rgb = image_ops::rgb_planes(image, centre);
+    let rgb = image.rgb_planes(centre);
     let band_lo = options.min_cycles / centre.width as f64;
     let band_hi = options.max_thumbnail_frac * fc;
-    let (channel, channel_scores) = select_channel(&rgb, options.channel, band_lo, band_hi);
+    let (channel, channel_scores) = select_channel(fft, &rgb, options.channel, band_lo, band_hi);
     let planes = analysis_planes(&rgb, channel, options.enhance);
 
     // Step 2–3: spectrum of the centre part, its peaks, and the raster hypothesis explaining them.
-    let centre_meas = measure_centre(&planes, options, band_lo, fc, &mut notes)?;
+    let centre_meas = measure_centre(fft, &planes, options, band_lo, fc, &mut notes)?;
     let prep_rb = spectrum::prepare(&[rgb[0].clone(), rgb[2].clone()]);
     let phases = spectrum::Memo::new(&prep_rb);
     let centre_memo = spectrum::Memo::new(&centre_meas.prep);
@@ -367,6 +419,7 @@ pub fn estimate(
     refine_hypothesis(&mut hyp, &centre_memo, options.subbin);
     let ctx = Ctx {
         image,
+        fft,
         camera,
         optics: &optics,
         options,
@@ -598,7 +651,7 @@ pub fn estimate(
                 }
                 let fit_from = |(i, pose): (usize, moire_model::Pose), opts: &EstimateOptions| {
                     let track = full_track(&explanations[i]);
-                    full::fit(image, camera, &optics, opts, channel, &track, pose)
+                    full::fit(image, fft, camera, &optics, opts, channel, &track, pose)
                 };
                 let better = |a: &full::Fitted, b: &full::Fitted| {
                     b.1.residual_rms_cyc_per_px < a.1.residual_rms_cyc_per_px
@@ -635,7 +688,7 @@ pub fn estimate(
                         .iter()
                         .map(|&(i, pose)| (full_track(&explanations[i]), pose))
                         .collect();
-                    let fits = full::screen(image, camera, &optics, &coarse, channel, &tracks);
+                    let fits = full::screen(image, fft, camera, &optics, &coarse, channel, &tracks);
                     let mut screened = Vec::new();
                     let mut coarse_fits: Vec<(usize, moire_model::Pose, f64)> = Vec::new();
                     let mut best: Option<(usize, full::Fitted)> = None;
@@ -760,7 +813,8 @@ pub fn estimate(
 
 /// What the photo gives the paper's pipeline for one reading of the centre's peaks.
 struct Ctx<'a> {
-    image: &'a RgbImage,
+    image: ImageView<'a>,
+    fft: &'a spectrum::Fft,
     camera: &'a Camera,
     optics: &'a Optics,
     options: &'a EstimateOptions,
@@ -781,6 +835,7 @@ impl Ctx<'_> {
         }
         let sp = std::rc::Rc::new(RoiSpectrum::measure(
             self.image,
+            self.fft,
             rect,
             self.channel,
             self.options,
@@ -1049,6 +1104,7 @@ fn confidence(d: &Diagnostics, options: &EstimateOptions, distance_mm: f64) -> f
 /// (strongest and its ≈ 90° partner) have the highest smaller peak-to-background ratio (FFTs of R, G, B once; candidates are
 /// linear combinations of them). Returns the channel and the score of each candidate.
 pub fn select_channel(
+    fft: &spectrum::Fft,
     rgb: &[Plane; 3],
     requested: Channel,
     band_lo: f64,
@@ -1062,7 +1118,7 @@ pub fn select_channel(
     let ffts: Vec<_> = prep
         .planes
         .iter()
-        .map(|p| spectrum::fft2(p, nx, ny))
+        .map(|p| fft.fft2(p, nx, ny))
         .collect();
     let mut scores = Vec::new();
     for ch in Channel::CANDIDATES {
@@ -1170,6 +1226,7 @@ const MAX_PEAKS: usize = 12;
 /// Spectrum of the centre part and its peaks; the thumbnail path when the strongest peak is
 /// above the direct band.
 fn measure_centre(
+    fft: &spectrum::Fft,
     planes: &[Plane],
     options: &EstimateOptions,
     band_lo: f64,
@@ -1180,7 +1237,7 @@ fn measure_centre(
     let band_direct = options.max_direct_frac * fc;
     let band_ext = options.max_thumbnail_frac * fc;
     let prep = spectrum::prepare(planes);
-    let grid = spectrum::power_grid(&prep);
+    let grid = fft.power_grid(&prep);
     let search = spectrum::find_clusters(&grid, band_lo, band_ext, 4.0);
     let bg = search.background_power.max(1e-300);
     let best_snr = search.clusters.first().map_or(0.0, |c| c.snr);
@@ -1255,7 +1312,7 @@ fn measure_centre(
     if options.thumbnail && above {
         // §6.3: the peaks above the direct band are recovered through the thumbnail (Eq. 11).
         let ratio = thumbnail::thumbnail_ratio(planes, 0.2, 0.95);
-        let recovered = thumbnail::recover_peaks(planes, &ratio, &prep, band_lo, band_ext, 8);
+        let recovered = thumbnail::recover_peaks(fft, planes, &ratio, &prep, band_lo, band_ext, 8);
         if recovered.is_empty() && fa > band_direct {
             return Err(EstimateError::OutOfBand {
                 frequency_cyc_per_px: fa,
@@ -1431,15 +1488,16 @@ pub(crate) struct RoiSpectrum {
 impl RoiSpectrum {
     /// The analysis planes of `rect`, windowed, and their power spectrum.
     pub fn measure(
-        image: &RgbImage,
+        image: ImageView<'_>,
+        fft: &spectrum::Fft,
         rect: Rect,
         channel: Channel,
         options: &EstimateOptions,
     ) -> RoiSpectrum {
-        let rgb = image_ops::rgb_planes(image, rect);
+        let rgb = image.rgb_planes(rect);
         let planes = analysis_planes(&rgb, channel, options.enhance);
         let prep = spectrum::prepare(&planes);
-        let grid = spectrum::power_grid(&prep);
+        let grid = fft.power_grid(&prep);
         let (nx, ny) = (grid.nx, grid.ny);
         let lo = 2.0 / nx.min(ny) as f64;
         let mut band: Vec<f64> = Vec::with_capacity(nx * ny);
@@ -1454,11 +1512,12 @@ impl RoiSpectrum {
                 }
             }
         }
-        band.sort_by(f64::total_cmp);
-        let bg = band
-            .get(band.len() / 2)
-            .copied()
-            .unwrap_or(0.0)
+        let median = if band.is_empty() {
+            0.0
+        } else {
+            spectrum::median_of(&mut band)
+        };
+        let bg = median
             .max(grid.noise_floor)
             .max(1e-300);
         RoiSpectrum { prep, grid, bg }

@@ -126,44 +126,96 @@ pub fn bin_frequency(i: usize, n: usize) -> f64 {
     }
 }
 
-/// 2-D FFT of a real row-major array: rows, then columns.
-pub fn fft2(data: &[f64], nx: usize, ny: usize) -> Vec<Complex64> {
-    let mut planner = FftPlanner::<f64>::new();
-    let mut buf: Vec<Complex64> = data.iter().map(|&v| Complex64::new(v, 0.0)).collect();
-    if nx == 0 || ny == 0 {
-        return buf;
-    }
-    let row_fft = planner.plan_fft_forward(nx);
-    row_fft.process(&mut buf);
-    let col_fft = planner.plan_fft_forward(ny);
-    let mut col = vec![Complex64::new(0.0, 0.0); ny];
-    for x in 0..nx {
-        for y in 0..ny {
-            col[y] = buf[y * nx + x];
-        }
-        col_fft.process(&mut col);
-        for y in 0..ny {
-            buf[y * nx + x] = col[y];
-        }
-    }
-    buf
+/// FFT plans (one per length) and a scratch buffer, kept across regions and photos by the
+/// [`crate::Estimator`]: planning a length costs as much as a small transform.
+pub struct Fft {
+    planner: std::cell::RefCell<FftPlanner<f64>>,
+    scratch: std::cell::RefCell<Vec<Complex64>>,
 }
 
-/// Power spectrum of prepared planes (sum of `|F|²` over planes).
-pub fn power_grid(prep: &Prepared) -> PowerGrid {
-    let mut power = vec![0.0; prep.width * prep.height];
-    for p in &prep.planes {
-        let f = fft2(p, prep.width, prep.height);
-        for (a, c) in power.iter_mut().zip(&f) {
-            *a += c.norm_sqr();
+impl Default for Fft {
+    fn default() -> Self {
+        Fft {
+            planner: std::cell::RefCell::new(FftPlanner::new()),
+            scratch: Default::default(),
         }
     }
-    PowerGrid {
-        nx: prep.width,
-        ny: prep.height,
-        power,
-        noise_floor: prep.noise_floor_power(),
+}
+
+impl std::fmt::Debug for Fft {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Fft")
     }
+}
+
+/// Side of the square tiles [`transpose`] moves (8 × 16 bytes = two cache lines per tile row).
+const TRANSPOSE_TILE: usize = 8;
+
+/// `out[x·ny + y] = data[y·nx + x]`: the `nx × ny` row-major array transposed, tile by tile so
+/// that both sides are read and written a cache line at a time.
+fn transpose(data: &[Complex64], out: &mut [Complex64], nx: usize, ny: usize) {
+    for y0 in (0..ny).step_by(TRANSPOSE_TILE) {
+        for x0 in (0..nx).step_by(TRANSPOSE_TILE) {
+            for y in y0..(y0 + TRANSPOSE_TILE).min(ny) {
+                for x in x0..(x0 + TRANSPOSE_TILE).min(nx) {
+                    out[x * ny + y] = data[y * nx + x];
+                }
+            }
+        }
+    }
+}
+
+impl Fft {
+    /// 2-D FFT of a real row-major `nx × ny` array: every row, then every column (the columns
+    /// transformed as rows of the transposed array, which keeps the passes sequential in
+    /// memory; each 1-D transform is the same as on a gathered column).
+    pub fn fft2(&self, data: &[f64], nx: usize, ny: usize) -> Vec<Complex64> {
+        let mut buf: Vec<Complex64> = data.iter().map(|&v| Complex64::new(v, 0.0)).collect();
+        if nx == 0 || ny == 0 {
+            return buf;
+        }
+        let (row_fft, col_fft) = {
+            let mut planner = self.planner.borrow_mut();
+            (planner.plan_fft_forward(nx), planner.plan_fft_forward(ny))
+        };
+        let mut scratch = self.scratch.borrow_mut();
+        let need = row_fft
+            .get_inplace_scratch_len()
+            .max(col_fft.get_inplace_scratch_len());
+        if scratch.len() < need {
+            scratch.resize(need, Complex64::new(0.0, 0.0));
+        }
+        row_fft.process_with_scratch(&mut buf, &mut scratch[..need]);
+        let mut cols = vec![Complex64::new(0.0, 0.0); nx * ny];
+        transpose(&buf, &mut cols, nx, ny);
+        col_fft.process_with_scratch(&mut cols, &mut scratch[..need]);
+        transpose(&cols, &mut buf, ny, nx);
+        buf
+    }
+
+    /// Power spectrum of prepared planes (sum of `|F|²` over planes).
+    pub fn power_grid(&self, prep: &Prepared) -> PowerGrid {
+        let mut power = vec![0.0; prep.width * prep.height];
+        for p in &prep.planes {
+            let f = self.fft2(p, prep.width, prep.height);
+            for (a, c) in power.iter_mut().zip(&f) {
+                *a += c.norm_sqr();
+            }
+        }
+        PowerGrid {
+            nx: prep.width,
+            ny: prep.height,
+            power,
+            noise_floor: prep.noise_floor_power(),
+        }
+    }
+}
+
+/// The element at index `len/2` of `v` sorted by [`f64::total_cmp`] (the upper median), found
+/// by selection in O(n) rather than by sorting; `v` is reordered.
+pub fn median_of(v: &mut [f64]) -> f64 {
+    let mid = v.len() / 2;
+    *v.select_nth_unstable_by(mid, f64::total_cmp).1
 }
 
 /// One impulse cluster of the binarised spectrum.
@@ -210,17 +262,33 @@ pub fn find_clusters(
     let sy = |j: usize| (j + ny - ny / 2) % ny;
     let freq =
         |i: usize, j: usize| -> [f64; 2] { [bin_frequency(sx(i), nx), bin_frequency(sy(j), ny)] };
-    let mut in_band = vec![false; nx * ny];
+    let sigma = (nx.min(ny) as f64 / 40.0).max(2.0);
+    // Only the band's bounding square and the blur's reach around it (plus the one bin the peak
+    // tests look past a foreground bin) are transformed: the rest of the grid takes no part in
+    // the result. Where the square reaches the grid's edge it is clamped there, as the blur is.
+    let margin = 3 * crate::image_ops::gaussian_box_radius_px(sigma) as isize + 2;
+    let span = |n: usize| {
+        let half = (band_hi.max(0.0) * n as f64).ceil().min(n as f64) as isize + 1;
+        let c = (n / 2) as isize;
+        (
+            (c - half - margin).max(0) as usize,
+            ((c + half + margin + 1).min(n as isize)).max(0) as usize,
+        )
+    };
+    let ((i0, i1), (j0, j1)) = (span(nx), span(ny));
+    let (rw, rh) = (i1 - i0, j1 - j0);
+    let mut in_band = vec![false; rw * rh];
     let mut band_powers = Vec::new();
-    let mut logp = Plane::zeros(nx, ny);
-    for j in 0..ny {
-        for i in 0..nx {
+    let mut logp = Plane::zeros(rw, rh);
+    for j in j0..j1 {
+        for i in i0..i1 {
             let k = freq(i, j);
             let m = (k[0] * k[0] + k[1] * k[1]).sqrt();
             let p = grid.power[sy(j) * nx + sx(i)];
-            logp.data[j * nx + i] = (p + 1e-300).ln();
+            let b = (j - j0) * rw + (i - i0);
+            logp.data[b] = (p + 1e-300).ln();
             if m >= band_lo && m <= band_hi {
-                in_band[j * nx + i] = true;
+                in_band[b] = true;
                 band_powers.push(p);
             }
         }
@@ -231,15 +299,18 @@ pub fn find_clusters(
             background_power: 0.0,
         };
     }
-    band_powers.sort_by(f64::total_cmp);
-    let median = band_powers[band_powers.len() / 2]
+    let median = median_of(&mut band_powers)
         .max(grid.noise_floor)
         .max(1e-300);
-    let local = gaussian_blur(&logp, (nx.min(ny) as f64 / 40.0).max(2.0));
+    let local = gaussian_blur(&logp, sigma);
     let gate = (median * min_bin_snr).ln();
-    let fg: Vec<bool> = (0..nx * ny)
+    let fg: Vec<bool> = (0..rw * rh)
         .map(|b| in_band[b] && logp.data[b] > local.data[b] + 4f64.ln() && logp.data[b] > gate)
         .collect();
+    // From here on, (nx, ny) are the window's and `freq` takes window indices.
+    let (nx_grid, ny_grid) = (nx, ny);
+    let (nx, ny) = (rw, rh);
+    let freq = |i: usize, j: usize| freq(i + i0, j + j0);
     // 8-connected components by flood fill.
     let mut label = vec![usize::MAX; nx * ny];
     let mut clusters = Vec::new();
@@ -308,7 +379,7 @@ pub fn find_clusters(
         let dx = para(lp(ii - 1, jj), lp(ii, jj), lp(ii + 1, jj));
         let dy = para(lp(ii, jj - 1), lp(ii, jj), lp(ii, jj + 1));
         let k0 = freq(i, j);
-        let k = [k0[0] + dx / nx as f64, k0[1] + dy / ny as f64];
+        let k = [k0[0] + dx / nx_grid as f64, k0[1] + dy / ny_grid as f64];
         let peak_power = best.exp();
         clusters.push(Cluster {
             k,
@@ -323,7 +394,7 @@ pub fn find_clusters(
     // A noisy spectrum has thousands of one-bin clusters; only the strongest can be impulses,
     // and the pairing below is quadratic in their number.
     clusters.truncate(MAX_CLUSTERS);
-    let bin = 1.5 / nx.min(ny) as f64;
+    let bin = 1.5 / nx_grid.min(ny_grid) as f64;
     let mut out: Vec<Cluster> = Vec::new();
     for mut c in clusters {
         if !(c.k[0] > 1e-12 || (c.k[0].abs() <= 1e-12 && c.k[1] > 0.0)) {
@@ -669,7 +740,7 @@ mod tests {
             ([0.031, 0.0], 256),
         ] {
             let prep = prepare(&[cosine_plane(n, n, k, 0.7)]);
-            let grid = power_grid(&prep);
+            let grid = Fft::default().power_grid(&prep);
             let search = find_clusters(&grid, 0.01, 0.24, 8.0);
             let c = search.clusters.first().copied().expect("a cluster");
             let r = refine_peak(&prep, c.k);

@@ -14,22 +14,48 @@
 use serde::Serialize;
 
 use crate::image_ops::Plane;
-use crate::spectrum::{Prepared, find_clusters, power_at, power_grid, prepare};
+use crate::spectrum::{Fft, Prepared, find_clusters, power_at, prepare};
 
 /// Thumbnail of ratio `delta` (0 < δ ≤ 1) by bilinear point sampling every `1/δ` pixels.
 /// Bilinear (not area) sampling keeps the aliasing that the method relies on while making the
 /// Brenner gradient a smooth function of `δ` for the Newton iteration.
 pub fn thumbnail(p: &Plane, delta: f64) -> Plane {
+    let mut out = Plane::zeros(0, 0);
+    thumbnail_into(p, delta, &mut out);
+    out
+}
+
+/// The sample positions of one axis of a thumbnail: for each output index the two source
+/// indices and the weight of the second (the same as [`Plane::bilinear`] computes per sample).
+fn taps(len: usize, step: f64, out_len: usize) -> Vec<(usize, usize, f64)> {
+    let max = (len - 1) as f64;
+    (0..out_len)
+        .map(|i| {
+            let x = (i as f64 * step).clamp(0.0, max);
+            let x0 = x.floor() as usize;
+            (x0, (x0 + 1).min(len - 1), x - x0 as f64)
+        })
+        .collect()
+}
+
+/// [`thumbnail`] into `out`, reusing its allocation (the ratio search evaluates dozens).
+fn thumbnail_into(p: &Plane, delta: f64, out: &mut Plane) {
     let step = 1.0 / delta;
     let w = ((p.width as f64 - 1.0) / step).floor() as usize + 1;
     let h = ((p.height as f64 - 1.0) / step).floor() as usize + 1;
-    let mut out = Plane::zeros(w, h);
-    for j in 0..h {
-        for i in 0..w {
-            out.data[j * w + i] = p.bilinear(i as f64 * step, j as f64 * step);
+    out.width = w;
+    out.height = h;
+    out.data.clear();
+    out.data.resize(w * h, 0.0);
+    let (tx, ty) = (taps(p.width, step, w), taps(p.height, step, h));
+    for (row, &(y0, y1, fy)) in out.data.chunks_exact_mut(w).zip(&ty) {
+        let (r0, r1) = (p.row(y0), p.row(y1));
+        for (o, &(x0, x1, fx)) in row.iter_mut().zip(&tx) {
+            let top = r0[x0] * (1.0 - fx) + r0[x1] * fx;
+            let bot = r1[x0] * (1.0 - fx) + r1[x1] * fx;
+            *o = top * (1.0 - fy) + bot * fy;
         }
     }
-    out
 }
 
 /// Brenner gradient, normalised per sample: mean of `(I(x+2, y) − I(x, y))²` plus the same
@@ -53,7 +79,14 @@ pub fn brenner(p: &Plane) -> f64 {
 }
 
 fn brenner_planes(planes: &[Plane], delta: f64) -> f64 {
-    planes.iter().map(|p| brenner(&thumbnail(p, delta))).sum()
+    let mut t = Plane::zeros(0, 0);
+    planes
+        .iter()
+        .map(|p| {
+            thumbnail_into(p, delta, &mut t);
+            brenner(&t)
+        })
+        .sum()
 }
 
 /// The chosen thumbnail ratio.
@@ -133,6 +166,7 @@ pub struct ThumbnailPeak {
 /// choosing the alias order whose frequency lies in `[band_lo, band_hi]` and has the largest
 /// full-resolution DTFT power in `full` (the prepared full-resolution region).
 pub fn recover_peaks(
+    fft: &Fft,
     planes: &[Plane],
     ratio: &ThumbnailRatio,
     full: &Prepared,
@@ -142,7 +176,7 @@ pub fn recover_peaks(
 ) -> Vec<ThumbnailPeak> {
     let thumbs: Vec<Plane> = planes.iter().map(|p| thumbnail(p, ratio.delta)).collect();
     let prep = prepare(&thumbs);
-    let grid = power_grid(&prep);
+    let grid = fft.power_grid(&prep);
     // Thumbnail band in cycles per thumbnail pixel: exclude DC and the content near it.
     let search = find_clusters(&grid, (band_lo / ratio.delta).min(0.05), 0.5, 4.0);
     let mut out = Vec::new();
@@ -199,7 +233,7 @@ mod tests {
             "{r:?}"
         );
         let full = prepare(std::slice::from_ref(&p));
-        let peaks = recover_peaks(std::slice::from_ref(&p), &r, &full, 0.02, 0.24, 2);
+        let peaks = recover_peaks(&Fft::default(), std::slice::from_ref(&p), &r, &full, 0.02, 0.24, 2);
         let first = peaks.first().copied().expect("peak");
         let refined = refine_peak(&full, first.k);
         assert!(
