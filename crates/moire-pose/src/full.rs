@@ -5,8 +5,7 @@
 //!
 //! Residuals are measured in moiré frequency (equivalently in `f_p`, since `g` is fixed).
 
-use argmin::core::{CostFunction, Executor, State};
-use argmin::solver::neldermead::NelderMead;
+use argmin::core::CostFunction;
 use moire_model::{Camera, Pose};
 
 use crate::diagnostics::{FullReport, FullRoiReport};
@@ -15,6 +14,7 @@ use crate::geometry::{Optics, PinholeModel};
 use crate::image_ops::{Channel, Rect};
 use crate::image_view::ImageView;
 use crate::lattice::Feature;
+use crate::simplex;
 use crate::spectrum::Fft;
 use crate::{EstimateOptions, RoiSpectrum, roi_side_px};
 
@@ -144,42 +144,52 @@ impl CostFunction for FitProblem<'_> {
     }
 }
 
+/// Where the fits' simplex stops: cost spread below 10⁻¹² (of costs in units of
+/// [`SIGMA_K`]²), or collapsed to 10⁻¹³ in every parameter (relative distance and radians:
+/// 4·10⁻¹¹ mm at 400 mm), or 3000 iterations.
+const FIT_STOP: simplex::Stop = simplex::Stop {
+    sd_tolerance: 1e-12,
+    collapse_tolerance: 1e-13,
+    max_iters: 3000,
+};
+
+/// Nelder–Mead from `start` with initial steps `steps`; returns the best parameters, the
+/// iterations and the problem.
 fn nelder_mead<P: CostFunction<Param = Vec<f64>, Output = f64>>(
     problem: P,
     start: Vec<f64>,
     steps: [f64; 4],
 ) -> Result<(Vec<f64>, u64, P), EstimateError> {
-    let mut simplex = vec![start.clone()];
-    for (i, s) in steps.iter().enumerate() {
-        let mut p = start.clone();
-        p[i] += s;
-        simplex.push(p);
-    }
-    let err = |e: argmin::core::Error| EstimateError::Solver {
-        stage: "full model",
-        message: e.to_string(),
-    };
-    let solver = NelderMead::new(simplex)
-        .with_sd_tolerance(1e-12)
-        .map_err(err)?;
-    let res = Executor::new(problem, solver)
-        .configure(|s| s.max_iters(3000))
-        .run()
-        .map_err(err)?;
-    let iters = res.state().get_iter();
-    let best = res
-        .state()
-        .get_best_param()
-        .cloned()
-        .ok_or(EstimateError::Solver {
+    let start: [f64; 4] = start
+        .try_into()
+        .map_err(|_| EstimateError::Solver {
             stage: "full model",
-            message: "no solution".into(),
+            message: "four parameters expected".into(),
         })?;
-    let problem = res.problem.problem.ok_or(EstimateError::Solver {
-        stage: "full model",
-        message: "problem lost".into(),
-    })?;
-    Ok((best, iters, problem))
+    let mut scratch = start.to_vec();
+    let mut failure = None;
+    let m = simplex::minimise(
+        |p| {
+            scratch.copy_from_slice(p);
+            match problem.cost(&scratch) {
+                Ok(c) => c,
+                Err(e) => {
+                    failure.get_or_insert(e);
+                    f64::INFINITY
+                }
+            }
+        },
+        start,
+        steps,
+        FIT_STOP,
+    );
+    if let Some(e) = failure {
+        return Err(EstimateError::Solver {
+            stage: "full model",
+            message: e.to_string(),
+        });
+    }
+    Ok((m.param.to_vec(), m.iterations, problem))
 }
 
 /// A fitted pose and its report.

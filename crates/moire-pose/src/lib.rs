@@ -39,6 +39,7 @@ pub mod geometry;
 pub mod image_ops;
 pub mod image_view;
 pub mod lattice;
+pub mod simplex;
 pub mod spectrum;
 pub mod thumbnail;
 
