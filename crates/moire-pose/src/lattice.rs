@@ -248,44 +248,58 @@ fn explain(
     fc: f64,
     tol_of: &dyn Fn(i32) -> f64,
 ) -> (Vec<Feature>, Vec<usize>) {
-    let labs = labels();
-    let preds: Vec<(i32, i32, [f64; 2], [f64; 2])> = labs
-        .iter()
-        .map(|&(n, m)| {
-            let (g, k) = alias(fpx, fpy, n, m, fc);
-            (n, m, g, k)
-        })
-        .collect();
-    let mut feats = Vec::new();
-    let mut idx = Vec::new();
-    for (ci, p) in peaks.iter().enumerate() {
-        let mut best: Option<(i32, f64, Feature)> = None;
-        for &(n, m, g, k) in &preds {
-            for s in [1.0, -1.0] {
-                let kk = [s * p.k[0], s * p.k[1]];
-                let d = (kk[0] - k[0]).hypot(kk[1] - k[1]);
-                let ord = n.abs() + m.abs();
-                if d < tol_of(ord) && best.is_none_or(|b| (ord, d) < (b.0, b.1)) {
-                    best = Some((
-                        ord,
-                        d,
-                        Feature {
-                            n,
-                            m,
-                            g,
-                            k: kk,
-                            snr: p.snr,
-                        },
-                    ));
+    // The search calls this for thousands of hypotheses: the labels are built once per thread,
+    // each order's tolerance once per call.
+    thread_local! {
+        static LABELS: Vec<(i32, i32)> = labels();
+    }
+    LABELS.with(|labs| {
+        let preds: Vec<(i32, i32, i32, [f64; 2], [f64; 2])> = labs
+            .iter()
+            .map(|&(n, m)| {
+                let (g, k) = alias(fpx, fpy, n, m, fc);
+                (n, m, n.abs() + m.abs(), g, k)
+            })
+            .collect();
+        let max_order = preds.iter().map(|p| p.2).max().unwrap_or(0);
+        let tols: Vec<f64> = (0..=max_order).map(tol_of).collect();
+        let mut feats = Vec::new();
+        let mut idx = Vec::new();
+        for (ci, p) in peaks.iter().enumerate() {
+            let mut best: Option<(i32, f64, Feature)> = None;
+            for &(n, m, ord, g, k) in &preds {
+                let tol = tols[ord as usize];
+                for s in [1.0, -1.0] {
+                    let kk = [s * p.k[0], s * p.k[1]];
+                    let (dx, dy) = (kk[0] - k[0], kk[1] - k[1]);
+                    // Squared test first (with a margin for its rounding), the exact distance
+                    // only for the few labels that can match.
+                    if dx * dx + dy * dy > tol * tol * (1.0 + 1e-9) {
+                        continue;
+                    }
+                    let d = dx.hypot(dy);
+                    if d < tol && best.is_none_or(|b| (ord, d) < (b.0, b.1)) {
+                        best = Some((
+                            ord,
+                            d,
+                            Feature {
+                                n,
+                                m,
+                                g,
+                                k: kk,
+                                snr: p.snr,
+                            },
+                        ));
+                    }
                 }
             }
+            if let Some((_, _, f)) = best {
+                feats.push(f);
+                idx.push(ci);
+            }
         }
-        if let Some((_, _, f)) = best {
-            feats.push(f);
-            idx.push(ci);
-        }
-    }
-    (feats, idx)
+        (feats, idx)
+    })
 }
 
 /// Relative variance floor of a peak's position (in units of the variance at SNR 1): peaks

@@ -379,11 +379,24 @@ fn run(
     let rgb = image.rgb_planes(centre);
     let band_lo = options.min_cycles / centre.width as f64;
     let band_hi = options.max_thumbnail_frac * fc;
-    let (channel, channel_scores) = select_channel(fft, &rgb, options.channel, band_lo, band_hi);
+    let ChannelChoice {
+        channel,
+        scores: channel_scores,
+        spectrum: centre_spectrum,
+    } = select_channel(fft, &rgb, options.channel, band_lo, band_hi);
     let planes = analysis_planes(&rgb, channel, options.enhance);
 
     // Step 2–3: spectrum of the centre part, its peaks, and the raster hypothesis explaining them.
-    let centre_meas = measure_centre(fft, &planes, options, band_lo, fc, &mut notes)?;
+    let centre_meas = measure_centre(
+        fft,
+        &planes,
+        // The enhancement changes the planes: their spectrum is not the selection's.
+        centre_spectrum.filter(|_| !options.enhance),
+        options,
+        band_lo,
+        fc,
+        &mut notes,
+    )?;
     let prep_rb = spectrum::prepare(&[rgb[0].clone(), rgb[2].clone()]);
     let phases = spectrum::Memo::new(&prep_rb);
     let centre_memo = spectrum::Memo::new(&centre_meas.prep);
@@ -1101,30 +1114,47 @@ fn confidence(d: &Diagnostics, options: &EstimateOptions, distance_mm: f64) -> f
     if c.is_finite() { c } else { 0.0 }
 }
 
+/// The analysis channel and, where it was chosen by [`select_channel`], the chosen candidate's
+/// spectrum of the centre part and its clusters (which the centre measurement reuses).
+pub struct ChannelChoice {
+    /// The channel.
+    pub channel: Channel,
+    /// Each candidate's score (empty when the channel was requested).
+    pub scores: Vec<(Channel, f64)>,
+    /// The chosen candidate's power spectrum and its clusters in the searched band.
+    pub spectrum: Option<(spectrum::PowerGrid, spectrum::ClusterSearch)>,
+}
+
 /// Chooses the analysis channel: for [`Channel::Auto`] the candidate whose two moiré clusters
-/// (strongest and its ≈ 90° partner) have the highest smaller peak-to-background ratio (FFTs of R, G, B once; candidates are
-/// linear combinations of them). Returns the channel and the score of each candidate.
+/// (strongest and its ≈ 90° partner) have the highest smaller peak-to-background ratio. The
+/// candidates are linear combinations of R, G and B, so R, G and B are transformed once (R and
+/// G together as one complex transform) and each candidate's spectrum is combined from them.
 pub fn select_channel(
     fft: &spectrum::Fft,
     rgb: &[Plane; 3],
     requested: Channel,
     band_lo: f64,
     band_hi: f64,
-) -> (Channel, Vec<(Channel, f64)>) {
+) -> ChannelChoice {
     if requested != Channel::Auto {
-        return (requested, Vec::new());
+        return ChannelChoice {
+            channel: requested,
+            scores: Vec::new(),
+            spectrum: None,
+        };
     }
     let prep = spectrum::prepare(rgb);
     let (nx, ny) = (prep.width, prep.height);
-    let ffts: Vec<_> = prep
-        .planes
-        .iter()
-        .map(|p| fft.fft2(p, nx, ny))
-        .collect();
+    let (fr, fg) = fft.fft2_pair(&prep.planes[0], &prep.planes[1], nx, ny);
+    let ffts = [fr, fg, fft.fft2(&prep.planes[2], nx, ny)];
+    // The noise floor of one plane of this region (`noise_floor_power` sums over planes).
+    let floor_per_plane = prep.noise_floor_power() / prep.planes.len().max(1) as f64;
     let mut scores = Vec::new();
+    let mut best: Option<(Channel, f64, spectrum::PowerGrid, spectrum::ClusterSearch)> = None;
     for ch in Channel::CANDIDATES {
+        let weights = ch.weights();
         let mut power = vec![0.0; nx * ny];
-        for wt in ch.weights() {
+        for wt in &weights {
             for (i, a) in power.iter_mut().enumerate() {
                 let c = ffts[0][i] * wt[0] + ffts[1][i] * wt[1] + ffts[2][i] * wt[2];
                 *a += c.norm_sqr();
@@ -1134,18 +1164,28 @@ pub fn select_channel(
             nx,
             ny,
             power,
-            noise_floor: prep.noise_floor_power(),
+            noise_floor: floor_per_plane * weights.len() as f64,
         };
         let s = spectrum::find_clusters(&grid, band_lo, band_hi, 4.0);
-        scores.push((ch, pair_score(&s.clusters)));
+        let score = pair_score(&s.clusters);
+        scores.push((ch, score));
+        // The first candidate with the highest score wins.
+        if best.as_ref().is_none_or(|b| score > b.1) {
+            best = Some((ch, score, grid, s));
+        }
     }
-    let best = scores
-        .iter()
-        .copied()
-        .fold((Channel::ChromaPair, f64::NEG_INFINITY), |b, s| {
-            if s.1 > b.1 { s } else { b }
-        });
-    (best.0, scores)
+    match best {
+        Some((channel, _, grid, search)) => ChannelChoice {
+            channel,
+            scores,
+            spectrum: Some((grid, search)),
+        },
+        None => ChannelChoice {
+            channel: Channel::ChromaPair,
+            scores,
+            spectrum: None,
+        },
+    }
 }
 
 /// Score of a cluster list for channel selection: the smaller SNR of the strongest cluster and
@@ -1229,6 +1269,7 @@ const MAX_PEAKS: usize = 12;
 fn measure_centre(
     fft: &spectrum::Fft,
     planes: &[Plane],
+    known: Option<(spectrum::PowerGrid, spectrum::ClusterSearch)>,
     options: &EstimateOptions,
     band_lo: f64,
     fc: f64,
@@ -1238,8 +1279,12 @@ fn measure_centre(
     let band_direct = options.max_direct_frac * fc;
     let band_ext = options.max_thumbnail_frac * fc;
     let prep = spectrum::prepare(planes);
-    let grid = fft.power_grid(&prep);
-    let search = spectrum::find_clusters(&grid, band_lo, band_ext, 4.0);
+    // The channel selection searched the same band of the same spectrum.
+    let (grid, search) = known.unwrap_or_else(|| {
+        let grid = fft.power_grid(&prep);
+        let search = spectrum::find_clusters(&grid, band_lo, band_ext, 4.0);
+        (grid, search)
+    });
     let bg = search.background_power.max(1e-300);
     let best_snr = search.clusters.first().map_or(0.0, |c| c.snr);
     if best_snr < options.min_snr {

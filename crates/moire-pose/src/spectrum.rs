@@ -171,8 +171,14 @@ impl Fft {
     /// memory; each 1-D transform is the same as on a gathered column).
     pub fn fft2(&self, data: &[f64], nx: usize, ny: usize) -> Vec<Complex64> {
         let mut buf: Vec<Complex64> = data.iter().map(|&v| Complex64::new(v, 0.0)).collect();
+        self.fft2_in_place(&mut buf, nx, ny);
+        buf
+    }
+
+    /// 2-D FFT of a complex row-major `nx × ny` array, in place.
+    pub fn fft2_in_place(&self, buf: &mut [Complex64], nx: usize, ny: usize) {
         if nx == 0 || ny == 0 {
-            return buf;
+            return;
         }
         let (row_fft, col_fft) = {
             let mut planner = self.planner.borrow_mut();
@@ -185,12 +191,41 @@ impl Fft {
         if scratch.len() < need {
             scratch.resize(need, Complex64::new(0.0, 0.0));
         }
-        row_fft.process_with_scratch(&mut buf, &mut scratch[..need]);
+        row_fft.process_with_scratch(buf, &mut scratch[..need]);
         let mut cols = vec![Complex64::new(0.0, 0.0); nx * ny];
-        transpose(&buf, &mut cols, nx, ny);
+        transpose(buf, &mut cols, nx, ny);
         col_fft.process_with_scratch(&mut cols, &mut scratch[..need]);
-        transpose(&cols, &mut buf, ny, nx);
-        buf
+        transpose(&cols, buf, ny, nx);
+    }
+
+    /// The 2-D FFTs of two real `nx × ny` arrays from one complex transform of `a + i·b`: with
+    /// `Z` its transform, `A(k) = (Z(k) + Z̄(−k))/2` and `B(k) = (Z(k) − Z̄(−k))/(2i)`.
+    pub fn fft2_pair(
+        &self,
+        a: &[f64],
+        b: &[f64],
+        nx: usize,
+        ny: usize,
+    ) -> (Vec<Complex64>, Vec<Complex64>) {
+        let mut buf: Vec<Complex64> = a
+            .iter()
+            .zip(b)
+            .map(|(&re, &im)| Complex64::new(re, im))
+            .collect();
+        self.fft2_in_place(&mut buf, nx, ny);
+        let mut fa = vec![Complex64::new(0.0, 0.0); nx * ny];
+        let mut fb = vec![Complex64::new(0.0, 0.0); nx * ny];
+        for y in 0..ny {
+            let ym = (ny - y) % ny;
+            for x in 0..nx {
+                let xm = (nx - x) % nx;
+                let z = buf[y * nx + x];
+                let zm = buf[ym * nx + xm].conj();
+                fa[y * nx + x] = (z + zm) * 0.5;
+                fb[y * nx + x] = (z - zm) * Complex64::new(0.0, -0.5);
+            }
+        }
+        (fa, fb)
     }
 
     /// Power spectrum of prepared planes (sum of `|F|²` over planes).
