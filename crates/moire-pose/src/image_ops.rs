@@ -262,50 +262,78 @@ pub fn histogram_equalise(p: &Plane) -> Plane {
     out
 }
 
-/// Separable box blur of radius `r_px` with edge clamping (running sums, O(1) per sample). The
-/// vertical pass keeps one running sum per column and walks the rows in order, so both passes
-/// read memory sequentially.
-fn box_blur(p: &Plane, r_px: usize) -> Plane {
-    if r_px == 0 || p.data.is_empty() {
-        return p.clone();
+/// Separable box blur of radius `r_px` with edge clamping (running sums, O(1) per sample) of
+/// the `w × h` samples `src` into `out`, `tmp` holding the horizontal pass. The vertical pass
+/// keeps one running sum per column and walks the rows in order, so both passes read memory
+/// sequentially.
+fn box_blur_into(
+    src: &[f64],
+    w: usize,
+    h: usize,
+    r_px: usize,
+    tmp: &mut Vec<f64>,
+    out: &mut Vec<f64>,
+) {
+    if r_px == 0 || src.is_empty() {
+        out.clear();
+        out.extend_from_slice(src);
+        return;
     }
-    let (w, h) = (p.width, p.height);
     let r = r_px as isize;
     let inv_n = 1.0 / (2 * r_px + 1) as f64;
     let clamp = |i: isize, m: usize| i.clamp(0, m as isize - 1) as usize;
-    let mut tmp = Plane::zeros(w, h);
-    for (row, out) in p.data.chunks_exact(w).zip(tmp.data.chunks_exact_mut(w)) {
+    // Every sample is overwritten: resizing (not clearing) spares a memset of reused buffers.
+    tmp.resize(w * h, 0.0);
+    for (row, o_row) in src.chunks_exact(w).zip(tmp.chunks_exact_mut(w)) {
         let mut s: f64 = (-r..=r).map(|i| row[clamp(i, w)]).sum();
-        for (x, o) in out.iter_mut().enumerate() {
+        for (x, o) in o_row.iter_mut().enumerate() {
             *o = s * inv_n;
             let x = x as isize;
             s += row[clamp(x + r + 1, w)] - row[clamp(x - r, w)];
         }
     }
-    let mut out = Plane::zeros(w, h);
+    out.resize(w * h, 0.0);
+    let tmp_row = |y: usize| &tmp[y * w..(y + 1) * w];
     let mut sums = vec![0.0; w];
     for i in -r..=r {
-        for (s, v) in sums.iter_mut().zip(tmp.row(clamp(i, h))) {
+        for (s, v) in sums.iter_mut().zip(tmp_row(clamp(i, h))) {
             *s += v;
         }
     }
     for y in 0..h {
-        for (o, s) in out.data[y * w..(y + 1) * w].iter_mut().zip(&sums) {
+        for (o, s) in out[y * w..(y + 1) * w].iter_mut().zip(&sums) {
             *o = s * inv_n;
         }
         let (add, sub) = (clamp(y as isize + r + 1, h), clamp(y as isize - r, h));
-        for ((s, a), b) in sums.iter_mut().zip(tmp.row(add)).zip(tmp.row(sub)) {
+        for ((s, a), b) in sums.iter_mut().zip(tmp_row(add)).zip(tmp_row(sub)) {
             *s += a - b;
         }
     }
-    out
 }
 
 /// Gaussian blur of standard deviation `sigma_px`, approximated by three box passes (the
 /// variance of three boxes of width `2r+1` is `(2r+1)²−1)/4`).
 pub fn gaussian_blur(p: &Plane, sigma_px: f64) -> Plane {
     let r = gaussian_box_radius_px(sigma_px);
-    box_blur(&box_blur(&box_blur(p, r), r), r)
+    // The intermediate passes live in per-thread buffers: the spectrum search blurs a
+    // megasample plane per channel candidate, and fresh allocations of that size are
+    // page-faulted in each time.
+    thread_local! {
+        static BUFFERS: std::cell::RefCell<(Vec<f64>, Vec<f64>)> = Default::default();
+    }
+    let (w, h) = (p.width, p.height);
+    let mut out = Vec::with_capacity(w * h);
+    BUFFERS.with(|b| {
+        let (tmp, mid) = &mut *b.borrow_mut();
+        box_blur_into(&p.data, w, h, r, tmp, &mut out);
+        box_blur_into(&out, w, h, r, tmp, mid);
+        box_blur_into(mid, w, h, r, tmp, &mut out);
+    });
+    Plane {
+        width: w,
+        height: h,
+        data: out,
+    }
 }
 
 /// Radius of each of the three box passes of [`gaussian_blur`] for `sigma_px` (three boxes of

@@ -1151,9 +1151,13 @@ pub fn select_channel(
     let floor_per_plane = prep.noise_floor_power() / prep.planes.len().max(1) as f64;
     let mut scores = Vec::new();
     let mut best: Option<(Channel, f64, spectrum::PowerGrid, spectrum::ClusterSearch)> = None;
+    // One power buffer is refilled per candidate; the leader's is kept.
+    let mut spare: Vec<f64> = Vec::new();
     for ch in Channel::CANDIDATES {
         let weights = ch.weights();
-        let mut power = vec![0.0; nx * ny];
+        let mut power = std::mem::take(&mut spare);
+        power.clear();
+        power.resize(nx * ny, 0.0);
         for wt in &weights {
             for (i, a) in power.iter_mut().enumerate() {
                 let c = ffts[0][i] * wt[0] + ffts[1][i] * wt[1] + ffts[2][i] * wt[2];
@@ -1171,7 +1175,11 @@ pub fn select_channel(
         scores.push((ch, score));
         // The first candidate with the highest score wins.
         if best.as_ref().is_none_or(|b| score > b.1) {
-            best = Some((ch, score, grid, s));
+            if let Some((_, _, old, _)) = best.replace((ch, score, grid, s)) {
+                spare = old.power;
+            }
+        } else {
+            spare = grid.power;
         }
     }
     match best {

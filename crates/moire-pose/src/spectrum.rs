@@ -451,6 +451,9 @@ pub fn find_clusters(
     }
 }
 
+/// Independent partial sums per accumulated moment in the DTFT loops.
+const LANES: usize = 4;
+
 /// The DTFT of prepared plane `plane` at continuous frequency `k` and its first and second
 /// derivatives with respect to `k`: `(F, [∂F/∂k_col, ∂F/∂k_row], [∂²/∂col², ∂²/∂col∂row,
 /// ∂²/∂row²])`. Phases refer to the region's centre.
@@ -475,9 +478,30 @@ pub fn dtft_derivs(
     let (mut f, mut fx, mut fy, mut fxx, mut fxy, mut fyy) = (zero, zero, zero, zero, zero, zero);
     for y in 0..h {
         let row = &data[y * w..(y + 1) * w];
-        let mut acc = [0.0f64; 6];
-        for (((&v, &xp), &c), &sn) in row.iter().zip(&xs).zip(&er).zip(&ei) {
-            let (a, b) = (v * c, v * sn);
+        // LANES independent partial sums per moment: the adds of one sum form a dependency
+        // chain, so one sum per moment would run at the adder's latency, not its throughput.
+        let mut lanes = [[0.0f64; LANES]; 6];
+        let chunks = row
+            .chunks_exact(LANES)
+            .zip(xs.chunks_exact(LANES))
+            .zip(er.chunks_exact(LANES).zip(ei.chunks_exact(LANES)));
+        for ((v, xp), (c, sn)) in chunks {
+            for l in 0..LANES {
+                let (a, b) = (v[l] * c[l], v[l] * sn[l]);
+                let x2 = xp[l] * xp[l];
+                lanes[0][l] += a;
+                lanes[1][l] += b;
+                lanes[2][l] += a * xp[l];
+                lanes[3][l] += b * xp[l];
+                lanes[4][l] += a * x2;
+                lanes[5][l] += b * x2;
+            }
+        }
+        let mut acc = lanes.map(|l| l.iter().sum::<f64>());
+        let tail = w - w % LANES;
+        for x in tail..w {
+            let (v, xp) = (row[x], xs[x]);
+            let (a, b) = (v * er[x], v * ei[x]);
             acc[0] += a;
             acc[1] += b;
             acc[2] += a * xp;
@@ -518,10 +542,21 @@ pub fn dtft(prep: &Prepared, plane: usize, k: [f64; 2]) -> Complex64 {
     let mut f = Complex64::new(0.0, 0.0);
     for y in 0..h {
         let row = &data[y * w..(y + 1) * w];
-        let (mut a, mut b) = (0.0, 0.0);
-        for ((&v, &c), &sn) in row.iter().zip(&er).zip(&ei) {
-            a += v * c;
-            b += v * sn;
+        // Independent partial sums, as in `dtft_derivs`.
+        let (mut la, mut lb) = ([0.0f64; LANES], [0.0f64; LANES]);
+        let chunks = row
+            .chunks_exact(LANES)
+            .zip(er.chunks_exact(LANES).zip(ei.chunks_exact(LANES)));
+        for (v, (c, sn)) in chunks {
+            for l in 0..LANES {
+                la[l] += v[l] * c[l];
+                lb[l] += v[l] * sn[l];
+            }
+        }
+        let (mut a, mut b) = (la.iter().sum::<f64>(), lb.iter().sum::<f64>());
+        for x in w - w % LANES..w {
+            a += row[x] * er[x];
+            b += row[x] * ei[x];
         }
         let ey = Complex64::from_polar(1.0, -2.0 * PI * k[1] * (y as f64 - yc));
         f += ey * Complex64::new(a, b);

@@ -62,20 +62,23 @@ fn thumbnail_into(p: &Plane, delta: f64, out: &mut Plane) {
 /// along rows (the moiré is 2-D; the paper's 1-D form would miss a vertical moiré).
 pub fn brenner(p: &Plane) -> f64 {
     let (w, h) = (p.width, p.height);
-    let (mut s, mut n) = (0.0, 0usize);
+    // Separate partial sums (a single running sum would serialise every add).
+    let mut s = [0.0f64; 4];
     for y in 0..h {
-        for x in 0..w {
-            if x + 2 < w {
-                s += (p.at(x + 2, y) - p.at(x, y)).powi(2);
-                n += 1;
+        let row = p.row(y);
+        if w > 2 {
+            for (x, (a, b)) in row[2..].iter().zip(row).enumerate() {
+                s[x % 2] += (a - b) * (a - b);
             }
-            if y + 2 < h {
-                s += (p.at(x, y + 2) - p.at(x, y)).powi(2);
-                n += 1;
+        }
+        if y + 2 < h {
+            for (x, (a, b)) in p.row(y + 2).iter().zip(row).enumerate() {
+                s[2 + x % 2] += (a - b) * (a - b);
             }
         }
     }
-    if n == 0 { 0.0 } else { s / n as f64 }
+    let n = h * w.saturating_sub(2) + w * h.saturating_sub(2);
+    if n == 0 { 0.0 } else { s.iter().sum::<f64>() / n as f64 }
 }
 
 fn brenner_planes(planes: &[Plane], delta: f64) -> f64 {
