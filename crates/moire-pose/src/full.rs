@@ -14,9 +14,10 @@ use crate::geometry::{Optics, PinholeModel};
 use crate::image_ops::{Channel, Rect};
 use crate::image_view::ImageView;
 use crate::lattice::Feature;
+use crate::options::EstimateOptions;
+use crate::roi::{RoiSpectrum, roi_side_px};
 use crate::simplex;
 use crate::spectrum::Fft;
-use crate::{EstimateOptions, RoiSpectrum, roi_side_px};
 
 /// One ROI's measurement: the labelled raster features found there.
 #[derive(Debug, Clone)]
@@ -160,12 +161,10 @@ fn nelder_mead<P: CostFunction<Param = Vec<f64>, Output = f64>>(
     start: Vec<f64>,
     steps: [f64; 4],
 ) -> Result<(Vec<f64>, u64, P), EstimateError> {
-    let start: [f64; 4] = start
-        .try_into()
-        .map_err(|_| EstimateError::Solver {
-            stage: "full model",
-            message: "four parameters expected".into(),
-        })?;
+    let start: [f64; 4] = start.try_into().map_err(|_| EstimateError::Solver {
+        stage: "full model",
+        message: "four parameters expected".into(),
+    })?;
     let mut scratch = start.to_vec();
     let mut failure = None;
     let m = simplex::minimise(
@@ -335,7 +334,10 @@ pub fn screen(
             .into_iter()
             .filter_map(|px| {
                 let rect = grid_roi(&model0, px, track0, optics, options, (w, h))?;
-                Some((rect, RoiSpectrum::measure(image, fft, rect, channel, options)))
+                Some((
+                    rect,
+                    RoiSpectrum::measure(image, fft, rect, channel, options),
+                ))
             })
             .collect();
     starts

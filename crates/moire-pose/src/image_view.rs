@@ -179,7 +179,11 @@ mod tests {
         let (w, h) = (5u32, 4u32);
         let mut img = RgbImage::new(w, h);
         for (i, p) in img.pixels_mut().enumerate() {
-            *p = image::Rgb([(i * 7 % 256) as u8, (i * 13 % 256) as u8, (i * 29 % 256) as u8]);
+            *p = image::Rgb([
+                (i * 7 % 256) as u8,
+                (i * 13 % 256) as u8,
+                (i * 29 % 256) as u8,
+            ]);
         }
         // The same pixels with 2 bytes of padding per row.
         let stride = 3 * w as usize + 2;

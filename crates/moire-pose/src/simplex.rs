@@ -61,8 +61,7 @@ pub fn minimise<const N: usize>(
     while iterations < stop.max_iters {
         let n = v.len() as f64;
         let mean = v.iter().map(|(_, c)| *c).sum::<f64>() / n;
-        let sd = (1.0 / (n - 1.0) * v.iter().map(|(_, c)| (*c - mean).powi(2)).sum::<f64>())
-            .sqrt();
+        let sd = (1.0 / (n - 1.0) * v.iter().map(|(_, c)| (*c - mean).powi(2)).sum::<f64>()).sqrt();
         if sd < stop.sd_tolerance {
             break;
         }
@@ -152,7 +151,10 @@ mod tests {
         );
         // The cost is flat to rounding within √(ε·|f|/f'') ≈ 2·10⁻⁸ of the minimum: no simplex
         // search can locate it closer.
-        assert!((m.param[0] - x).abs() < 1e-7 && (m.param[1] - y).abs() < 1e-7, "{m:?}");
+        assert!(
+            (m.param[0] - x).abs() < 1e-7 && (m.param[1] - y).abs() < 1e-7,
+            "{m:?}"
+        );
         assert!(m.iterations < 10_000, "the collapse test stopped it: {m:?}");
     }
 }

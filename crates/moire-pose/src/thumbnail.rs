@@ -78,7 +78,11 @@ pub fn brenner(p: &Plane) -> f64 {
         }
     }
     let n = h * w.saturating_sub(2) + w * h.saturating_sub(2);
-    if n == 0 { 0.0 } else { s.iter().sum::<f64>() / n as f64 }
+    if n == 0 {
+        0.0
+    } else {
+        s.iter().sum::<f64>() / n as f64
+    }
 }
 
 fn brenner_planes(planes: &[Plane], delta: f64) -> f64 {
@@ -236,7 +240,15 @@ mod tests {
             "{r:?}"
         );
         let full = prepare(std::slice::from_ref(&p));
-        let peaks = recover_peaks(&Fft::default(), std::slice::from_ref(&p), &r, &full, 0.02, 0.24, 2);
+        let peaks = recover_peaks(
+            &Fft::default(),
+            std::slice::from_ref(&p),
+            &r,
+            &full,
+            0.02,
+            0.24,
+            2,
+        );
         let first = peaks.first().copied().expect("peak");
         let refined = refine_peak(&full, first.k);
         assert!(

@@ -1,0 +1,303 @@
+//! The side of the critical distance and the identity of the rasters (Eq. 14 ambiguity):
+//! colour phase, paper-model and working-range rules.
+
+use crate::diagnostics::{BranchCandidate, BranchReport, ColourPhaseReport};
+use crate::errors::EstimateError;
+use crate::geometry::{self, Optics, Side};
+use crate::lattice;
+use crate::options::{BranchRule, EstimateOptions};
+use crate::spectrum::{self};
+
+/// Colour-phase errors of hypothesis `h` (weighted by `ln SNR`): over the features whose
+/// expected phase tells the side (it differs from its mirror's), and over the features whose
+/// expected phase is the CFA term alone ([`lattice::cfa_only_phase`], which tell which peak is
+/// which raster). `None` where no feature of that kind exists.
+pub(crate) fn phase_error(
+    h: &lattice::Hypothesis,
+    phases: &spectrum::Memo<'_>,
+    layout: &lattice::PhaseLayout,
+) -> (Option<f64>, Option<f64>) {
+    let (mut se, mut sw, mut ie, mut iw) = (0.0, 0.0, 0.0, 0.0);
+    for f in &h.features {
+        let exp = lattice::expected_phase_deg(layout, f.n, f.m, f.g);
+        let (meas, _) = phases.relative_phase_deg(f.k);
+        let e = geometry::wrap_pi((meas - exp).to_radians())
+            .to_degrees()
+            .abs();
+        let w = f.snr.max(1.0).ln();
+        if lattice::cfa_only_phase(layout, f.n, f.m) {
+            ie += w * e;
+            iw += w;
+        }
+        if exp.to_radians().sin().abs() > 0.3 {
+            se += w * e;
+            sw += w;
+        }
+    }
+    let mean = |s: f64, w: f64| if w > 0.0 { Some(s / w) } else { None };
+    (mean(se, sw), mean(ie, iw))
+}
+
+/// The CFA-only colour phases decide which peak is which raster only when the best reading
+/// fits them within this, degrees. On 28 S1 × C1 renders examined (README) the true reading
+/// fitted within 0.1–7.8° in most cases, but by 24–64° in others (a weak Y raster near the
+/// colour Nyquist, where the demosaic's phase response and neighbouring aliases bend it), and
+/// there a wrong reading could fit better.
+pub(crate) const IDENTITY_TRUST_DEG: f64 = 10.0;
+
+/// When trusted, readings whose CFA-only phase error exceeds the best one's by more than this
+/// are dropped, degrees. Where the best fitted within 10°, swapped readings were 19° and more
+/// worse; the true reading was always the best.
+pub(crate) const IDENTITY_PHASE_MARGIN_DEG: f64 = 15.0;
+
+/// Resolves the near/far ambiguity (Eq. 14): the best-scoring raster hypothesis and its mirror
+/// explain the same peaks; the working-range rule or the colour phase picks one.
+pub(crate) fn resolve_branch(
+    hyps: &[lattice::Hypothesis],
+    prior: &lattice::Prior,
+    phases: &spectrum::Memo<'_>,
+    layout: &lattice::PhaseLayout,
+    expected: (f64, f64),
+    optics: &Optics,
+    options: &EstimateOptions,
+) -> Result<Branch, EstimateError> {
+    let fc = optics.cfa_frequency();
+    let side_of = |h: &lattice::Hypothesis| {
+        let mean_fp = (h.fpx[0].hypot(h.fpx[1]) + h.fpy[0].hypot(h.fpy[1])) / 2.0;
+        if mean_fp < fc { Side::Near } else { Side::Far }
+    };
+    let dist_of = |h: &lattice::Hypothesis| {
+        let (smin, _) = geometry::centre_singular_values(h.fpx, h.fpy);
+        optics.focused_distance_mm(smin, options.lens_correction).0
+    };
+    // Candidates: every plausible hypothesis equivalent to the best-scoring one (same
+    // predicted peaks: lattice shifts of f_pX, f_pY and the near/far mirror).
+    let top = hyps[0].score;
+    let mut variants: Vec<lattice::Hypothesis> = Vec::new();
+    for h in hyps
+        .iter()
+        .filter(|h| h.score >= top - 1e-6 * top.abs().max(1.0))
+    {
+        for v in lattice::equivalents(h, prior) {
+            let dup = variants.iter().any(|u| {
+                geometry::dist2(u.fpx, v.fpx) < 1e-6 && geometry::dist2(u.fpy, v.fpy) < 1e-6
+            });
+            if !dup {
+                variants.push(v);
+            }
+        }
+    }
+    if variants.is_empty() {
+        variants.push(hyps[0].clone());
+    }
+    let mut cands = Vec::new();
+    for h in &variants {
+        let (err, id_err) = phase_error(h, phases, layout);
+        let fx = h.best_pure(true).or_else(|| h.features.first().copied());
+        let fy = h.best_pure(false);
+        cands.push(BranchCandidate {
+            k_x: fx.map_or([f64::NAN; 2], |f| f.k),
+            k_y: fy.map_or(lattice::alias(h.fpx, h.fpy, 0, 1, fc).1, |f| f.k),
+            side: side_of(h),
+            roll_deg: h.polar_roll().to_degrees(),
+            distance_mm: dist_of(h),
+            phase_error_deg: err.unwrap_or(f64::NAN),
+            identity_phase_error_deg: id_err.unwrap_or(f64::NAN),
+            poi_residual_cyc_per_px: f64::NAN,
+        });
+    }
+    // Which peak is which raster: when some hypothesis fits its CFA-only phases closely, those
+    // that fit clearly worse are out (at large rolls the two rasters' peaks are otherwise
+    // interchangeable). Hypotheses without such a feature are kept.
+    let best_id = cands
+        .iter()
+        .map(|c| c.identity_phase_error_deg)
+        .filter(|e| e.is_finite())
+        .fold(f64::INFINITY, f64::min);
+    let keep: Vec<bool> = cands
+        .iter()
+        .map(|c| {
+            best_id > IDENTITY_TRUST_DEG
+                || !c.identity_phase_error_deg.is_finite()
+                || c.identity_phase_error_deg <= best_id + IDENTITY_PHASE_MARGIN_DEG
+        })
+        .collect();
+    let mut it = keep.iter();
+    variants.retain(|_| *it.next().unwrap_or(&true));
+    let mut it = keep.iter();
+    cands.retain(|_| *it.next().unwrap_or(&true));
+    let hyp_of = variants;
+    // Colour phase among a pool: conclusive when the best candidate fits (< 60°) and every
+    // other one fits clearly worse (by > 35°).
+    let layout_tells_side = expected.0.to_radians().sin().abs() > 0.3;
+    // The pool's best colour-phase fit, and whether it is decisive: it fits (< 60°) and every
+    // other one fits worse by more than `margin`.
+    let decide = |pool: &[usize], margin: f64| -> (Option<usize>, bool) {
+        let mut v: Vec<usize> = pool
+            .iter()
+            .copied()
+            .filter(|&i| cands[i].phase_error_deg.is_finite())
+            .collect();
+        v.sort_by(|&i, &j| {
+            cands[i]
+                .phase_error_deg
+                .total_cmp(&cands[j].phase_error_deg)
+        });
+        let Some(&best) = v.first() else {
+            return (None, false);
+        };
+        let e0 = cands[best].phase_error_deg;
+        let ok = layout_tells_side
+            && e0 < 60.0
+            && v.get(1)
+                .is_none_or(|&j| cands[j].phase_error_deg - e0 > margin);
+        (Some(best), ok)
+    };
+    let by_phase = |pool: &[usize]| decide(pool, 35.0);
+    let all: Vec<usize> = (0..cands.len()).collect();
+    let (phase_pick, conclusive) = by_phase(&all);
+    let indicated_side = if conclusive {
+        phase_pick.map(|i| cands[i].side)
+    } else {
+        None
+    };
+    let min_roll = |pool: &[usize]| {
+        pool.iter()
+            .copied()
+            .min_by(|&i, &j| cands[i].roll_deg.abs().total_cmp(&cands[j].roll_deg.abs()))
+    };
+
+    let allowed = |c: &BranchCandidate, rule: BranchRule| rule.allows(c);
+    // The paper's model: the X fundamental aliases against g_X and the Y one against g_Y
+    // (`natural`); a variant whose fundamental lies just across the alias cell (roll ≈ ±25°
+    // near d_c) stays a contender, decided by the colour phase.
+    let excess = |h: &lattice::Hypothesis| {
+        let kx = [fc - h.fpx[0], -h.fpx[1]];
+        let ky = [-h.fpy[0], -fc - h.fpy[1]];
+        [kx[0], kx[1], ky[0], ky[1]]
+            .iter()
+            .map(|v| (v.abs() - fc / 2.0).max(0.0))
+            .fold(0.0, f64::max)
+    };
+    let mut decided_by = "working range";
+    let rule = match options.branch {
+        BranchRule::ColourPhase if conclusive => BranchRule::ColourPhase,
+        BranchRule::ColourPhase => {
+            decided_by = "working range (colour phase inconclusive, near side assumed)";
+            BranchRule::Near
+        }
+        r => r,
+    };
+    let mut pool: Vec<usize> = (0..cands.len())
+        .filter(|&i| allowed(&cands[i], rule))
+        .collect();
+    if pool.is_empty() && options.branch == BranchRule::ColourPhase {
+        // Nothing on the near side (large roll): any side.
+        pool = (0..cands.len()).collect();
+    }
+    let near_cell: Vec<usize> = pool
+        .iter()
+        .copied()
+        .filter(|&i| excess(&hyp_of[i]) < 0.06 * fc)
+        .collect();
+    if !near_cell.is_empty() {
+        pool = near_cell;
+    }
+    // Within the paper-model (natural) variants a smaller colour margin decides.
+    // ColourPhase: all paper-model variants; a working-range rule: those it allows.
+    let natural_pool: Vec<usize> = (0..cands.len())
+        .filter(|&i| excess(&hyp_of[i]) == 0.0)
+        .filter(|&i| options.branch == BranchRule::ColourPhase || allowed(&cands[i], rule))
+        .collect();
+    let natural_pick = match decide(&natural_pool, 15.0) {
+        (Some(a), true) => Some(a),
+        _ => None,
+    };
+    let chosen = match by_phase(&pool) {
+        _ if natural_pick.is_some()
+            && ((options.branch == BranchRule::ColourPhase && !conclusive)
+                || (options.branch != BranchRule::ColourPhase
+                    && options.colour_identification)) =>
+        {
+            decided_by = if options.branch == BranchRule::ColourPhase {
+                "colour phase among the paper-model variants"
+            } else {
+                "working range + colour phase among the paper-model variants"
+            };
+            natural_pick
+        }
+        (Some(i), true)
+            if options.colour_identification || options.branch == BranchRule::ColourPhase =>
+        {
+            if options.branch == BranchRule::ColourPhase {
+                decided_by = "colour phase";
+            }
+            Some(i)
+        }
+        _ => {
+            let natural: Vec<usize> = pool
+                .iter()
+                .copied()
+                .filter(|&i| excess(&hyp_of[i]) == 0.0)
+                .collect();
+            let p = if natural.is_empty() { &pool } else { &natural };
+            if p.len() > 1 {
+                decided_by = "working range + minimum roll";
+            }
+            min_roll(p)
+        }
+    };
+    let Some(chosen) = chosen else {
+        return Err(EstimateError::Inconsistent(format!(
+            "no hypothesis satisfies the working-range rule {:?}",
+            options.branch
+        )));
+    };
+    let h = hyp_of[chosen].clone();
+    let c = cands[chosen];
+    let fx = h.best_pure(true).or_else(|| h.features.first().copied());
+    let fy = h.best_pure(false);
+    let (mx, rx) = fx.map_or((f64::NAN, f64::NAN), |f| phases.relative_phase_deg(f.k));
+    let my = fy.map_or(f64::NAN, |f| phases.relative_phase_deg(f.k).0);
+    let colour = ColourPhaseReport {
+        measured_x_deg: mx,
+        measured_y_deg: my,
+        amplitude_ratio_x: rx,
+        expected_near_x_deg: fx.map_or(expected.0, |f| {
+            lattice::expected_phase_deg(layout, f.n, f.m, f.g)
+        }),
+        expected_y_deg: fy.map_or(expected.1, |f| {
+            lattice::expected_phase_deg(layout, f.n, f.m, f.g)
+        }),
+        conclusive,
+        indicated_side,
+    };
+    let report = BranchReport {
+        rule: format!("{:?}", options.branch),
+        side: c.side,
+        decided_by: decided_by.into(),
+        candidates: cands,
+        chosen,
+    };
+    Ok(Branch {
+        hyp: h,
+        report,
+        colour,
+        conclusive: decided_by.starts_with("colour phase"),
+        variants: hyp_of,
+    })
+}
+
+/// The outcome of [`resolve_branch`].
+pub(crate) struct Branch {
+    /// The chosen reading.
+    pub(crate) hyp: lattice::Hypothesis,
+    /// The decision, for the diagnostics.
+    pub(crate) report: BranchReport,
+    /// The colour phases behind it.
+    pub(crate) colour: ColourPhaseReport,
+    /// Whether the colour phase decided (not a working-range assumption or the least roll).
+    pub(crate) conclusive: bool,
+    /// Every candidate reading, in the order of `report.candidates`.
+    pub(crate) variants: Vec<lattice::Hypothesis>,
+}

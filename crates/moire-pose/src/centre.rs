@@ -1,0 +1,177 @@
+//! The centre part's spectrum and peaks (§5.2, Eq. 5), with the thumbnail path (§6.3) for
+//! peaks above the direct band.
+
+use crate::diagnostics::PeakReport;
+use crate::errors::EstimateError;
+use crate::geometry::{self};
+use crate::image_ops::Plane;
+use crate::options::EstimateOptions;
+use crate::spectrum::{self, Cluster, Prepared};
+use crate::{lattice, thumbnail};
+
+/// Canonical member of `±k`: `k_col > 0`, or `k_col = 0` and `k_row > 0`.
+pub(crate) fn canonical(k: [f64; 2]) -> [f64; 2] {
+    if k[0] < 0.0 || (k[0] == 0.0 && k[1] < 0.0) {
+        [-k[0], -k[1]]
+    } else {
+        k
+    }
+}
+
+/// The centre part's spectrum and its peaks.
+pub(crate) struct CentreMeasurement {
+    /// Peaks (canonical, grid/parabolic estimates), strongest first, for the hypothesis search.
+    pub(crate) peaks: Vec<lattice::Peak>,
+    pub(crate) clusters: Vec<Cluster>,
+    pub(crate) thumbnail: Option<(thumbnail::ThumbnailRatio, Vec<thumbnail::ThumbnailPeak>)>,
+    pub(crate) prep: Prepared,
+    /// Upper band edge the peaks were searched up to, cycles/px.
+    pub(crate) band_used: f64,
+}
+
+pub(crate) fn peak_report(k: [f64; 2], snr: f64, sigma: f64) -> PeakReport {
+    PeakReport {
+        k,
+        f_cyc_per_px: (k[0] * k[0] + k[1] * k[1]).sqrt(),
+        theta_deg: (-k[1]).atan2(k[0]).to_degrees(),
+        snr,
+        sigma_f_cyc_per_px: sigma,
+    }
+}
+
+/// Most peaks handed to the hypothesis search.
+pub(crate) const MAX_PEAKS: usize = 12;
+
+/// Spectrum of the centre part and its peaks; the thumbnail path when the strongest peak is
+/// above the direct band.
+pub(crate) fn measure_centre(
+    fft: &spectrum::Fft,
+    planes: &[Plane],
+    known: Option<(spectrum::PowerGrid, spectrum::ClusterSearch)>,
+    options: &EstimateOptions,
+    band_lo: f64,
+    fc: f64,
+    notes: &mut Vec<String>,
+) -> Result<CentreMeasurement, EstimateError> {
+    let side = planes.first().map_or(0, |p| p.width.min(p.height));
+    let band_direct = options.max_direct_frac * fc;
+    let band_ext = options.max_thumbnail_frac * fc;
+    let prep = spectrum::prepare(planes);
+    // The channel selection searched the same band of the same spectrum.
+    let (grid, search) = known.unwrap_or_else(|| {
+        let grid = fft.power_grid(&prep);
+        let search = spectrum::find_clusters(&grid, band_lo, band_ext, 4.0);
+        (grid, search)
+    });
+    let bg = search.background_power.max(1e-300);
+    let best_snr = search.clusters.first().map_or(0.0, |c| c.snr);
+    if best_snr < options.min_snr {
+        // Is there a strong peak below the band (too close to the critical distance)?
+        let low = spectrum::find_clusters(&grid, 1.5 / side.max(1) as f64, band_lo, 4.0);
+        if let Some(c) = low.clusters.first()
+            && c.snr >= options.min_snr
+        {
+            return Err(EstimateError::OutOfBand {
+                frequency_cyc_per_px: c.k[0].hypot(c.k[1]),
+                min_cyc_per_px: band_lo,
+                max_cyc_per_px: band_ext,
+            });
+        }
+        return Err(EstimateError::NoMoire {
+            region: "centre part".into(),
+            best_snr,
+            min_snr: options.min_snr,
+        });
+    }
+    // A much stronger peak below the band (too close to the critical distance) leaks over the
+    // low band edge: its shoulders are not moiré of their own.
+    let (mut low_p, mut low_f) = (0.0f64, 0.0);
+    let lo_edge = 1.5 / side.max(1) as f64;
+    for j in 0..grid.ny {
+        for i in 0..grid.nx {
+            let k = [
+                spectrum::bin_frequency(i, grid.nx),
+                spectrum::bin_frequency(j, grid.ny),
+            ];
+            let f = k[0].hypot(k[1]);
+            if f >= lo_edge && f < band_lo && grid.power[j * grid.nx + i] > low_p {
+                low_p = grid.power[j * grid.nx + i];
+                low_f = f;
+            }
+        }
+    }
+    if low_p > 4.0 * search.clusters[0].peak_power {
+        return Err(EstimateError::OutOfBand {
+            frequency_cyc_per_px: low_f,
+            min_cyc_per_px: band_lo,
+            max_cyc_per_px: band_ext,
+        });
+    }
+    let a = search.clusters[0];
+    let fa = a.k[0].hypot(a.k[1]);
+    let mag = |k: [f64; 2]| k[0].hypot(k[1]);
+    let mut peaks: Vec<lattice::Peak> = search
+        .clusters
+        .iter()
+        .filter(|c| mag(c.k) <= band_direct)
+        .map(|c| lattice::Peak { k: c.k, snr: c.snr })
+        .collect();
+    let mut thumb = None;
+    let mut band_used = band_direct;
+    // Peaks weaker than this are likely noise: the band's median-normalised power is
+    // exponential, so about N·2^(−t) of N bins exceed t by chance.
+    let n_bins = (side * side).max(16) as f64;
+    let floor = (options.min_snr / 2.0).max(n_bins.log2() + 4.0);
+    let above = search
+        .clusters
+        .iter()
+        .any(|c| mag(c.k) > band_direct && c.snr >= floor);
+    if fa > band_direct && !options.thumbnail {
+        return Err(EstimateError::OutOfBand {
+            frequency_cyc_per_px: fa,
+            min_cyc_per_px: band_lo,
+            max_cyc_per_px: band_direct,
+        });
+    }
+    if options.thumbnail && above {
+        // §6.3: the peaks above the direct band are recovered through the thumbnail (Eq. 11).
+        let ratio = thumbnail::thumbnail_ratio(planes, 0.2, 0.95);
+        let recovered = thumbnail::recover_peaks(fft, planes, &ratio, &prep, band_lo, band_ext, 8);
+        if recovered.is_empty() && fa > band_direct {
+            return Err(EstimateError::OutOfBand {
+                frequency_cyc_per_px: fa,
+                min_cyc_per_px: band_lo,
+                max_cyc_per_px: band_direct,
+            });
+        }
+        if fa > band_direct {
+            notes.push(format!("moiré at {fa:.4} cycles/px is above the direct band ({band_direct:.4}); thumbnail δ = {:.3}", ratio.delta));
+        } else {
+            notes.push(format!("peaks above the direct band ({band_direct:.4}) recovered by the thumbnail, δ = {:.3}", ratio.delta));
+        }
+        let tol = 1.5 / side.max(1) as f64;
+        for t in &recovered {
+            let k = canonical(t.k);
+            if mag(k) <= band_direct || peaks.iter().any(|p| geometry::dist2(p.k, k) < tol) {
+                continue;
+            }
+            peaks.push(lattice::Peak {
+                k,
+                snr: spectrum::power_at(&prep, k) / bg,
+            });
+        }
+        band_used = band_ext;
+        thumb = Some((ratio, recovered));
+    }
+    peaks.sort_by(|a, b| b.snr.total_cmp(&a.snr));
+    // Weak peaks explain little and cost matches by chance.
+    peaks.retain(|p| p.snr >= floor);
+    peaks.truncate(MAX_PEAKS);
+    Ok(CentreMeasurement {
+        peaks,
+        clusters: search.clusters,
+        thumbnail: thumb,
+        prep,
+        band_used,
+    })
+}

@@ -1,0 +1,282 @@
+//! One reading of the centre's peaks through the paper's pipeline: centre distance (Eq. 9,
+//! vector form), the POIs and their ROIs (§6.2.1), multilateration (Eq. 10), the centre pose
+//! (§7: roll and tilt from the centre's projected raster) and the POI field check.
+
+use moire_model::Camera;
+
+use crate::MIN_IMAGE_SIDE_PX;
+use crate::diagnostics::PoiReport;
+use crate::errors::{EstimateError, finite};
+use crate::geometry::{self, Optics};
+use crate::image_ops::{Channel, Rect};
+use crate::image_view::ImageView;
+use crate::options::EstimateOptions;
+use crate::roi::{RoiSpectrum, roi_side_px};
+use crate::spectrum::{self};
+use crate::track::tracked_features;
+use crate::{full, lattice};
+
+/// What the photo gives the paper's pipeline for one reading of the centre's peaks.
+pub(crate) struct Ctx<'a> {
+    pub(crate) image: ImageView<'a>,
+    pub(crate) fft: &'a spectrum::Fft,
+    pub(crate) camera: &'a Camera,
+    pub(crate) optics: &'a Optics,
+    pub(crate) options: &'a EstimateOptions,
+    pub(crate) channel: Channel,
+    pub(crate) centre: Rect,
+    pub(crate) principal: [f64; 2],
+    pub(crate) prep: &'a spectrum::Prepared,
+    /// POI spectra measured so far: rival readings of the same peaks mostly ask for the same
+    /// POI rectangles.
+    pub(crate) rois: std::cell::RefCell<Vec<(Rect, std::rc::Rc<RoiSpectrum>)>>,
+}
+
+impl Ctx<'_> {
+    /// The spectrum of `rect`, measured once.
+    pub(crate) fn roi_spectrum(&self, rect: Rect) -> std::rc::Rc<RoiSpectrum> {
+        if let Some((_, sp)) = self.rois.borrow().iter().find(|(r, _)| *r == rect) {
+            return sp.clone();
+        }
+        let sp = std::rc::Rc::new(RoiSpectrum::measure(
+            self.image,
+            self.fft,
+            rect,
+            self.channel,
+            self.options,
+        ));
+        self.rois.borrow_mut().push((rect, sp.clone()));
+        sp
+    }
+}
+
+/// The paper's pipeline (§6) for one reading `hyp` of the centre's peaks: centre distance and
+/// its σ, the POIs and their distances, the multilateration, the centre pose, and the POI
+/// field check.
+pub(crate) struct CentreReading {
+    pub(crate) k_x: [f64; 2],
+    pub(crate) k_y: [f64; 2],
+    pub(crate) snr_x: f64,
+    pub(crate) snr_y: f64,
+    pub(crate) sigma_fx: f64,
+    pub(crate) sigma_fy: f64,
+    pub(crate) d0: f64,
+    pub(crate) v: f64,
+    pub(crate) centre_sigma: f64,
+    pub(crate) centre_tilt_deg: f64,
+    pub(crate) roll_x: f64,
+    pub(crate) roll_y: f64,
+    pub(crate) pois: Vec<PoiReport>,
+    pub(crate) ml_residual: f64,
+    pub(crate) dist_ml: f64,
+    pub(crate) ml_pose: moire_model::Pose,
+    pub(crate) centre_pose: moire_model::Pose,
+    pub(crate) poi_residual: f64,
+    pub(crate) roll_eq12: Option<f64>,
+    pub(crate) notes: Vec<String>,
+}
+
+/// Runs [`CentreReading`]'s steps for `hyp`.
+///
+/// # Errors
+/// A POI outside the image, a non-finite intermediate, or a POI without moiré.
+pub(crate) fn read_centre(
+    ctx: &Ctx<'_>,
+    hyp: &lattice::Hypothesis,
+) -> Result<CentreReading, EstimateError> {
+    let Ctx {
+        image,
+        camera,
+        optics,
+        options,
+        centre,
+        principal,
+        prep,
+        ..
+    } = *ctx;
+    let optics = *optics;
+    let (w, h) = image.dimensions();
+    let fc = optics.cfa_frequency();
+    let mut notes = Vec::new();
+    let fx = hyp
+        .best_pure(true)
+        .or_else(|| hyp.features.first().copied())
+        .ok_or_else(|| EstimateError::Inconsistent("no X-raster feature".into()))?;
+    let fy = hyp.best_pure(false);
+    if hyp.features.len() < 2 && fy.is_none() {
+        notes.push("only one raster feature: Y raster assumed a quarter turn of X".into());
+    }
+    let k_x = fx.k;
+    let k_y = fy.map_or_else(|| lattice::alias(hyp.fpx, hyp.fpy, 0, 1, fc).1, |f| f.k);
+    let (fpx, fpy) = (hyp.fpx, hyp.fpy);
+    let (smin, smax) = geometry::centre_singular_values(fpx, fpy);
+    let (d0, v) = optics.focused_distance_mm(smin, options.lens_correction);
+    finite(d0, "centre distance")?;
+    finite(v, "image distance")?;
+    let f_px = optics.focal_px(v);
+    let snr_x = fx.snr;
+    let snr_y = fy.map_or(snr_x, |f| f.snr);
+    let sigma_fx = spectrum::crb_sigma_frequency(prep, snr_x) / fx.order().max(1) as f64;
+    let sigma_fy = fy.map_or(sigma_fx, |f| {
+        spectrum::crb_sigma_frequency(prep, f.snr) / f.order().max(1) as f64
+    });
+    let sigma_f0 = sigma_fx.max(sigma_fy);
+    let k_to_mm = v * optics.screen_pitch_mm / optics.pixel_pitch_mm;
+    let centre_sigma = if options.lens_correction {
+        optics.focal_length_mm * optics.screen_pitch_mm / optics.pixel_pitch_mm * sigma_f0
+    } else {
+        k_to_mm * sigma_f0
+    };
+    let centre_tilt_deg = (smin / smax).clamp(-1.0, 1.0).acos().to_degrees();
+
+    // Roll from both raster vectors: angle of f_pX, of the quarter-turned f_pY, and the
+    // polar rotation of M (refined under tilt below).
+    let roll_x = fpx[1].atan2(fpx[0]);
+    let roll_y = (-fpy[0]).atan2(-fpy[1]);
+    let roll_polar = hyp.polar_roll();
+    finite(roll_polar, "roll")?;
+
+    // Step 4: POIs and their distances.
+    let side_c = centre.width as f64;
+    let rho = side_c / 2.0;
+    let pois_px = [
+        ("I_U", [principal[0], principal[1] - rho], false),
+        ("I_D", [principal[0], principal[1] + rho], false),
+        ("I_L", [principal[0] - rho, principal[1]], true),
+        ("I_R", [principal[0] + rho, principal[1]], true),
+    ];
+    let track = tracked_features(hyp);
+    let has_y = hyp.features.iter().any(|f| f.m != 0);
+    let mut pois = Vec::new();
+    let mut poi_features = Vec::new();
+    let mut screen_pts = Vec::new();
+    let mut dists = Vec::new();
+    for (name, px, horizontal) in pois_px {
+        // I_L, I_R: the Y raster (unaffected by left/right perspective); I_U, I_D: the X raster.
+        let use_y = horizontal && has_y;
+        let roi_side = roi_side_px(if use_y { k_y } else { k_x }, options, centre.width);
+        let rect = Rect::centred_clipped(px[0], px[1], roi_side, w, h).ok_or(
+            EstimateError::ImageTooSmall {
+                width_px: w,
+                height_px: h,
+                min_side_px: MIN_IMAGE_SIDE_PX,
+            },
+        )?;
+        let local = ctx.roi_spectrum(rect).features(
+            options,
+            &track,
+            fpx,
+            fpy,
+            fc,
+            &format!("ROI {name}"),
+        )?;
+        let (lx, ly) = lattice::solve_local(&local.features, fpx, fpy, 1e-3)
+            .ok_or(EstimateError::NonFinite("local raster"))?;
+        let f_p = if use_y {
+            ly[0].hypot(ly[1])
+        } else {
+            lx[0].hypot(lx[1])
+        };
+        let peak = local.primary(use_y);
+        let depth = optics.depth_mm(f_p, v);
+        let c = rect.centre();
+        poi_features.push((c, local.features.clone()));
+        let rho_i = ((c[0] - principal[0]).powi(2) + (c[1] - principal[1]).powi(2)).sqrt();
+        let ray = if options.ray_correction {
+            (1.0 + (rho_i / f_px).powi(2)).sqrt()
+        } else {
+            1.0
+        };
+        let dist = finite(depth * ray, "POI distance")?;
+        // S_i: the paper's cross (0, ±a), (±a, 0), a = d0·ρ/f_px, turned by the roll so that it
+        // follows the image directions it was sampled along.
+        let a = d0 * rho_i / f_px;
+        let dir_img = [
+            (c[0] - principal[0]) / rho_i.max(1e-9),
+            (c[1] - principal[1]) / rho_i.max(1e-9),
+        ];
+        // Image (col, row) direction → screen (X, Y) for roll θ: col → (cos θ, sin θ), row → (sin θ, −cos θ).
+        let (s, co) = roll_polar.sin_cos();
+        let sx = dir_img[0] * co + dir_img[1] * s;
+        let sy = dir_img[0] * s - dir_img[1] * co;
+        let sp = [a * sx, a * sy, 0.0];
+        screen_pts.push(sp);
+        dists.push(dist);
+        pois.push(PoiReport {
+            name: name.into(),
+            pixel: c,
+            roi: rect,
+            cluster: if use_y { "C_h" } else { "C_v" }.into(),
+            peak,
+            depth_mm: depth,
+            distance_mm: dist,
+            sigma_distance_mm: k_to_mm * peak.sigma_f_cyc_per_px * ray,
+            screen_point_mm: sp,
+        });
+    }
+    let (p_ml, ml_residual) = geometry::multilaterate(&screen_pts, &dists, [0.0, 0.0, d0])?;
+    let dist_ml = (p_ml[0] * p_ml[0] + p_ml[1] * p_ml[1] + p_ml[2] * p_ml[2]).sqrt();
+    finite(dist_ml, "camera distance")?;
+    let wv = [p_ml[0] / dist_ml, p_ml[1] / dist_ml, p_ml[2] / dist_ml];
+
+    // Step 5: posture. The centre's M determines distance, |tilt| and roll exactly (up to the
+    // sign of the tilt, which the multilateration gives): fit the pinhole model to it.
+    let ml_pose = moire_model::Pose {
+        target_mm: [0.0, 0.0],
+        distance_mm: d0,
+        yaw_deg: wv[0].atan2(wv[2]).to_degrees(),
+        pitch_deg: wv[1].clamp(-1.0, 1.0).asin().to_degrees(),
+        roll_deg: roll_polar.to_degrees(),
+    };
+    let centre_pose =
+        full::fit_centre(camera, &optics, options, principal, fpx, fpy, ml_pose).unwrap_or(ml_pose);
+    // The paper's POIs double as a field check: one pose must explain the moiré at the centre
+    // and at all four, under every label the reading tracks. (Checking a lone raster's labels
+    // only, as the full model fits, let readings built on a wrong cross term pass: 436 mm, tilt
+    // 14.6°, +1.8 %; it also returned two photos refused with all labels, S2 × C7 and S3 × C3,
+    // right to −0.64 % and −0.12 %. A wrong pose is the worse outcome.) A reading of the centre that is not the photo's raster (a fundamental
+    // beyond the band, leaving a harmonic or a neighbouring alias) implies the wrong
+    // perspective change between them. (The centre pose's own prediction is not the test: its
+    // tilt is only as good as the multilateration, a few degrees, which alone misfits the POIs
+    // by up to 3·10⁻³ cycles/px.)
+    let poi_residual = full::refit_rms(
+        camera,
+        &optics,
+        options,
+        (w, h),
+        centre_pose,
+        &track,
+        &poi_features,
+    );
+    let theta_m = (-k_x[1]).atan2(k_x[0]);
+    let roll_eq12 = if fx.n == 1 && fx.m == 0 {
+        geometry::roll_from_eq12(theta_m, optics.projected_frequency(d0, v), fc)
+            .ok()
+            .map(f64::to_degrees)
+    } else {
+        None
+    };
+
+    Ok(CentreReading {
+        k_x,
+        k_y,
+        snr_x,
+        snr_y,
+        sigma_fx,
+        sigma_fy,
+        d0,
+        v,
+        centre_sigma,
+        centre_tilt_deg,
+        roll_x,
+        roll_y,
+        pois,
+        ml_residual,
+        dist_ml,
+        ml_pose,
+        centre_pose,
+        poi_residual,
+        roll_eq12,
+        notes,
+    })
+}
