@@ -112,7 +112,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                         roll_deg: r0,
                     };
                     match moire_pose::full::fit(
-                        &photo.image,
+                        moire_pose::ImageView::from_rgb8(&photo.image),
+                        &moire_pose::spectrum::Fft::default(),
                         &sc.camera,
                         &optics,
                         &opt,
