@@ -1,7 +1,7 @@
 //! The side of the critical distance and the identity of the rasters (Eq. 14 ambiguity):
 //! colour phase, paper-model and working-range rules.
 
-use crate::diagnostics::{BranchCandidate, BranchReport, ColourPhaseReport};
+use crate::diagnostics::{BranchCandidate, BranchReport, ColourPhaseReport, Decision};
 use crate::errors::EstimateError;
 use crate::geometry::{self, Optics, Side};
 use crate::lattice;
@@ -179,11 +179,11 @@ pub(crate) fn resolve_branch(
             .map(|v| (v.abs() - fc / 2.0).max(0.0))
             .fold(0.0, f64::max)
     };
-    let mut decided_by = "working range";
+    let mut decided_by = Decision::WorkingRange;
     let rule = match options.branch {
         BranchRule::ColourPhase if conclusive => BranchRule::ColourPhase,
         BranchRule::ColourPhase => {
-            decided_by = "working range (colour phase inconclusive, near side assumed)";
+            decided_by = Decision::NearAssumed;
             BranchRule::Near
         }
         r => r,
@@ -220,9 +220,9 @@ pub(crate) fn resolve_branch(
                     && options.colour_identification)) =>
         {
             decided_by = if options.branch == BranchRule::ColourPhase {
-                "colour phase among the paper-model variants"
+                Decision::ColourPhasePaperModel
             } else {
-                "working range + colour phase among the paper-model variants"
+                Decision::WorkingRangeColourPhase
             };
             natural_pick
         }
@@ -230,7 +230,7 @@ pub(crate) fn resolve_branch(
             if options.colour_identification || options.branch == BranchRule::ColourPhase =>
         {
             if options.branch == BranchRule::ColourPhase {
-                decided_by = "colour phase";
+                decided_by = Decision::ColourPhase;
             }
             Some(i)
         }
@@ -242,7 +242,7 @@ pub(crate) fn resolve_branch(
                 .collect();
             let p = if natural.is_empty() { &pool } else { &natural };
             if p.len() > 1 {
-                decided_by = "working range + minimum roll";
+                decided_by = Decision::WorkingRangeMinRoll;
             }
             min_roll(p)
         }
@@ -275,7 +275,8 @@ pub(crate) fn resolve_branch(
     let report = BranchReport {
         rule: format!("{:?}", options.branch),
         side: c.side,
-        decided_by: decided_by.into(),
+        decided_by,
+        poi_override: None,
         candidates: cands,
         chosen,
     };
@@ -283,7 +284,7 @@ pub(crate) fn resolve_branch(
         hyp: h,
         report,
         colour,
-        conclusive: decided_by.starts_with("colour phase"),
+        conclusive: decided_by.by_colour_phase(),
         variants: hyp_of,
     })
 }

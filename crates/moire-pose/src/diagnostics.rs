@@ -69,6 +69,60 @@ pub struct BranchCandidate {
     pub poi_residual_cyc_per_px: f64,
 }
 
+/// What chose a reading of the centre's peaks among the lattice-equivalent candidates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Decision {
+    /// The working-range rule alone (one candidate it admits).
+    WorkingRange,
+    /// [`crate::BranchRule::ColourPhase`] with an inconclusive phase: the near side assumed.
+    NearAssumed,
+    /// The colour phase, conclusive over all candidates.
+    ColourPhase,
+    /// The colour phase among the paper-model variants (fundamental aliased against `g_X`,
+    /// `g_Y`), with its smaller margin.
+    ColourPhasePaperModel,
+    /// The working-range rule, then the colour phase among its paper-model variants.
+    WorkingRangeColourPhase,
+    /// The working-range rule, then the smallest roll.
+    WorkingRangeMinRoll,
+}
+
+impl Decision {
+    /// Whether the colour phase decided (not a working-range assumption or the least roll).
+    pub fn by_colour_phase(self) -> bool {
+        matches!(
+            self,
+            Decision::ColourPhase | Decision::ColourPhasePaperModel
+        )
+    }
+}
+
+impl std::fmt::Display for Decision {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Decision::WorkingRange => "working range",
+            Decision::NearAssumed => "working range (colour phase inconclusive, near side assumed)",
+            Decision::ColourPhase => "colour phase",
+            Decision::ColourPhasePaperModel => "colour phase among the paper-model variants",
+            Decision::WorkingRangeColourPhase => {
+                "working range + colour phase among the paper-model variants"
+            }
+            Decision::WorkingRangeMinRoll => "working range + minimum roll",
+        })
+    }
+}
+
+/// The paper mode's POI field check replacing a reading: both readings' RMS misfits of the
+/// centre and the four POIs under one pose.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PoiOverride {
+    /// Misfit of the reading taken, cycles/px.
+    pub chosen_residual_cyc_per_px: f64,
+    /// Misfit of the reading it replaced, cycles/px.
+    pub replaced_residual_cyc_per_px: f64,
+}
+
 /// How the ambiguity of Eq. 14 (and the X/Y identity of the clusters) was resolved.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct BranchReport {
@@ -76,8 +130,10 @@ pub struct BranchReport {
     pub rule: String,
     /// Side chosen.
     pub side: Side,
-    /// What decided: `working range`, `colour phase`, `minimum roll`.
-    pub decided_by: String,
+    /// What decided among the candidates.
+    pub decided_by: Decision,
+    /// Set where the POI field check replaced the reading `decided_by` chose.
+    pub poi_override: Option<PoiOverride>,
     /// All hypotheses considered.
     pub candidates: Vec<BranchCandidate>,
     /// Index of the chosen one in `candidates`.

@@ -36,7 +36,8 @@ pub fn decode_photo(bytes: &[u8]) -> Result<RgbImage, EstimateError> {
         let img = reader
             .decode()
             .map_err(|e| EstimateError::Decode(e.to_string()))?;
-        Ok(img.to_rgb8())
+        // An RGB8 decode is moved, not converted (a 48 MP frame is 144 MB).
+        Ok(img.into_rgb8())
     });
     match result {
         Ok(r) => r,

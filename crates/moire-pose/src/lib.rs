@@ -4,20 +4,27 @@
 //! 6-DoF pose relative to the screen's virtual origin from the moiré that the camera's colour
 //! filter array (CFA) makes with the projected screen raster.
 //!
-//! Pipeline ([`estimate`]), each step its own function:
-//! 1. [`image_ops::centre_part`] (§5.1) and the analysis channel ([`image_ops::Channel`]; the
-//!    moiré is chromatic, so the default picks the chroma signal with the strongest peak), with
-//!    the paper's optional enhancement [`image_ops::enhance_paper`].
-//! 2. [`spectrum`]: Hann-windowed FFT, adaptive binarisation into impulse clusters, sub-bin
-//!    refinement on the continuous DTFT ([`spectrum::refine_peak`]).
-//! 3. The two clusters `C_v` (X raster, vertical splines) and `C_h` (Y raster, horizontal
-//!    splines); the Eq. 14 ambiguity and the X/Y identity resolved by a working-range rule
-//!    ([`BranchRule`]) and the measured B-vs-R colour phase ([`geometry::expected_phases_deg`]).
-//! 4. POIs `I_U I_D I_L I_R` on the centre part's boundary with their ROIs; distances by Eq. 9
-//!    (vector form, thin-lens corrected); multilateration Eq. 10 ([`geometry::multilaterate`]).
-//! 5. Roll (Eq. 12, closed form), `u` by Rodrigues (Eq. 13), `v = w × u`.
-//! 6. Thumbnail range extension (§6.3, [`thumbnail`]).
-//! 7. Optional full-model fit of distance, tilts and roll to local moiré vectors ([`full`]).
+//! Use: [`Estimator::new`] once per camera, screen and option set (it keeps the FFT plans),
+//! then [`Estimator::estimate`] per photo on a borrowed [`ImageView`] (8-bit sRGB or 16-bit
+//! linear, any stride; only the centre part and the ROIs are read). [`estimate`] does both.
+//!
+//! Pipeline (`run`, in this order; each stage is a module):
+//! 1. Centre part and channel, §5.1: [`image_ops::centre_part`], [`channel`] (the moiré is
+//!    chromatic: the candidate colour combination whose two clusters are strongest), optional
+//!    enhancement [`image_ops::enhance_paper`].
+//! 2. Spectrum and peaks, §5.2 / Eq. 5: `centre` over [`spectrum`] (Hann-windowed FFT,
+//!    adaptive binarisation into impulse clusters), with the thumbnail path of §6.3 / Eq. 11
+//!    ([`thumbnail`]) for peaks above the direct band.
+//! 3. Lattice labelling: [`lattice::search`] explains every peak as an alias of a raster
+//!    harmonic under one projected raster `M = [f_pX f_pY]`.
+//! 4. Side and identity (Eq. 14 ambiguity): `branch`, by the B-vs-R colour phase
+//!    ([`lattice::expected_phase_deg`]) and the working-range rule ([`BranchRule`]).
+//! 5. Distance (Eq. 9, vector form: the smaller singular value of `M`, thin lens),
+//!    POIs and multilateration (§6.2, Eq. 10: [`geometry::multilaterate`]) and the centre
+//!    pose (§7): `poi`; the POI field check chooses among rival readings.
+//! 6. Full mode: the field fit of distance, tilts and roll to a grid of ROIs ([`full`], ROI
+//!    spectra in `roi`, simplex in [`simplex`]).
+//! 7. Confidence and diagnostics: `confidence`, [`diagnostics`].
 //!
 //! Conventions: screen frame origin at the active-area centre, X right, Y up, Z toward the
 //! viewer, mm; camera frame OpenCV; `(u, v, w) = (x_cv, −y_cv, −z_cv)` in screen axes; image
@@ -307,10 +314,10 @@ fn run(
         if let Some((i, alt, r)) = best {
             branch.chosen = i;
             branch.side = branch.candidates[i].side;
-            branch.decided_by = format!(
-                "POI field check ({}: {:.1e} vs {:.1e} cycles/px)",
-                branch.decided_by, r.poi_residual, reading.poi_residual
-            );
+            branch.poi_override = Some(diagnostics::PoiOverride {
+                chosen_residual_cyc_per_px: r.poi_residual,
+                replaced_residual_cyc_per_px: reading.poi_residual,
+            });
             hyp = alt;
             reading = r;
         }
