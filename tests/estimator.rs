@@ -161,7 +161,7 @@ fn beyond_the_band_is_refused_not_guessed() {
     let c = shoot(365.4, 0.88, -2.91, -25.77);
     for (tag, opts) in [("paper", paper()), ("full", full())] {
         match run(&c, &opts) {
-            Err(EstimateError::Inconsistent(_)) => {}
+            Err(EstimateError::FieldMisfit { .. }) => {}
             Ok(e) => {
                 let (ed, er) = errors(&c, &e);
                 assert!(

@@ -248,10 +248,9 @@ pub(crate) fn resolve_branch(
         }
     };
     let Some(chosen) = chosen else {
-        return Err(EstimateError::Inconsistent(format!(
-            "no hypothesis satisfies the working-range rule {:?}",
-            options.branch
-        )));
+        return Err(EstimateError::OutsideWorkingRange {
+            rule: format!("{:?}", options.branch),
+        });
     };
     let h = hyp_of[chosen].clone();
     let c = cands[chosen];

@@ -69,9 +69,35 @@ pub enum EstimateError {
         /// Upper edge of the band.
         max_cyc_per_px: f64,
     },
-    /// The two moiré clusters do not form a consistent pair (not ≈ 90° apart).
-    #[error("inconsistent moiré clusters: {0}")]
-    Inconsistent(String),
+    /// No projected raster explains the centre part's peaks as aliases of its harmonics: the
+    /// peaks are not a screen raster's moiré (screen content, or a raster the model lacks).
+    #[error("no raster explains the centre part's {peaks} peaks as moiré")]
+    NoRaster {
+        /// Peaks found in the centre part.
+        peaks: usize,
+    },
+    /// The readings of the centre's peaks all lie outside the working range the branch rule
+    /// allows: widen the range or use the colour-phase rule.
+    #[error("no reading of the centre's peaks lies in the working range {rule}")]
+    OutsideWorkingRange {
+        /// The rule in force.
+        rule: String,
+    },
+    /// One pose cannot explain the moiré field (the full mode's ROI grid, or the paper mode's
+    /// centre and four POIs): typically a fundamental beyond the resolvable band leaving only
+    /// harmonics and neighbouring aliases. Move the camera nearer to or farther from the
+    /// critical distance.
+    #[error(
+        "no pose explains the moiré of the {region}: fit residual {residual_cyc_per_px:.1e} cycles/px RMS, limit {limit_cyc_per_px:.0e} (a fundamental beyond the resolvable band leaves only harmonics)"
+    )]
+    FieldMisfit {
+        /// `ROI grid` (full mode) or `centre and POIs` (paper mode).
+        region: &'static str,
+        /// RMS residual of the best pose, cycles/px.
+        residual_cyc_per_px: f64,
+        /// The accepted residual (`max_residual_cyc_per_px`), cycles/px.
+        limit_cyc_per_px: f64,
+    },
     /// A computation produced NaN or infinity (degenerate input or geometry).
     #[error("non-finite value in {0}")]
     NonFinite(&'static str),

@@ -191,6 +191,14 @@ fn nelder_mead<P: CostFunction<Param = Vec<f64>, Output = f64>>(
     Ok((m.param.to_vec(), m.iterations, problem))
 }
 
+/// No start was given to fit (an internal error: every caller passes at least one).
+pub(crate) fn no_start() -> EstimateError {
+    EstimateError::Solver {
+        stage: "full model",
+        message: "no start to fit".into(),
+    }
+}
+
 /// A fitted pose and its report.
 pub type Fitted = (Pose, FullReport);
 
@@ -306,9 +314,7 @@ pub fn fit(
         &[(track.to_vec(), init)],
     )
     .pop()
-    .unwrap_or(Err(EstimateError::Inconsistent(
-        "no full-model start".into(),
-    )))
+    .unwrap_or_else(|| Err(no_start()))
 }
 
 /// Fits each start (tracked features and initial pose, e.g. rival explanations of the centre's

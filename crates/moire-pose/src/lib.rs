@@ -186,7 +186,8 @@ impl Estimator {
     ///
     /// # Errors
     /// [`EstimateError::ImageTooSmall`], [`EstimateError::NoMoire`],
-    /// [`EstimateError::OutOfBand`], [`EstimateError::Inconsistent`],
+    /// [`EstimateError::OutOfBand`], [`EstimateError::NoRaster`],
+    /// [`EstimateError::OutsideWorkingRange`], [`EstimateError::FieldMisfit`],
     /// [`EstimateError::NonFinite`], [`EstimateError::Solver`].
     pub fn estimate(&self, image: &ImageView<'_>) -> Result<PoseEstimate, EstimateError> {
         run(*image, &self.camera, &self.screen, &self.options, &self.fft)
@@ -253,15 +254,9 @@ fn run(
     };
     let hyps = lattice::search(&centre_meas.peaks, &prior);
     if hyps.is_empty() {
-        return Err(EstimateError::Inconsistent(format!(
-            "no raster hypothesis explains the centre peaks {:?}",
-            centre_meas
-                .peaks
-                .iter()
-                .take(4)
-                .map(|p| p.k)
-                .collect::<Vec<_>>()
-        )));
+        return Err(EstimateError::NoRaster {
+            peaks: centre_meas.peaks.len(),
+        });
     }
     let Branch {
         mut hyp,
@@ -386,10 +381,11 @@ fn run(
         match options.mode {
             Mode::Paper => {
                 if poi_residual > options.max_residual_cyc_per_px {
-                    return Err(EstimateError::Inconsistent(format!(
-                        "no pose explains the moiré at the centre and the four POIs (fit residual {poi_residual:.1e} cycles/px RMS, limit {:.0e}) under any reading of the centre's peaks: a fundamental beyond the resolvable band leaves only harmonics and neighbouring aliases",
-                        options.max_residual_cyc_per_px
-                    )));
+                    return Err(EstimateError::FieldMisfit {
+                        region: "centre and POIs",
+                        residual_cyc_per_px: poi_residual,
+                        limit_cyc_per_px: options.max_residual_cyc_per_px,
+                    });
                 }
                 let p = centre_pose.camera_position_rel_mm();
                 let disagreement = 0.5 * (centre_pose.distance_mm - dist_ml);
@@ -526,7 +522,7 @@ fn run(
                         (Some(b), _) => b,
                         (None, Some(e)) => return Err(e),
                         (None, None) => {
-                            return Err(EstimateError::Inconsistent("no full-model start".into()));
+                            return Err(full::no_start());
                         }
                     }
                 } else {
@@ -581,8 +577,7 @@ fn run(
                         }
                     }
                     let Some((i, (p, coarse_best))) = best else {
-                        return Err(first_err
-                            .unwrap_or(EstimateError::Inconsistent("no full-model start".into())));
+                        return Err(first_err.unwrap_or_else(full::no_start));
                     };
                     // Finalists: the leader, and the distinct poses whose coarse residual is
                     // within the rival margin of it. Bin-level peaks cannot tell such poses
@@ -615,8 +610,7 @@ fn run(
                         }
                     }
                     let Some((i, (pose, mut report))) = chosen else {
-                        return Err(last_err
-                            .unwrap_or(EstimateError::Inconsistent("no full-model start".into())));
+                        return Err(last_err.unwrap_or_else(full::no_start));
                     };
                     if i != 0 {
                         diag.notes.push(format!(
@@ -630,10 +624,11 @@ fn run(
                 let sigma = report.sigma[0];
                 let rms = report.residual_rms_cyc_per_px;
                 if rms.is_nan() || rms > options.max_residual_cyc_per_px {
-                    return Err(EstimateError::Inconsistent(format!(
-                        "the full model misfits the moiré field by {rms:.1e} cycles/px RMS (limit {:.0e}): its peaks are not one raster under one pose (a fundamental beyond the resolvable band leaves only harmonics)",
-                        options.max_residual_cyc_per_px
-                    )));
+                    return Err(EstimateError::FieldMisfit {
+                        region: "ROI grid",
+                        residual_cyc_per_px: rms,
+                        limit_cyc_per_px: options.max_residual_cyc_per_px,
+                    });
                 }
                 diag.full = Some(report);
                 let pos = pose.camera_position_rel_mm();

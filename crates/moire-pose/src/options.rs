@@ -102,7 +102,7 @@ pub struct EstimateOptions {
     /// Largest accepted RMS residual of the pose fitted to the moiré field, cycles/px: the
     /// full mode's ROI grid, the paper mode's centre + four POIs. A larger misfit means the
     /// peaks are not one raster under one pose (typically a fundamental beyond the band,
-    /// leaving only harmonics): an [`EstimateError::Inconsistent`] instead of a pose. Good
+    /// leaving only harmonics): an [`EstimateError::FieldMisfit`] instead of a pose. Good
     /// fits on simulator photos stay below 10⁻³; misread ones are above 10⁻². The paper mode
     /// also consults its POIs on the rival readings of the centre where the chosen one fits
     /// worse than this.

@@ -101,7 +101,7 @@ pub(crate) fn read_centre(
     let fx = hyp
         .best_pure(true)
         .or_else(|| hyp.features.first().copied())
-        .ok_or_else(|| EstimateError::Inconsistent("no X-raster feature".into()))?;
+        .ok_or(EstimateError::NoRaster { peaks: 0 })?;
     let fy = hyp.best_pure(false);
     if hyp.features.len() < 2 && fy.is_none() {
         notes.push("only one raster feature: Y raster assumed a quarter turn of X".into());
