@@ -1,0 +1,323 @@
+//! The full model's field fit (beyond the paper): rival explanations of the centre's peaks and
+//! both tilt signs screened on a coarse ROI grid, the finalists fitted on the full grid with
+//! sub-bin peaks, and the residual gate.
+
+use moire_model::{Camera, Pose};
+
+use crate::branch::{Branch, IDENTITY_PHASE_MARGIN_DEG, IDENTITY_TRUST_DEG, resolve_branch};
+use crate::diagnostics::{self, BranchReport, FullReport};
+use crate::errors::EstimateError;
+use crate::geometry::{self, Optics};
+use crate::image_ops::Channel;
+use crate::image_view::ImageView;
+use crate::options::EstimateOptions;
+use crate::spectrum::{self, Fft};
+use crate::track::{full_track, refine_hypothesis};
+use crate::{full, lattice};
+
+/// Most alternative explanations of the centre's peaks the full model screens.
+const FULL_ALTERNATIVES: usize = 3;
+
+/// An alternative explanation is screened when its lattice-search score is at least this
+/// fraction of the best one's (a pair of second harmonics scores half of the same peaks read
+/// as fundamentals).
+const FULL_ALTERNATIVE_SCORE_FRAC: f64 = 0.35;
+
+/// Factor by which a rival explanation's coarse residual must beat the centre's own.
+const FULL_RIVAL_MARGIN: f64 = 2.0;
+
+/// Most screened poses fitted on the full grid with sub-bin peaks (the leader and the distinct
+/// poses within [`FULL_RIVAL_MARGIN`] of its coarse residual).
+const FULL_FINALISTS: usize = 2;
+
+/// Starts on a ring of tilt axes where only one raster is seen.
+const FULL_RING_STARTS: usize = 8;
+
+/// Least tilt of the ring starts, degrees (a start at zero tilt has no axis to move along).
+const FULL_RING_MIN_TILT_DEG: f64 = 8.0;
+
+/// Side of the coarse ROI grid the full model screens explanations on.
+const FULL_SCREEN_GRID: usize = 3;
+
+/// What the field fit starts from: the photo, the devices, the centre's reading and its rivals.
+pub(crate) struct Inputs<'a> {
+    pub(crate) image: ImageView<'a>,
+    pub(crate) fft: &'a Fft,
+    pub(crate) camera: &'a Camera,
+    pub(crate) optics: &'a Optics,
+    pub(crate) options: &'a EstimateOptions,
+    pub(crate) channel: Channel,
+    pub(crate) principal: [f64; 2],
+    /// The chosen reading of the centre's peaks, refined.
+    pub(crate) hyp: &'a lattice::Hypothesis,
+    /// Every hypothesis of the lattice search, best first.
+    pub(crate) hyps: &'a [lattice::Hypothesis],
+    pub(crate) prior: &'a lattice::Prior,
+    pub(crate) phases: &'a spectrum::Memo<'a>,
+    pub(crate) layout: &'a lattice::PhaseLayout,
+    pub(crate) expected: (f64, f64),
+    pub(crate) centre_memo: &'a spectrum::Memo<'a>,
+    /// The chosen reading's branch decision.
+    pub(crate) branch: &'a BranchReport,
+    /// The paper pipeline's centre pose and multilateration pose of the chosen reading.
+    pub(crate) centre_pose: Pose,
+    pub(crate) ml_pose: Pose,
+}
+
+/// Fits the full model to the field; returns the pose, its report and a note when a rival
+/// explanation of the centre's peaks won.
+///
+/// # Errors
+/// [`EstimateError::FieldMisfit`] when the best fit's residual exceeds
+/// `max_residual_cyc_per_px`; the fits' own errors when every start fails.
+pub(crate) fn fit_field(
+    inputs: &Inputs<'_>,
+) -> Result<(Pose, FullReport, Option<String>), EstimateError> {
+    let Inputs {
+        image,
+        fft,
+        camera,
+        optics,
+        options,
+        channel,
+        principal,
+        hyp,
+        hyps,
+        prior,
+        phases,
+        layout,
+        expected,
+        centre_memo,
+        centre_pose,
+        ml_pose,
+        ..
+    } = *inputs;
+    let optics = *optics;
+    let mut note = None;
+    // Other explanations of the centre's peaks (e.g. harmonics read as fundamentals, or
+    // the other raster's peak taken for this one), each with its own branch
+    // resolution: the moiré field over the image tells them apart where the centre
+    // cannot (a wrong raster implies a wrong tilt, hence a wrong perspective change).
+    let mut explanations = vec![hyp.clone()];
+    let top = hyps[0].score;
+    for alt in hyps
+        .iter()
+        .filter(|a| a.score >= FULL_ALTERNATIVE_SCORE_FRAC * top)
+    {
+        if explanations.len() > FULL_ALTERNATIVES {
+            break;
+        }
+        let Ok(Branch {
+            hyp: mut h,
+            report: alt_branch,
+            ..
+        }) = resolve_branch(
+            std::slice::from_ref(alt),
+            &prior,
+            &phases,
+            &layout,
+            expected,
+            &optics,
+            options,
+        )
+        else {
+            continue;
+        };
+        // Which peak is which raster is settled by the CFA-only colour phases where
+        // the layout has them (a fronto-parallel field cannot tell a swapped reading).
+        let id_of = |b: &BranchReport| b.candidates[b.chosen].identity_phase_error_deg;
+        let best_id = id_of(&inputs.branch).min(id_of(&alt_branch));
+        if best_id <= IDENTITY_TRUST_DEG
+            && id_of(&alt_branch) > id_of(&inputs.branch) + IDENTITY_PHASE_MARGIN_DEG
+        {
+            continue;
+        }
+        refine_hypothesis(&mut h, &centre_memo, options.subbin);
+        let same = |e: &lattice::Hypothesis| {
+            geometry::dist2(e.fpx, h.fpx) < prior.tol && geometry::dist2(e.fpy, h.fpy) < prior.tol
+        };
+        if !explanations.iter().any(same) {
+            explanations.push(h);
+        }
+    }
+    // The centre fixes |tilt| but not its sign; the multilateration's sign can be wrong
+    // when the POI distances are close. Each explanation starts from both signs.
+    let mut starts: Vec<(usize, moire_model::Pose)> = Vec::new();
+    for (i, h) in explanations.iter().enumerate() {
+        let base = if i == 0 {
+            centre_pose
+        } else {
+            let (smin, _) = geometry::centre_singular_values(h.fpx, h.fpy);
+            let (d, _) = optics.focused_distance_mm(smin, options.lens_correction);
+            let p0 = moire_model::Pose {
+                distance_mm: d,
+                roll_deg: h.polar_roll().to_degrees(),
+                ..ml_pose
+            };
+            full::fit_centre(camera, &optics, options, principal, h.fpx, h.fpy, p0).unwrap_or(p0)
+        };
+        if h.best_pure(true).is_none() || h.best_pure(false).is_none() {
+            // One raster seen: the other was assumed a quarter turn of it, so the
+            // centre says nothing about the tilt's axis, and the multilateration's
+            // axis can be off by more than the fit's basin (on a 14.6° tilt at
+            // 436 mm, a start 95° off the true axis stalled at 2·10⁻² cycles/px RMS,
+            // one 10° off converged). Starts on a ring of axes.
+            let tilt = base
+                .yaw_deg
+                .hypot(base.pitch_deg)
+                .max(FULL_RING_MIN_TILT_DEG);
+            for k in 0..FULL_RING_STARTS {
+                let phi = std::f64::consts::TAU * k as f64 / FULL_RING_STARTS as f64;
+                starts.push((
+                    i,
+                    moire_model::Pose {
+                        yaw_deg: tilt * phi.cos(),
+                        pitch_deg: tilt * phi.sin(),
+                        ..base
+                    },
+                ));
+            }
+            continue;
+        }
+        let mirrored = moire_model::Pose {
+            yaw_deg: -base.yaw_deg,
+            pitch_deg: -base.pitch_deg,
+            ..base
+        };
+        let alt = full::fit_centre(camera, &optics, options, principal, h.fpx, h.fpy, mirrored)
+            .unwrap_or(mirrored);
+        starts.push((i, base));
+        starts.push((i, alt));
+    }
+    let fit_from = |(i, pose): (usize, moire_model::Pose), opts: &EstimateOptions| {
+        let track = full_track(&explanations[i]);
+        full::fit(image, fft, camera, &optics, opts, channel, &track, pose)
+    };
+    let better = |a: &full::Fitted, b: &full::Fitted| {
+        b.1.residual_rms_cyc_per_px < a.1.residual_rms_cyc_per_px
+    };
+    let (pose, report) = if starts.len() <= 2 {
+        let mut best: Option<full::Fitted> = None;
+        let mut first_err = None;
+        for st in starts {
+            match fit_from(st, options) {
+                Ok(f) if best.as_ref().is_none_or(|b| better(b, &f)) => best = Some(f),
+                Ok(_) => {}
+                Err(e) => {
+                    first_err.get_or_insert(e);
+                }
+            }
+        }
+        match (best, first_err) {
+            (Some(b), _) => b,
+            (None, Some(e)) => return Err(e),
+            (None, None) => {
+                return Err(full::no_start());
+            }
+        }
+    } else {
+        // Screen every start on a coarse grid with FFT-bin peaks (a wrong explanation
+        // misfits by ~10⁻² cycles/px, a bin is ~10⁻³), then fit the best on the full
+        // grid with sub-bin peaks.
+        let coarse = EstimateOptions {
+            full_grid: FULL_SCREEN_GRID.min(options.full_grid),
+            subbin: false,
+            ..*options
+        };
+        let tracks: Vec<(Vec<lattice::Feature>, moire_model::Pose)> = starts
+            .iter()
+            .map(|&(i, pose)| (full_track(&explanations[i]), pose))
+            .collect();
+        let fits = full::screen(image, fft, camera, &optics, &coarse, channel, &tracks);
+        let mut screened = Vec::new();
+        let mut coarse_fits: Vec<(usize, moire_model::Pose, f64)> = Vec::new();
+        let mut best: Option<(usize, full::Fitted)> = None;
+        let mut first_err = None;
+        // The centre's own explanation keeps the lead unless a rival fits the field
+        // clearly better (bin-limited residuals of two good fits differ by < 2×).
+        let handicap = |i: usize| if i == 0 { 1.0 } else { FULL_RIVAL_MARGIN };
+        let beats = |i: usize, b: &full::Fitted, a: &(usize, full::Fitted)| {
+            b.1.residual_rms_cyc_per_px * handicap(i)
+                < a.1.1.residual_rms_cyc_per_px * handicap(a.0)
+        };
+        for (st, fitted) in starts.iter().copied().zip(fits) {
+            // A failed start is reported at its initial pose, with no residual.
+            let (pose, rms, features) = match &fitted {
+                Ok(f) => (f.0, f.1.residual_rms_cyc_per_px, f.1.features),
+                Err(_) => (st.1, f64::NAN, 0),
+            };
+            screened.push(diagnostics::FullCandidate {
+                distance_mm: pose.distance_mm,
+                roll_deg: pose.roll_deg,
+                tilt_deg: pose.yaw_deg.hypot(pose.pitch_deg),
+                residual_rms_cyc_per_px: rms,
+                features,
+            });
+            if fitted.is_ok() {
+                coarse_fits.push((st.0, pose, rms));
+            }
+            match fitted {
+                Ok(f) if best.as_ref().is_none_or(|b| beats(st.0, &f, b)) => {
+                    best = Some((st.0, f));
+                }
+                Ok(_) => {}
+                Err(e) => {
+                    first_err.get_or_insert(e);
+                }
+            }
+        }
+        let Some((i, (p, coarse_best))) = best else {
+            return Err(first_err.unwrap_or_else(full::no_start));
+        };
+        // Finalists: the leader, and the distinct poses whose coarse residual is
+        // within the rival margin of it. Bin-level peaks cannot tell such poses
+        // apart (a nearly fronto-parallel view at roll 25° read two ways fitted to
+        // 2.2·10⁻³ and 2.8·10⁻³); sub-bin peaks over the full grid can (the wrong
+        // reading then misfits by 10⁻³, the right one by 3·10⁻⁵).
+        let near_rms = FULL_RIVAL_MARGIN * coarse_best.residual_rms_cyc_per_px;
+        let mut finalists: Vec<(usize, moire_model::Pose)> = vec![(i, p)];
+        let mut by_rms = coarse_fits.clone();
+        by_rms.sort_by(|a, b| a.2.total_cmp(&b.2));
+        for (j, q, rms) in by_rms {
+            let distinct = finalists.iter().all(|(_, f)| {
+                (f.distance_mm - q.distance_mm).abs() > 0.01 * f.distance_mm
+                    || geometry::wrap_pi((f.roll_deg - q.roll_deg).to_radians()).abs()
+                        > 1f64.to_radians()
+            });
+            if rms < near_rms && distinct && finalists.len() < FULL_FINALISTS {
+                finalists.push((j, q));
+            }
+        }
+        let mut chosen: Option<(usize, full::Fitted)> = None;
+        let mut last_err = None;
+        for (j, q) in finalists {
+            match fit_from((j, q), options) {
+                Ok(f) if chosen.as_ref().is_none_or(|c| beats(j, &f, c)) => {
+                    chosen = Some((j, f));
+                }
+                Ok(_) => {}
+                Err(e) => last_err = Some(e),
+            }
+        }
+        let Some((i, (pose, mut report))) = chosen else {
+            return Err(last_err.unwrap_or_else(full::no_start));
+        };
+        if i != 0 {
+            note = Some(format!(
+                "full model: the field over the image favours another explanation of the centre's peaks ({:.1} mm, roll {:.2}°) over the centre's ({:.1} mm)",
+                pose.distance_mm, pose.roll_deg, centre_pose.distance_mm
+            ));
+        }
+        report.screened = screened;
+        (pose, report)
+    };
+    let rms = report.residual_rms_cyc_per_px;
+    if rms.is_nan() || rms > options.max_residual_cyc_per_px {
+        return Err(EstimateError::FieldMisfit {
+            region: "ROI grid",
+            residual_cyc_per_px: rms,
+            limit_cyc_per_px: options.max_residual_cyc_per_px,
+        });
+    }
+    Ok((pose, report, note))
+}
