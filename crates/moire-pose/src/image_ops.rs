@@ -315,6 +315,17 @@ fn box_blur_into(
 /// Gaussian blur of standard deviation `sigma_px`, approximated by three box passes (the
 /// variance of three boxes of width `2r+1` is `(2r+1)²−1)/4`).
 pub fn gaussian_blur(p: &Plane, sigma_px: f64) -> Plane {
+    let mut out = Vec::new();
+    gaussian_blur_into(&p.data, p.width, p.height, sigma_px, &mut out);
+    Plane {
+        width: p.width,
+        height: p.height,
+        data: out,
+    }
+}
+
+/// [`gaussian_blur`] of the `w × h` samples `src` into `out` (whose allocation is reused).
+pub fn gaussian_blur_into(src: &[f64], w: usize, h: usize, sigma_px: f64, out: &mut Vec<f64>) {
     let r = gaussian_box_radius_px(sigma_px);
     // The intermediate passes live in per-thread buffers: the spectrum search blurs a
     // megasample plane per channel candidate, and fresh allocations of that size are
@@ -322,19 +333,12 @@ pub fn gaussian_blur(p: &Plane, sigma_px: f64) -> Plane {
     thread_local! {
         static BUFFERS: std::cell::RefCell<(Vec<f64>, Vec<f64>)> = Default::default();
     }
-    let (w, h) = (p.width, p.height);
-    let mut out = Vec::with_capacity(w * h);
     BUFFERS.with(|b| {
         let (tmp, mid) = &mut *b.borrow_mut();
-        box_blur_into(&p.data, w, h, r, tmp, &mut out);
-        box_blur_into(&out, w, h, r, tmp, mid);
-        box_blur_into(mid, w, h, r, tmp, &mut out);
+        box_blur_into(src, w, h, r, tmp, out);
+        box_blur_into(out, w, h, r, tmp, mid);
+        box_blur_into(mid, w, h, r, tmp, out);
     });
-    Plane {
-        width: w,
-        height: h,
-        data: out,
-    }
 }
 
 /// Radius of each of the three box passes of [`gaussian_blur`] for `sigma_px` (three boxes of

@@ -12,7 +12,7 @@ use rustfft::FftPlanner;
 use rustfft::num_complex::Complex64;
 use serde::Serialize;
 
-use crate::image_ops::{Plane, gaussian_blur};
+use crate::image_ops::{Plane, gaussian_blur_into};
 
 /// Windowed, mean-removed analysis planes of one region, ready for FFT and DTFT evaluation.
 #[derive(Debug, Clone)]
@@ -312,16 +312,27 @@ pub fn find_clusters(
     };
     let ((i0, i1), (j0, j1)) = (span(nx), span(ny));
     let (rw, rh) = (i1 - i0, j1 - j0);
-    let mut in_band = vec![false; rw * rh];
+    // The per-bin buffers are kept per thread: the channel selection searches nine spectra of
+    // the same size per photo, and fresh buffers of that size are page-faulted in each time.
+    let mut scratch = CLUSTER_SCRATCH.with(std::cell::Cell::take);
+    let ClusterScratch {
+        logp,
+        local,
+        in_band,
+        fg,
+        label,
+    } = &mut scratch;
+    in_band.clear();
+    in_band.resize(rw * rh, false);
+    logp.resize(rw * rh, 0.0);
     let mut band_powers = Vec::new();
-    let mut logp = Plane::zeros(rw, rh);
     for j in j0..j1 {
         for i in i0..i1 {
             let k = freq(i, j);
             let m = (k[0] * k[0] + k[1] * k[1]).sqrt();
             let p = grid.power[sy(j) * nx + sx(i)];
             let b = (j - j0) * rw + (i - i0);
-            logp.data[b] = (p + 1e-300).ln();
+            logp[b] = (p + 1e-300).ln();
             if m >= band_lo && m <= band_hi {
                 in_band[b] = true;
                 band_powers.push(p);
@@ -337,17 +348,17 @@ pub fn find_clusters(
     let median = median_of(&mut band_powers)
         .max(grid.noise_floor)
         .max(1e-300);
-    let local = gaussian_blur(&logp, sigma);
+    gaussian_blur_into(logp, rw, rh, sigma, local);
     let gate = (median * min_bin_snr).ln();
-    let fg: Vec<bool> = (0..rw * rh)
-        .map(|b| in_band[b] && logp.data[b] > local.data[b] + 4f64.ln() && logp.data[b] > gate)
-        .collect();
+    fg.clear();
+    fg.extend((0..rw * rh).map(|b| in_band[b] && logp[b] > local[b] + 4f64.ln() && logp[b] > gate));
     // From here on, (nx, ny) are the window's and `freq` takes window indices.
     let (nx_grid, ny_grid) = (nx, ny);
     let (nx, ny) = (rw, rh);
     let freq = |i: usize, j: usize| freq(i + i0, j + j0);
     // 8-connected components by flood fill.
-    let mut label = vec![usize::MAX; nx * ny];
+    label.clear();
+    label.resize(nx * ny, usize::MAX);
     let mut clusters = Vec::new();
     let mut stack = Vec::new();
     for start in 0..nx * ny {
@@ -360,8 +371,8 @@ pub fn find_clusters(
         let (mut best, mut best_b, mut count) = (f64::NEG_INFINITY, start, 0usize);
         while let Some(b) = stack.pop() {
             count += 1;
-            if logp.data[b] > best {
-                best = logp.data[b];
+            if logp[b] > best {
+                best = logp[b];
                 best_b = b;
             }
             let (i, j) = ((b % nx) as isize, (b / nx) as isize);
@@ -390,7 +401,7 @@ pub fn find_clusters(
                     || jj < 0
                     || ii >= nx as isize
                     || jj >= ny as isize
-                    || logp.data[jj as usize * nx + ii as usize] <= best
+                    || logp[jj as usize * nx + ii as usize] <= best
             })
         });
         if !is_local_max {
@@ -400,7 +411,7 @@ pub fn find_clusters(
         let lp = |ii: isize, jj: isize| -> f64 {
             let ii = ii.clamp(0, nx as isize - 1) as usize;
             let jj = jj.clamp(0, ny as isize - 1) as usize;
-            logp.data[jj * nx + ii]
+            logp[jj * nx + ii]
         };
         let para = |a: f64, b: f64, c: f64| {
             let den = a - 2.0 * b + c;
@@ -445,10 +456,25 @@ pub fn find_clusters(
         }
     }
 
+    CLUSTER_SCRATCH.with(|c| c.set(scratch));
     ClusterSearch {
         clusters: out,
         background_power: median,
     }
+}
+
+/// Per-bin buffers of [`find_clusters`], reused across calls on one thread.
+#[derive(Default)]
+struct ClusterScratch {
+    logp: Vec<f64>,
+    local: Vec<f64>,
+    in_band: Vec<bool>,
+    fg: Vec<bool>,
+    label: Vec<usize>,
+}
+
+thread_local! {
+    static CLUSTER_SCRATCH: std::cell::Cell<ClusterScratch> = Default::default();
 }
 
 /// Independent partial sums per accumulated moment in the DTFT loops.
