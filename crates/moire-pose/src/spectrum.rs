@@ -326,11 +326,15 @@ pub fn find_clusters(
     in_band.resize(rw * rh, false);
     logp.resize(rw * rh, 0.0);
     let mut band_powers = Vec::new();
+    // Each axis' frequencies once (the same values `freq` gives per bin).
+    let fx: Vec<f64> = (i0..i1).map(|i| bin_frequency(sx(i), nx)).collect();
     for j in j0..j1 {
+        let fy = bin_frequency(sy(j), ny);
+        let row = &grid.power[sy(j) * nx..(sy(j) + 1) * nx];
         for i in i0..i1 {
-            let k = freq(i, j);
-            let m = (k[0] * k[0] + k[1] * k[1]).sqrt();
-            let p = grid.power[sy(j) * nx + sx(i)];
+            let kx = fx[i - i0];
+            let m = (kx * kx + fy * fy).sqrt();
+            let p = row[sx(i)];
             let b = (j - j0) * rw + (i - i0);
             logp[b] = (p + 1e-300).ln();
             if m >= band_lo && m <= band_hi {
