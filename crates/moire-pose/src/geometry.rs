@@ -1,7 +1,10 @@
 //! Geometry of the moiré (§6–§7): projected raster frequency ↔ distance (Eq. 8–9, with the
-//! thin-lens correction), roll from the moiré direction (Eq. 12, closed form), the camera axes
-//! by Rodrigues' formula (Eq. 13), multilateration (Eq. 10), the expected colour phases, and the
-//! local moiré of a full pinhole model (used by the full-model fit and by the tests).
+//! thin-lens correction; the estimator takes Eq. 9 in vector form, the smaller singular value
+//! of `M`), roll from the moiré direction (Eq. 12, closed form, reported as a diagnostic),
+//! multilateration (Eq. 10), the expected colour phases, and the local moiré of a full pinhole
+//! model (the centre pose, the full-model fit and the tests). The paper's printed Eq. 9 and its
+//! Eq. 13 (Rodrigues) are test oracles in this module's tests: the estimator's posture is the
+//! pinhole fit to the centre's `M`, which needs neither.
 //!
 //! # Sign conventions (derived, and pinned by tests)
 //! Image frequency vectors are `[k_col, k_row]` in cycles/px (row axis pointing **down**).
@@ -118,27 +121,6 @@ pub fn dist2(a: [f64; 2], b: [f64; 2]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
 }
 
-/// Projected raster frequency `|f_p| = |g − f_m|` (cycles/px) from a signed moiré vector and the
-/// lattice vector `g` it aliased against (Eq. 6 solved for `f_p`; the vector form of Eq. 9).
-pub fn projected_from_moire(f_m: [f64; 2], lattice: [f64; 2]) -> f64 {
-    dist2(lattice, f_m)
-}
-
-/// Eq. 9 as printed: `f_p = √(f_c² − (f_m sin θ_m)²) − f_m cos θ_m`, with `θ_m` the moiré
-/// direction measured from the projected raster's propagation direction. Multiply by
-/// `v·T_s/c` (see [`Optics::depth_mm`]) for the distance.
-///
-/// # Errors
-/// [`EstimateError::NonFinite`] when `|f_m sin θ_m| > f_c` (no real solution).
-pub fn eq9_projected_frequency(f_m: f64, theta_m_rad: f64, f_c: f64) -> Result<f64, EstimateError> {
-    let s = f_m * theta_m_rad.sin();
-    let r = f_c * f_c - s * s;
-    if r < 0.0 {
-        return Err(EstimateError::NonFinite("Eq. 9 (|f_m sin θ_m| > f_c)"));
-    }
-    Ok(r.sqrt() - f_m * theta_m_rad.cos())
-}
-
 /// Wraps an angle in radians to (−π, π].
 pub fn wrap_pi(a: f64) -> f64 {
     let mut a = a % (2.0 * std::f64::consts::PI);
@@ -174,58 +156,10 @@ pub fn roll_from_eq12(theta_m_rad: f64, f_p: f64, f_c: f64) -> Result<f64, Estim
     Ok(if r1.abs() <= r2.abs() { r1 } else { r2 })
 }
 
-/// Roll (rad) from the signed X-raster moiré vector (pixel frame): `atan2(−k_row, 1/P − k_col)`.
-/// Exact for a fronto-parallel camera; a robust closed form (no search, no domain issues).
-pub fn roll_from_moire_x(k_x: [f64; 2], f_c: f64) -> f64 {
-    (-k_x[1]).atan2(f_c - k_x[0])
-}
-
-/// Roll (rad) from the signed Y-raster moiré vector (pixel frame): `atan2(−k_col, 1/P + k_row)`.
-pub fn roll_from_moire_y(k_y: [f64; 2], f_c: f64) -> f64 {
-    (-k_y[0]).atan2(f_c + k_y[1])
-}
-
 /// The quarter turn `(a, b) ↦ (b, −a)` that maps the X-raster moiré vector to the Y-raster one
 /// (square pixels, fronto-parallel, any roll).
 pub fn partner(k: [f64; 2]) -> [f64; 2] {
     [k[1], -k[0]]
-}
-
-/// Eq. 13: the camera axes from the optical axis `w` (unit, screen → camera) and the roll.
-///
-/// `m̂ = (w_z, 0, −w_x)/‖·‖` is the horizontal unit vector perpendicular to `w` (the paper's
-/// `OP_M`, `M_y = 0`, `M_x/M_z = −w_z/w_x`), oriented toward screen +X; `û` is `m̂` rotated about
-/// `ŵ` by `θ` (Rodrigues), `v̂ = ŵ × û`. With roll 0 this is exactly `moire_model::Pose`'s `u`
-/// for any yaw and pitch, and positive roll turns `u` toward `v` as in `Pose`.
-///
-/// # Errors
-/// [`EstimateError::NonFinite`] if `w` is (anti)parallel to screen Y or not finite.
-pub fn axes_from_w_and_roll(
-    w: [f64; 3],
-    roll_rad: f64,
-) -> Result<moire_model::Axes, EstimateError> {
-    let w = Vector3::from(w);
-    let n = w.norm();
-    if !(n.is_finite() && n > 0.0) {
-        return Err(EstimateError::NonFinite("optical axis"));
-    }
-    let w = w / n;
-    let m = Vector3::new(w.z, 0.0, -w.x);
-    let mn = m.norm();
-    if mn < 1e-9 {
-        return Err(EstimateError::NonFinite(
-            "Eq. 13 (optical axis parallel to screen Y)",
-        ));
-    }
-    let m = m / mn;
-    let (s, c) = roll_rad.sin_cos();
-    let u = m * c + w.cross(&m) * s + w * (w.dot(&m) * (1.0 - c));
-    let v = w.cross(&u);
-    Ok(moire_model::Axes {
-        u: u.into(),
-        v: v.into(),
-        w: w.into(),
-    })
 }
 
 struct Multilateration<'a> {
@@ -499,6 +433,83 @@ pub fn centre_singular_values(f_px: [f64; 2], f_py: [f64; 2]) -> (f64, f64) {
 mod tests {
     use super::*;
     use moire_model::Catalog;
+
+    // The paper's printed forms of Eq. 9, the per-raster roll, and Eq. 13 (Rodrigues): the
+    // estimator takes the vector route (singular values of `M`, the centre pose fit), and these
+    // check that the pinhole model and the paper's formulas agree.
+
+    /// Projected raster frequency `|f_p| = |g − f_m|` (cycles/px) from a signed moiré vector and the
+    /// lattice vector `g` it aliased against (Eq. 6 solved for `f_p`; the vector form of Eq. 9).
+    pub fn projected_from_moire(f_m: [f64; 2], lattice: [f64; 2]) -> f64 {
+        dist2(lattice, f_m)
+    }
+
+    /// Eq. 9 as printed: `f_p = √(f_c² − (f_m sin θ_m)²) − f_m cos θ_m`, with `θ_m` the moiré
+    /// direction measured from the projected raster's propagation direction. Multiply by
+    /// `v·T_s/c` (see [`Optics::depth_mm`]) for the distance.
+    ///
+    /// # Errors
+    /// [`EstimateError::NonFinite`] when `|f_m sin θ_m| > f_c` (no real solution).
+    pub fn eq9_projected_frequency(
+        f_m: f64,
+        theta_m_rad: f64,
+        f_c: f64,
+    ) -> Result<f64, EstimateError> {
+        let s = f_m * theta_m_rad.sin();
+        let r = f_c * f_c - s * s;
+        if r < 0.0 {
+            return Err(EstimateError::NonFinite("Eq. 9 (|f_m sin θ_m| > f_c)"));
+        }
+        Ok(r.sqrt() - f_m * theta_m_rad.cos())
+    }
+
+    /// Roll (rad) from the signed X-raster moiré vector (pixel frame): `atan2(−k_row, 1/P − k_col)`.
+    /// Exact for a fronto-parallel camera; a robust closed form (no search, no domain issues).
+    pub fn roll_from_moire_x(k_x: [f64; 2], f_c: f64) -> f64 {
+        (-k_x[1]).atan2(f_c - k_x[0])
+    }
+
+    /// Roll (rad) from the signed Y-raster moiré vector (pixel frame): `atan2(−k_col, 1/P + k_row)`.
+    pub fn roll_from_moire_y(k_y: [f64; 2], f_c: f64) -> f64 {
+        (-k_y[0]).atan2(f_c + k_y[1])
+    }
+
+    /// Eq. 13: the camera axes from the optical axis `w` (unit, screen → camera) and the roll.
+    ///
+    /// `m̂ = (w_z, 0, −w_x)/‖·‖` is the horizontal unit vector perpendicular to `w` (the paper's
+    /// `OP_M`, `M_y = 0`, `M_x/M_z = −w_z/w_x`), oriented toward screen +X; `û` is `m̂` rotated about
+    /// `ŵ` by `θ` (Rodrigues), `v̂ = ŵ × û`. With roll 0 this is exactly `moire_model::Pose`'s `u`
+    /// for any yaw and pitch, and positive roll turns `u` toward `v` as in `Pose`.
+    ///
+    /// # Errors
+    /// [`EstimateError::NonFinite`] if `w` is (anti)parallel to screen Y or not finite.
+    pub fn axes_from_w_and_roll(
+        w: [f64; 3],
+        roll_rad: f64,
+    ) -> Result<moire_model::Axes, EstimateError> {
+        let w = Vector3::from(w);
+        let n = w.norm();
+        if !(n.is_finite() && n > 0.0) {
+            return Err(EstimateError::NonFinite("optical axis"));
+        }
+        let w = w / n;
+        let m = Vector3::new(w.z, 0.0, -w.x);
+        let mn = m.norm();
+        if mn < 1e-9 {
+            return Err(EstimateError::NonFinite(
+                "Eq. 13 (optical axis parallel to screen Y)",
+            ));
+        }
+        let m = m / mn;
+        let (s, c) = roll_rad.sin_cos();
+        let u = m * c + w.cross(&m) * s + w * (w.dot(&m) * (1.0 - c));
+        let v = w.cross(&u);
+        Ok(moire_model::Axes {
+            u: u.into(),
+            v: v.into(),
+            w: w.into(),
+        })
+    }
 
     fn devices() -> (Camera, Screen) {
         let cat = Catalog::builtin();
