@@ -113,9 +113,9 @@ pub(crate) fn fit_field(
             ..
         }) = resolve_branch(
             std::slice::from_ref(alt),
-            &prior,
-            &phases,
-            &layout,
+            prior,
+            phases,
+            layout,
             expected,
             &optics,
             options,
@@ -126,13 +126,13 @@ pub(crate) fn fit_field(
         // Which peak is which raster is settled by the CFA-only colour phases where
         // the layout has them (a fronto-parallel field cannot tell a swapped reading).
         let id_of = |b: &BranchReport| b.candidates[b.chosen].identity_phase_error_deg;
-        let best_id = id_of(&inputs.branch).min(id_of(&alt_branch));
+        let best_id = id_of(inputs.branch).min(id_of(&alt_branch));
         if best_id <= IDENTITY_TRUST_DEG
-            && id_of(&alt_branch) > id_of(&inputs.branch) + IDENTITY_PHASE_MARGIN_DEG
+            && id_of(&alt_branch) > id_of(inputs.branch) + IDENTITY_PHASE_MARGIN_DEG
         {
             continue;
         }
-        refine_hypothesis(&mut h, &centre_memo, options.subbin);
+        refine_hypothesis(&mut h, centre_memo, options.subbin);
         let same = |e: &lattice::Hypothesis| {
             geometry::dist2(e.fpx, h.fpx) < prior.tol && geometry::dist2(e.fpy, h.fpy) < prior.tol
         };

@@ -294,6 +294,9 @@ fn centre_meas(principal_px: [f64; 2], track: &[Feature]) -> RoiMeas {
 /// # Errors
 /// [`EstimateError::NoMoire`] if fewer than 3 ROIs have a usable moiré,
 /// [`EstimateError::Solver`] / [`EstimateError::NonFinite`] if the fit fails.
+// The photo, its FFT plans, the devices, the options, the channel, the labels and the start:
+// each is an independent input of one fit.
+#[allow(clippy::too_many_arguments)]
 pub fn fit(
     image: ImageView<'_>,
     fft: &Fft,

@@ -239,6 +239,9 @@ pub fn alias(fpx: [f64; 2], fpy: [f64; 2], n: i32, m: i32, fc: f64) -> ([f64; 2]
     (g, [g[0] - p[0], g[1] - p[1]])
 }
 
+/// One label's prediction: `(n, m, order, lattice point, signed alias)`.
+type Prediction = (i32, i32, i32, [f64; 2], [f64; 2]);
+
 /// Matches the peaks to the aliases of `(fpx, fpy)`: each peak takes the lowest-order label
 /// within `tol_of(order)`. Returns (features, cluster indices).
 fn explain(
@@ -254,7 +257,7 @@ fn explain(
         static LABELS: Vec<(i32, i32)> = labels();
     }
     LABELS.with(|labs| {
-        let preds: Vec<(i32, i32, i32, [f64; 2], [f64; 2])> = labs
+        let preds: Vec<Prediction> = labs
             .iter()
             .map(|&(n, m)| {
                 let (g, k) = alias(fpx, fpy, n, m, fc);
