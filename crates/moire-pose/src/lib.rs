@@ -22,8 +22,8 @@
 //! 5. Distance (Eq. 9, vector form: the smaller singular value of `M`, thin lens),
 //!    POIs and multilateration (§6.2, Eq. 10: [`geometry::multilaterate`]) and the centre
 //!    pose (§7): `poi`; the POI field check chooses among rival readings.
-//! 6. Full mode: the field fit of distance, tilts and roll to a grid of ROIs ([`full`], ROI
-//!    spectra in `roi`, simplex in [`simplex`]).
+//! 6. Full mode: the field fit of distance, tilts and roll to a grid of ROIs (`field`, with
+//!    the fits in [`full`], ROI spectra in `roi`, the simplex in [`simplex`]).
 //! 7. Confidence and diagnostics: `confidence`, [`diagnostics`].
 //!
 //! Conventions: screen frame origin at the active-area centre, X right, Y up, Z toward the
