@@ -5,17 +5,19 @@
 //!
 //! Residuals are measured in moiré frequency (equivalently in `f_p`, since `g` is fixed).
 
-use argmin::core::{CostFunction, Executor, State};
-use argmin::solver::neldermead::NelderMead;
-use image::RgbImage;
+use argmin::core::CostFunction;
 use moire_model::{Camera, Pose};
 
 use crate::diagnostics::{FullReport, FullRoiReport};
 use crate::errors::EstimateError;
 use crate::geometry::{Optics, PinholeModel};
 use crate::image_ops::{Channel, Rect};
+use crate::image_view::ImageView;
 use crate::lattice::Feature;
-use crate::{EstimateOptions, RoiSpectrum, roi_side_px};
+use crate::options::EstimateOptions;
+use crate::roi::{RoiSpectrum, roi_side_px};
+use crate::simplex;
+use crate::spectrum::Fft;
 
 /// One ROI's measurement: the labelled raster features found there.
 #[derive(Debug, Clone)]
@@ -97,10 +99,12 @@ impl<'a> FitProblem<'a> {
     /// `w = ln SNR` (returned alongside).
     fn residuals(&self, pose: Pose) -> Option<Vec<Residuals>> {
         let m = self.model(pose);
+        let frame = m.frame();
         self.rois
             .iter()
             .map(|r| {
-                let (fx, fy) = m.raster_frequencies(r.pixel, self.optics.screen_pitch_mm)?;
+                let (fx, fy) =
+                    m.raster_frequencies_in(&frame, r.pixel, self.optics.screen_pitch_mm)?;
                 Some(
                     r.features
                         .iter()
@@ -141,42 +145,58 @@ impl CostFunction for FitProblem<'_> {
     }
 }
 
+/// Where the fits' simplex stops: cost spread below 10⁻¹² (of costs in units of
+/// [`SIGMA_K`]²), or collapsed to 10⁻¹³ in every parameter (relative distance and radians:
+/// 4·10⁻¹¹ mm at 400 mm), or 3000 iterations.
+const FIT_STOP: simplex::Stop = simplex::Stop {
+    sd_tolerance: 1e-12,
+    collapse_tolerance: 1e-13,
+    max_iters: 3000,
+};
+
+/// Nelder–Mead from `start` with initial steps `steps`; returns the best parameters, the
+/// iterations and the problem.
 fn nelder_mead<P: CostFunction<Param = Vec<f64>, Output = f64>>(
     problem: P,
     start: Vec<f64>,
     steps: [f64; 4],
 ) -> Result<(Vec<f64>, u64, P), EstimateError> {
-    let mut simplex = vec![start.clone()];
-    for (i, s) in steps.iter().enumerate() {
-        let mut p = start.clone();
-        p[i] += s;
-        simplex.push(p);
-    }
-    let err = |e: argmin::core::Error| EstimateError::Solver {
+    let start: [f64; 4] = start.try_into().map_err(|_| EstimateError::Solver {
         stage: "full model",
-        message: e.to_string(),
-    };
-    let solver = NelderMead::new(simplex)
-        .with_sd_tolerance(1e-12)
-        .map_err(err)?;
-    let res = Executor::new(problem, solver)
-        .configure(|s| s.max_iters(3000))
-        .run()
-        .map_err(err)?;
-    let iters = res.state().get_iter();
-    let best = res
-        .state()
-        .get_best_param()
-        .cloned()
-        .ok_or(EstimateError::Solver {
-            stage: "full model",
-            message: "no solution".into(),
-        })?;
-    let problem = res.problem.problem.ok_or(EstimateError::Solver {
-        stage: "full model",
-        message: "problem lost".into(),
+        message: "four parameters expected".into(),
     })?;
-    Ok((best, iters, problem))
+    let mut scratch = start.to_vec();
+    let mut failure = None;
+    let m = simplex::minimise(
+        |p| {
+            scratch.copy_from_slice(p);
+            match problem.cost(&scratch) {
+                Ok(c) => c,
+                Err(e) => {
+                    failure.get_or_insert(e);
+                    f64::INFINITY
+                }
+            }
+        },
+        start,
+        steps,
+        FIT_STOP,
+    );
+    if let Some(e) = failure {
+        return Err(EstimateError::Solver {
+            stage: "full model",
+            message: e.to_string(),
+        });
+    }
+    Ok((m.param.to_vec(), m.iterations, problem))
+}
+
+/// No start was given to fit (an internal error: every caller passes at least one).
+pub(crate) fn no_start() -> EstimateError {
+    EstimateError::Solver {
+        stage: "full model",
+        message: "no start to fit".into(),
+    }
 }
 
 /// A fitted pose and its report.
@@ -274,8 +294,12 @@ fn centre_meas(principal_px: [f64; 2], track: &[Feature]) -> RoiMeas {
 /// # Errors
 /// [`EstimateError::NoMoire`] if fewer than 3 ROIs have a usable moiré,
 /// [`EstimateError::Solver`] / [`EstimateError::NonFinite`] if the fit fails.
+// The photo, its FFT plans, the devices, the options, the channel, the labels and the start:
+// each is an independent input of one fit.
+#[allow(clippy::too_many_arguments)]
 pub fn fit(
-    image: &RgbImage,
+    image: ImageView<'_>,
+    fft: &Fft,
     camera: &Camera,
     optics: &Optics,
     options: &EstimateOptions,
@@ -285,6 +309,7 @@ pub fn fit(
 ) -> Result<Fitted, EstimateError> {
     screen(
         image,
+        fft,
         camera,
         optics,
         options,
@@ -292,16 +317,15 @@ pub fn fit(
         &[(track.to_vec(), init)],
     )
     .pop()
-    .unwrap_or(Err(EstimateError::Inconsistent(
-        "no full-model start".into(),
-    )))
+    .unwrap_or_else(|| Err(no_start()))
 }
 
 /// Fits each start (tracked features and initial pose, e.g. rival explanations of the centre's
 /// peaks) on one shared set of ROI spectra, laid out for the first start: the image is
 /// transformed once, however many starts are compared.
 pub fn screen(
-    image: &RgbImage,
+    image: ImageView<'_>,
+    fft: &Fft,
     camera: &Camera,
     optics: &Optics,
     options: &EstimateOptions,
@@ -319,7 +343,10 @@ pub fn screen(
             .into_iter()
             .filter_map(|px| {
                 let rect = grid_roi(&model0, px, track0, optics, options, (w, h))?;
-                Some((rect, RoiSpectrum::measure(image, rect, channel, options)))
+                Some((
+                    rect,
+                    RoiSpectrum::measure(image, fft, rect, channel, options),
+                ))
             })
             .collect();
     starts

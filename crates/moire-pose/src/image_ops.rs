@@ -36,7 +36,8 @@ pub fn decode_photo(bytes: &[u8]) -> Result<RgbImage, EstimateError> {
         let img = reader
             .decode()
             .map_err(|e| EstimateError::Decode(e.to_string()))?;
-        Ok(img.to_rgb8())
+        // An RGB8 decode is moved, not converted (a 48 MP frame is 144 MB).
+        Ok(img.into_rgb8())
     });
     match result {
         Ok(r) => r,
@@ -156,37 +157,6 @@ impl Plane {
     }
 }
 
-/// sRGB code value (0–255) → linear intensity in [0, 1].
-fn srgb_lut() -> [f64; 256] {
-    let mut lut = [0.0; 256];
-    for (i, v) in lut.iter_mut().enumerate() {
-        let c = i as f64 / 255.0;
-        *v = if c <= 0.04045 {
-            c / 12.92
-        } else {
-            ((c + 0.055) / 1.055).powf(2.4)
-        };
-    }
-    lut
-}
-
-/// The linear R, G, B planes of `rect` (undoing the sRGB encoding so that the moiré is a linear
-/// superposition again; the frequency does not depend on it, the harmonic content does).
-pub fn rgb_planes(image: &RgbImage, rect: Rect) -> [Plane; 3] {
-    let lut = srgb_lut();
-    let (w, h) = (rect.width as usize, rect.height as usize);
-    let mut planes = [Plane::zeros(w, h), Plane::zeros(w, h), Plane::zeros(w, h)];
-    for y in 0..h {
-        for x in 0..w {
-            let p = image.get_pixel(rect.x0 + x as u32, rect.y0 + y as u32);
-            for c in 0..3 {
-                planes[c].data[y * w + x] = lut[p[c] as usize];
-            }
-        }
-    }
-    planes
-}
-
 /// Which image signal the spectrum is taken of.
 ///
 /// The CFA moiré is mostly chromatic: the R and B samples sit on their own square lattices of
@@ -293,52 +263,90 @@ pub fn histogram_equalise(p: &Plane) -> Plane {
     out
 }
 
-/// Separable box blur of radius `r_px` with edge clamping (running sums, O(1) per sample). The
-/// vertical pass keeps one running sum per column and walks the rows in order, so both passes
-/// read memory sequentially.
-fn box_blur(p: &Plane, r_px: usize) -> Plane {
-    if r_px == 0 || p.data.is_empty() {
-        return p.clone();
+/// Separable box blur of radius `r_px` with edge clamping (running sums, O(1) per sample) of
+/// the `w × h` samples `src` into `out`, `tmp` holding the horizontal pass. The vertical pass
+/// keeps one running sum per column and walks the rows in order, so both passes read memory
+/// sequentially.
+fn box_blur_into(
+    src: &[f64],
+    w: usize,
+    h: usize,
+    r_px: usize,
+    tmp: &mut Vec<f64>,
+    out: &mut Vec<f64>,
+) {
+    if r_px == 0 || src.is_empty() {
+        out.clear();
+        out.extend_from_slice(src);
+        return;
     }
-    let (w, h) = (p.width, p.height);
     let r = r_px as isize;
     let inv_n = 1.0 / (2 * r_px + 1) as f64;
     let clamp = |i: isize, m: usize| i.clamp(0, m as isize - 1) as usize;
-    let mut tmp = Plane::zeros(w, h);
-    for (row, out) in p.data.chunks_exact(w).zip(tmp.data.chunks_exact_mut(w)) {
+    // Every sample is overwritten: resizing (not clearing) spares a memset of reused buffers.
+    tmp.resize(w * h, 0.0);
+    for (row, o_row) in src.chunks_exact(w).zip(tmp.chunks_exact_mut(w)) {
         let mut s: f64 = (-r..=r).map(|i| row[clamp(i, w)]).sum();
-        for (x, o) in out.iter_mut().enumerate() {
+        for (x, o) in o_row.iter_mut().enumerate() {
             *o = s * inv_n;
             let x = x as isize;
             s += row[clamp(x + r + 1, w)] - row[clamp(x - r, w)];
         }
     }
-    let mut out = Plane::zeros(w, h);
+    out.resize(w * h, 0.0);
+    let tmp_row = |y: usize| &tmp[y * w..(y + 1) * w];
     let mut sums = vec![0.0; w];
     for i in -r..=r {
-        for (s, v) in sums.iter_mut().zip(tmp.row(clamp(i, h))) {
+        for (s, v) in sums.iter_mut().zip(tmp_row(clamp(i, h))) {
             *s += v;
         }
     }
     for y in 0..h {
-        for (o, s) in out.data[y * w..(y + 1) * w].iter_mut().zip(&sums) {
+        for (o, s) in out[y * w..(y + 1) * w].iter_mut().zip(&sums) {
             *o = s * inv_n;
         }
         let (add, sub) = (clamp(y as isize + r + 1, h), clamp(y as isize - r, h));
-        for ((s, a), b) in sums.iter_mut().zip(tmp.row(add)).zip(tmp.row(sub)) {
+        for ((s, a), b) in sums.iter_mut().zip(tmp_row(add)).zip(tmp_row(sub)) {
             *s += a - b;
         }
     }
-    out
 }
 
 /// Gaussian blur of standard deviation `sigma_px`, approximated by three box passes (the
 /// variance of three boxes of width `2r+1` is `(2r+1)²−1)/4`).
 pub fn gaussian_blur(p: &Plane, sigma_px: f64) -> Plane {
-    let r = (((4.0 * sigma_px * sigma_px + 1.0).sqrt() - 1.0) / 2.0)
+    let mut out = Vec::new();
+    gaussian_blur_into(&p.data, p.width, p.height, sigma_px, &mut out);
+    Plane {
+        width: p.width,
+        height: p.height,
+        data: out,
+    }
+}
+
+/// [`gaussian_blur`] of the `w × h` samples `src` into `out` (whose allocation is reused).
+pub fn gaussian_blur_into(src: &[f64], w: usize, h: usize, sigma_px: f64, out: &mut Vec<f64>) {
+    let r = gaussian_box_radius_px(sigma_px);
+    // The intermediate passes live in per-thread buffers: the spectrum search blurs a
+    // megasample plane per channel candidate, and fresh allocations of that size are
+    // page-faulted in each time.
+    thread_local! {
+        static BUFFERS: std::cell::RefCell<(Vec<f64>, Vec<f64>)> = Default::default();
+    }
+    BUFFERS.with(|b| {
+        let (tmp, mid) = &mut *b.borrow_mut();
+        box_blur_into(src, w, h, r, tmp, out);
+        box_blur_into(out, w, h, r, tmp, mid);
+        box_blur_into(mid, w, h, r, tmp, out);
+    });
+}
+
+/// Radius of each of the three box passes of [`gaussian_blur`] for `sigma_px` (three boxes of
+/// radius `r` have variance `r(r + 1)`); the blur reads `3r` samples either side.
+pub fn gaussian_box_radius_px(sigma_px: f64) -> usize {
+    (((4.0 * sigma_px * sigma_px + 1.0).sqrt() - 1.0) / 2.0)
         .round()
-        .max(0.0) as usize;
-    box_blur(&box_blur(&box_blur(p, r), r), r)
+        .max(0.0) as usize
 }
 
 /// Multi-scale Gaussian illumination estimate and adaptive gamma correction: the illumination

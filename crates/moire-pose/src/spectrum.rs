@@ -12,7 +12,7 @@ use rustfft::FftPlanner;
 use rustfft::num_complex::Complex64;
 use serde::Serialize;
 
-use crate::image_ops::{Plane, gaussian_blur};
+use crate::image_ops::{Plane, gaussian_blur_into};
 
 /// Windowed, mean-removed analysis planes of one region, ready for FFT and DTFT evaluation.
 #[derive(Debug, Clone)]
@@ -126,44 +126,131 @@ pub fn bin_frequency(i: usize, n: usize) -> f64 {
     }
 }
 
-/// 2-D FFT of a real row-major array: rows, then columns.
-pub fn fft2(data: &[f64], nx: usize, ny: usize) -> Vec<Complex64> {
-    let mut planner = FftPlanner::<f64>::new();
-    let mut buf: Vec<Complex64> = data.iter().map(|&v| Complex64::new(v, 0.0)).collect();
-    if nx == 0 || ny == 0 {
-        return buf;
-    }
-    let row_fft = planner.plan_fft_forward(nx);
-    row_fft.process(&mut buf);
-    let col_fft = planner.plan_fft_forward(ny);
-    let mut col = vec![Complex64::new(0.0, 0.0); ny];
-    for x in 0..nx {
-        for y in 0..ny {
-            col[y] = buf[y * nx + x];
-        }
-        col_fft.process(&mut col);
-        for y in 0..ny {
-            buf[y * nx + x] = col[y];
-        }
-    }
-    buf
+/// FFT plans (one per length) and a scratch buffer, kept across regions and photos by the
+/// [`crate::Estimator`]: planning a length costs as much as a small transform.
+pub struct Fft {
+    planner: std::cell::RefCell<FftPlanner<f64>>,
+    scratch: std::cell::RefCell<Vec<Complex64>>,
 }
 
-/// Power spectrum of prepared planes (sum of `|F|²` over planes).
-pub fn power_grid(prep: &Prepared) -> PowerGrid {
-    let mut power = vec![0.0; prep.width * prep.height];
-    for p in &prep.planes {
-        let f = fft2(p, prep.width, prep.height);
-        for (a, c) in power.iter_mut().zip(&f) {
-            *a += c.norm_sqr();
+impl Default for Fft {
+    fn default() -> Self {
+        Fft {
+            planner: std::cell::RefCell::new(FftPlanner::new()),
+            scratch: Default::default(),
         }
     }
-    PowerGrid {
-        nx: prep.width,
-        ny: prep.height,
-        power,
-        noise_floor: prep.noise_floor_power(),
+}
+
+impl std::fmt::Debug for Fft {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Fft")
     }
+}
+
+/// Side of the square tiles [`transpose`] moves (8 × 16 bytes = two cache lines per tile row).
+const TRANSPOSE_TILE: usize = 8;
+
+/// `out[x·ny + y] = data[y·nx + x]`: the `nx × ny` row-major array transposed, tile by tile so
+/// that both sides are read and written a cache line at a time.
+fn transpose(data: &[Complex64], out: &mut [Complex64], nx: usize, ny: usize) {
+    for y0 in (0..ny).step_by(TRANSPOSE_TILE) {
+        for x0 in (0..nx).step_by(TRANSPOSE_TILE) {
+            for y in y0..(y0 + TRANSPOSE_TILE).min(ny) {
+                for x in x0..(x0 + TRANSPOSE_TILE).min(nx) {
+                    out[x * ny + y] = data[y * nx + x];
+                }
+            }
+        }
+    }
+}
+
+impl Fft {
+    /// 2-D FFT of a real row-major `nx × ny` array: every row, then every column (the columns
+    /// transformed as rows of the transposed array, which keeps the passes sequential in
+    /// memory; each 1-D transform is the same as on a gathered column).
+    pub fn fft2(&self, data: &[f64], nx: usize, ny: usize) -> Vec<Complex64> {
+        let mut buf: Vec<Complex64> = data.iter().map(|&v| Complex64::new(v, 0.0)).collect();
+        self.fft2_in_place(&mut buf, nx, ny);
+        buf
+    }
+
+    /// 2-D FFT of a complex row-major `nx × ny` array, in place.
+    pub fn fft2_in_place(&self, buf: &mut [Complex64], nx: usize, ny: usize) {
+        if nx == 0 || ny == 0 {
+            return;
+        }
+        let (row_fft, col_fft) = {
+            let mut planner = self.planner.borrow_mut();
+            (planner.plan_fft_forward(nx), planner.plan_fft_forward(ny))
+        };
+        let mut scratch = self.scratch.borrow_mut();
+        let need = row_fft
+            .get_inplace_scratch_len()
+            .max(col_fft.get_inplace_scratch_len());
+        if scratch.len() < need {
+            scratch.resize(need, Complex64::new(0.0, 0.0));
+        }
+        row_fft.process_with_scratch(buf, &mut scratch[..need]);
+        let mut cols = vec![Complex64::new(0.0, 0.0); nx * ny];
+        transpose(buf, &mut cols, nx, ny);
+        col_fft.process_with_scratch(&mut cols, &mut scratch[..need]);
+        transpose(&cols, buf, ny, nx);
+    }
+
+    /// The 2-D FFTs of two real `nx × ny` arrays from one complex transform of `a + i·b`: with
+    /// `Z` its transform, `A(k) = (Z(k) + Z̄(−k))/2` and `B(k) = (Z(k) − Z̄(−k))/(2i)`.
+    pub fn fft2_pair(
+        &self,
+        a: &[f64],
+        b: &[f64],
+        nx: usize,
+        ny: usize,
+    ) -> (Vec<Complex64>, Vec<Complex64>) {
+        let mut buf: Vec<Complex64> = a
+            .iter()
+            .zip(b)
+            .map(|(&re, &im)| Complex64::new(re, im))
+            .collect();
+        self.fft2_in_place(&mut buf, nx, ny);
+        let mut fa = vec![Complex64::new(0.0, 0.0); nx * ny];
+        let mut fb = vec![Complex64::new(0.0, 0.0); nx * ny];
+        for y in 0..ny {
+            let ym = (ny - y) % ny;
+            for x in 0..nx {
+                let xm = (nx - x) % nx;
+                let z = buf[y * nx + x];
+                let zm = buf[ym * nx + xm].conj();
+                fa[y * nx + x] = (z + zm) * 0.5;
+                fb[y * nx + x] = (z - zm) * Complex64::new(0.0, -0.5);
+            }
+        }
+        (fa, fb)
+    }
+
+    /// Power spectrum of prepared planes (sum of `|F|²` over planes).
+    pub fn power_grid(&self, prep: &Prepared) -> PowerGrid {
+        let mut power = vec![0.0; prep.width * prep.height];
+        for p in &prep.planes {
+            let f = self.fft2(p, prep.width, prep.height);
+            for (a, c) in power.iter_mut().zip(&f) {
+                *a += c.norm_sqr();
+            }
+        }
+        PowerGrid {
+            nx: prep.width,
+            ny: prep.height,
+            power,
+            noise_floor: prep.noise_floor_power(),
+        }
+    }
+}
+
+/// The element at index `len/2` of `v` sorted by [`f64::total_cmp`] (the upper median), found
+/// by selection in O(n) rather than by sorting; `v` is reordered.
+pub fn median_of(v: &mut [f64]) -> f64 {
+    let mid = v.len() / 2;
+    *v.select_nth_unstable_by(mid, f64::total_cmp).1
 }
 
 /// One impulse cluster of the binarised spectrum.
@@ -210,17 +297,48 @@ pub fn find_clusters(
     let sy = |j: usize| (j + ny - ny / 2) % ny;
     let freq =
         |i: usize, j: usize| -> [f64; 2] { [bin_frequency(sx(i), nx), bin_frequency(sy(j), ny)] };
-    let mut in_band = vec![false; nx * ny];
+    let sigma = (nx.min(ny) as f64 / 40.0).max(2.0);
+    // Only the band's bounding square and the blur's reach around it (plus the one bin the peak
+    // tests look past a foreground bin) are transformed: the rest of the grid takes no part in
+    // the result. Where the square reaches the grid's edge it is clamped there, as the blur is.
+    let margin = 3 * crate::image_ops::gaussian_box_radius_px(sigma) as isize + 2;
+    let span = |n: usize| {
+        let half = (band_hi.max(0.0) * n as f64).ceil().min(n as f64) as isize + 1;
+        let c = (n / 2) as isize;
+        (
+            (c - half - margin).max(0) as usize,
+            ((c + half + margin + 1).min(n as isize)).max(0) as usize,
+        )
+    };
+    let ((i0, i1), (j0, j1)) = (span(nx), span(ny));
+    let (rw, rh) = (i1 - i0, j1 - j0);
+    // The per-bin buffers are kept per thread: the channel selection searches nine spectra of
+    // the same size per photo, and fresh buffers of that size are page-faulted in each time.
+    let mut scratch = CLUSTER_SCRATCH.with(std::cell::Cell::take);
+    let ClusterScratch {
+        logp,
+        local,
+        in_band,
+        fg,
+        label,
+    } = &mut scratch;
+    in_band.clear();
+    in_band.resize(rw * rh, false);
+    logp.resize(rw * rh, 0.0);
     let mut band_powers = Vec::new();
-    let mut logp = Plane::zeros(nx, ny);
-    for j in 0..ny {
-        for i in 0..nx {
-            let k = freq(i, j);
-            let m = (k[0] * k[0] + k[1] * k[1]).sqrt();
-            let p = grid.power[sy(j) * nx + sx(i)];
-            logp.data[j * nx + i] = (p + 1e-300).ln();
+    // Each axis' frequencies once (the same values `freq` gives per bin).
+    let fx: Vec<f64> = (i0..i1).map(|i| bin_frequency(sx(i), nx)).collect();
+    for j in j0..j1 {
+        let fy = bin_frequency(sy(j), ny);
+        let row = &grid.power[sy(j) * nx..(sy(j) + 1) * nx];
+        for i in i0..i1 {
+            let kx = fx[i - i0];
+            let m = (kx * kx + fy * fy).sqrt();
+            let p = row[sx(i)];
+            let b = (j - j0) * rw + (i - i0);
+            logp[b] = (p + 1e-300).ln();
             if m >= band_lo && m <= band_hi {
-                in_band[j * nx + i] = true;
+                in_band[b] = true;
                 band_powers.push(p);
             }
         }
@@ -231,17 +349,20 @@ pub fn find_clusters(
             background_power: 0.0,
         };
     }
-    band_powers.sort_by(f64::total_cmp);
-    let median = band_powers[band_powers.len() / 2]
+    let median = median_of(&mut band_powers)
         .max(grid.noise_floor)
         .max(1e-300);
-    let local = gaussian_blur(&logp, (nx.min(ny) as f64 / 40.0).max(2.0));
+    gaussian_blur_into(logp, rw, rh, sigma, local);
     let gate = (median * min_bin_snr).ln();
-    let fg: Vec<bool> = (0..nx * ny)
-        .map(|b| in_band[b] && logp.data[b] > local.data[b] + 4f64.ln() && logp.data[b] > gate)
-        .collect();
+    fg.clear();
+    fg.extend((0..rw * rh).map(|b| in_band[b] && logp[b] > local[b] + 4f64.ln() && logp[b] > gate));
+    // From here on, (nx, ny) are the window's and `freq` takes window indices.
+    let (nx_grid, ny_grid) = (nx, ny);
+    let (nx, ny) = (rw, rh);
+    let freq = |i: usize, j: usize| freq(i + i0, j + j0);
     // 8-connected components by flood fill.
-    let mut label = vec![usize::MAX; nx * ny];
+    label.clear();
+    label.resize(nx * ny, usize::MAX);
     let mut clusters = Vec::new();
     let mut stack = Vec::new();
     for start in 0..nx * ny {
@@ -254,8 +375,8 @@ pub fn find_clusters(
         let (mut best, mut best_b, mut count) = (f64::NEG_INFINITY, start, 0usize);
         while let Some(b) = stack.pop() {
             count += 1;
-            if logp.data[b] > best {
-                best = logp.data[b];
+            if logp[b] > best {
+                best = logp[b];
                 best_b = b;
             }
             let (i, j) = ((b % nx) as isize, (b / nx) as isize);
@@ -284,7 +405,7 @@ pub fn find_clusters(
                     || jj < 0
                     || ii >= nx as isize
                     || jj >= ny as isize
-                    || logp.data[jj as usize * nx + ii as usize] <= best
+                    || logp[jj as usize * nx + ii as usize] <= best
             })
         });
         if !is_local_max {
@@ -294,7 +415,7 @@ pub fn find_clusters(
         let lp = |ii: isize, jj: isize| -> f64 {
             let ii = ii.clamp(0, nx as isize - 1) as usize;
             let jj = jj.clamp(0, ny as isize - 1) as usize;
-            logp.data[jj * nx + ii]
+            logp[jj * nx + ii]
         };
         let para = |a: f64, b: f64, c: f64| {
             let den = a - 2.0 * b + c;
@@ -308,7 +429,7 @@ pub fn find_clusters(
         let dx = para(lp(ii - 1, jj), lp(ii, jj), lp(ii + 1, jj));
         let dy = para(lp(ii, jj - 1), lp(ii, jj), lp(ii, jj + 1));
         let k0 = freq(i, j);
-        let k = [k0[0] + dx / nx as f64, k0[1] + dy / ny as f64];
+        let k = [k0[0] + dx / nx_grid as f64, k0[1] + dy / ny_grid as f64];
         let peak_power = best.exp();
         clusters.push(Cluster {
             k,
@@ -323,7 +444,7 @@ pub fn find_clusters(
     // A noisy spectrum has thousands of one-bin clusters; only the strongest can be impulses,
     // and the pairing below is quadratic in their number.
     clusters.truncate(MAX_CLUSTERS);
-    let bin = 1.5 / nx.min(ny) as f64;
+    let bin = 1.5 / nx_grid.min(ny_grid) as f64;
     let mut out: Vec<Cluster> = Vec::new();
     for mut c in clusters {
         if !(c.k[0] > 1e-12 || (c.k[0].abs() <= 1e-12 && c.k[1] > 0.0)) {
@@ -339,11 +460,29 @@ pub fn find_clusters(
         }
     }
 
+    CLUSTER_SCRATCH.with(|c| c.set(scratch));
     ClusterSearch {
         clusters: out,
         background_power: median,
     }
 }
+
+/// Per-bin buffers of [`find_clusters`], reused across calls on one thread.
+#[derive(Default)]
+struct ClusterScratch {
+    logp: Vec<f64>,
+    local: Vec<f64>,
+    in_band: Vec<bool>,
+    fg: Vec<bool>,
+    label: Vec<usize>,
+}
+
+thread_local! {
+    static CLUSTER_SCRATCH: std::cell::Cell<ClusterScratch> = Default::default();
+}
+
+/// Independent partial sums per accumulated moment in the DTFT loops.
+const LANES: usize = 4;
 
 /// The DTFT of prepared plane `plane` at continuous frequency `k` and its first and second
 /// derivatives with respect to `k`: `(F, [∂F/∂k_col, ∂F/∂k_row], [∂²/∂col², ∂²/∂col∂row,
@@ -369,9 +508,30 @@ pub fn dtft_derivs(
     let (mut f, mut fx, mut fy, mut fxx, mut fxy, mut fyy) = (zero, zero, zero, zero, zero, zero);
     for y in 0..h {
         let row = &data[y * w..(y + 1) * w];
-        let mut acc = [0.0f64; 6];
-        for (((&v, &xp), &c), &sn) in row.iter().zip(&xs).zip(&er).zip(&ei) {
-            let (a, b) = (v * c, v * sn);
+        // LANES independent partial sums per moment: the adds of one sum form a dependency
+        // chain, so one sum per moment would run at the adder's latency, not its throughput.
+        let mut lanes = [[0.0f64; LANES]; 6];
+        let chunks = row
+            .chunks_exact(LANES)
+            .zip(xs.chunks_exact(LANES))
+            .zip(er.chunks_exact(LANES).zip(ei.chunks_exact(LANES)));
+        for ((v, xp), (c, sn)) in chunks {
+            for l in 0..LANES {
+                let (a, b) = (v[l] * c[l], v[l] * sn[l]);
+                let x2 = xp[l] * xp[l];
+                lanes[0][l] += a;
+                lanes[1][l] += b;
+                lanes[2][l] += a * xp[l];
+                lanes[3][l] += b * xp[l];
+                lanes[4][l] += a * x2;
+                lanes[5][l] += b * x2;
+            }
+        }
+        let mut acc = lanes.map(|l| l.iter().sum::<f64>());
+        let tail = w - w % LANES;
+        for x in tail..w {
+            let (v, xp) = (row[x], xs[x]);
+            let (a, b) = (v * er[x], v * ei[x]);
             acc[0] += a;
             acc[1] += b;
             acc[2] += a * xp;
@@ -412,10 +572,21 @@ pub fn dtft(prep: &Prepared, plane: usize, k: [f64; 2]) -> Complex64 {
     let mut f = Complex64::new(0.0, 0.0);
     for y in 0..h {
         let row = &data[y * w..(y + 1) * w];
-        let (mut a, mut b) = (0.0, 0.0);
-        for ((&v, &c), &sn) in row.iter().zip(&er).zip(&ei) {
-            a += v * c;
-            b += v * sn;
+        // Independent partial sums, as in `dtft_derivs`.
+        let (mut la, mut lb) = ([0.0f64; LANES], [0.0f64; LANES]);
+        let chunks = row
+            .chunks_exact(LANES)
+            .zip(er.chunks_exact(LANES).zip(ei.chunks_exact(LANES)));
+        for (v, (c, sn)) in chunks {
+            for l in 0..LANES {
+                la[l] += v[l] * c[l];
+                lb[l] += v[l] * sn[l];
+            }
+        }
+        let (mut a, mut b) = (la.iter().sum::<f64>(), lb.iter().sum::<f64>());
+        for x in w - w % LANES..w {
+            a += row[x] * er[x];
+            b += row[x] * ei[x];
         }
         let ey = Complex64::from_polar(1.0, -2.0 * PI * k[1] * (y as f64 - yc));
         f += ey * Complex64::new(a, b);
@@ -669,7 +840,7 @@ mod tests {
             ([0.031, 0.0], 256),
         ] {
             let prep = prepare(&[cosine_plane(n, n, k, 0.7)]);
-            let grid = power_grid(&prep);
+            let grid = Fft::default().power_grid(&prep);
             let search = find_clusters(&grid, 0.01, 0.24, 8.0);
             let c = search.clusters.first().copied().expect("a cluster");
             let r = refine_peak(&prep, c.k);
