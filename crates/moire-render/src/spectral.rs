@@ -330,6 +330,9 @@ impl<'a> Frame<'a> {
         let tile_at = |tx: u32| -> Result<([u32; 4], [[f64; 10]; 9], TileClass), RenderError> {
             let px = tx * TILE;
             let tile = [px, row0, TILE.min(w - px), nh];
+            if self.far_off_screen(tile) {
+                return Ok((tile, [[0.0; 10]; 9], TileClass::Zero));
+            }
             let nodes = tile_nodes(self.setup, px, row0, tile[2], nh)?;
             let class = self.classifier.classify(&nodes).0;
             Ok((tile, nodes, class))
@@ -397,6 +400,30 @@ impl<'a> Frame<'a> {
             tx += 1;
         }
         Ok(st)
+    }
+
+    /// Whether a tile lies so far off the screen that every reach of every pixel misses it (a
+    /// [`TileClass::Zero`] tile), judged from its centre's footprint alone with wide margins
+    /// (1.5× the Jacobian over the tile, 2 cells): most of a frame that the screen does not fill
+    /// then costs one footprint per tile instead of nine.
+    fn far_off_screen(&self, [px, row0, nw, nh]: [u32; 4]) -> bool {
+        let s = self.setup;
+        let [x0, y0, _, _] = s.window_px;
+        let (cx, cy) = (
+            (x0 + px) as f64 + (nw as f64 - 1.0) / 2.0,
+            (y0 + row0) as f64 + (nh as f64 - 1.0) / 2.0,
+        );
+        let Some(f) = crate::gpu::footprint_values(s, cx, cy) else {
+            return false;
+        };
+        let res = s.screen.resolution_px.map(f64::from);
+        let sigma = f[6].max(f[7]).max(f[8]);
+        let half_px = nw.max(nh) as f64 / 2.0 + s.aperture_px;
+        (0..2).any(|ax| {
+            let (ja, jb) = (f[2 + 2 * ax].abs(), f[3 + 2 * ax].abs());
+            let reach = 1.5 * ((ja + jb) * half_px + REACH_SIGMAS * sigma * (ja + jb)) + 2.0;
+            f[ax] + reach < 0.0 || f[ax] - reach > res[ax]
+        })
     }
 
     /// The drive (per primary) of the cells under two footprint nodes: one value when uniform.
