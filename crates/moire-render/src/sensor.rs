@@ -804,23 +804,8 @@ pub fn normal(seed: u64, index: u64, draw: u64) -> f64 {
     (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
 }
 
-/// Two independent standard normal draws from one Box–Muller pair (both of its outputs: half
-/// the transcendental calls of two [`normal`] draws).
-pub fn normal_pair(seed: u64, index: u64, draw: u64) -> (f64, f64) {
-    let u1 = uniform(seed, index, 2 * draw);
-    let u2 = uniform(seed, index, 2 * draw + 1);
-    let r = (-2.0 * u1.ln()).sqrt();
-    let (s, c) = (2.0 * std::f64::consts::PI * u2).sin_cos();
-    (r * c, r * s)
-}
-
 /// Poisson draw of mean `lambda`: exact inversion below 30, normal approximation above.
 pub fn poisson(lambda: f64, seed: u64, index: u64) -> f64 {
-    poisson_with(lambda, seed, index, normal(seed, index, 7))
-}
-
-/// [`poisson`] with the standard normal `z` of the approximation above 30 given.
-pub fn poisson_with(lambda: f64, seed: u64, index: u64, z: f64) -> f64 {
     if lambda <= 0.0 {
         return 0.0;
     }
@@ -835,17 +820,21 @@ pub fn poisson_with(lambda: f64, seed: u64, index: u64, z: f64) -> f64 {
         }
         k
     } else {
-        (lambda + lambda.sqrt() * z + 0.5).floor().max(0.0)
+        (lambda + lambda.sqrt() * normal(seed, index, 7) + 0.5)
+            .floor()
+            .max(0.0)
     }
 }
 
 /// Draw numbers of the counter-based generator (per pixel); the temporal draws are keyed by
 /// the scene seed, the fixed-pattern draws by the camera's `fpn_seed`.
 mod draw {
-    /// Shot noise above λ = 30 and read noise (one normal pair, temporal).
-    pub const TEMPORAL: u64 = 3;
-    /// PRNU and DSNU (one normal pair, fixed pattern).
-    pub const FIXED: u64 = 11;
+    /// Read noise (normal).
+    pub const READ: u64 = 3;
+    /// PRNU (normal, fixed pattern).
+    pub const PRNU: u64 = 11;
+    /// DSNU (normal, fixed pattern).
+    pub const DSNU: u64 = 13;
 }
 
 /// The sensor's read-out chain for one scene: everything after the expected signal electrons.
@@ -931,23 +920,17 @@ impl Adc {
     pub fn pixel(&self, e: f64, index: u64) -> u16 {
         let mut e = e.max(0.0);
         if self.noise {
-            let (z_prnu, z_dsnu) = if self.prnu_frac > 0.0 || self.dsnu_e > 0.0 {
-                normal_pair(self.fpn_seed, index, draw::FIXED)
-            } else {
-                (0.0, 0.0)
-            };
-            let (z_shot, z_read) = normal_pair(self.seed, index, draw::TEMPORAL);
             if self.prnu_frac > 0.0 {
-                e *= (1.0 + self.prnu_frac * z_prnu).max(0.0);
+                e *= (1.0 + self.prnu_frac * normal(self.fpn_seed, index, draw::PRNU)).max(0.0);
             }
-            e = poisson_with(e + self.dark_e, self.seed, index, z_shot);
+            e = poisson(e + self.dark_e, self.seed, index);
             if self.dsnu_e > 0.0 {
-                e += self.dsnu_e * z_dsnu;
+                e += self.dsnu_e * normal(self.fpn_seed, index, draw::DSNU);
             }
-            e = e.min(self.full_well_e);
-            e += self.read_noise_e * z_read;
-        } else {
-            e = e.min(self.full_well_e);
+        }
+        e = e.min(self.full_well_e);
+        if self.noise {
+            e += self.read_noise_e * normal(self.seed, index, draw::READ);
         }
         (self.black_level_dn + e * self.gain_dn_per_e)
             .round()
@@ -1136,31 +1119,6 @@ mod tests {
         }
         let (m, v) = (s / n as f64, s2 / n as f64 - (s / n as f64).powi(2));
         assert!(m.abs() < 0.01 && (v - 1.0).abs() < 0.01, "mean {m} var {v}");
-        // Both outputs of a Box–Muller pair: unit normals, uncorrelated.
-        let (mut s, mut s2, mut sxy) = ([0.0f64; 2], [0.0f64; 2], 0.0f64);
-        for i in 0..n {
-            let (a, b) = normal_pair(7, i, 3);
-            for (k, z) in [a, b].into_iter().enumerate() {
-                s[k] += z;
-                s2[k] += z * z;
-            }
-            sxy += a * b;
-        }
-        for k in 0..2 {
-            let (m, v) = (
-                s[k] / n as f64,
-                s2[k] / n as f64 - (s[k] / n as f64).powi(2),
-            );
-            assert!(
-                m.abs() < 0.01 && (v - 1.0).abs() < 0.01,
-                "pair {k}: mean {m} var {v}"
-            );
-        }
-        assert!(
-            (sxy / n as f64).abs() < 0.01,
-            "pair correlation {}",
-            sxy / n as f64
-        );
         for lambda in [3.0, 12.0, 80.0] {
             let (mut s, mut s2) = (0.0, 0.0);
             for i in 0..n {
