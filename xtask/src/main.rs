@@ -2,8 +2,9 @@
 //! - `demo`: render the built-in default scene (full 12 MP) and print where photo and truth are;
 //! - `test`: install what the tests need (Mesa lavapipe, when run as root on Debian) and run the
 //!   whole test suite in release mode (one shared build);
-//! - `bench`: the renderer's convergence and speed figures and the estimator's time per photo
-//!   and mode (`docs/performance.md`), then the yardstick (5 runs of each side);
+//! - `bench`: the renderer's convergence figures, the estimator's time per photo and mode, the
+//!   integral on every backend with their parity (`bench_render`), the stage breakdown of one
+//!   `moire render --timings`, then the yardstick (5 runs of each side) (`docs/performance.md`);
 //! - `yardstick [REPS]`: the render-speed yardstick alone: the whole-process time of
 //!   `moire render scenes/default.toml` against that of the classic non-physical synthetic-moiré
 //!   pipeline (numpy + OpenCV, `xtask/classic_recipe.py`) at the same 4032 × 3024 size, REPS runs
@@ -178,20 +179,29 @@ fn bench() -> Result<()> {
         "--example",
         "bench_estimate",
     ]))?;
+    // The integral on every backend, with their parity against the reference.
+    run(cargo().args([
+        "run",
+        "--release",
+        "-p",
+        "moire-render",
+        "--example",
+        "bench_render",
+        "--",
+        "3",
+        "1",
+    ]))?;
+    // The whole process's stage breakdown (`--timings`, on stderr).
     run(cargo().args(["build", "--release", "-p", "moire-cli"]))?;
-    let t = std::time::Instant::now();
-    run(Command::new("target/release/moire").args([
+    let mut render = Command::new("target/release/moire");
+    render.args([
         "render",
         "scenes/default.toml",
         "--out",
         "out/bench",
-        "--backend",
-        "cpu",
-    ]))?;
-    println!(
-        "default 12 MP scene, CPU reference, wall time incl. start-up and PNG writing: {:.1} s",
-        t.elapsed().as_secs_f64()
-    );
+        "--timings",
+    ]);
+    run(with_runtime_dir(&mut render)?)?;
     yardstick(YARDSTICK_REPS)
 }
 

@@ -169,7 +169,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             );
         }
     }
-    println!("\n| pair | photo (px) | PNG bytes | PNG decode ms | JPEG q92 bytes | JPEG decode ms |\n|---|---|---|---|---|---|");
+    println!(
+        "\n| pair | photo (px) | PNG bytes | PNG decode ms | JPEG q92 bytes | JPEG decode ms |\n|---|---|---|---|---|---|"
+    );
     for photo in &photos {
         let (w, h) = photo.image.dimensions();
         let mut png = Vec::new();
@@ -177,7 +179,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .image
             .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
         let mut jpeg = Vec::new();
-        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 92).encode_image(&photo.image)?;
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 92)
+            .encode_image(&photo.image)?;
         let time = |bytes: &[u8]| -> Result<f64, Box<dyn std::error::Error>> {
             let mut ms = Vec::new();
             for _ in 0..repeats {
