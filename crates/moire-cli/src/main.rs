@@ -81,7 +81,7 @@ enum Command {
         /// Recompute a stored baseline's plan and fail when a metric is worse than its tolerance.
         #[arg(long)]
         check: Option<PathBuf>,
-        /// Render on the CPU reference even when a GPU adapter exists.
+        /// Render on the f64 CPU reference (default: a hardware GPU when one exists, else simd).
         #[arg(long)]
         cpu: bool,
         /// Store this run's plan and metrics as a baseline file for `--check`.

@@ -1079,18 +1079,7 @@ mod tests {
         assert!((wgsl("TAU") - std::f64::consts::TAU).abs() < 1e-6);
     }
 
-    fn setup(extra: &[&str]) -> Setup {
-        let text = std::fs::read_to_string(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../scenes/default.toml"
-        ))
-        .expect("default scene");
-        let ov: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
-        let scene =
-            moire_model::Scene::from_toml(&text, "default.toml", std::path::Path::new("."), &ov)
-                .expect("scene");
-        Setup::new(&scene).expect("setup")
-    }
+    use crate::testutil::default_setup as setup;
 
     /// The biquadratic per-tile footprint is within 10⁻⁵ cell of the exact one, distortion and
     /// strong tilt included.

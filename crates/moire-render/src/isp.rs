@@ -98,49 +98,54 @@ pub fn demosaic_bilinear(m: &Mosaic<'_>) -> Planes {
             wsums.push(wsum);
         }
     }
+    let reach = (r - 1) as usize;
+    planes_by_rows(w, h, |y, [rr, gg, bb]| {
+        let interior_y = y >= reach && y + reach < h;
+        for x in 0..w {
+            let phase = (y % p) * p + x % p;
+            let mut acc = [0.0f64; 3];
+            if interior_y && x >= reach && x + reach < w {
+                let t = Direct {
+                    v: m.values,
+                    i: y * w + x,
+                    w,
+                };
+                for &(dx, dy, wt, c) in &taps[phase] {
+                    acc[c] += wt * t.at(dx, dy) as f64;
+                }
+            } else {
+                let t = Folded {
+                    m,
+                    x: x as isize,
+                    y: y as isize,
+                };
+                for &(dx, dy, wt, c) in &taps[phase] {
+                    acc[c] += wt * t.at(dx, dy) as f64;
+                }
+            }
+            let ws = &wsums[phase];
+            (rr[x], gg[x], bb[x]) = (
+                (acc[0] / ws[0]) as f32,
+                (acc[1] / ws[1]) as f32,
+                (acc[2] / ws[2]) as f32,
+            );
+        }
+    })
+}
+
+/// Planes of `w × h` filled row by row in parallel: `row(y, [r, g, b])` writes row `y`.
+fn planes_by_rows(w: usize, h: usize, row: impl Fn(usize, [&mut [f32]; 3]) + Sync) -> Planes {
     let mut planes = Planes {
         width: w,
         height: h,
         rgb: [vec![0.0; w * h], vec![0.0; w * h], vec![0.0; w * h]],
     };
-    let reach = (r - 1) as usize;
     let [pr, pg, pb] = &mut planes.rgb;
     pr.par_chunks_mut(w)
         .zip(pg.par_chunks_mut(w))
         .zip(pb.par_chunks_mut(w))
         .enumerate()
-        .for_each(|(y, ((rr, gg), bb))| {
-            let interior_y = y >= reach && y + reach < h;
-            for x in 0..w {
-                let phase = (y % p) * p + x % p;
-                let mut acc = [0.0f64; 3];
-                if interior_y && x >= reach && x + reach < w {
-                    let t = Direct {
-                        v: m.values,
-                        i: y * w + x,
-                        w,
-                    };
-                    for &(dx, dy, wt, c) in &taps[phase] {
-                        acc[c] += wt * t.at(dx, dy) as f64;
-                    }
-                } else {
-                    let t = Folded {
-                        m,
-                        x: x as isize,
-                        y: y as isize,
-                    };
-                    for &(dx, dy, wt, c) in &taps[phase] {
-                        acc[c] += wt * t.at(dx, dy) as f64;
-                    }
-                }
-                let ws = &wsums[phase];
-                (rr[x], gg[x], bb[x]) = (
-                    (acc[0] / ws[0]) as f32,
-                    (acc[1] / ws[1]) as f32,
-                    (acc[2] / ws[2]) as f32,
-                );
-            }
-        });
+        .for_each(|(y, ((r, g), b))| row(y, [r, g, b]));
     planes
 }
 
@@ -157,42 +162,31 @@ pub fn demosaic_malvar(m: &Mosaic<'_>) -> Planes {
             *v = m.color_wrapped(x as isize, y as isize);
         }
     }
-    let mut planes = Planes {
-        width: w,
-        height: h,
-        rgb: [vec![0.0; w * h], vec![0.0; w * h], vec![0.0; w * h]],
-    };
-    let [pr, pg, pb] = &mut planes.rgb;
-    pr.par_chunks_mut(w)
-        .zip(pg.par_chunks_mut(w))
-        .zip(pb.par_chunks_mut(w))
-        .enumerate()
-        .for_each(|(y, ((r, g), b))| {
-            let yi = y as isize;
-            let interior_y = y >= 2 && y + 2 < h;
-            for x in 0..w {
-                let xi = x as isize;
-                let c = colour[y & 1][x & 1];
-                let row_c = colour[y & 1][(x + 1) & 1];
-                // The interior reads the mosaic directly, the 2-pixel border through the
-                // CFA-preserving fold; both sum the taps in the same order (same bits).
-                let out = if interior_y && x >= 2 && x + 2 < w {
-                    malvar_pixel(
-                        &Direct {
-                            v: m.values,
-                            i: y * w + x,
-                            w,
-                        },
-                        c,
-                        row_c,
-                    )
-                } else {
-                    malvar_pixel(&Folded { m, x: xi, y: yi }, c, row_c)
-                };
-                (r[x], g[x], b[x]) = (out[0], out[1], out[2]);
-            }
-        });
-    planes
+    planes_by_rows(w, h, |y, [r, g, b]| {
+        let yi = y as isize;
+        let interior_y = y >= 2 && y + 2 < h;
+        for x in 0..w {
+            let xi = x as isize;
+            let c = colour[y & 1][x & 1];
+            let row_c = colour[y & 1][(x + 1) & 1];
+            // The interior reads the mosaic directly, the 2-pixel border through the
+            // CFA-preserving fold; both sum the taps in the same order (same bits).
+            let out = if interior_y && x >= 2 && x + 2 < w {
+                malvar_pixel(
+                    &Direct {
+                        v: m.values,
+                        i: y * w + x,
+                        w,
+                    },
+                    c,
+                    row_c,
+                )
+            } else {
+                malvar_pixel(&Folded { m, x: xi, y: yi }, c, row_c)
+            };
+            (r[x], g[x], b[x]) = (out[0], out[1], out[2]);
+        }
+    })
 }
 
 // Malvar–He–Cutler kernels ×8, indexed [dy + 2][dx + 2].

@@ -44,6 +44,26 @@ pub mod sensor;
 pub mod spectral;
 pub mod timings;
 
+/// Test helpers shared by the modules' unit tests.
+#[cfg(test)]
+pub(crate) mod testutil {
+    use crate::Setup;
+
+    /// The integral's set-up of `scenes/default.toml` with `extra` key overrides.
+    pub fn default_setup(extra: &[&str]) -> Setup {
+        let text = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../scenes/default.toml"
+        ))
+        .expect("default scene");
+        let ov: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+        let scene =
+            moire_model::Scene::from_toml(&text, "default.toml", std::path::Path::new("."), &ov)
+                .expect("scene");
+        Setup::new(&scene).expect("setup")
+    }
+}
+
 pub use errors::RenderError;
 pub use gpu::GpuContext;
 pub use output::{Written, write_photo};

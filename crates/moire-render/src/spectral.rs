@@ -920,18 +920,7 @@ fn cmul(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
 mod tests {
     use super::*;
 
-    fn setup(extra: &[&str]) -> Setup {
-        let text = std::fs::read_to_string(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../scenes/default.toml"
-        ))
-        .expect("default scene");
-        let ov: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
-        let scene =
-            moire_model::Scene::from_toml(&text, "default.toml", std::path::Path::new("."), &ov)
-                .expect("scene");
-        Setup::new(&scene).expect("setup")
-    }
+    use crate::testutil::default_setup as setup;
 
     /// Largest and RMS |fast − reference| as a fraction of the full well, and the tile counts.
     fn compare(extra: &[&str]) -> (f64, f64, [u64; 3]) {
