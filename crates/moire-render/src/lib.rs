@@ -8,7 +8,11 @@
 //! full well, read noise, ISO gain, ADC) → [`isp`] (black level, WB, demosaic, CCM, tone,
 //! sharpening) → [`jpeg`] → [`output`] (PNG or JPEG, raw PNG, [`dng`], truth JSON, BOP JSON).
 //!
-//! The CPU path is the f64 reference. Library use needs no files:
+//! The aperture integral has three backends ([`Backend`]): the f64 CPU reference
+//! ([`Setup::expected_electrons_cpu`]), the f32 tile kernel on the CPU cores ([`spectral`]: the
+//! same Gauss–Legendre rule as per-tile sums of 2-D screen harmonics, within 1 DN of the
+//! reference) and the wgpu twin ([`gpu`]). [`render_timed`] records every stage's wall time
+//! ([`Timings`]). Library use needs no files:
 //!
 //! # Example
 //! ```
