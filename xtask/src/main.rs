@@ -161,36 +161,22 @@ fn test() -> Result<()> {
     Ok(())
 }
 
+/// `cargo run --release -p PACKAGE --example NAME -- ARGS…`.
+fn example(package: &str, name: &str, args: &[&str]) -> Result<()> {
+    let mut cmd = cargo();
+    cmd.args(["run", "--release", "-p", package, "--example", name]);
+    if !args.is_empty() {
+        cmd.arg("--").args(args);
+    }
+    run(&mut cmd)
+}
+
 fn bench() -> Result<()> {
     ensure_lavapipe()?;
-    run(cargo().args([
-        "run",
-        "--release",
-        "-p",
-        "moire-render",
-        "--example",
-        "convergence",
-    ]))?;
-    run(cargo().args([
-        "run",
-        "--release",
-        "-p",
-        "moire-bench",
-        "--example",
-        "bench_estimate",
-    ]))?;
+    example("moire-render", "convergence", &[])?;
+    example("moire-bench", "bench_estimate", &[])?;
     // The integral on every backend, with their parity against the reference.
-    run(cargo().args([
-        "run",
-        "--release",
-        "-p",
-        "moire-render",
-        "--example",
-        "bench_render",
-        "--",
-        "3",
-        "1",
-    ]))?;
+    example("moire-render", "bench_render", &["3", "1"])?;
     // The whole process's stage breakdown (`--timings`, on stderr).
     run(cargo().args(["build", "--release", "-p", "moire-cli"]))?;
     let mut render = Command::new("target/release/moire");

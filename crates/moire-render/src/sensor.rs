@@ -168,8 +168,8 @@ impl Setup {
             let sigma = self.optics.sigma_px(p, fp.depth_mm);
             let acc = if sigma > 0.0 {
                 // PSF covariance pulled back to the screen: σ² J Jᵀ (cells²); its diagonal.
-                let sx = sigma * (jq[0][0].powi(2) + jq[0][1].powi(2)).sqrt();
-                let sy = sigma * (jq[1][0].powi(2) + jq[1][1].powi(2)).sqrt();
+                let sx = sigma * blur_norm(jq[0][0], jq[0][1]);
+                let sy = sigma * blur_norm(jq[1][0], jq[1][1]);
                 if erf_only {
                     self.psf_aperture_general::<E>(q0, jq, sx, sy, p)
                 } else {
@@ -592,14 +592,22 @@ struct NodePhases {
 
 /// `e^{2πi x}` as `[cos, sin]`, reduced to one turn first.
 #[inline]
-fn cis_turns(x: f64) -> [f64; 2] {
+pub(crate) fn cis_turns(x: f64) -> [f64; 2] {
     let (s, c) = (std::f64::consts::TAU * (x - x.round())).sin_cos();
     [c, s]
 }
 
 #[inline]
-fn cmul(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
+pub(crate) fn cmul(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
     [a[0] * b[0] - a[1] * b[1], a[0] * b[1] + a[1] * b[0]]
+}
+
+/// Length of a Jacobian row (cells/px): the factor that pulls the PSF's σ back to the screen
+/// along that axis (the diagonal of σ² J Jᵀ). Every backend computes it with this expression,
+/// so they decide the harmonic count alike.
+#[inline]
+pub(crate) fn blur_norm(a: f64, b: f64) -> f64 {
+    (a.powi(2) + b.powi(2)).sqrt()
 }
 
 /// Number of harmonics of the Fourier path for a blur of `s` cells, `None` when more than

@@ -32,7 +32,10 @@ use crate::errors::RenderError;
 use crate::gpu::{
     CLASS_MARGIN_CELLS, Classifier, TILE, TileClass, lagrange, node_spacing, tile_nodes,
 };
-use crate::sensor::{FOURIER_K_MAX, FastErf, Harmonics, REACH_SIGMAS, Setup, fourier_terms};
+use crate::sensor::{
+    FOURIER_K_MAX, FastErf, Harmonics, REACH_SIGMAS, Setup, blur_norm, cis_turns, cmul,
+    fourier_terms,
+};
 
 /// Harmonics whose coefficient (relative radiance, the cell average of full white = 1) is below
 /// this in every filter colour are dropped: a bound far below 1 DN of any catalogue camera
@@ -96,8 +99,7 @@ pub fn expected_electrons_timed(setup: &Setup) -> Result<(Vec<f32>, SpectralTimi
 /// The integral with the AVX2 evaluation (`avx2`, when the CPU has it) or the baseline one.
 fn integrate(setup: &Setup, avx2: bool) -> Result<(Vec<f32>, SpectralTimings), RenderError> {
     let t0 = std::time::Instant::now();
-    let mut frame = Frame::new(setup);
-    frame.avx2 = avx2 && has_avx2();
+    let frame = Frame::new(setup, avx2 && has_avx2());
     let [_, _, w, h] = setup.window_px;
     let (w, h) = (w as usize, h as usize);
     let mut out = vec![0.0f32; w * h];
@@ -281,7 +283,7 @@ impl Scratch {
 }
 
 impl<'a> Frame<'a> {
-    fn new(setup: &'a Setup) -> Frame<'a> {
+    fn new(setup: &'a Setup, avx2: bool) -> Frame<'a> {
         let harmonics = Harmonics::new(&setup.screen.rects);
         let mut axis = [[[[0.0; 2]; KN]; 2]; 3];
         for p in 0..3 {
@@ -313,7 +315,7 @@ impl<'a> Frame<'a> {
             classifier: Classifier::new(setup),
             rot,
             mix,
-            avx2: has_avx2(),
+            avx2,
         }
     }
 
@@ -897,23 +899,6 @@ fn cis_lanes(x: &[f32; LANES]) -> ([f32; LANES], [f32; LANES]) {
         s[l] = sl;
     }
     (c, s)
-}
-
-/// Length of a Jacobian row, as the reference computes it for the pulled-back blur (the same
-/// bits, so both decide the harmonic count alike).
-#[inline]
-fn blur_norm(a: f64, b: f64) -> f64 {
-    (a.powi(2) + b.powi(2)).sqrt()
-}
-
-/// `e^{2πi x}` as `[cos, sin]`, reduced to one turn first.
-fn cis_turns(x: f64) -> [f64; 2] {
-    let (s, c) = (std::f64::consts::TAU * (x - x.round())).sin_cos();
-    [c, s]
-}
-
-fn cmul(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
-    [a[0] * b[0] - a[1] * b[1], a[0] * b[1] + a[1] * b[0]]
 }
 
 #[cfg(test)]
