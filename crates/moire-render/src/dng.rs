@@ -148,7 +148,7 @@ pub fn color_matrix(crosstalk: &[[f64; 3]; 3]) -> ([f64; 9], [f64; 3]) {
 /// DNG bytes of a DN mosaic (row-major, `info.size`).
 pub fn encode(raw: &[u16], info: &DngInfo) -> Vec<u8> {
     let [w, h] = info.size;
-    let strip: Vec<u8> = raw.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let strip_len = 2 * raw.len() as u32;
     let (cm, neutral) = color_matrix(&info.crosstalk);
     let p = info.period as u16;
     // Strip placed right after the 8-byte header; the IFD follows it.
@@ -167,7 +167,7 @@ pub fn encode(raw: &[u16], info: &DngInfo) -> Vec<u8> {
         shorts(274, &[1]),
         shorts(277, &[1]),
         longs(278, &[h]),
-        longs(279, &[strip.len() as u32]),
+        longs(279, &[strip_len]),
         shorts(284, &[1]),
         ascii(305, concat!("moire ", env!("CARGO_PKG_VERSION"))),
         shorts(33421, &[p, p]),
@@ -187,7 +187,7 @@ pub fn encode(raw: &[u16], info: &DngInfo) -> Vec<u8> {
         shorts(50778, &[21]),
     ];
     entries.sort_by_key(|e| e.tag);
-    let mut ifd_offset = strip_offset + strip.len() as u32;
+    let mut ifd_offset = strip_offset + strip_len;
     ifd_offset += ifd_offset & 1; // word alignment
     let ifd_len = 2 + 12 * entries.len() as u32 + 4;
     let mut extra_offset = ifd_offset + ifd_len;
@@ -195,7 +195,7 @@ pub fn encode(raw: &[u16], info: &DngInfo) -> Vec<u8> {
     out.extend_from_slice(b"II");
     out.extend_from_slice(&42u16.to_le_bytes());
     out.extend_from_slice(&ifd_offset.to_le_bytes());
-    out.extend_from_slice(&strip);
+    out.extend(raw.iter().flat_map(|v| v.to_le_bytes()));
     out.resize(ifd_offset as usize, 0);
     let mut extra = Vec::new();
     out.extend_from_slice(&(entries.len() as u16).to_le_bytes());

@@ -75,6 +75,14 @@ impl Mosaic<'_> {
 /// same-colour samples around the pixel (the classic bilinear for Bayer; its generalisation with
 /// a tent of radius `2·cell` for Quad Bayer).
 pub fn demosaic_bilinear(m: &Mosaic<'_>) -> Planes {
+    planes_by_rows(m.width, m.height, bilinear_rows(m))
+}
+
+/// A demosaic that fills any output row `y` (`[r, g, b]` row slices) from the mosaic alone.
+type RowFill<'a> = Box<dyn Fn(usize, [&mut [f32]; 3]) + Sync + 'a>;
+
+/// [`demosaic_bilinear`] as a row filler.
+fn bilinear_rows<'a>(m: &'a Mosaic<'_>) -> RowFill<'a> {
     let r = 2 * m.cell as isize;
     let p = r as usize;
     let (w, h) = (m.width, m.height);
@@ -99,7 +107,7 @@ pub fn demosaic_bilinear(m: &Mosaic<'_>) -> Planes {
         }
     }
     let reach = (r - 1) as usize;
-    planes_by_rows(w, h, |y, [rr, gg, bb]| {
+    Box::new(move |y, [rr, gg, bb]| {
         let interior_y = y >= reach && y + reach < h;
         for x in 0..w {
             let phase = (y % p) * p + x % p;
@@ -152,8 +160,13 @@ fn planes_by_rows(w: usize, h: usize, row: impl Fn(usize, [&mut [f32]; 3]) + Syn
 /// Malvar–He–Cutler (ICASSP 2004) gradient-corrected bilinear demosaic, for Bayer mosaics.
 /// Quad Bayer mosaics fall back to [`demosaic_bilinear`].
 pub fn demosaic_malvar(m: &Mosaic<'_>) -> Planes {
+    planes_by_rows(m.width, m.height, malvar_rows(m))
+}
+
+/// [`demosaic_malvar`] as a row filler.
+fn malvar_rows<'a>(m: &'a Mosaic<'_>) -> RowFill<'a> {
     if m.cell != 1 {
-        return demosaic_bilinear(m);
+        return bilinear_rows(m);
     }
     let (w, h) = (m.width, m.height);
     let mut colour = [[0usize; 2]; 2];
@@ -162,7 +175,7 @@ pub fn demosaic_malvar(m: &Mosaic<'_>) -> Planes {
             *v = m.color_wrapped(x as isize, y as isize);
         }
     }
-    planes_by_rows(w, h, |y, [r, g, b]| {
+    Box::new(move |y, [r, g, b]| {
         let yi = y as isize;
         let interior_y = y >= 2 && y + 2 < h;
         for x in 0..w {
@@ -388,6 +401,9 @@ struct Quantiser {
     thr: [f32; 257],
     /// Byte at the start of each of [`Quantiser::BUCKETS`] buckets of [0, 1].
     lut: Vec<u8>,
+    /// No bucket holds more than one threshold (the steepest tone slope, sRGB's 12.92 · 255
+    /// per unit, is below one step per bucket), so one comparison settles every byte.
+    one_step: bool,
 }
 
 impl Quantiser {
@@ -419,10 +435,20 @@ impl Quantiser {
             }
             thr[n as usize] = f32::from_bits(lo);
         }
-        let lut = (0..=Self::BUCKETS)
+        let lut: Vec<u8> = (0..=Self::BUCKETS)
             .map(|i| Self::direct(tone, i as f32 / Self::BUCKETS as f32))
             .collect();
-        Quantiser { tone, thr, lut }
+        let one_step = (0..Self::BUCKETS).all(|i| {
+            let end = (i + 1) as f32 / Self::BUCKETS as f32;
+            let b = lut[i] as usize;
+            b >= 254 || thr[b + 2] >= end
+        });
+        Quantiser {
+            tone,
+            thr,
+            lut,
+            one_step,
+        }
     }
 
     #[inline]
@@ -433,6 +459,10 @@ impl Quantiser {
         }
         let i = ((v * Self::BUCKETS as f32) as usize).min(Self::BUCKETS);
         let mut b = self.lut[i];
+        if self.one_step {
+            // Branch-free: noisy photos make the comparison unpredictable.
+            return b.saturating_add((v >= self.thr[b as usize + 1]) as u8);
+        }
         while b < 255 && v >= self.thr[b as usize + 1] {
             b += 1;
         }
@@ -528,13 +558,7 @@ impl Isp {
         color: &(dyn Fn(usize, usize) -> usize + Sync),
         cell: usize,
     ) -> Planes {
-        let scale = 1.0 / self.white_dn.max(1e-6);
-        let black = if self.settings.black_level {
-            self.black_dn
-        } else {
-            0.0
-        };
-        let lin: Vec<f32> = dn.par_iter().map(|&v| (v as f32 - black) * scale).collect();
+        let lin = self.normalise(dn);
         let wb = self.gains(&lin, width, color);
         let mosaic = Mosaic {
             width,
@@ -553,12 +577,68 @@ impl Isp {
         r.par_iter_mut()
             .zip(g.par_iter_mut())
             .zip(b.par_iter_mut())
-            .for_each(|((r, g), b)| {
-                let cam = nalgebra::Vector3::new(*r * wb[0], *g * wb[1], *b * wb[2]);
-                let o = ccm * cam;
-                (*r, *g, *b) = (o[0], o[1], o[2]);
-            });
+            .for_each(|((r, g), b)| [*r, *g, *b] = correct(&ccm, wb, [*r, *g, *b]));
         planes
+    }
+
+    /// DN → linear values: black level subtracted, exposure normalised.
+    fn normalise(&self, dn: &[u16]) -> Vec<f32> {
+        let scale = 1.0 / self.white_dn.max(1e-6);
+        let black = if self.settings.black_level {
+            self.black_dn
+        } else {
+            0.0
+        };
+        dn.par_iter().map(|&v| (v as f32 - black) * scale).collect()
+    }
+
+    /// [`Isp::linear`] then [`Isp::encode`] one row at a time, for the settings where every
+    /// output row depends on the mosaic alone (a row-local demosaic, no unsharp mask): the same
+    /// arithmetic in the same order, so the same bytes, without the three full-frame planes.
+    /// Only for settings where [`Isp::by_rows`] holds.
+    fn process_by_rows(
+        &self,
+        dn: &[u16],
+        width: usize,
+        height: usize,
+        color: &(dyn Fn(usize, usize) -> usize + Sync),
+        cell: usize,
+    ) -> Vec<u8> {
+        let lin = self.normalise(dn);
+        let wb = self.gains(&lin, width, color);
+        let mosaic = Mosaic {
+            width,
+            height,
+            values: &lin,
+            color,
+            cell,
+        };
+        let fill = match self.settings.demosaic {
+            Demosaic::Malvar => malvar_rows(&mosaic),
+            _ => bilinear_rows(&mosaic),
+        };
+        let ccm = self.ccm.cast::<f32>();
+        let q = Quantiser::new(self.settings.tone);
+        let mut out = vec![0u8; width * height * 3];
+        out.par_chunks_mut(3 * width).enumerate().for_each_init(
+            || [vec![0.0f32; width], vec![0.0f32; width], vec![0.0f32; width]],
+            |[r, g, b], (y, row)| {
+                fill(y, [r, g, b]);
+                for (x, px) in row.chunks_exact_mut(3).enumerate() {
+                    let o = correct(&ccm, wb, [r[x], g[x], b[x]]);
+                    for k in 0..3 {
+                        px[k] = q.byte(o[k]);
+                    }
+                }
+            },
+        );
+        out
+    }
+
+    /// Whether every output row depends on the mosaic alone: a row-local demosaic and no
+    /// unsharp mask.
+    fn by_rows(&self) -> bool {
+        self.settings.sharpen <= 0.0 && self.settings.demosaic != Demosaic::HamiltonAdams
     }
 
     /// Linear planes → 8-bit RGB (row-major): tone curve, optional unsharp mask on luma,
@@ -625,7 +705,7 @@ impl Isp {
         out
     }
 
-    /// [`Isp::process`], recording the wall time of its two halves in `tm`.
+    /// [`Isp::process`], recording the wall time of its stages in `tm`.
     pub fn process_timed(
         &self,
         dn: &[u16],
@@ -635,6 +715,11 @@ impl Isp {
         cell: usize,
         tm: &mut crate::Timings,
     ) -> Vec<u8> {
+        if self.by_rows() {
+            return tm.time("isp: black level, demosaic, WB, CCM, tone, 8-bit (by rows)", || {
+                self.process_by_rows(dn, width, height, color, cell)
+            });
+        }
         let planes = tm.time("isp: black level, demosaic, WB, CCM", || {
             self.linear(dn, width, height, color, cell)
         });
@@ -643,7 +728,8 @@ impl Isp {
         })
     }
 
-    /// DN mosaic → 8-bit RGB photo (row-major): [`Isp::linear`] then [`Isp::encode`].
+    /// DN mosaic → 8-bit RGB photo (row-major): [`Isp::linear`] then [`Isp::encode`] (row by
+    /// row where the settings allow, with the same bytes).
     pub fn process(
         &self,
         dn: &[u16],
@@ -652,8 +738,20 @@ impl Isp {
         color: &(dyn Fn(usize, usize) -> usize + Sync),
         cell: usize,
     ) -> Vec<u8> {
-        self.encode(&self.linear(dn, width, height, color, cell))
+        if self.by_rows() {
+            self.process_by_rows(dn, width, height, color, cell)
+        } else {
+            self.encode(&self.linear(dn, width, height, color, cell))
+        }
     }
+}
+
+/// White balance then colour correction of one camera-RGB pixel.
+#[inline(always)]
+fn correct(ccm: &Matrix3<f32>, wb: [f32; 3], rgb: [f32; 3]) -> [f32; 3] {
+    let cam = nalgebra::Vector3::new(rgb[0] * wb[0], rgb[1] * wb[1], rgb[2] * wb[2]);
+    let o = ccm * cam;
+    [o[0], o[1], o[2]]
 }
 
 #[cfg(test)]
@@ -693,6 +791,57 @@ mod tests {
                 check(v);
             }
             assert!(checked > 2_000_000);
+            assert!(q.one_step, "{tone:?}: a bucket holds two thresholds");
+        }
+    }
+
+    /// The row-by-row path gives the bytes of the full-frame planes path, for both row-local
+    /// demosaics, Bayer and Quad Bayer, both tone curves, with and without black level, on a
+    /// mosaic with saturated, negative-after-black and mid-grey values.
+    #[test]
+    fn rows_path_matches_planes_path() {
+        let (w, h) = (37usize, 23usize);
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        let dn: Vec<u16> = (0..w * h)
+            .map(|_| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                (x % 1100) as u16
+            })
+            .collect();
+        let ccm = Matrix3::new(1.6, -0.4, -0.2, -0.3, 1.5, -0.2, -0.1, -0.5, 1.6);
+        for (cell, color) in [
+            (1usize, &rggb as &(dyn Fn(usize, usize) -> usize + Sync)),
+            (2, &|x: usize, y: usize| rggb(x / 2, y / 2)),
+        ] {
+            for demosaic in [Demosaic::Malvar, Demosaic::Bilinear] {
+                for tone in [Tone::Srgb, Tone::Linear] {
+                    for black_level in [true, false] {
+                        let isp = Isp {
+                            settings: moire_model::Isp {
+                                demosaic,
+                                white_balance: WhiteBalance::Screen,
+                                ccm: true,
+                                tone,
+                                black_level,
+                                sharpen: 0.0,
+                                jpeg: false,
+                                jpeg_quality: 92,
+                                chroma_subsampling: Default::default(),
+                            },
+                            black_dn: 64.0,
+                            white_dn: 700.0,
+                            wb: [1.9, 1.0, 1.6],
+                            ccm,
+                        };
+                        assert!(isp.by_rows());
+                        let rows = isp.process(&dn, w, h, color, cell);
+                        let planes = isp.encode(&isp.linear(&dn, w, h, color, cell));
+                        assert_eq!(rows, planes, "{demosaic:?} {tone:?} cell {cell}");
+                    }
+                }
+            }
         }
     }
 

@@ -173,9 +173,21 @@ pub fn write_photo(photo: &Photo, dir: &Path) -> Result<Written, RenderError> {
     )
 }
 
+/// One output file of [`write_photo_with`]: its name, whether it is wanted, its encoder.
+type File<'a> = (&'static str, bool, &'a (dyn Fn() -> Result<Vec<u8>, RenderError> + Sync));
+
+/// A file written and synced under its temporary name, not yet renamed into place.
+struct Staged {
+    name: &'static str,
+    tmp: PathBuf,
+    encode_s: f64,
+    write_s: f64,
+}
+
 /// [`write_photo`] of the files `outputs` names (the `Written` paths of the others are where
 /// they would be, and are not touched), recording each encoder's and the writes' wall time in
-/// `tm`. The three image encoders run side by side.
+/// `tm`. The three image files are encoded, written and synced side by side, each on its own
+/// thread, and renamed into place once all of them are.
 ///
 /// # Errors
 /// As [`write_photo`].
@@ -203,10 +215,6 @@ pub fn write_photo_with(
         let path = path.to_string();
         move |reason| RenderError::Encode { path, reason }
     };
-    let timed = |f: &dyn Fn() -> Result<Vec<u8>, RenderError>| {
-        let t = std::time::Instant::now();
-        f().map(|v| (v, t.elapsed().as_secs_f64()))
-    };
     let encode_photo = || -> Result<Vec<u8>, RenderError> {
         match &photo.jpeg {
             Some(j) => Ok(j.clone()),
@@ -215,33 +223,6 @@ pub fn write_photo_with(
     };
     let encode_raw = || encode_png_l16(&photo.raw_dn, w, h).map_err(enc_err("raw.png"));
     let encode_dng = || Ok(crate::dng::encode(&photo.raw_dn, &dng_info(photo)));
-    let none = || Ok(Vec::new());
-    let t_enc = std::time::Instant::now();
-    let (png, (raw, dng)) = rayon::join(
-        || timed(if outputs.photo { &encode_photo } else { &none }),
-        || {
-            rayon::join(
-                || timed(if outputs.raw { &encode_raw } else { &none }),
-                || timed(if outputs.dng { &encode_dng } else { &none }),
-            )
-        },
-    );
-    let (png, png_s) = png?;
-    let (raw, raw_s) = raw?;
-    let (dng, dng_s) = dng?;
-    if outputs.photo {
-        tm.add(&format!("· encode {photo_name}"), png_s);
-    }
-    if outputs.raw {
-        tm.add("· encode raw.png", raw_s);
-    }
-    if outputs.dng {
-        tm.add("· encode raw.dng", dng_s);
-    }
-    tm.add(
-        "encoders (side by side), wall time",
-        t_enc.elapsed().as_secs_f64(),
-    );
     let json = |v: &serde_json::Value, name: &str| {
         serde_json::to_vec_pretty(v)
             .map(|mut b| {
@@ -253,48 +234,89 @@ pub fn write_photo_with(
                 reason: e.to_string(),
             })
     };
-    let t_json = std::time::Instant::now();
+    let encode_truth = || {
+        let mut b = serde_json::to_vec_pretty(&photo.truth).map_err(|e| RenderError::Encode {
+            path: "truth.json".into(),
+            reason: e.to_string(),
+        })?;
+        b.push(b'\n');
+        Ok(b)
+    };
     let (bop_cam, bop_gt) = bop_json(&photo.truth);
-    let bop_cam = json(&bop_cam, "scene_camera.json")?;
-    let bop_gt = json(&bop_gt, "scene_gt.json")?;
-    let mut truth = serde_json::to_vec_pretty(&photo.truth).map_err(|e| RenderError::Encode {
-        path: "truth.json".into(),
-        reason: e.to_string(),
-    })?;
-    truth.push(b'\n');
-    if outputs.truth {
-        tm.add(
-            "encode truth.json + BOP JSON",
-            t_json.elapsed().as_secs_f64(),
-        );
-    }
-    let all: [(&str, &[u8], bool); 6] = [
-        (photo_name, &png, outputs.photo),
-        ("raw.png", &raw, outputs.raw),
-        ("raw.dng", &dng, outputs.dng),
-        ("truth.json", &truth, outputs.truth),
-        ("scene_camera.json", &bop_cam, outputs.truth),
-        ("scene_gt.json", &bop_gt, outputs.truth),
-    ];
-    let files: Vec<(&str, &[u8])> = all.iter().filter(|f| f.2).map(|f| (f.0, f.1)).collect();
-    let t_write = std::time::Instant::now();
-    let mut temps = Vec::new();
-    for &(name, bytes) in &files {
-        let tmp = dir.join(format!(".{name}.partial"));
-        let res = std::fs::File::create(&tmp).and_then(|mut f| {
-            f.write_all(bytes)?;
-            f.sync_all()
-        });
-        if let Err(e) = res {
-            let _ = std::fs::remove_file(&tmp);
-            for t in &temps {
-                let _ = std::fs::remove_file(t);
+    let encode_bop_cam = || json(&bop_cam, "scene_camera.json");
+    let encode_bop_gt = || json(&bop_gt, "scene_gt.json");
+    // Each file is encoded, written under a temporary name and synced on its own thread, so the
+    // writes of one overlap the encoding of the others.
+    let stage = |(name, wanted, encode): File<'_>| -> Option<Result<Staged, RenderError>> {
+        wanted.then(|| {
+            let t = std::time::Instant::now();
+            let bytes = encode()?;
+            let encode_s = t.elapsed().as_secs_f64();
+            let t = std::time::Instant::now();
+            let tmp = dir.join(format!(".{name}.partial"));
+            let res = std::fs::File::create(&tmp).and_then(|mut f| {
+                f.write_all(&bytes)?;
+                f.sync_all()
+            });
+            if let Err(e) = res {
+                let _ = std::fs::remove_file(&tmp);
+                return Err(werr(&tmp)(e));
             }
-            return Err(werr(&tmp)(e));
+            Ok(Staged {
+                name,
+                tmp,
+                encode_s,
+                write_s: t.elapsed().as_secs_f64(),
+            })
+        })
+    };
+    let t_all = std::time::Instant::now();
+    let images: [File<'_>; 3] = [
+        (photo_name, outputs.photo, &encode_photo),
+        ("raw.png", outputs.raw, &encode_raw),
+        ("raw.dng", outputs.dng, &encode_dng),
+    ];
+    let [a, b, c] = images;
+    let (sa, (sb, sc)) = rayon::join(
+        || stage(a),
+        || rayon::join(|| stage(b), || stage(c)),
+    );
+    let mut results = vec![sa, sb, sc];
+    let images_s = t_all.elapsed().as_secs_f64();
+    let t_json = std::time::Instant::now();
+    let texts: [File<'_>; 3] = [
+        ("truth.json", outputs.truth, &encode_truth),
+        ("scene_camera.json", outputs.truth, &encode_bop_cam),
+        ("scene_gt.json", outputs.truth, &encode_bop_gt),
+    ];
+    results.extend(texts.map(stage));
+    let json_s = t_json.elapsed().as_secs_f64();
+    let mut staged = Vec::new();
+    let mut failure = None;
+    for r in results.into_iter().flatten() {
+        match r {
+            Ok(s) => staged.push(s),
+            Err(e) => failure = failure.or(Some(e)),
         }
-        temps.push(tmp);
     }
-    let finals: Vec<PathBuf> = files.iter().map(|(n, _)| dir.join(n)).collect();
+    if let Some(e) = failure {
+        for s in &staged {
+            let _ = std::fs::remove_file(&s.tmp);
+        }
+        return Err(e);
+    }
+    for s in staged.iter().filter(|s| !s.name.ends_with(".json")) {
+        tm.add(&format!("· encode {}", s.name), s.encode_s);
+        tm.add(&format!("· write and fsync {}", s.name), s.write_s);
+    }
+    tm.add("image files: encode, write, fsync (side by side), wall time", images_s);
+    if outputs.truth {
+        tm.add("truth.json + BOP JSON: encode, write, fsync", json_s);
+    }
+    let t_write = std::time::Instant::now();
+    let temps: Vec<PathBuf> = staged.iter().map(|s| s.tmp.clone()).collect();
+    let files: Vec<&str> = staged.iter().map(|s| s.name).collect();
+    let finals: Vec<PathBuf> = files.iter().map(|n| dir.join(n)).collect();
     for (k, (tmp, fin)) in temps.iter().zip(&finals).enumerate() {
         if let Err(e) = std::fs::rename(tmp, fin) {
             for f in &finals[..k] {
@@ -314,7 +336,7 @@ pub fn write_photo_with(
         };
         let _ = std::fs::remove_file(dir.join(stale));
     }
-    tm.add("write, fsync, rename", t_write.elapsed().as_secs_f64());
+    tm.add("rename", t_write.elapsed().as_secs_f64());
     Ok(Written {
         photo: dir.join(photo_name),
         raw: dir.join("raw.png"),
