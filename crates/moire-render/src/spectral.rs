@@ -45,6 +45,13 @@ pub const TERM_CUT: f64 = 1e-7;
 /// dropped: the gradients correct ≈ 10⁻⁴ relative changes of the amplitudes, so far fewer of
 /// them matter than harmonics.
 pub const GRADIENT_CUT: f64 = 1e-6;
+/// A general tile whose drive, over every cell its pixels' blur reaches, departs from one affine
+/// function of the cell index by at most this (relative drive, full white = 1) per primary is
+/// evaluated by harmonics of that affine drive ([`Affine`]). The value of a pixel is a positive
+/// kernel summed over cells times their drive, so it changes by at most this fraction of its
+/// full-white value: ≈ 10⁻⁵ of full scale, far below 1 DN. Smooth content (gradients) passes;
+/// edges and texture do not.
+pub const AFFINE_CUT: f64 = 1e-5;
 /// SIMD lanes: pixels of one filter colour evaluated together.
 const LANES: usize = 8;
 /// Highest harmonic index + 1 of the power tables.
@@ -64,6 +71,8 @@ pub struct SpectralTimings {
     /// Pixels evaluated by harmonics, by the reference, and set to zero (every reach off the
     /// screen) inside the general tiles.
     pub general_pixels: [u64; 3],
+    /// General tiles evaluated by the harmonics of an affine drive ([`AFFINE_CUT`]).
+    pub affine_tiles: u64,
 }
 
 /// Per-render constants.
@@ -75,6 +84,8 @@ struct Frame<'a> {
     rot: Vec<[[[f64; 2]; 2 * KN - 1]; KN]>,
     /// Per filter colour k and primary p: crosstalk / subpixel area.
     mix: [[f64; 3]; 3],
+    /// Per primary: the subpixel centre `[cx, cy]` in its cell (cells).
+    centre: [[f64; 2]; 3],
     /// The CPU runs AVX2 ([`eval_lanes_best`]).
     avx2: bool,
 }
@@ -118,6 +129,7 @@ fn integrate(setup: &Setup, avx2: bool) -> Result<(Vec<f32>, SpectralTimings), R
         for k in 0..2 {
             tm.harmonics[k] += p.harmonics[k];
         }
+        tm.affine_tiles += p.affine_tiles;
     }
     tm.total_s = t0.elapsed().as_secs_f64();
     Ok((out, tm))
@@ -130,6 +142,8 @@ fn integrate(setup: &Setup, avx2: bool) -> Result<(Vec<f32>, SpectralTimings), R
 #[derive(Default)]
 struct Terms<const N: usize> {
     dc: f32,
+    /// `∂dc/∂u`, `∂dc/∂v` per pixel of offset (non-zero only for an affine drive).
+    dc_grad: [f32; 2],
     /// (ky, first term, end) per row.
     rows: Vec<(usize, usize, usize)>,
     kx: Vec<i32>,
@@ -141,6 +155,7 @@ struct Terms<const N: usize> {
 impl<const N: usize> Terms<N> {
     fn clear(&mut self) {
         self.dc = 0.0;
+        self.dc_grad = [0.0; 2];
         self.rows.clear();
         self.kx.clear();
         self.c.clear();
@@ -166,6 +181,15 @@ struct Model {
     /// Per primary and axis: the half-amplitudes `a_k` (`a_0` = the subpixel width), zero past
     /// the tile's harmonic count.
     amp: [[[f64; KN]; 2]; 3],
+    /// Per primary and axis: the odd part `b_k` of the first-moment series (see [`Affine`]),
+    /// damped like `amp`; filled only for an affine drive.
+    odd: [[[f64; KN]; 2]; 3],
+    /// Per primary and axis: the blur σ² in cells².
+    var: [[f64; 2]; 3],
+    /// The node's cell coordinates and Jacobian (cells/px) `[qx, qy, J00, J01, J10, J11]`.
+    at: [f64; 6],
+    /// Per node with `t ≥ 0`: its offset `a t` in pixels.
+    offset: Vec<f64>,
     /// Per node with `t ≥ 0`, column (0: `f_u`, 1: `f_v`) and axis: `e^{2πi J[ax][col] a t}^k`.
     pw: Vec<[[[[f64; 2]; KN]; 2]; 2]>,
     /// Weight of each such node in `G`: `2 w` (`w` for the middle node of an odd rule).
@@ -176,6 +200,10 @@ impl Model {
     fn new() -> Model {
         Model {
             amp: [[[0.0; KN]; 2]; 3],
+            odd: [[[0.0; KN]; 2]; 3],
+            var: [[0.0; 2]; 3],
+            at: [0.0; 6],
+            offset: Vec::new(),
             pw: Vec::new(),
             gw: Vec::new(),
         }
@@ -183,23 +211,32 @@ impl Model {
 
     /// Sets the model from a node's footprint values ([`crate::gpu::footprint_values`]) with
     /// `k[p][ax]` harmonics.
-    fn set(&mut self, frame: &Frame<'_>, node: &[f64; 10], k: &[[usize; 2]; 3]) {
+    fn set(&mut self, frame: &Frame<'_>, node: &[f64; 10], k: &[[usize; 2]; 3], affine: bool) {
         let s = frame.setup;
         let jq = [[node[2], node[3]], [node[4], node[5]]];
+        self.at = [node[0], node[1], node[2], node[3], node[4], node[5]];
         for p in 0..3 {
             for ax in 0..2 {
                 let sc = node[6 + p] * blur_norm(jq[ax][0], jq[ax][1]);
+                self.var[p][ax] = sc * sc;
                 let beta = 2.0 * std::f64::consts::PI.powi(2) * sc * sc;
                 let a = &mut self.amp[p][ax];
                 *a = [0.0; KN];
                 a[0] = frame.harmonics.width[p][ax];
+                let b = &mut self.odd[p][ax];
+                *b = [0.0; KN];
+                let h = 0.5 * frame.harmonics.width[p][ax];
                 // exp(−βk²) by the ratio recurrence.
                 let e = (-beta).exp();
-                let (mut g, mut r) = (1.0, e);
+                let (mut g, mut rr) = (1.0, e);
                 for kk in 1..=k[p][ax] {
-                    g *= r;
-                    r *= e * e;
+                    g *= rr;
+                    rr *= e * e;
                     a[kk] = 0.5 * frame.harmonics.amp[p][ax][kk] * g;
+                    if affine {
+                        let om = std::f64::consts::TAU * kk as f64;
+                        b[kk] = -2.0 * ((om * h).sin() / (om * om) - h * (om * h).cos() / om) * g;
+                    }
                 }
             }
         }
@@ -207,8 +244,10 @@ impl Model {
         let half: Vec<(f64, f64)> = s.nodes.iter().copied().filter(|n| n.0 >= 0.0).collect();
         self.pw.resize(half.len(), [[[[0.0; 2]; KN]; 2]; 2]);
         self.gw.clear();
+        self.offset.clear();
         for (i, &(t, w)) in half.iter().enumerate() {
             self.gw.push(if t == 0.0 { w } else { 2.0 * w });
+            self.offset.push(s.aperture_px * t);
             for col in 0..2 {
                 for ax in 0..2 {
                     let z = cis_turns(jq[ax][col] * s.aperture_px * t);
@@ -220,6 +259,61 @@ impl Model {
                 }
             }
         }
+    }
+
+    /// The aperture rule's transfer `G(f)` and its first moment `H(f) = Σ_n w_n (a t_n)
+    /// sin(2π f a t_n)` (so that `Σ_n w_n (a t_n) e^{2πi f a t_n} = i H`) at
+    /// `f = kx J[0][col] + ky J[1][col]`.
+    fn gh(&self, kx: i64, ky: usize, col: usize) -> (f64, f64) {
+        let ukx = kx.unsigned_abs() as usize;
+        let (mut g, mut h) = (0.0, 0.0);
+        for ((table, w), t) in self.pw.iter().zip(&self.gw).zip(&self.offset) {
+            let x = table[col][0][ukx];
+            let xi = if kx < 0 { -x[1] } else { x[1] };
+            let y = table[col][1][ky];
+            g += w * (x[0] * y[0] - xi * y[1]);
+            h += w * t * (x[0] * y[1] + xi * y[0]);
+        }
+        (g, h)
+    }
+
+    /// Per primary, the coefficients of the harmonic `(kx, ky)` that multiply the drive
+    /// gradient of an affine drive, per axis `[x, y]` (see [`Affine`]): with `z = 2 ax ay G_u
+    /// G_v R` the flat coefficient ([`Model::primaries`]),
+    /// `y_ax = 2 R [ax ay (i 2π k_ax σ_ax² G_u G_v + i (J[ax][0] H_u G_v + J[ax][1] G_u H_v))
+    /// − G_u G_v P_ax]`, `P_x = cx ax ay + i bx ay`, `P_y = cy ax ay + i ax by`.
+    fn affine_primaries(&self, frame: &Frame<'_>, kx: i64, ky: usize) -> [[[f64; 2]; 2]; 3] {
+        let ukx = kx.unsigned_abs() as usize;
+        let (g0, h0) = self.gh(kx, ky, 0);
+        let (g1, h1) = self.gh(kx, ky, 1);
+        let gg = g0 * g1;
+        let i = (kx + FOURIER_K_MAX as i64) as usize;
+        let j = [[self.at[2], self.at[3]], [self.at[4], self.at[5]]];
+        let kv = [kx as f64, ky as f64];
+        [0, 1, 2].map(|p| {
+            let r = frame.rot[p][ky][i];
+            let (ax, ay) = (self.amp[p][0][ukx], self.amp[p][1][ky]);
+            let bx = if kx < 0 {
+                -self.odd[p][0][ukx]
+            } else {
+                self.odd[p][0][ukx]
+            };
+            let by = self.odd[p][1][ky];
+            let c = frame.centre[p];
+            [0, 1].map(|a| {
+                // The bracket as re + i im.
+                let moment = j[a][0] * h0 * g1 + j[a][1] * g0 * h1;
+                let blur = std::f64::consts::TAU * kv[a] * self.var[p][a] * gg;
+                let (pr, pi) = if a == 0 {
+                    (c[0] * ax * ay, bx * ay)
+                } else {
+                    (c[1] * ax * ay, ax * by)
+                };
+                let re = -gg * pr;
+                let im = ax * ay * (blur + moment) - gg * pi;
+                [2.0 * (re * r[0] - im * r[1]), 2.0 * (re * r[1] + im * r[0])]
+            })
+        })
     }
 
     /// The aperture rule's transfer `G(f)` at `f = kx J[0][col] + ky J[1][col]`.
@@ -255,13 +349,45 @@ struct Anchor<'n> {
     u: &'n [f64; 10],
     v: &'n [f64; 10],
     spacing: [f64; 2],
+    /// The nodes `spacing` to the anchor's left and above it: the gradients are then central
+    /// differences (used for an affine drive, whose coefficients vary across the tile by the
+    /// drive's change times the amplitudes' change, a product a one-sided difference misses
+    /// twice as much at the far side).
+    back: Option<(&'n [f64; 10], &'n [f64; 10])>,
+}
+
+/// An affine drive over a tile's reach, per primary: `d(c) = d_ref + g · (c − c_ref)` at cell
+/// index `c` (the drive of the cell `[i, i + 1) × [j, j + 1)`).
+///
+/// Exact algebra, as for a flat drive: with `S(r) = Σ_c s(r − c)` the raster of one primary
+/// (`s` its subpixel box) and `T(r) = Σ_c (r − c) s(r − c)` its first moment (1-periodic too),
+/// `Σ_c d(c) s(r − c) = (d_ref + g·(r − c_ref)) S(r) − g·T(r)`. The Gaussian blur of `r·S` is
+/// `r (G∗S) + σ² ∇(G∗S)`, and the aperture rule of `(r − q₀)·X(r)` is, per harmonic, the
+/// rule's first moment `i H(f)` times `J`. So each harmonic gains a coefficient linear in
+/// `g` ([`Model::affine_primaries`]), and the flat coefficient takes the drive at the pixel
+/// (`d_ref + g·(q₀ − c_ref)`, linear across the tile: carried by the gradients). The series of
+/// `T` per axis: `P_k = ∫ t e^{−2πikt} dt` over the box `[c − h, c + h]`
+/// `= e^{−2πikc} (c a_k + i b_k)`, `a_k = sin(ωh)/(ω/2)`… as in [`Harmonics`], and
+/// `b_k = −2 (sin(ωh)/ω² − h cos(ωh)/ω)`, `ω = 2πk`.
+#[derive(Debug, Clone, Copy)]
+struct Affine {
+    c_ref: [f64; 2],
+    d_ref: [f64; 3],
+    g: [[f64; 2]; 3],
+}
+
+impl Affine {
+    /// The drive of primary `p` at cell coordinates `q`.
+    fn at(&self, p: usize, q: [f64; 2]) -> f64 {
+        self.d_ref[p] + self.g[p][0] * (q[0] - self.c_ref[0]) + self.g[p][1] * (q[1] - self.c_ref[1])
+    }
 }
 
 /// Per-worker buffers, reused from tile to tile.
 struct Scratch {
     terms: [Terms<2>; 3],
     grads: [Terms<4>; 3],
-    models: [Model; 3],
+    models: [Model; 5],
     powers: Box<Powers>,
     /// Per filter colour: (output index, qx, qy, relative illumination, du, dv).
     pixels: [Vec<(usize, [f32; 5])>; 3],
@@ -274,7 +400,7 @@ impl Scratch {
         Scratch {
             terms: Default::default(),
             grads: Default::default(),
-            models: [Model::new(), Model::new(), Model::new()],
+            models: std::array::from_fn(|_| Model::new()),
             powers: Powers::new(),
             pixels: Default::default(),
             drive: [0.0; 3],
@@ -309,12 +435,17 @@ impl<'a> Frame<'a> {
         }
         let mix = [0, 1, 2]
             .map(|k| [0, 1, 2].map(|p| setup.crosstalk[k][p] / setup.screen.rects[p].area()));
+        let centre = setup
+            .screen
+            .rects
+            .map(|r| [0.5 * (r.x0 + r.x1), 0.5 * (r.y0 + r.y1)]);
         Frame {
             setup,
             harmonics,
             classifier: Classifier::new(setup),
             rot,
             mix,
+            centre,
             avx2,
         }
     }
@@ -361,8 +492,9 @@ impl<'a> Frame<'a> {
                         u: &right.1[5],
                         v: &nodes[8],
                         spacing: [TILE as f64, my],
+                        back: None,
                     };
-                    if self.tile_terms(&anchor, &mut sc, &mut st) {
+                    if self.tile_terms(&anchor, None, &mut sc, &mut st) {
                         st.tiles[1] += 2;
                         self.eval_tile(&nodes, tile, [2.0 * mx, my], rows, &mut sc, None)?;
                         let (rt, rn, _) = &right;
@@ -373,19 +505,39 @@ impl<'a> Frame<'a> {
                 }
                 next = Some(right);
             }
-            let anchor = Anchor {
+            let mut anchor = Anchor {
                 at: &nodes[4],
                 u: &nodes[5],
                 v: &nodes[7],
                 spacing: [mx, my],
+                back: None,
             };
+            let affine = if class == TileClass::General {
+                self.affine_fit(&nodes)
+            } else {
+                None
+            };
+            if affine.is_some() {
+                anchor.back = Some((&nodes[3], &nodes[1]));
+            }
+            if let Some(a) = &affine
+                && self.tile_terms(&anchor, Some(a), &mut sc, &mut st)
+            {
+                // Smooth content: the whole tile from the harmonics of its affine drive.
+                st.tiles[2] += 1;
+                st.affine_tiles += 1;
+                st.general_pixels[0] += (tile[2] * nh) as u64;
+                self.eval_tile(&nodes, tile, [mx, my], rows, &mut sc, None)?;
+                tx += 1;
+                continue;
+            }
             match class {
                 TileClass::Zero => st.tiles[0] += 1,
-                TileClass::Fourier if self.tile_terms(&anchor, &mut sc, &mut st) => {
+                TileClass::Fourier if self.tile_terms(&anchor, None, &mut sc, &mut st) => {
                     st.tiles[1] += 1;
                     self.eval_tile(&nodes, tile, [mx, my], rows, &mut sc, None)?;
                 }
-                TileClass::General if self.tile_terms(&anchor, &mut sc, &mut st) => {
+                TileClass::General if self.tile_terms(&anchor, None, &mut sc, &mut st) => {
                     // The screen's border, or an edge of the content: the pixels whose every
                     // primary the reference itself sums by the Fourier series, with the drive of
                     // the tile's harmonics, go to the harmonics.
@@ -428,6 +580,73 @@ impl<'a> Frame<'a> {
         })
     }
 
+    /// The affine drive of a general tile when its content is smooth: every cell that any of
+    /// its pixels' blur and aperture reach (taken over its nine footprint nodes, plus the
+    /// classifier's margin) lies on the screen, and per primary the drive there departs from
+    /// one affine function of the cell index by at most [`AFFINE_CUT`] (the slope from the
+    /// range's ends through its centre, the offset centred between the extreme residuals).
+    fn affine_fit(&self, nodes: &[[f64; 10]; 9]) -> Option<Affine> {
+        let s = self.setup;
+        let d = s.screen.drive.as_ref()?;
+        let [w, h] = s.screen.resolution_px.map(i64::from);
+        let tm = s.aperture_px * s.nodes.first().map_or(0.0, |n| n.0.abs());
+        let (mut lo_c, mut hi_c) = ([i64::MAX; 2], [i64::MIN; 2]);
+        for n in nodes {
+            for p in 0..3 {
+                if !(n[6 + p] > 0.0) {
+                    return None;
+                }
+                let r = s.screen.rects[p];
+                let (lo, hi) = ([r.x0, r.y0], [r.x1, r.y1]);
+                for ax in 0..2 {
+                    let (ja, jb) = (n[2 + 2 * ax], n[3 + 2 * ax]);
+                    let sc = n[6 + p] * blur_norm(ja, jb);
+                    let reach = REACH_SIGMAS * sc + tm * (ja.abs() + jb.abs()) + CLASS_MARGIN_CELLS;
+                    lo_c[ax] = lo_c[ax].min((n[ax] - reach - hi[ax]).floor() as i64);
+                    hi_c[ax] = hi_c[ax].max((n[ax] + reach - lo[ax]).floor() as i64);
+                }
+            }
+        }
+        let ([i0, j0], [i1, j1]) = (lo_c, hi_c);
+        if i0 < 0 || j0 < 0 || i1 >= w || j1 >= h {
+            return None;
+        }
+        let (ic, jc) = ((i0 + i1) / 2, (j0 + j1) / 2);
+        let at = |i: i64, j: i64, p: usize| d[(j * w + i) as usize][p] as f64;
+        let mut fit = Affine {
+            c_ref: [ic as f64, jc as f64],
+            d_ref: [0.0; 3],
+            g: [[0.0; 2]; 3],
+        };
+        for p in 0..3 {
+            let gx = if i1 > i0 {
+                (at(i1, jc, p) - at(i0, jc, p)) / (i1 - i0) as f64
+            } else {
+                0.0
+            };
+            let gy = if j1 > j0 {
+                (at(ic, j1, p) - at(ic, j0, p)) / (j1 - j0) as f64
+            } else {
+                0.0
+            };
+            let base = at(ic, jc, p);
+            let (mut rmin, mut rmax) = (f64::INFINITY, f64::NEG_INFINITY);
+            for j in j0..=j1 {
+                for i in i0..=i1 {
+                    let r = at(i, j, p) - base - gx * (i - ic) as f64 - gy * (j - jc) as f64;
+                    rmin = rmin.min(r);
+                    rmax = rmax.max(r);
+                }
+            }
+            if rmax - rmin > 2.0 * AFFINE_CUT {
+                return None;
+            }
+            fit.d_ref[p] = base + 0.5 * (rmin + rmax);
+            fit.g[p] = [gx, gy];
+        }
+        Some(fit)
+    }
+
     /// The drive (per primary) of the cells under two footprint nodes: one value when uniform.
     fn same_drive(&self, a: &[f64; 10], b: &[f64; 10]) -> bool {
         let s = &self.setup.screen;
@@ -465,17 +684,24 @@ impl<'a> Frame<'a> {
     /// The harmonic coefficients per filter colour at an anchor node, and their gradients from
     /// the anchor's right and lower nodes; `false` when a primary at the anchor has no PSF or
     /// needs more harmonics than the Fourier path has (the tile then goes to the reference).
-    fn tile_terms(&self, anchor: &Anchor<'_>, sc: &mut Scratch, st: &mut SpectralTimings) -> bool {
+    fn tile_terms(
+        &self,
+        anchor: &Anchor<'_>,
+        affine: Option<&Affine>,
+        sc: &mut Scratch,
+        st: &mut SpectralTimings,
+    ) -> bool {
         let s = self.setup;
         let c = anchor.at;
         let (oi, oj) = (c[0].floor(), c[1].floor());
         let mut k = [[0usize; 2]; 3];
         let mut drive = [0.0f64; 3];
         for p in 0..3 {
-            drive[p] = match &s.screen.drive {
-                None => s.screen.uniform[p] as f64,
+            drive[p] = match (&s.screen.drive, affine) {
+                (None, _) => s.screen.uniform[p] as f64,
+                (Some(_), Some(a)) => a.at(p, [c[0], c[1]]),
                 // Flat over the tile's reach (the classifier checked): the centre cell's value.
-                Some(_) => s.screen.drive_at(oi as i64, oj as i64)[p] as f64,
+                (Some(_), None) => s.screen.drive_at(oi as i64, oj as i64)[p] as f64,
             };
             for ax in 0..2 {
                 let sigma = c[6 + p] * blur_norm(c[2 + 2 * ax], c[3 + 2 * ax]);
@@ -486,60 +712,172 @@ impl<'a> Frame<'a> {
             }
         }
         sc.drive = drive.map(|d| d as f32);
-        let [m0, mu, mv] = &mut sc.models;
-        m0.set(self, c, &k);
-        mu.set(self, anchor.u, &k);
-        mv.set(self, anchor.v, &k);
+        let [m0, mu, mv, mub, mvb] = &mut sc.models;
+        m0.set(self, c, &k, affine.is_some());
+        mu.set(self, anchor.u, &k, affine.is_some());
+        mv.set(self, anchor.v, &k, affine.is_some());
+        if let Some((ub, vb)) = anchor.back {
+            mub.set(self, ub, &k, affine.is_some());
+            mvb.set(self, vb, &k, affine.is_some());
+        }
+        let (mub, mvb) = (&*mub, &*mvb);
+        let central = anchor.back.is_some();
         let spacing = anchor.spacing;
+        // The drive at the three model nodes (one value for a flat drive).
+        let node_drive = |n: &[f64; 10]| match affine {
+            Some(a) => [0, 1, 2].map(|p| a.at(p, [n[0], n[1]])),
+            None => drive,
+        };
+        let (d0, du_, dv_) = (drive, node_drive(anchor.u), node_drive(anchor.v));
+        let (dub, dvb) = match anchor.back {
+            Some((ub, vb)) => (node_drive(ub), node_drive(vb)),
+            None => (d0, d0),
+        };
+        let g = affine.map_or([[0.0; 2]; 3], |a| a.g);
         let weights: [[f64; 3]; 3] =
             [0, 1, 2].map(|k| [0, 1, 2].map(|p| self.mix[k][p] * drive[p]));
         let wmax = [0, 1, 2].map(|p| (0..3).map(|k| weights[k][p].abs()).fold(0.0, f64::max));
-        for (col, (t, g)) in sc.terms.iter_mut().zip(sc.grads.iter_mut()).enumerate() {
+        // DC per colour at a node of drive `d`: `Σ_p m_p (d_p wx wy − g_p · T₀)`,
+        // `T₀ = wx wy (cx, cy)`.
+        let dc = |col: usize, d: &[f64; 3]| -> f64 {
+            if affine.is_none() {
+                return (0..3)
+                    .map(|p| weights[col][p] * m0.amp[p][0][0] * m0.amp[p][1][0])
+                    .sum::<f64>();
+            }
+            (0..3)
+                .map(|p| {
+                    let area = m0.amp[p][0][0] * m0.amp[p][1][0];
+                    let [cx, cy] = self.centre[p];
+                    self.mix[col][p] * area * (d[p] - g[p][0] * cx - g[p][1] * cy)
+                })
+                .sum()
+        };
+        for (col, (t, gr)) in sc.terms.iter_mut().zip(sc.grads.iter_mut()).enumerate() {
             t.clear();
-            g.clear();
-            t.dc = (0..3)
-                .map(|p| weights[col][p] * m0.amp[p][0][0] * m0.amp[p][1][0])
-                .sum::<f64>() as f32;
+            gr.clear();
+            let at = dc(col, &d0);
+            t.dc = at as f32;
+            if affine.is_some() {
+                let (bu, bv, span) = if central {
+                    (dc(col, &dub), dc(col, &dvb), [2.0 * spacing[0], 2.0 * spacing[1]])
+                } else {
+                    (at, at, spacing)
+                };
+                t.dc_grad = [
+                    ((dc(col, &du_) - bu) / span[0]) as f32,
+                    ((dc(col, &dv_) - bv) / span[1]) as f32,
+                ];
+            }
         }
         let kmax = [0, 1].map(|ax| (0..3).map(|p| k[p][ax]).max().unwrap_or(0));
-        // 2 |a_x a_y| w bounds each primary's term (|G| ≤ 1): rows and terms that cannot pass
-        // the cut skip the transfer functions.
+        // 2 |a_x a_y| w bounds each primary's flat term (|G| ≤ 1): rows and terms that cannot
+        // pass the cut skip the transfer functions. (An affine drive's terms have no such
+        // bound here: every harmonic is computed.)
         let bx = [0, 1, 2].map(|p| m0.amp[p][0].map(|a| (2.0 * a * wmax[p]).abs()));
         let bx_max = bx.map(|b| b.iter().fold(0.0f64, |m, &v| m.max(v)));
+        let bounded = affine.is_none();
+        let mut curvature = [0.0f64; 3];
+        // For an affine drive, a bound of every colour's coefficient of harmonic (kx, ky) from
+        // |G| ≤ 1 and |H| ≤ Σ_n w_n |a t_n| ([`Model::affine_primaries`]).
+        let h_max: f64 = m0.gw.iter().zip(&m0.offset).map(|(w, t)| w * t.abs()).sum();
+        let mix_max = [0, 1, 2].map(|p| (0..3).map(|k| self.mix[k][p].abs()).fold(0.0, f64::max));
+        let jabs = [m0.at[2].abs() + m0.at[3].abs(), m0.at[4].abs() + m0.at[5].abs()];
+        let affine_bound = |kx: i64, ky: usize| -> f64 {
+            let ukx = kx.unsigned_abs() as usize;
+            let kv = [ukx as f64, ky as f64];
+            (0..3)
+                .map(|p| {
+                    let (ax, ay) = (m0.amp[p][0][ukx].abs(), m0.amp[p][1][ky].abs());
+                    let odd = [m0.odd[p][0][ukx].abs() * ay, ax * m0.odd[p][1][ky].abs()];
+                    let mut b = ax * ay * drive[p].abs();
+                    for a in 0..2 {
+                        let moments = std::f64::consts::TAU * kv[a] * m0.var[p][a]
+                            + jabs[a] * h_max
+                            + self.centre[p][a].abs();
+                        b += g[p][a].abs() * (ax * ay * moments + odd[a]);
+                    }
+                    2.0 * mix_max[p] * b
+                })
+                .sum()
+        };
         for ky in 0..=kmax[1] {
             let ay = [0, 1, 2].map(|p| m0.amp[p][1][ky].abs());
-            if (0..3).map(|p| bx_max[p] * ay[p]).sum::<f64>() < TERM_CUT {
+            if bounded && (0..3).map(|p| bx_max[p] * ay[p]).sum::<f64>() < TERM_CUT {
                 continue;
             }
             let kx_lo = if ky == 0 { 1 } else { -(kmax[0] as i64) };
             for kx in kx_lo..=kmax[0] as i64 {
                 let ukx = kx.unsigned_abs() as usize;
                 let bound = bx[0][ukx] * ay[0] + bx[1][ukx] * ay[1] + bx[2][ukx] * ay[2];
-                if bound < TERM_CUT {
+                if bounded && bound < TERM_CUT {
                     continue;
                 }
-                let z0 = m0.primaries(self, kx, ky);
-                let mut zg: Option<([[f64; 2]; 3], [[f64; 2]; 3])> = None;
+                if !bounded && affine_bound(kx, ky) < TERM_CUT {
+                    continue;
+                }
+                // Per model: the flat coefficients per primary and, for an affine drive, the
+                // gradient ones.
+                let coefs = |m: &Model| {
+                    let z = m.primaries(self, kx, ky);
+                    let y = if bounded {
+                        [[[0.0; 2]; 2]; 3]
+                    } else {
+                        m.affine_primaries(self, kx, ky)
+                    };
+                    (z, y)
+                };
+                let c0s = coefs(m0);
+                let mut cuv: Option<(_, _, Option<(_, _)>)> = None;
                 for col in 0..3 {
-                    let mix = |z: &[[f64; 2]; 3]| {
+                    let mix = |(z, y): &([[f64; 2]; 3], [[[f64; 2]; 2]; 3]), d: &[f64; 3]| {
                         let mut v = [0.0f64; 2];
+                        if bounded {
+                            // A flat drive: `d` is the tile's drive, as in `weights`.
+                            for p in 0..3 {
+                                v[0] += weights[col][p] * z[p][0];
+                                v[1] += weights[col][p] * z[p][1];
+                            }
+                            return v;
+                        }
                         for p in 0..3 {
-                            v[0] += weights[col][p] * z[p][0];
-                            v[1] += weights[col][p] * z[p][1];
+                            let m = self.mix[col][p];
+                            for ri in 0..2 {
+                                v[ri] += m
+                                    * (d[p] * z[p][ri] + g[p][0] * y[p][0][ri] + g[p][1] * y[p][1][ri]);
+                            }
                         }
                         v
                     };
-                    let c0 = mix(&z0);
+                    let c0 = mix(&c0s, &d0);
                     if c0[0].abs() + c0[1].abs() < TERM_CUT {
                         continue;
                     }
                     sc.terms[col].push(kx, ky, [c0[0] as f32, c0[1] as f32]);
-                    let (zu, zv) = zg.get_or_insert_with(|| {
-                        (mu.primaries(self, kx, ky), mv.primaries(self, kx, ky))
+                    let (zu, zv, zb) = cuv.get_or_insert_with(|| {
+                        let zb = central.then(|| (coefs(mub), coefs(mvb)));
+                        (coefs(mu), coefs(mv), zb)
                     });
-                    let (cu, cv) = (mix(zu), mix(zv));
-                    let du = [(cu[0] - c0[0]) / spacing[0], (cu[1] - c0[1]) / spacing[0]];
-                    let dv = [(cv[0] - c0[0]) / spacing[1], (cv[1] - c0[1]) / spacing[1]];
+                    let (cu, cv) = (mix(zu, &du_), mix(zv, &dv_));
+                    let (bu, bv, span) = match zb {
+                        Some((zub, zvb)) => (
+                            mix(zub, &dub),
+                            mix(zvb, &dvb),
+                            [2.0 * spacing[0], 2.0 * spacing[1]],
+                        ),
+                        None => (c0, c0, spacing),
+                    };
+                    if central {
+                        // What the linear model misses at the tile's edges: half the second
+                        // difference along each axis.
+                        for (c1, c2) in [(cu, bu), (cv, bv)] {
+                            curvature[col] += 0.5
+                                * ((c1[0] + c2[0] - 2.0 * c0[0]).abs()
+                                    + (c1[1] + c2[1] - 2.0 * c0[1]).abs());
+                        }
+                    }
+                    let du = [(cu[0] - bu[0]) / span[0], (cu[1] - bu[1]) / span[0]];
+                    let dv = [(cv[0] - bv[0]) / span[1], (cv[1] - bv[1]) / span[1]];
                     let reach = (du[0].abs() + du[1].abs()) * spacing[0]
                         + (dv[0].abs() + dv[1].abs()) * spacing[1];
                     if reach >= GRADIENT_CUT {
@@ -547,6 +885,11 @@ impl<'a> Frame<'a> {
                     }
                 }
             }
+        }
+        if curvature.iter().any(|&c| c > AFFINE_CUT) {
+            // The coefficients bend across the tile more than the linear model may ignore (a
+            // steep drive times amplitudes that change with the perspective).
+            return false;
         }
         for (t, g) in sc.terms.iter().zip(&sc.grads) {
             st.harmonics[0] += t.kx.len() as u64;
@@ -813,7 +1156,9 @@ fn eval_lanes(
         xi[kxn - k] = xi[kxn + k].map(|v| -v);
     }
     powers(&ey, kyn, yr, yi);
-    let mut acc = [t.dc; LANES];
+    let (du, dv) = (&lanes[2], &lanes[3]);
+    let mut acc: [f32; LANES] =
+        std::array::from_fn(|l| t.dc + t.dc_grad[0] * du[l] + t.dc_grad[1] * dv[l]);
     for &(ky, a, b) in &t.rows {
         let mut ir = [0.0f32; LANES];
         let mut ii = [0.0f32; LANES];
@@ -831,7 +1176,6 @@ fn eval_lanes(
             acc[l] += ir[l] * pr[l] - ii[l] * pi[l];
         }
     }
-    let (du, dv) = (&lanes[2], &lanes[3]);
     for &(ky, a, b) in &g.rows {
         let mut ir = [0.0f32; LANES];
         let mut ii = [0.0f32; LANES];
@@ -958,6 +1302,57 @@ mod tests {
                 "{extra:?}: max {max:.2e}, RMS {rms:.2e}"
             );
         }
+    }
+
+    /// Smooth content goes to the harmonics of its affine drive and agrees with the reference
+    /// as closely as flat content: the built-in gradient (sRGB-decoded ramp, its curvature within
+    /// [`AFFINE_CUT`] over a tile's reach), and, tilted and rolled, a synthetic ramp five times
+    /// steeper than the gradient's steepest part and sloped in y too, so that every term of the
+    /// affine expansion (drive at the pixel, blur moment, aperture moment, subpixel moment)
+    /// carries weight. Four times steeper again, the tiles' coefficients bend too much for the
+    /// linear model and the curvature gate sends every tile to the reference.
+    #[test]
+    fn affine_drive_matches_reference() {
+        let check = |s: &Setup, label: &str| {
+            let (fast, tm) = expected_electrons_timed(s).expect("fast");
+            let reference = s.expected_electrons_cpu().expect("reference");
+            let (mut max, mut sq) = (0.0f64, 0.0f64);
+            for (a, b) in fast.iter().zip(&reference) {
+                let d = (*a as f64 - *b as f64).abs() / s.full_well_e;
+                max = max.max(d);
+                sq += d * d;
+            }
+            let rms = (sq / fast.len() as f64).sqrt();
+            eprintln!("{label}: max {max:.2e}, RMS {rms:.2e}, affine tiles {}", tm.affine_tiles);
+            assert!(max < 2e-5 && rms < 5e-6, "{label}: max {max:.2e}, RMS {rms:.2e}");
+            tm.affine_tiles
+        };
+        let gradient = &["screen.content=\"gradient\"", "render.window_px=[1900,1400,128,128]"];
+        assert_eq!(check(&setup(gradient), "gradient"), 256);
+        let ramp = |slope: f64| {
+            let mut s = setup(&[
+                "screen.content=\"gradient\"",
+                "pose.roll_deg=17.0",
+                "pose.yaw_deg=9.0",
+                "render.window_px=[1900,1400,128,128]",
+            ]);
+            let [w, h] = s.screen.resolution_px.map(|v| v as usize);
+            let drive: Vec<[f32; 3]> = (0..w * h)
+                .map(|n| {
+                    let (i, j) = ((n % w) as f64 - 960.0, (n / w) as f64 - 540.0);
+                    [
+                        0.5 + slope * (1.0 * i - 0.5 * j),
+                        0.6 + slope * (-0.75 * i + 0.6 * j),
+                        0.4 + slope * (0.5 * i + 1.0 * j),
+                    ]
+                    .map(|v| v as f32)
+                })
+                .collect();
+            s.screen.drive = Some(drive);
+            s
+        };
+        assert!(check(&ramp(5e-3), "steep ramp") > 150);
+        assert_eq!(check(&ramp(2e-2), "steeper ramp"), 0);
     }
 
     /// The AVX2 and baseline evaluations give the same bits (no FMA contraction, independent
