@@ -53,18 +53,21 @@ pub mod timings;
 pub(crate) mod testutil {
     use crate::Setup;
 
-    /// The integral's set-up of `scenes/default.toml` with `extra` key overrides.
-    pub fn default_setup(extra: &[&str]) -> Setup {
+    /// `scenes/default.toml` with `extra` key overrides.
+    pub fn default_scene(extra: &[&str]) -> moire_model::Scene {
         let text = std::fs::read_to_string(concat!(
             env!("CARGO_MANIFEST_DIR"),
             "/../../scenes/default.toml"
         ))
         .expect("default scene");
         let ov: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
-        let scene =
-            moire_model::Scene::from_toml(&text, "default.toml", std::path::Path::new("."), &ov)
-                .expect("scene");
-        Setup::new(&scene).expect("setup")
+        moire_model::Scene::from_toml(&text, "default.toml", std::path::Path::new("."), &ov)
+            .expect("scene")
+    }
+
+    /// The integral's set-up of `scenes/default.toml` with `extra` key overrides.
+    pub fn default_setup(extra: &[&str]) -> Setup {
+        Setup::new(&default_scene(extra)).expect("setup")
     }
 }
 

@@ -910,15 +910,24 @@ impl Adc {
     /// what the full image draws there.
     pub fn convert(&self, electrons: &[f32], window: [u32; 4], image_width: u32) -> Vec<u16> {
         let [x0, y0, w, _] = window;
+        let index = |i: usize| {
+            let (x, y) = (
+                x0 as u64 + (i as u64 % w as u64),
+                y0 as u64 + (i as u64 / w as u64),
+            );
+            y * image_width as u64 + x
+        };
+        let fixed = if self.noise {
+            FixedPattern::for_window(self.fpn_seed, window, image_width, electrons.len(), &index)
+        } else {
+            None
+        };
         electrons
             .par_iter()
             .enumerate()
             .map(|(i, &e)| {
-                let (x, y) = (
-                    x0 as u64 + (i as u64 % w as u64),
-                    y0 as u64 + (i as u64 / w as u64),
-                );
-                self.pixel(e as f64, y * image_width as u64 + x)
+                let fp = fixed.as_ref().map(|t| (t.prnu[i], t.dsnu[i]));
+                self.pixel_with(e as f64, index(i), fp)
             })
             .collect()
     }
@@ -926,14 +935,22 @@ impl Adc {
     /// One pixel: expected signal electrons `e` at full-image index `index` → DN.
     #[inline]
     pub fn pixel(&self, e: f64, index: u64) -> u16 {
+        self.pixel_with(e, index, None)
+    }
+
+    /// [`Adc::pixel`], with the pixel's fixed-pattern normals (PRNU, DSNU) when already drawn.
+    #[inline]
+    fn pixel_with(&self, e: f64, index: u64, fixed: Option<(f64, f64)>) -> u16 {
         let mut e = e.max(0.0);
         if self.noise {
             if self.prnu_frac > 0.0 {
-                e *= (1.0 + self.prnu_frac * normal(self.fpn_seed, index, draw::PRNU)).max(0.0);
+                let z = fixed.map_or_else(|| normal(self.fpn_seed, index, draw::PRNU), |f| f.0);
+                e *= (1.0 + self.prnu_frac * z).max(0.0);
             }
             e = poisson(e + self.dark_e, self.seed, index);
             if self.dsnu_e > 0.0 {
-                e += self.dsnu_e * normal(self.fpn_seed, index, draw::DSNU);
+                let z = fixed.map_or_else(|| normal(self.fpn_seed, index, draw::DSNU), |f| f.1);
+                e += self.dsnu_e * z;
             }
         }
         e = e.min(self.full_well_e);
@@ -946,9 +963,124 @@ impl Adc {
     }
 }
 
+/// The camera's fixed-pattern draws of one window: the PRNU and DSNU standard normals of every
+/// pixel. They are the same numbers in every photo of that camera (keyed by its `fpn_seed`),
+/// so a process that renders a window twice (a dataset, a bench, a sweep) keeps them for the
+/// renders after: half of the noise chain's draws. The values are the ones [`normal`] gives,
+/// so the photo's bytes do not depend on whether they were kept.
+pub(crate) struct FixedPattern {
+    key: FixedPatternKey,
+    prnu: Vec<f64>,
+    dsnu: Vec<f64>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct FixedPatternKey {
+    fpn_seed: u64,
+    window: [u32; 4],
+    image_width: u32,
+}
+
+/// The last window's fixed pattern: nothing, its key once seen (a single render keeps nothing),
+/// or the draws once the same window comes again.
+enum FixedPatternCache {
+    Empty,
+    Seen(FixedPatternKey),
+    Kept(std::sync::Arc<FixedPattern>),
+}
+
+static FIXED_PATTERN: std::sync::Mutex<FixedPatternCache> =
+    std::sync::Mutex::new(FixedPatternCache::Empty);
+
+impl FixedPattern {
+    /// Frames larger than this (px) keep nothing: 16 bytes a pixel would put a 48 MP frame's
+    /// render over its memory budget.
+    const MAX_PIXELS: usize = 1 << 25;
+
+    /// The kept draws of this window when it was rendered before in this process; `None` the
+    /// first time (the draws are then made inline, pixel by pixel).
+    fn for_window(
+        fpn_seed: u64,
+        window: [u32; 4],
+        image_width: u32,
+        pixels: usize,
+        index: &(dyn Fn(usize) -> u64 + Sync),
+    ) -> Option<std::sync::Arc<FixedPattern>> {
+        if pixels > Self::MAX_PIXELS {
+            return None;
+        }
+        let key = FixedPatternKey {
+            fpn_seed,
+            window,
+            image_width,
+        };
+        {
+            let mut cache = FIXED_PATTERN.lock().unwrap_or_else(|e| e.into_inner());
+            match &*cache {
+                FixedPatternCache::Kept(t) if t.key == key => return Some(t.clone()),
+                FixedPatternCache::Seen(k) if *k == key => {}
+                _ => {
+                    *cache = FixedPatternCache::Seen(key);
+                    return None;
+                }
+            }
+        }
+        let draws = |d: u64| -> Vec<f64> {
+            (0..pixels)
+                .into_par_iter()
+                .map(|i| normal(fpn_seed, index(i), d))
+                .collect()
+        };
+        let t = std::sync::Arc::new(FixedPattern {
+            key,
+            prnu: draws(draw::PRNU),
+            dsnu: draws(draw::DSNU),
+        });
+        *FIXED_PATTERN.lock().unwrap_or_else(|e| e.into_inner()) = FixedPatternCache::Kept(t.clone());
+        Some(t)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A window's fixed pattern, kept for the renders after its first, holds the draws made
+    /// inline, so the DN do not depend on whether it was kept.
+    #[test]
+    fn kept_fixed_pattern_gives_the_inline_bytes() {
+        let scene = crate::testutil::default_scene(&[
+            "sensor.noise=true",
+            "render.window_px=[100,200,64,48]",
+        ]);
+        let setup = Setup::new(&scene).expect("setup");
+        let adc = Adc::new(&scene, &setup);
+        assert!(adc.prnu_frac > 0.0 && adc.dsnu_e > 0.0);
+        let window = setup.window_px;
+        let width = scene.camera.output_size_px()[0];
+        let index = |i: usize| (200 + i as u64 / 64) * width as u64 + 100 + i as u64 % 64;
+        let electrons: Vec<f32> = (0..64 * 48).map(|i| 20.0 + (i % 97) as f32 * 60.0).collect();
+        let inline: Vec<u16> = electrons
+            .iter()
+            .enumerate()
+            .map(|(i, &e)| adc.pixel(e as f64, index(i)))
+            .collect();
+        // Other tests may take the one-window cache in between: ask until it is kept.
+        let mut kept = None;
+        for _ in 0..20 {
+            assert_eq!(adc.convert(&electrons, window, width), inline);
+            kept = FixedPattern::for_window(adc.fpn_seed, window, width, electrons.len(), &index);
+            if kept.is_some() {
+                break;
+            }
+        }
+        let kept = kept.expect("the fixed pattern is kept on the window's second render");
+        for i in 0..electrons.len() {
+            assert_eq!(kept.prnu[i], normal(adc.fpn_seed, index(i), draw::PRNU));
+            assert_eq!(kept.dsnu[i], normal(adc.fpn_seed, index(i), draw::DSNU));
+        }
+        assert_eq!(adc.convert(&electrons, window, width), inline);
+    }
 
     #[test]
     fn clip_area_of_unit_square_pieces() {
