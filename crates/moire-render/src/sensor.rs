@@ -225,7 +225,14 @@ impl Setup {
             Some(_) => None,
         };
         let Some(d) = drive else {
-            return self.psf_aperture_general::<E>(q0, jq, s[0], s[1], p);
+            let profile = match &self.screen.drive {
+                Some(v) => DriveProfile::of(v, res, range, p),
+                None => None,
+            };
+            return match profile {
+                Some(pr) => self.psf_aperture_profile::<E>(h, phases, q0, jq, s, p, &pr),
+                None => self.psf_aperture_general::<E>(q0, jq, s[0], s[1], p),
+            };
         };
         if d == 0.0 {
             return 0.0;
@@ -301,6 +308,82 @@ impl Setup {
             m0 += len;
         }
         d as f64 * acc
+    }
+
+    /// [`Setup::psf_aperture`] where the drive over the reach depends on one cell index only
+    /// (`pr`: a column profile near a vertical edge or for a horizontal ramp, a row profile near
+    /// a horizontal edge): the double sum over cells separates into the profile-weighted erf
+    /// steps along that axis times the other axis's raster, from its Fourier series away from
+    /// the screen's border and from its screen-clamped erf steps near it. The same integral as
+    /// the double sum, with one axis's steps instead of two and no product over cells.
+    #[allow(clippy::too_many_arguments)]
+    fn psf_aperture_profile<E: Erf>(
+        &self,
+        h: &Harmonics,
+        phases: &mut Option<NodePhases>,
+        q0: [f64; 2],
+        jq: [[f64; 2]; 2],
+        s: [f64; 2],
+        p: usize,
+        pr: &DriveProfile,
+    ) -> f64 {
+        let rect = self.screen.rects[p];
+        let lo = [rect.x0, rect.y0];
+        let hi = [rect.x1, rect.y1];
+        let res = self.screen.resolution_px.map(i64::from);
+        let a = self.aperture_px;
+        let (va, ot) = (pr.axis, 1 - pr.axis);
+        // The other axis: its harmonics when every cell it reaches is on the screen.
+        let tm = a * self.nodes[0].0.abs();
+        let b = tm * (jq[ot][0].abs() + jq[ot][1].abs());
+        let reach = REACH_SIGMAS * s[ot];
+        let inside = (q0[ot] - b - reach - hi[ot]).floor() as i64 >= 0
+            && ((q0[ot] + b + reach - lo[ot]).floor() as i64) < res[ot];
+        let terms = if inside { fourier_terms(s[ot]) } else { None };
+        let mut coef = [0.0f64; FOURIER_K_MAX + 1];
+        let mut zv = [[0.0f64; 2]; MAX_NODES];
+        let ph = terms.map(|k| {
+            damped_amplitudes(&h.amp[p][ot], s[ot], k, &mut coef);
+            let ph = &*phases.get_or_insert_with(|| self.node_phases(q0, jq));
+            let z0 = cmul(ph.z[ot], h.rot[p][ot]);
+            for (zb, &bb) in zv.iter_mut().zip(&ph.b[ot]).take(self.nodes.len()) {
+                *zb = cmul(z0, bb);
+            }
+            ph
+        });
+        let mut acc = 0.0;
+        for (v, &(tv, wv)) in self.nodes.iter().enumerate() {
+            for (u, &(tu, wu)) in self.nodes.iter().enumerate() {
+                let (du, dv) = (a * tu, a * tv);
+                let t = [
+                    q0[0] + jq[0][0] * du + jq[0][1] * dv,
+                    q0[1] + jq[1][0] * du + jq[1][1] * dv,
+                ];
+                let other = match (terms, ph) {
+                    (Some(k), Some(ph)) => {
+                        let (zb, za) = (zv[v], ph.a[ot][u]);
+                        clenshaw_one(&coef, k, h.width[p][ot], zb[0] * za[0] - zb[1] * za[1])
+                    }
+                    _ => clamped_step_sum::<E>(t[ot], s[ot], lo[ot], hi[ot], res[ot]),
+                };
+                if other == 0.0 {
+                    continue;
+                }
+                let (tt, ss) = (t[va], s[va]);
+                let reach = REACH_SIGMAS * ss;
+                let c0 = ((tt - reach - hi[va]).floor() as i64).max(pr.first);
+                let c1 = ((tt + reach - lo[va]).floor() as i64).min(pr.first + pr.len as i64 - 1);
+                let mut along = 0.0;
+                for c in c0..=c1 {
+                    let dv = pr.values[(c - pr.first) as usize];
+                    if dv != 0.0 {
+                        along += dv * step::<E>(c as f64 + lo[va], c as f64 + hi[va], tt, ss);
+                    }
+                }
+                acc += wu * wv * along * other;
+            }
+        }
+        acc
     }
 
     /// The per-pixel phase factors shared by every primary of the Fourier path.
@@ -657,6 +740,18 @@ fn clenshaw_block(
     }
 }
 
+/// [`clenshaw_block`] of one value (the same arithmetic per value).
+#[inline]
+fn clenshaw_one(coef: &[f64; FOURIER_K_MAX + 1], terms: usize, w: f64, x: f64) -> f64 {
+    let (mut b1, mut b2) = (0.0f64, 0.0f64);
+    for &c in coef[1..=terms].iter().rev() {
+        let b0 = c + 2.0 * x * b1 - b2;
+        b2 = b1;
+        b1 = b0;
+    }
+    w + x * b1 - b2
+}
+
 /// An implementation of the error function for the erf steps.
 pub(crate) trait Erf {
     fn erf(x: f64) -> f64;
@@ -719,6 +814,60 @@ fn local_drive(drive: &[[f32; 3]], w: usize, range: [[i64; 2]; 2], p: usize) -> 
         }
     }
     Some(d)
+}
+
+/// The drive of one primary over a pixel's reach when it depends on one cell index only: the
+/// axis it varies along (0: columns, 1: rows), the first cell (on the screen) and the values
+/// (cells off the screen have zero drive and are left out).
+pub(crate) struct DriveProfile {
+    axis: usize,
+    first: i64,
+    len: usize,
+    values: [f64; DriveProfile::MAX],
+}
+
+impl DriveProfile {
+    /// Longest profile kept (cells): longer reaches take the double sum.
+    const MAX: usize = 64;
+
+    /// The profile of `range` (clipped to the screen), when every column (or else every row)
+    /// of it holds one drive value.
+    fn of(drive: &[[f32; 3]], res: [i64; 2], range: [[i64; 2]; 2], p: usize) -> Option<Self> {
+        let [[i0, i1], [j0, j1]] = range;
+        let (i0, i1, j0, j1) = (i0.max(0), i1.min(res[0] - 1), j0.max(0), j1.min(res[1] - 1));
+        if i1 < i0 || j1 < j0 {
+            return None;
+        }
+        let w = res[0];
+        let at = |i: i64, j: i64| drive[(j * w + i) as usize][p];
+        for axis in 0..2 {
+            let (a0, a1, b0, b1) = if axis == 0 {
+                (i0, i1, j0, j1)
+            } else {
+                (j0, j1, i0, i1)
+            };
+            let len = (a1 - a0 + 1) as usize;
+            if len > Self::MAX {
+                continue;
+            }
+            let mut values = [0.0f64; Self::MAX];
+            let cell = |a: i64, b: i64| if axis == 0 { at(a, b) } else { at(b, a) };
+            let uniform = (a0..=a1).all(|a| {
+                let v = cell(a, b0);
+                values[(a - a0) as usize] = v as f64;
+                (b0..=b1).all(|b| cell(a, b) == v)
+            });
+            if uniform {
+                return Some(DriveProfile {
+                    axis,
+                    first: a0,
+                    len,
+                    values,
+                });
+            }
+        }
+        None
+    }
 }
 
 /// Mean linear drive per primary over the screen.
@@ -1199,6 +1348,12 @@ mod tests {
             ),
             ("near, tilted", near, vec![]),
             ("checkerboard", checker, vec![]),
+            ("gradient", default.as_str(), vec!["screen.content=\"gradient\""]),
+            (
+                "stripes, rolled",
+                checker,
+                vec!["screen.content=\"stripes_h:3\"", "pose.roll_deg=31.0"],
+            ),
         ] {
             let s = scene_setup(text, &extra);
             let [w, h] = s.screen.resolution_px;

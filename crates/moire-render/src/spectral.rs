@@ -86,6 +86,9 @@ struct Frame<'a> {
     mix: [[f64; 3]; 3],
     /// Per primary: the subpixel centre `[cx, cy]` in its cell (cells).
     centre: [[f64; 2]; 3],
+    /// Per primary and axis: the undamped odd amplitudes `b_k` of the subpixel's first moment
+    /// ([`Affine`]).
+    odd: [[[f64; KN]; 2]; 3],
     /// The CPU runs AVX2 ([`eval_lanes_best`]).
     avx2: bool,
 }
@@ -225,7 +228,6 @@ impl Model {
                 a[0] = frame.harmonics.width[p][ax];
                 let b = &mut self.odd[p][ax];
                 *b = [0.0; KN];
-                let h = 0.5 * frame.harmonics.width[p][ax];
                 // exp(−βk²) by the ratio recurrence.
                 let e = (-beta).exp();
                 let (mut g, mut rr) = (1.0, e);
@@ -234,8 +236,7 @@ impl Model {
                     rr *= e * e;
                     a[kk] = 0.5 * frame.harmonics.amp[p][ax][kk] * g;
                     if affine {
-                        let om = std::f64::consts::TAU * kk as f64;
-                        b[kk] = -2.0 * ((om * h).sin() / (om * om) - h * (om * h).cos() / om) * g;
+                        b[kk] = frame.odd[p][ax][kk] * g;
                     }
                 }
             }
@@ -282,7 +283,12 @@ impl Model {
     /// G_v R` the flat coefficient ([`Model::primaries`]),
     /// `y_ax = 2 R [ax ay (i 2π k_ax σ_ax² G_u G_v + i (J[ax][0] H_u G_v + J[ax][1] G_u H_v))
     /// − G_u G_v P_ax]`, `P_x = cx ax ay + i bx ay`, `P_y = cy ax ay + i ax by`.
-    fn affine_primaries(&self, frame: &Frame<'_>, kx: i64, ky: usize) -> [[[f64; 2]; 2]; 3] {
+    fn affine_primaries(
+        &self,
+        frame: &Frame<'_>,
+        kx: i64,
+        ky: usize,
+    ) -> ([[f64; 2]; 3], [[[f64; 2]; 2]; 3]) {
         let ukx = kx.unsigned_abs() as usize;
         let (g0, h0) = self.gh(kx, ky, 0);
         let (g1, h1) = self.gh(kx, ky, 1);
@@ -290,7 +296,12 @@ impl Model {
         let i = (kx + FOURIER_K_MAX as i64) as usize;
         let j = [[self.at[2], self.at[3]], [self.at[4], self.at[5]]];
         let kv = [kx as f64, ky as f64];
-        [0, 1, 2].map(|p| {
+        let flat = [0, 1, 2].map(|p| {
+            let a = 2.0 * self.amp[p][0][ukx] * self.amp[p][1][ky] * gg;
+            let r = frame.rot[p][ky][i];
+            [a * r[0], a * r[1]]
+        });
+        let grad = [0, 1, 2].map(|p| {
             let r = frame.rot[p][ky][i];
             let (ax, ay) = (self.amp[p][0][ukx], self.amp[p][1][ky]);
             let bx = if kx < 0 {
@@ -313,7 +324,8 @@ impl Model {
                 let im = ax * ay * (blur + moment) - gg * pi;
                 [2.0 * (re * r[0] - im * r[1]), 2.0 * (re * r[1] + im * r[0])]
             })
-        })
+        });
+        (flat, grad)
     }
 
     /// The aperture rule's transfer `G(f)` at `f = kx J[0][col] + ky J[1][col]`.
@@ -439,6 +451,19 @@ impl<'a> Frame<'a> {
             .screen
             .rects
             .map(|r| [0.5 * (r.x0 + r.x1), 0.5 * (r.y0 + r.y1)]);
+        let odd = [0, 1, 2].map(|p| {
+            [0, 1].map(|ax| {
+                let h = 0.5 * harmonics.width[p][ax];
+                std::array::from_fn(|k| {
+                    let om = std::f64::consts::TAU * k as f64;
+                    if k == 0 {
+                        0.0
+                    } else {
+                        -2.0 * ((om * h).sin() / (om * om) - h * (om * h).cos() / om)
+                    }
+                })
+            })
+        });
         Frame {
             setup,
             harmonics,
@@ -446,6 +471,7 @@ impl<'a> Frame<'a> {
             rot,
             mix,
             centre,
+            odd,
             avx2,
         }
     }
@@ -818,16 +844,14 @@ impl<'a> Frame<'a> {
                 }
                 // Per model: the flat coefficients per primary and, for an affine drive, the
                 // gradient ones.
-                let coefs = |m: &Model| {
-                    let z = m.primaries(self, kx, ky);
-                    let y = if bounded {
-                        [[[0.0; 2]; 2]; 3]
-                    } else {
-                        m.affine_primaries(self, kx, ky)
-                    };
-                    (z, y)
+                let c0s = if bounded {
+                    (m0.primaries(self, kx, ky), [[[0.0; 2]; 2]; 3])
+                } else {
+                    m0.affine_primaries(self, kx, ky)
                 };
-                let c0s = coefs(m0);
+                // The other nodes: the flat coefficients; the gradient ones of the anchor (they
+                // are ~10⁻³ of the flat ones and change by ~10⁻⁴ across a tile).
+                let coefs = |m: &Model| (m.primaries(self, kx, ky), c0s.1);
                 let mut cuv: Option<(_, _, Option<(_, _)>)> = None;
                 for col in 0..3 {
                     let mix = |(z, y): &([[f64; 2]; 3], [[[f64; 2]; 2]; 3]), d: &[f64; 3]| {
