@@ -56,7 +56,7 @@ pub(crate) fn measure_centre(
     let side = planes.first().map_or(0, |p| p.width.min(p.height));
     let band_direct = options.max_direct_frac * fc;
     let band_ext = options.max_thumbnail_frac * fc;
-    let prep = spectrum::prepare(planes);
+    let prep = spectrum::prepare_in(planes, &fft.pool);
     // The channel selection searched the same band of the same spectrum.
     let (grid, search) = known.unwrap_or_else(|| {
         let grid = fft.power_grid(&prep);
@@ -87,19 +87,25 @@ pub(crate) fn measure_centre(
     // low band edge: its shoulders are not moiré of their own.
     let (mut low_p, mut low_f) = (0.0f64, 0.0);
     let lo_edge = 1.5 / side.max(1) as f64;
+    // Only rows and columns nearer DC than `band_lo` hold such bins (in scan order).
+    let low_cols: Vec<(usize, f64)> = (0..grid.nx)
+        .map(|i| (i, spectrum::bin_frequency(i, grid.nx)))
+        .filter(|(_, k)| k.abs() < band_lo)
+        .collect();
     for j in 0..grid.ny {
-        for i in 0..grid.nx {
-            let k = [
-                spectrum::bin_frequency(i, grid.nx),
-                spectrum::bin_frequency(j, grid.ny),
-            ];
-            let f = k[0].hypot(k[1]);
+        let ky = spectrum::bin_frequency(j, grid.ny);
+        if ky.abs() >= band_lo {
+            continue;
+        }
+        for &(i, kx) in &low_cols {
+            let f = kx.hypot(ky);
             if f >= lo_edge && f < band_lo && grid.power[j * grid.nx + i] > low_p {
                 low_p = grid.power[j * grid.nx + i];
                 low_f = f;
             }
         }
     }
+    fft.pool.give_real(grid.power);
     if low_p > 4.0 * search.clusters[0].peak_power {
         return Err(EstimateError::OutOfBand {
             frequency_cyc_per_px: low_f,

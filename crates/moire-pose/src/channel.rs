@@ -2,26 +2,49 @@
 //! moiré best.
 
 use crate::image_ops::{self, Channel, Plane};
+use serde::Serialize;
+
 use crate::spectrum::{self, Cluster};
+
+/// One candidate channel's score in [`select_channel`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ChannelScore {
+    /// The candidate.
+    pub channel: Channel,
+    /// Its pair score ([`pair_score`]: the smaller SNR of its two moiré clusters), `None` where
+    /// it was not searched because its `bound` was below the winner's score.
+    pub score: Option<f64>,
+    /// Upper bound of the score ([`spectrum::pair_snr_bound`]).
+    pub bound: f64,
+}
 
 /// The analysis channel and, where it was chosen by [`select_channel`], the chosen candidate's
 /// spectrum of the centre part and its clusters (which the centre measurement reuses).
 pub struct ChannelChoice {
     /// The channel.
     pub channel: Channel,
-    /// Each candidate's score (empty when the channel was requested).
-    pub scores: Vec<(Channel, f64)>,
+    /// Each candidate's score, in [`Channel::CANDIDATES`] order (empty when the channel was
+    /// requested).
+    pub scores: Vec<ChannelScore>,
     /// The chosen candidate's power spectrum and its clusters in the searched band.
     pub spectrum: Option<(spectrum::PowerGrid, spectrum::ClusterSearch)>,
 }
 
 /// Chooses the analysis channel: for [`Channel::Auto`] the candidate whose two moiré clusters
-/// (strongest and its ≈ 90° partner) have the highest smaller peak-to-background ratio. The
-/// candidates are linear combinations of R, G and B, so R, G and B are transformed once (R and
-/// G together as one complex transform) and each candidate's spectrum is combined from them.
+/// (strongest and its ≈ 90° partner) have the highest smaller peak-to-background ratio (the
+/// first in [`Channel::CANDIDATES`] order among equals). The candidates are linear combinations
+/// of R, G and B, so R, G and B are transformed once (R and G together as one complex
+/// transform) and each candidate's spectrum is combined from them.
+///
+/// The cluster search (§6.2.2) is the costly part, and [`spectrum::pair_snr_bound`] bounds the
+/// score from above without it: the candidates are searched in the order of that bound, and
+/// those whose bound is below the best score found are not searched (they cannot win, so the
+/// choice is the one an exhaustive search makes).
+///
+/// `prep` holds the centre part's prepared R, G and B planes.
 pub fn select_channel(
     fft: &spectrum::Fft,
-    rgb: &[Plane; 3],
+    prep: &spectrum::Prepared,
     requested: Channel,
     band_lo: f64,
     band_hi: f64,
@@ -33,48 +56,94 @@ pub fn select_channel(
             spectrum: None,
         };
     }
-    let prep = spectrum::prepare(rgb);
     let (nx, ny) = (prep.width, prep.height);
     let (fr, fg) = fft.fft2_pair(&prep.planes[0], &prep.planes[1], nx, ny);
     let ffts = [fr, fg, fft.fft2(&prep.planes[2], nx, ny)];
     // The noise floor of one plane of this region (`noise_floor_power` sums over planes).
     let floor_per_plane = prep.noise_floor_power() / prep.planes.len().max(1) as f64;
-    let mut scores = Vec::new();
-    let mut best: Option<(Channel, f64, spectrum::PowerGrid, spectrum::ClusterSearch)> = None;
     // One power buffer is refilled per candidate; the leader's is kept.
-    let mut spare: Vec<f64> = Vec::new();
-    for ch in Channel::CANDIDATES {
+    let mut spare: Vec<f64> = fft.pool.real(nx * ny);
+    // A candidate's power spectrum: everywhere, or (for its bound) only the rows and columns
+    // within the band and one bin beyond, which is all `pair_snr_bound` reads; the other bins
+    // of a reused buffer keep stale values then.
+    let near_band =
+        |i: usize, n: usize| spectrum::bin_frequency(i, n).abs() <= band_hi + 1.5 / n as f64;
+    let band_rows: Vec<usize> = (0..ny).filter(|&j| near_band(j, ny)).collect();
+    let band_cols: Vec<usize> = (0..nx).filter(|&i| near_band(i, nx)).collect();
+    let all_rows: Vec<usize> = (0..ny).collect();
+    let all_cols: Vec<usize> = (0..nx).collect();
+    let grid_of = |ch: Channel, spare: &mut Vec<f64>, band_only: bool| {
         let weights = ch.weights();
-        let mut power = std::mem::take(&mut spare);
-        power.clear();
+        let mut power = std::mem::take(spare);
         power.resize(nx * ny, 0.0);
-        for wt in &weights {
-            for (i, a) in power.iter_mut().enumerate() {
-                let c = ffts[0][i] * wt[0] + ffts[1][i] * wt[1] + ffts[2][i] * wt[2];
-                *a += c.norm_sqr();
+        let (rows, cols) = if band_only {
+            (&band_rows, &band_cols)
+        } else {
+            (&all_rows, &all_cols)
+        };
+        for &j in rows {
+            for &i in cols {
+                let b = j * nx + i;
+                power[b] = weights
+                    .iter()
+                    .map(|wt| {
+                        (ffts[0][b] * wt[0] + ffts[1][b] * wt[1] + ffts[2][b] * wt[2]).norm_sqr()
+                    })
+                    .fold(0.0, |a, p| a + p);
             }
         }
-        let grid = spectrum::PowerGrid {
+        spectrum::PowerGrid {
             nx,
             ny,
             power,
             noise_floor: floor_per_plane * weights.len() as f64,
-        };
-        let s = spectrum::find_clusters(&grid, band_lo, band_hi, 4.0);
+        }
+    };
+    let mut scores: Vec<ChannelScore> = Channel::CANDIDATES
+        .iter()
+        .map(|&ch| {
+            let grid = grid_of(ch, &mut spare, true);
+            let bound = spectrum::pair_snr_bound(&grid, band_lo, band_hi, MIN_BIN_SNR, &fft.pool);
+            spare = grid.power;
+            ChannelScore {
+                channel: ch,
+                score: None,
+                bound,
+            }
+        })
+        .collect();
+    let mut order: Vec<usize> = (0..scores.len()).collect();
+    // Highest bound first; equal bounds in candidate order.
+    order.sort_by(|&a, &b| scores[b].bound.total_cmp(&scores[a].bound).then(a.cmp(&b)));
+    let mut best: Option<(usize, f64, spectrum::PowerGrid, spectrum::ClusterSearch)> = None;
+    for i in order {
+        if best.as_ref().is_some_and(|b| scores[i].bound < b.1) {
+            // This and every later candidate (lower bounds) cannot reach the best score.
+            break;
+        }
+        let grid = grid_of(scores[i].channel, &mut spare, false);
+        let s = spectrum::find_clusters(&grid, band_lo, band_hi, MIN_BIN_SNR);
         let score = pair_score(&s.clusters);
-        scores.push((ch, score));
-        // The first candidate with the highest score wins.
-        if best.as_ref().is_none_or(|b| score > b.1) {
-            if let Some((_, _, old, _)) = best.replace((ch, score, grid, s)) {
+        scores[i].score = Some(score);
+        // The first candidate (in candidate order) with the highest score wins.
+        if best
+            .as_ref()
+            .is_none_or(|b| score > b.1 || (score == b.1 && i < b.0))
+        {
+            if let Some((_, _, old, _)) = best.replace((i, score, grid, s)) {
                 spare = old.power;
             }
         } else {
             spare = grid.power;
         }
     }
+    fft.pool.give_real(spare);
+    for f in ffts {
+        fft.pool.give_complex(f);
+    }
     match best {
-        Some((channel, _, grid, search)) => ChannelChoice {
-            channel,
+        Some((i, _, grid, search)) => ChannelChoice {
+            channel: Channel::CANDIDATES[i],
             scores,
             spectrum: Some((grid, search)),
         },
@@ -86,6 +155,9 @@ pub fn select_channel(
     }
 }
 
+/// Smallest bin power, in band medians, of a cluster bin in the channel search.
+const MIN_BIN_SNR: f64 = 4.0;
+
 /// Score of a cluster list for channel selection: the smaller SNR of the strongest cluster and
 /// its best partner (≈ 90° away, similar magnitude), so that a channel in which one raster's
 /// moiré cancels (R+B for the Y raster of an RGB stripe, whose R and B moiré are in antiphase)
@@ -94,19 +166,53 @@ pub(crate) fn pair_score(clusters: &[Cluster]) -> f64 {
     let Some(a) = clusters.first() else {
         return 0.0;
     };
-    let fa = a.k[0].hypot(a.k[1]);
-    let b = clusters.iter().skip(1).find(|c| {
-        let f = c.k[0].hypot(c.k[1]);
-        line_angle_deg(c.k, a.k) > 60.0 && f > 0.6 * fa && f < fa / 0.6
-    });
+    let b = clusters.iter().skip(1).find(|c| is_partner(a.k, c.k));
     b.map_or(0.0, |b| a.snr.min(b.snr))
 }
 
+/// Smallest angle between a cluster's line and its partner's, degrees.
+const PARTNER_MIN_ANGLE_DEG: f64 = 60.0;
+/// Smallest magnitude of a partner relative to the cluster's (and largest, inverted).
+const PARTNER_MAGNITUDE_RATIO: f64 = 0.6;
+
+/// Whether `b` is a partner of the cluster at `a` in [`pair_score`]: its line more than 60°
+/// from `a`'s and its magnitude within a factor 0.6 of `a`'s.
+pub(crate) fn is_partner(a: [f64; 2], b: [f64; 2]) -> bool {
+    let (fa, f) = (a[0].hypot(a[1]), b[0].hypot(b[1]));
+    line_angle_deg(b, a) > PARTNER_MIN_ANGLE_DEG
+        && f > PARTNER_MAGNITUDE_RATIO * fa
+        && f < fa / PARTNER_MAGNITUDE_RATIO
+}
+
+/// [`is_partner`] for some `a'`, `b'` within `slack` cycles/px of `a` and `b` (loosened
+/// tests, for the bound [`spectrum::pair_snr_bound`]).
+pub(crate) fn may_be_partner(a: [f64; 2], b: [f64; 2], slack: f64) -> bool {
+    let (fa, f) = (a[0].hypot(a[1]), b[0].hypot(b[1]));
+    let turn = |f: f64| {
+        if f > slack {
+            (slack / f).asin().to_degrees()
+        } else {
+            90.0
+        }
+    };
+    let eps = 1e-9;
+    line_angle_deg(b, a) + turn(fa) + turn(f) + eps > PARTNER_MIN_ANGLE_DEG
+        && f + slack + eps > PARTNER_MAGNITUDE_RATIO * (fa - slack)
+        && f - slack - eps < (fa + slack) / PARTNER_MAGNITUDE_RATIO
+}
+
 /// The analysis planes of a region: the channel's combinations, optionally enhanced.
-pub fn analysis_planes(rgb: &[Plane; 3], channel: Channel, enhance: bool) -> Vec<Plane> {
-    let planes = channel.planes(rgb);
+pub fn analysis_planes(
+    rgb: &[Plane; 3],
+    channel: Channel,
+    enhance: bool,
+    pool: &spectrum::Pool,
+) -> Vec<Plane> {
+    let planes = channel.planes_in(rgb, pool);
     if enhance {
-        planes.iter().map(image_ops::enhance_paper).collect()
+        let enhanced = planes.iter().map(image_ops::enhance_paper).collect();
+        pool.give_planes(planes);
+        enhanced
     } else {
         planes
     }

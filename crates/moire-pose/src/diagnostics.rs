@@ -232,8 +232,8 @@ pub struct Diagnostics {
     pub centre_part: Rect,
     /// Channel used.
     pub channel: Channel,
-    /// Peak SNR of each candidate channel (when chosen automatically).
-    pub channel_scores: Vec<(Channel, f64)>,
+    /// Each candidate channel's score and its bound (when chosen automatically).
+    pub channel_scores: Vec<crate::channel::ChannelScore>,
     /// Whether the paper's enhancement chain was applied.
     pub enhanced: bool,
     /// Frequency band searched, cycles/px.

@@ -221,14 +221,24 @@ impl Channel {
 
     /// The analysis planes of this channel built from the R, G, B planes.
     pub fn planes(self, rgb: &[Plane; 3]) -> Vec<Plane> {
+        self.planes_in(rgb, &crate::spectrum::Pool::default())
+    }
+
+    /// [`Channel::planes`] into buffers from `pool`.
+    pub fn planes_in(self, rgb: &[Plane; 3], pool: &crate::spectrum::Pool) -> Vec<Plane> {
+        let (w, h) = (rgb[0].width, rgb[0].height);
         self.weights()
             .into_iter()
             .map(|wt| {
-                let mut p = Plane::zeros(rgb[0].width, rgb[0].height);
-                for (i, v) in p.data.iter_mut().enumerate() {
-                    *v = wt[0] * rgb[0].data[i] + wt[1] * rgb[1].data[i] + wt[2] * rgb[2].data[i];
+                let mut data = pool.real(w * h);
+                data.extend((0..w * h).map(|i| {
+                    wt[0] * rgb[0].data[i] + wt[1] * rgb[1].data[i] + wt[2] * rgb[2].data[i]
+                }));
+                Plane {
+                    width: w,
+                    height: h,
+                    data,
                 }
-                p
             })
             .collect()
     }

@@ -7,6 +7,7 @@ use image::RgbImage;
 
 use crate::errors::EstimateError;
 use crate::image_ops::{Plane, Rect};
+use crate::spectrum::Pool;
 
 /// How the samples of an [`ImageView`] encode intensity.
 #[derive(Debug, Clone, Copy)]
@@ -126,41 +127,44 @@ impl<'a> ImageView<'a> {
     /// decoded from sRGB so that the moiré is a linear superposition again (the frequency does
     /// not depend on it, the harmonic content does).
     pub fn rgb_planes(&self, rect: Rect) -> [Plane; 3] {
+        self.rgb_planes_in(rect, &Pool::default())
+    }
+
+    /// [`ImageView::rgb_planes`] into buffers from `pool`.
+    pub fn rgb_planes_in(&self, rect: Rect, pool: &Pool) -> [Plane; 3] {
         let (w, h) = (rect.width as usize, rect.height as usize);
-        let mut planes = [Plane::zeros(w, h), Plane::zeros(w, h), Plane::zeros(w, h)];
+        let mut data = [pool.real(w * h), pool.real(w * h), pool.real(w * h)];
         let x0 = 3 * rect.x0 as usize;
-        let [pr, pg, pb] = &mut planes;
-        let rows = pr
-            .data
-            .chunks_exact_mut(w.max(1))
-            .zip(pg.data.chunks_exact_mut(w.max(1)))
-            .zip(pb.data.chunks_exact_mut(w.max(1)));
+        let rows = (0..h).map(|y| (rect.y0 as usize + y) * self.stride + x0);
+        let [r, g, b] = &mut data;
         match self.samples {
-            Samples::Srgb8(data) => {
+            Samples::Srgb8(samples) => {
                 let lut = srgb_lut();
-                for (y, ((r, g), b)) in rows.enumerate() {
-                    let start = (rect.y0 as usize + y) * self.stride + x0;
-                    let src = &data[start..start + 3 * w];
-                    for (i, px) in src.chunks_exact(3).enumerate() {
-                        r[i] = lut[px[0] as usize];
-                        g[i] = lut[px[1] as usize];
-                        b[i] = lut[px[2] as usize];
+                for start in rows {
+                    let src = &samples[start..start + 3 * w];
+                    for px in src.chunks_exact(3) {
+                        r.push(lut[px[0] as usize]);
+                        g.push(lut[px[1] as usize]);
+                        b.push(lut[px[2] as usize]);
                     }
                 }
             }
-            Samples::Linear16(data) => {
-                for (y, ((r, g), b)) in rows.enumerate() {
-                    let start = (rect.y0 as usize + y) * self.stride + x0;
-                    let src = &data[start..start + 3 * w];
-                    for (i, px) in src.chunks_exact(3).enumerate() {
-                        r[i] = px[0] as f64 / 65535.0;
-                        g[i] = px[1] as f64 / 65535.0;
-                        b[i] = px[2] as f64 / 65535.0;
+            Samples::Linear16(samples) => {
+                for start in rows {
+                    let src = &samples[start..start + 3 * w];
+                    for px in src.chunks_exact(3) {
+                        r.push(px[0] as f64 / 65535.0);
+                        g.push(px[1] as f64 / 65535.0);
+                        b.push(px[2] as f64 / 65535.0);
                     }
                 }
             }
         }
-        planes
+        data.map(|data| Plane {
+            width: w,
+            height: h,
+            data,
+        })
     }
 }
 

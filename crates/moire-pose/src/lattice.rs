@@ -429,6 +429,21 @@ fn score(fpx: [f64; 2], fpy: [f64; 2], feats: &[Feature], peaks: &[Peak], prior:
     s
 }
 
+/// Whether `|a − b| < r` (as `hypot` decides it): the squared distance settles all but the
+/// near-ties, which take the exact distance (the search compares thousands of candidates).
+fn nearer_than(a: [f64; 2], b: [f64; 2], r: f64) -> bool {
+    let (dx, dy) = (a[0] - b[0], a[1] - b[1]);
+    let q = dx * dx + dy * dy;
+    let r2 = r * r;
+    if q > r2 * (1.0 + 1e-9) {
+        false
+    } else if q < r2 * (1.0 - 1e-9) {
+        true
+    } else {
+        dx.hypot(dy) < r
+    }
+}
+
 /// Searches the raster hypothesis that best explains `peaks` (strongest first). Returns the
 /// hypotheses found, best first (mirror pairs both included, with equal scores).
 pub fn search(peaks: &[Peak], prior: &Prior) -> Vec<Hypothesis> {
@@ -463,10 +478,7 @@ pub fn search(peaks: &[Peak], prior: &Prior) -> Vec<Hypothesis> {
                         if !plausible(fpx, fpy, prior) {
                             continue;
                         }
-                        if seeds
-                            .iter()
-                            .any(|q| (q.1[0] - fpx[0]).hypot(q.1[1] - fpx[1]) < 0.3 * prior.tol)
-                        {
+                        if seeds.iter().any(|q| nearer_than(q.1, fpx, 0.3 * prior.tol)) {
                             continue;
                         }
                         let (feats, _) = explain(fpx, fpy, peaks, fc, &loose);
@@ -506,8 +518,7 @@ pub fn search(peaks: &[Peak], prior: &Prior) -> Vec<Hypothesis> {
                     continue;
                 }
                 if starts.iter().any(|s| {
-                    (s.0[0] - fpx[0]).hypot(s.0[1] - fpx[1]) < 0.3 * prior.tol
-                        && (s.1[0] - fpy[0]).hypot(s.1[1] - fpy[1]) < 0.3 * prior.tol
+                    nearer_than(s.0, fpx, 0.3 * prior.tol) && nearer_than(s.1, fpy, 0.3 * prior.tol)
                 }) {
                     continue;
                 }
@@ -556,8 +567,7 @@ pub fn search(peaks: &[Peak], prior: &Prior) -> Vec<Hypothesis> {
         }
         let sc = score(fpx, fpy, &feats, peaks, prior);
         if out.iter().any(|h| {
-            (h.fpx[0] - fpx[0]).hypot(h.fpx[1] - fpx[1]) < 0.3 * prior.tol
-                && (h.fpy[0] - fpy[0]).hypot(h.fpy[1] - fpy[1]) < 0.3 * prior.tol
+            nearer_than(h.fpx, fpx, 0.3 * prior.tol) && nearer_than(h.fpy, fpy, 0.3 * prior.tol)
         }) {
             continue;
         }

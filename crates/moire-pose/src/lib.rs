@@ -67,7 +67,7 @@ mod testutil;
 use moire_model::{Axes, Camera, Screen};
 use serde::Serialize;
 
-pub use channel::{ChannelChoice, analysis_planes, select_channel};
+pub use channel::{ChannelChoice, ChannelScore, analysis_planes, select_channel};
 pub use diagnostics::Diagnostics;
 pub use errors::EstimateError;
 pub use image_ops::{Channel, Rect, centre_part, decode_photo};
@@ -217,15 +217,18 @@ fn run(
     let mut notes = Vec::new();
 
     // Step 1: centre part, channel.
-    let rgb = image.rgb_planes(centre);
+    let pool = &fft.pool;
+    let rgb = image.rgb_planes_in(centre, pool);
     let band_lo = options.min_cycles / centre.width as f64;
     let band_hi = options.max_thumbnail_frac * fc;
+    let mut prep_rgb = spectrum::prepare_in(&rgb, pool);
     let ChannelChoice {
         channel,
         scores: channel_scores,
         spectrum: centre_spectrum,
-    } = select_channel(fft, &rgb, options.channel, band_lo, band_hi);
-    let planes = analysis_planes(&rgb, channel, options.enhance);
+    } = select_channel(fft, &prep_rgb, options.channel, band_lo, band_hi);
+    let planes = analysis_planes(&rgb, channel, options.enhance, pool);
+    pool.give_planes(rgb);
 
     // Step 2–3: spectrum of the centre part, its peaks, and the raster hypothesis explaining them.
     let centre_meas = measure_centre(
@@ -238,7 +241,16 @@ fn run(
         fc,
         &mut notes,
     )?;
-    let prep_rb = spectrum::prepare(&[rgb[0].clone(), rgb[2].clone()]);
+    pool.give_planes(planes);
+    // The colour phase's R and B planes, prepared alike.
+    let prep_rb = spectrum::Prepared {
+        planes: vec![
+            std::mem::take(&mut prep_rgb.planes[0]),
+            std::mem::take(&mut prep_rgb.planes[2]),
+        ],
+        ..prep_rgb
+    };
+    pool.give_real(std::mem::take(&mut prep_rgb.planes[1]));
     let phases = spectrum::Memo::new(&prep_rb);
     let centre_memo = spectrum::Memo::new(&centre_meas.prep);
     let layout = lattice::PhaseLayout::new(camera, screen);
@@ -438,6 +450,8 @@ fn run(
         finite(v, "position")?;
     }
     diag.confidence = confidence(&diag, options, distance_mm);
+    pool.give_prepared(prep_rb);
+    pool.give_prepared(centre_meas.prep);
     Ok(PoseEstimate {
         position_mm,
         axes,

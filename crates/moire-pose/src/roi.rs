@@ -63,9 +63,11 @@ impl RoiSpectrum {
         channel: Channel,
         options: &EstimateOptions,
     ) -> RoiSpectrum {
-        let rgb = image.rgb_planes(rect);
-        let planes = analysis_planes(&rgb, channel, options.enhance);
-        let prep = spectrum::prepare(&planes);
+        let rgb = image.rgb_planes_in(rect, &fft.pool);
+        let planes = analysis_planes(&rgb, channel, options.enhance, &fft.pool);
+        fft.pool.give_planes(rgb);
+        let prep = spectrum::prepare_in(&planes, &fft.pool);
+        fft.pool.give_planes(planes);
         let grid = fft.power_grid(&prep);
         let (nx, ny) = (grid.nx, grid.ny);
         let lo = 2.0 / nx.min(ny) as f64;

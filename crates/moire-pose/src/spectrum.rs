@@ -40,6 +40,11 @@ fn hann(n: usize) -> Vec<f64> {
 /// Applies a 2-D Hann window to each plane after removing its window-weighted mean (so the DC
 /// impulse and its leakage vanish).
 pub fn prepare(planes: &[Plane]) -> Prepared {
+    prepare_in(planes, &Pool::default())
+}
+
+/// [`prepare`] into buffers from `pool`.
+pub fn prepare_in(planes: &[Plane], pool: &Pool) -> Prepared {
     let (w, h) = planes
         .first()
         .map(|p| (p.width, p.height))
@@ -68,15 +73,9 @@ pub fn prepare(planes: &[Plane]) -> Prepared {
             } else {
                 0.0
             };
-            let mut out = vec![0.0; w * h];
-            for ((o_row, row), wy) in out
-                .chunks_exact_mut(w.max(1))
-                .zip(p.data.chunks_exact(w.max(1)))
-                .zip(&hy)
-            {
-                for ((o, v), wx) in o_row.iter_mut().zip(row).zip(&hx) {
-                    *o = (v - mean) * wx * wy;
-                }
+            let mut out = pool.real(w * h);
+            for (row, wy) in p.data.chunks_exact(w.max(1)).zip(&hy) {
+                out.extend(row.iter().zip(&hx).map(|(v, wx)| (v - mean) * wx * wy));
             }
             out
         })
@@ -87,6 +86,95 @@ pub fn prepare(planes: &[Plane]) -> Prepared {
         planes,
         window_sum,
         window_sq_sum,
+    }
+}
+
+/// Buffers of region-sized sample and spectrum arrays, handed out again after use: the centre
+/// part's arrays are megasamples each, and fresh ones are page-faulted in and zeroed on every
+/// photo. A buffer from the pool is empty, with at least the capacity asked for.
+#[derive(Default)]
+pub struct Pool {
+    real: std::cell::RefCell<Vec<Vec<f64>>>,
+    complex: std::cell::RefCell<Vec<Vec<Complex64>>>,
+}
+
+impl std::fmt::Debug for Pool {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Pool")
+    }
+}
+
+/// Most buffers of each kind a [`Pool`] keeps.
+const POOL_BUFFERS: usize = 16;
+
+/// The smallest buffer of `free` with capacity ≥ `len`, emptied, or a new one.
+fn take_fitting<T>(free: &mut Vec<Vec<T>>, len: usize) -> Vec<T> {
+    let best = free
+        .iter()
+        .enumerate()
+        .filter(|(_, v)| v.capacity() >= len)
+        .min_by_key(|(_, v)| v.capacity())
+        .map(|(i, _)| i);
+    match best {
+        Some(i) => {
+            let mut v = free.swap_remove(i);
+            v.clear();
+            v
+        }
+        None => Vec::with_capacity(len),
+    }
+}
+
+/// Keeps `v` in `free`, replacing the smallest kept buffer when full.
+fn keep<T>(free: &mut Vec<Vec<T>>, v: Vec<T>) {
+    if v.capacity() == 0 {
+        return;
+    }
+    if free.len() < POOL_BUFFERS {
+        free.push(v);
+    } else if let Some((i, _)) = free
+        .iter()
+        .enumerate()
+        .min_by_key(|(_, b)| b.capacity())
+        .filter(|(_, b)| b.capacity() < v.capacity())
+    {
+        free[i] = v;
+    }
+}
+
+impl Pool {
+    /// An empty real buffer with capacity for `len` samples.
+    pub fn real(&self, len: usize) -> Vec<f64> {
+        take_fitting(&mut self.real.borrow_mut(), len)
+    }
+
+    /// An empty complex buffer with capacity for `len` bins.
+    pub fn complex(&self, len: usize) -> Vec<Complex64> {
+        take_fitting(&mut self.complex.borrow_mut(), len)
+    }
+
+    /// Returns a real buffer for reuse.
+    pub fn give_real(&self, v: Vec<f64>) {
+        keep(&mut self.real.borrow_mut(), v);
+    }
+
+    /// Returns a complex buffer for reuse.
+    pub fn give_complex(&self, v: Vec<Complex64>) {
+        keep(&mut self.complex.borrow_mut(), v);
+    }
+
+    /// Returns a prepared region's planes for reuse.
+    pub fn give_prepared(&self, prep: Prepared) {
+        for p in prep.planes {
+            self.give_real(p);
+        }
+    }
+
+    /// Returns the planes' samples for reuse.
+    pub fn give_planes(&self, planes: impl IntoIterator<Item = Plane>) {
+        for p in planes {
+            self.give_real(p.data);
+        }
     }
 }
 
@@ -126,18 +214,27 @@ pub fn bin_frequency(i: usize, n: usize) -> f64 {
     }
 }
 
-/// FFT plans (one per length) and a scratch buffer, kept across regions and photos by the
-/// [`crate::Estimator`]: planning a length costs as much as a small transform.
+/// FFT plans (one per length), scratch buffers and a [`Pool`] of region-sized arrays, kept
+/// across regions and photos by the [`crate::Estimator`]: planning a length costs as much as a
+/// small transform, and fresh megasample buffers cost page faults. The buffers returned by
+/// its transforms come from the pool; give them back when done.
 pub struct Fft {
+    /// Region-sized buffers reused across regions and photos.
+    pub pool: Pool,
     planner: std::cell::RefCell<FftPlanner<f64>>,
     scratch: std::cell::RefCell<Vec<Complex64>>,
+    /// The transposed array of [`Fft::fft2_in_place`] (a fresh one per call is page-faulted
+    /// in each time).
+    transposed: std::cell::RefCell<Vec<Complex64>>,
 }
 
 impl Default for Fft {
     fn default() -> Self {
         Fft {
+            pool: Pool::default(),
             planner: std::cell::RefCell::new(FftPlanner::new()),
             scratch: Default::default(),
+            transposed: Default::default(),
         }
     }
 }
@@ -170,7 +267,8 @@ impl Fft {
     /// transformed as rows of the transposed array, which keeps the passes sequential in
     /// memory; each 1-D transform is the same as on a gathered column).
     pub fn fft2(&self, data: &[f64], nx: usize, ny: usize) -> Vec<Complex64> {
-        let mut buf: Vec<Complex64> = data.iter().map(|&v| Complex64::new(v, 0.0)).collect();
+        let mut buf = self.pool.complex(data.len());
+        buf.extend(data.iter().map(|&v| Complex64::new(v, 0.0)));
         self.fft2_in_place(&mut buf, nx, ny);
         buf
     }
@@ -192,7 +290,9 @@ impl Fft {
             scratch.resize(need, Complex64::new(0.0, 0.0));
         }
         row_fft.process_with_scratch(buf, &mut scratch[..need]);
-        let mut cols = vec![Complex64::new(0.0, 0.0); nx * ny];
+        let mut cols = self.transposed.borrow_mut();
+        // Every element is overwritten by the transpose.
+        cols.resize(nx * ny, Complex64::new(0.0, 0.0));
         transpose(buf, &mut cols, nx, ny);
         col_fft.process_with_scratch(&mut cols, &mut scratch[..need]);
         transpose(&cols, buf, ny, nx);
@@ -207,35 +307,46 @@ impl Fft {
         nx: usize,
         ny: usize,
     ) -> (Vec<Complex64>, Vec<Complex64>) {
-        let mut buf: Vec<Complex64> = a
-            .iter()
-            .zip(b)
-            .map(|(&re, &im)| Complex64::new(re, im))
-            .collect();
+        let mut buf = self.pool.complex(a.len());
+        buf.extend(a.iter().zip(b).map(|(&re, &im)| Complex64::new(re, im)));
         self.fft2_in_place(&mut buf, nx, ny);
-        let mut fa = vec![Complex64::new(0.0, 0.0); nx * ny];
-        let mut fb = vec![Complex64::new(0.0, 0.0); nx * ny];
+        // `A` replaces `Z` in place: each bin and its mirror are read before either is written.
+        let mut fb = self.pool.complex(nx * ny);
+        fb.resize(nx * ny, Complex64::new(0.0, 0.0));
         for y in 0..ny {
             let ym = (ny - y) % ny;
             for x in 0..nx {
                 let xm = (nx - x) % nx;
-                let z = buf[y * nx + x];
-                let zm = buf[ym * nx + xm].conj();
-                fa[y * nx + x] = (z + zm) * 0.5;
-                fb[y * nx + x] = (z - zm) * Complex64::new(0.0, -0.5);
+                let (b, bm) = (y * nx + x, ym * nx + xm);
+                if bm < b {
+                    continue;
+                }
+                let (z, zm) = (buf[b], buf[bm]);
+                let split = |z: Complex64, zm: Complex64| {
+                    let zm = zm.conj();
+                    ((z + zm) * 0.5, (z - zm) * Complex64::new(0.0, -0.5))
+                };
+                let (a, bb) = split(z, zm);
+                let (am, bbm) = split(zm, z);
+                buf[b] = a;
+                fb[b] = bb;
+                buf[bm] = am;
+                fb[bm] = bbm;
             }
         }
-        (fa, fb)
+        (buf, fb)
     }
 
     /// Power spectrum of prepared planes (sum of `|F|²` over planes).
     pub fn power_grid(&self, prep: &Prepared) -> PowerGrid {
-        let mut power = vec![0.0; prep.width * prep.height];
+        let mut power = self.pool.real(prep.width * prep.height);
+        power.resize(prep.width * prep.height, 0.0);
         for p in &prep.planes {
             let f = self.fft2(p, prep.width, prep.height);
             for (a, c) in power.iter_mut().zip(&f) {
                 *a += c.norm_sqr();
             }
+            self.pool.give_complex(f);
         }
         PowerGrid {
             nx: prep.width,
@@ -273,6 +384,114 @@ pub struct ClusterSearch {
     pub clusters: Vec<Cluster>,
     /// Median power over the band: the background level SNRs refer to.
     pub background_power: f64,
+}
+
+/// An upper bound of [`crate::channel::pair_score`] of the clusters [`find_clusters`] finds in
+/// `grid`'s band `[band_lo, band_hi]` cycles/px, without its blur and flood fill.
+///
+/// A cluster's peak is a foreground bin (above `min_bin_snr` × the band's median) that no
+/// 8-neighbour exceeds; the candidates are every such bin, with margins for the rounding of the
+/// log power `find_clusters` compares, so they include every cluster's peak. The score pairs the
+/// strongest cluster with a partner ([`crate::channel::is_partner`], here with the slack of the
+/// clusters' sub-bin offsets); the bound is the best `min(a, b)` over candidate pairs that could
+/// be partners, over the background `find_clusters` takes. `0` when no pair qualifies.
+pub fn pair_snr_bound(
+    grid: &PowerGrid,
+    band_lo: f64,
+    band_hi: f64,
+    min_bin_snr: f64,
+    pool: &Pool,
+) -> f64 {
+    let (nx, ny) = (grid.nx, grid.ny);
+    if nx == 0 || ny == 0 {
+        return 0.0;
+    }
+    // The same membership test as `find_clusters` (a function of the bin's frequency only);
+    // rows and columns beyond `band_hi` hold no band bin.
+    let cols: Vec<(usize, f64)> = (0..nx)
+        .map(|i| (i, bin_frequency(i, nx)))
+        .filter(|(_, k)| k.abs() <= band_hi)
+        .collect();
+    let rows: Vec<(usize, f64)> = (0..ny)
+        .map(|j| (j, bin_frequency(j, ny)))
+        .filter(|(_, k)| k.abs() <= band_hi)
+        .collect();
+    let band_bins = || {
+        rows.iter().flat_map(|&(j, fy)| {
+            cols.iter().filter_map(move |&(i, kx)| {
+                let m = (kx * kx + fy * fy).sqrt();
+                (m >= band_lo && m <= band_hi).then_some((i, j))
+            })
+        })
+    };
+    let mut band_powers = pool.real(rows.len() * cols.len());
+    band_powers.extend(band_bins().map(|(i, j)| grid.power[j * nx + i]));
+    if band_powers.is_empty() {
+        return 0.0;
+    }
+    let median = median_of(&mut band_powers)
+        .max(grid.noise_floor)
+        .max(1e-300);
+    pool.give_real(band_powers);
+    const MARGIN: f64 = 1e-9;
+    let gate = median * min_bin_snr * (1.0 - MARGIN);
+    // Shifted coordinates (DC at (n/2, n/2)), where `find_clusters` looks for neighbours
+    // (those beyond the grid's edge do not count).
+    let to_shifted = |g: usize, n: usize| ((g + n / 2) % n) as isize;
+    let to_grid = |s: isize, n: usize| (s as usize + n - n / 2) % n;
+    let (cx, cy) = ((nx / 2) as isize, (ny / 2) as isize);
+    let mut peaks: Vec<((isize, isize), f64)> = Vec::new();
+    for (i, j) in band_bins() {
+        let p = grid.power[j * nx + i];
+        if !(p > gate) {
+            continue;
+        }
+        let (si, sj) = (to_shifted(i, nx), to_shifted(j, ny));
+        let beaten = (-1isize..=1).any(|dj| {
+            (-1isize..=1).any(|di| {
+                let (ii, jj) = (si + di, sj + dj);
+                (di, dj) != (0, 0)
+                    && ii >= 0
+                    && jj >= 0
+                    && ii < nx as isize
+                    && jj < ny as isize
+                    && grid.power[to_grid(jj, ny) * nx + to_grid(ii, nx)] > p * (1.0 + MARGIN)
+            })
+        });
+        if beaten {
+            continue;
+        }
+        let (ki, kj) = (si - cx, sj - cy);
+        let key = if ki > 0 || (ki == 0 && kj > 0) {
+            (ki, kj)
+        } else {
+            (-ki, -kj)
+        };
+        peaks.push((key, p));
+    }
+    // One entry per canonical bin (its larger member), strongest first.
+    peaks.sort_by(|a, b| a.0.cmp(&b.0).then(b.1.total_cmp(&a.1)));
+    peaks.dedup_by(|a, b| a.0 == b.0);
+    peaks.sort_by(|a, b| b.1.total_cmp(&a.1));
+    // A cluster's `k` is its peak bin's centre moved by at most half a bin per axis.
+    let slack = (0.5 / nx as f64).hypot(0.5 / ny as f64);
+    let k_of = |(ki, kj): (isize, isize)| [ki as f64 / nx as f64, kj as f64 / ny as f64];
+    let mut best = 0.0f64;
+    for (a_i, &(ka, pa)) in peaks.iter().enumerate() {
+        if pa <= best {
+            break;
+        }
+        for (b_i, &(kb, pb)) in peaks.iter().enumerate() {
+            if pb <= best {
+                break;
+            }
+            if b_i != a_i && crate::channel::may_be_partner(k_of(ka), k_of(kb), slack) {
+                best = best.max(pa.min(pb));
+                break;
+            }
+        }
+    }
+    best / median * (1.0 + MARGIN)
 }
 
 /// Most clusters [`find_clusters`] keeps (strongest first) before pairing mirror images.

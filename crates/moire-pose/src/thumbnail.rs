@@ -38,7 +38,7 @@ fn taps(len: usize, step: f64, out_len: usize) -> Vec<(usize, usize, f64)> {
         .collect()
 }
 
-/// [`thumbnail`] into `out`, reusing its allocation (the ratio search evaluates dozens).
+/// [`thumbnail`] into `out`, reusing its allocation.
 fn thumbnail_into(p: &Plane, delta: f64, out: &mut Plane) {
     let step = 1.0 / delta;
     let w = ((p.width as f64 - 1.0) / step).floor() as usize + 1;
@@ -85,14 +85,58 @@ pub fn brenner(p: &Plane) -> f64 {
     }
 }
 
+/// [`brenner`] of [`thumbnail`]`(p, delta)`, the same sums in the same order, without storing
+/// the thumbnail: its rows are made one at a time into a ring of three (the gradient pairs
+/// each row with the next but one), so the ratio search's dozens of thumbnails stay in cache.
+fn thumbnail_brenner(p: &Plane, delta: f64, ring: &mut [Vec<f64>; 3]) -> f64 {
+    let step = 1.0 / delta;
+    let w = ((p.width as f64 - 1.0) / step).floor() as usize + 1;
+    let h = ((p.height as f64 - 1.0) / step).floor() as usize + 1;
+    let (tx, ty) = (taps(p.width, step, w), taps(p.height, step, h));
+    let mut s = [0.0f64; 4];
+    let horizontal = |s: &mut [f64; 4], row: &[f64]| {
+        if w > 2 {
+            for (x, (a, b)) in row[2..].iter().zip(row).enumerate() {
+                s[x % 2] += (a - b) * (a - b);
+            }
+        }
+    };
+    for (y, &(y0, y1, fy)) in ty.iter().enumerate() {
+        let mut row = std::mem::take(&mut ring[y % 3]);
+        row.clear();
+        let (r0, r1) = (p.row(y0), p.row(y1));
+        row.extend(tx.iter().map(|&(x0, x1, fx)| {
+            let top = r0[x0] * (1.0 - fx) + r0[x1] * fx;
+            let bot = r1[x0] * (1.0 - fx) + r1[x1] * fx;
+            top * (1.0 - fy) + bot * fy
+        }));
+        ring[y % 3] = row;
+        // Row `y − 2` now has its partner two rows down.
+        if y >= 2 {
+            let (prev, cur) = (&ring[(y - 2) % 3], &ring[y % 3]);
+            horizontal(&mut s, prev);
+            for (x, (a, b)) in cur.iter().zip(prev).enumerate() {
+                s[2 + x % 2] += (a - b) * (a - b);
+            }
+        }
+    }
+    // The last two rows have no partner below.
+    for y in h.saturating_sub(2)..h {
+        horizontal(&mut s, &ring[y % 3]);
+    }
+    let n = h * w.saturating_sub(2) + w * h.saturating_sub(2);
+    if n == 0 {
+        0.0
+    } else {
+        s.iter().sum::<f64>() / n as f64
+    }
+}
+
 fn brenner_planes(planes: &[Plane], delta: f64) -> f64 {
-    let mut t = Plane::zeros(0, 0);
+    let mut ring: [Vec<f64>; 3] = Default::default();
     planes
         .iter()
-        .map(|p| {
-            thumbnail_into(p, delta, &mut t);
-            brenner(&t)
-        })
+        .map(|p| thumbnail_brenner(p, delta, &mut ring))
         .sum()
 }
 
@@ -222,6 +266,20 @@ mod tests {
     use super::*;
     use crate::spectrum::refine_peak;
     use std::f64::consts::PI;
+
+    #[test]
+    fn fused_thumbnail_gradient_is_the_stored_ones() {
+        let (w, h) = (37, 29);
+        let mut p = Plane::zeros(w, h);
+        for (i, v) in p.data.iter_mut().enumerate() {
+            *v = ((i * 7919) % 101) as f64 / 101.0 + (0.3 * i as f64).sin();
+        }
+        for delta in [0.2, 0.37, 0.5, 0.81, 0.95, 1.0] {
+            let stored = brenner(&thumbnail(&p, delta));
+            let fused = brenner_planes(std::slice::from_ref(&p), delta);
+            assert_eq!(stored.to_bits(), fused.to_bits(), "δ = {delta}");
+        }
+    }
 
     #[test]
     fn brenner_peaks_where_the_thumbnail_frequency_is_a_quarter() {
