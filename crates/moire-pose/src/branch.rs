@@ -1,6 +1,7 @@
 //! The side of the critical distance and the identity of the rasters (Eq. 14 ambiguity):
 //! colour phase, paper-model and working-range rules.
 
+use crate::colour_phase;
 use crate::diagnostics::{BranchCandidate, BranchReport, ColourPhaseReport, Decision};
 use crate::errors::EstimateError;
 use crate::geometry::{self, Optics, Side};
@@ -10,22 +11,22 @@ use crate::spectrum::{self};
 
 /// Colour-phase errors of hypothesis `h` (weighted by `ln SNR`): over the features whose
 /// expected phase tells the side (it differs from its mirror's), and over the features whose
-/// expected phase is the CFA term alone ([`lattice::cfa_only_phase`], which tell which peak is
+/// expected phase is the CFA term alone ([`colour_phase::cfa_only_phase`], which tell which peak is
 /// which raster). `None` where no feature of that kind exists.
 pub(crate) fn phase_error(
     h: &lattice::Hypothesis,
     phases: &spectrum::Memo<'_>,
-    layout: &lattice::PhaseLayout,
+    layout: &colour_phase::PhaseLayout,
 ) -> (Option<f64>, Option<f64>) {
     let (mut se, mut sw, mut ie, mut iw) = (0.0, 0.0, 0.0, 0.0);
     for f in &h.features {
-        let exp = lattice::expected_phase_deg(layout, f.n, f.m, f.g);
+        let exp = colour_phase::expected_phase_deg(layout, f.n, f.m, f.g);
         let (meas, _) = phases.relative_phase_deg(f.k);
         let e = geometry::wrap_pi((meas - exp).to_radians())
             .to_degrees()
             .abs();
         let w = f.snr.max(1.0).ln();
-        if lattice::cfa_only_phase(layout, f.n, f.m) {
+        if colour_phase::cfa_only_phase(layout, f.n, f.m) {
             ie += w * e;
             iw += w;
         }
@@ -56,7 +57,7 @@ pub(crate) fn resolve_branch(
     hyps: &[lattice::Hypothesis],
     prior: &lattice::Prior,
     phases: &spectrum::Memo<'_>,
-    layout: &lattice::PhaseLayout,
+    layout: &colour_phase::PhaseLayout,
     expected: (f64, f64),
     optics: &Optics,
     options: &EstimateOptions,
@@ -263,10 +264,10 @@ pub(crate) fn resolve_branch(
         measured_y_deg: my,
         amplitude_ratio_x: rx,
         expected_near_x_deg: fx.map_or(expected.0, |f| {
-            lattice::expected_phase_deg(layout, f.n, f.m, f.g)
+            colour_phase::expected_phase_deg(layout, f.n, f.m, f.g)
         }),
         expected_y_deg: fy.map_or(expected.1, |f| {
-            lattice::expected_phase_deg(layout, f.n, f.m, f.g)
+            colour_phase::expected_phase_deg(layout, f.n, f.m, f.g)
         }),
         conclusive,
         indicated_side,

@@ -39,9 +39,6 @@ pub(crate) fn peak_report(k: [f64; 2], snr: f64, sigma: f64) -> PeakReport {
     }
 }
 
-/// Most peaks handed to the hypothesis search.
-pub(crate) const MAX_PEAKS: usize = 12;
-
 /// Spectrum of the centre part and its peaks; the thumbnail path when the strongest peak is
 /// above the direct band.
 pub(crate) fn measure_centre(
@@ -141,7 +138,8 @@ pub(crate) fn measure_centre(
     }
     if options.thumbnail && above {
         // §6.3: the peaks above the direct band are recovered through the thumbnail (Eq. 11).
-        let ratio = thumbnail::thumbnail_ratio(planes, 0.2, 0.95);
+        let [d_min, d_max] = options.thumbnail_delta_range;
+        let ratio = thumbnail::thumbnail_ratio(planes, d_min, d_max);
         let recovered = thumbnail::recover_peaks(fft, planes, &ratio, &prep, band_lo, band_ext, 8);
         if recovered.is_empty() && fa > band_direct {
             return Err(EstimateError::OutOfBand {
@@ -172,7 +170,7 @@ pub(crate) fn measure_centre(
     peaks.sort_by(|a, b| b.snr.total_cmp(&a.snr));
     // Weak peaks explain little and cost matches by chance.
     peaks.retain(|p| p.snr >= floor);
-    peaks.truncate(MAX_PEAKS);
+    peaks.truncate(options.max_peaks);
     Ok(CentreMeasurement {
         peaks,
         clusters: search.clusters,

@@ -14,7 +14,7 @@ pub struct ChannelScore {
     /// Its pair score ([`pair_score`]: the smaller SNR of its two moiré clusters), `None` where
     /// it was not searched because its `bound` was below the winner's score.
     pub score: Option<f64>,
-    /// Upper bound of the score ([`spectrum::pair_snr_bound`]).
+    /// Upper bound of the score ([`pair_snr_bound`]).
     pub bound: f64,
 }
 
@@ -36,7 +36,7 @@ pub struct ChannelChoice {
 /// of R, G and B, so R, G and B are transformed once (R and G together as one complex
 /// transform) and each candidate's spectrum is combined from them.
 ///
-/// The cluster search (§6.2.2) is the costly part, and [`spectrum::pair_snr_bound`] bounds the
+/// The cluster search (§6.2.2) is the costly part, and [`pair_snr_bound`] bounds the
 /// score from above without it: the candidates are searched in the order of that bound, and
 /// those whose bound is below the best score found are not searched (they cannot win, so the
 /// choice is the one an exhaustive search makes).
@@ -48,6 +48,7 @@ pub fn select_channel(
     requested: Channel,
     band_lo: f64,
     band_hi: f64,
+    rule: &PairRule,
 ) -> ChannelChoice {
     if requested != Channel::Auto {
         return ChannelChoice {
@@ -103,7 +104,7 @@ pub fn select_channel(
         .iter()
         .map(|&ch| {
             let grid = grid_of(ch, &mut spare, true);
-            let bound = spectrum::pair_snr_bound(&grid, band_lo, band_hi, MIN_BIN_SNR, &fft.pool);
+            let bound = pair_snr_bound(&grid, band_lo, band_hi, rule, &fft.pool);
             spare = grid.power;
             ChannelScore {
                 channel: ch,
@@ -122,8 +123,8 @@ pub fn select_channel(
             break;
         }
         let grid = grid_of(scores[i].channel, &mut spare, false);
-        let s = spectrum::find_clusters(&grid, band_lo, band_hi, MIN_BIN_SNR);
-        let score = pair_score(&s.clusters);
+        let s = spectrum::find_clusters(&grid, band_lo, band_hi, rule.min_bin_snr);
+        let score = pair_score(&s.clusters, rule);
         scores[i].score = Some(score);
         // The first candidate (in candidate order) with the highest score wins.
         if best
@@ -155,38 +156,54 @@ pub fn select_channel(
     }
 }
 
-/// Smallest bin power, in band medians, of a cluster bin in the channel search.
-const MIN_BIN_SNR: f64 = 4.0;
-
 /// Score of a cluster list for channel selection: the smaller SNR of the strongest cluster and
 /// its best partner (≈ 90° away, similar magnitude), so that a channel in which one raster's
 /// moiré cancels (R+B for the Y raster of an RGB stripe, whose R and B moiré are in antiphase)
 /// is not chosen.
-pub(crate) fn pair_score(clusters: &[Cluster]) -> f64 {
+pub(crate) fn pair_score(clusters: &[Cluster], rule: &PairRule) -> f64 {
     let Some(a) = clusters.first() else {
         return 0.0;
     };
-    let b = clusters.iter().skip(1).find(|c| is_partner(a.k, c.k));
+    let b = clusters.iter().skip(1).find(|c| is_partner(a.k, c.k, rule));
     b.map_or(0.0, |b| a.snr.min(b.snr))
 }
 
-/// Smallest angle between a cluster's line and its partner's, degrees.
-const PARTNER_MIN_ANGLE_DEG: f64 = 60.0;
-/// Smallest magnitude of a partner relative to the cluster's (and largest, inverted).
-const PARTNER_MAGNITUDE_RATIO: f64 = 0.6;
+/// The tests of the channel selection's pair score.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PairRule {
+    /// Smallest power of a cluster bin, band medians (4: a bin of exponential noise exceeds
+    /// it with probability 1/16, and the local-contrast test removes most of those).
+    pub min_bin_snr: f64,
+    /// Smallest angle between the lines of a cluster and its partner, degrees (60: the two
+    /// rasters' moiré are about 90° apart; a harmonic of one raster is ≈ 0°).
+    pub min_angle_deg: f64,
+    /// Smallest magnitude of a partner relative to the cluster's, and largest inverted (0.6:
+    /// the two rasters' moiré have similar frequencies at tilts within the working range).
+    pub magnitude_ratio: f64,
+}
 
-/// Whether `b` is a partner of the cluster at `a` in [`pair_score`]: its line more than 60°
-/// from `a`'s and its magnitude within a factor 0.6 of `a`'s.
-pub(crate) fn is_partner(a: [f64; 2], b: [f64; 2]) -> bool {
+impl Default for PairRule {
+    fn default() -> Self {
+        PairRule {
+            min_bin_snr: 4.0,
+            min_angle_deg: 60.0,
+            magnitude_ratio: 0.6,
+        }
+    }
+}
+
+/// Whether `b` is a partner of the cluster at `a` in [`pair_score`]: their lines more than
+/// `rule.min_angle_deg` apart and their magnitudes within a factor `rule.magnitude_ratio`.
+pub(crate) fn is_partner(a: [f64; 2], b: [f64; 2], rule: &PairRule) -> bool {
     let (fa, f) = (a[0].hypot(a[1]), b[0].hypot(b[1]));
-    line_angle_deg(b, a) > PARTNER_MIN_ANGLE_DEG
-        && f > PARTNER_MAGNITUDE_RATIO * fa
-        && f < fa / PARTNER_MAGNITUDE_RATIO
+    line_angle_deg(b, a) > rule.min_angle_deg
+        && f > rule.magnitude_ratio * fa
+        && f < fa / rule.magnitude_ratio
 }
 
 /// [`is_partner`] for some `a'`, `b'` within `slack` cycles/px of `a` and `b` (loosened
-/// tests, for the bound [`spectrum::pair_snr_bound`]).
-pub(crate) fn may_be_partner(a: [f64; 2], b: [f64; 2], slack: f64) -> bool {
+/// tests, for the bound [`pair_snr_bound`]).
+pub(crate) fn may_be_partner(a: [f64; 2], b: [f64; 2], slack: f64, rule: &PairRule) -> bool {
     let (fa, f) = (a[0].hypot(a[1]), b[0].hypot(b[1]));
     let turn = |f: f64| {
         if f > slack {
@@ -196,9 +213,9 @@ pub(crate) fn may_be_partner(a: [f64; 2], b: [f64; 2], slack: f64) -> bool {
         }
     };
     let eps = 1e-9;
-    line_angle_deg(b, a) + turn(fa) + turn(f) + eps > PARTNER_MIN_ANGLE_DEG
-        && f + slack + eps > PARTNER_MAGNITUDE_RATIO * (fa - slack)
-        && f - slack - eps < (fa + slack) / PARTNER_MAGNITUDE_RATIO
+    line_angle_deg(b, a) + turn(fa) + turn(f) + eps > rule.min_angle_deg
+        && f + slack + eps > rule.magnitude_ratio * (fa - slack)
+        && f - slack - eps < (fa + slack) / rule.magnitude_ratio
 }
 
 /// The analysis planes of a region: the channel's combinations, optionally enhanced.
@@ -223,4 +240,112 @@ pub(crate) fn line_angle_deg(a: [f64; 2], b: [f64; 2]) -> f64 {
     let d =
         (a[0] * b[0] + a[1] * b[1]).abs() / ((a[0].hypot(a[1])) * (b[0].hypot(b[1]))).max(1e-300);
     d.clamp(0.0, 1.0).acos().to_degrees()
+}
+
+/// An upper bound of [`pair_score`] of the clusters [`spectrum::find_clusters`] finds in
+/// `grid`'s band `[band_lo, band_hi]` cycles/px under `rule`, without its blur and flood fill.
+///
+/// A cluster's peak is a foreground bin (above `rule.min_bin_snr` × the band's median) that no
+/// 8-neighbour exceeds; the candidates are every such bin, with margins for the rounding of the
+/// log power `find_clusters` compares, so they include every cluster's peak. The score pairs the
+/// strongest cluster with a partner ([`is_partner`], here with the slack of the
+/// clusters' sub-bin offsets); the bound is the best `min(a, b)` over candidate pairs that could
+/// be partners, over the background `find_clusters` takes. `0` when no pair qualifies.
+pub fn pair_snr_bound(
+    grid: &spectrum::PowerGrid,
+    band_lo: f64,
+    band_hi: f64,
+    rule: &PairRule,
+    pool: &spectrum::Pool,
+) -> f64 {
+    let (nx, ny) = (grid.nx, grid.ny);
+    if nx == 0 || ny == 0 {
+        return 0.0;
+    }
+    // The same membership test as `find_clusters` (a function of the bin's frequency only);
+    // rows and columns beyond `band_hi` hold no band bin.
+    let cols: Vec<(usize, f64)> = (0..nx)
+        .map(|i| (i, spectrum::bin_frequency(i, nx)))
+        .filter(|(_, k)| k.abs() <= band_hi)
+        .collect();
+    let rows: Vec<(usize, f64)> = (0..ny)
+        .map(|j| (j, spectrum::bin_frequency(j, ny)))
+        .filter(|(_, k)| k.abs() <= band_hi)
+        .collect();
+    let band_bins = || {
+        rows.iter().flat_map(|&(j, fy)| {
+            cols.iter().filter_map(move |&(i, kx)| {
+                let m = (kx * kx + fy * fy).sqrt();
+                (m >= band_lo && m <= band_hi).then_some((i, j))
+            })
+        })
+    };
+    let mut band_powers = pool.real(rows.len() * cols.len());
+    band_powers.extend(band_bins().map(|(i, j)| grid.power[j * nx + i]));
+    if band_powers.is_empty() {
+        return 0.0;
+    }
+    let median = spectrum::median_of(&mut band_powers)
+        .max(grid.noise_floor)
+        .max(1e-300);
+    pool.give_real(band_powers);
+    const MARGIN: f64 = 1e-9;
+    let gate = median * rule.min_bin_snr * (1.0 - MARGIN);
+    // Shifted coordinates (DC at (n/2, n/2)), where `find_clusters` looks for neighbours
+    // (those beyond the grid's edge do not count).
+    let to_shifted = |g: usize, n: usize| ((g + n / 2) % n) as isize;
+    let to_grid = |s: isize, n: usize| (s as usize + n - n / 2) % n;
+    let (cx, cy) = ((nx / 2) as isize, (ny / 2) as isize);
+    let mut peaks: Vec<((isize, isize), f64)> = Vec::new();
+    for (i, j) in band_bins() {
+        let p = grid.power[j * nx + i];
+        if !(p > gate) {
+            continue;
+        }
+        let (si, sj) = (to_shifted(i, nx), to_shifted(j, ny));
+        let beaten = (-1isize..=1).any(|dj| {
+            (-1isize..=1).any(|di| {
+                let (ii, jj) = (si + di, sj + dj);
+                (di, dj) != (0, 0)
+                    && ii >= 0
+                    && jj >= 0
+                    && ii < nx as isize
+                    && jj < ny as isize
+                    && grid.power[to_grid(jj, ny) * nx + to_grid(ii, nx)] > p * (1.0 + MARGIN)
+            })
+        });
+        if beaten {
+            continue;
+        }
+        let (ki, kj) = (si - cx, sj - cy);
+        let key = if ki > 0 || (ki == 0 && kj > 0) {
+            (ki, kj)
+        } else {
+            (-ki, -kj)
+        };
+        peaks.push((key, p));
+    }
+    // One entry per canonical bin (its larger member), strongest first.
+    peaks.sort_by(|a, b| a.0.cmp(&b.0).then(b.1.total_cmp(&a.1)));
+    peaks.dedup_by(|a, b| a.0 == b.0);
+    peaks.sort_by(|a, b| b.1.total_cmp(&a.1));
+    // A cluster's `k` is its peak bin's centre moved by at most half a bin per axis.
+    let slack = (0.5 / nx as f64).hypot(0.5 / ny as f64);
+    let k_of = |(ki, kj): (isize, isize)| [ki as f64 / nx as f64, kj as f64 / ny as f64];
+    let mut best = 0.0f64;
+    for (a_i, &(ka, pa)) in peaks.iter().enumerate() {
+        if pa <= best {
+            break;
+        }
+        for (b_i, &(kb, pb)) in peaks.iter().enumerate() {
+            if pb <= best {
+                break;
+            }
+            if b_i != a_i && may_be_partner(k_of(ka), k_of(kb), slack, rule) {
+                best = best.max(pa.min(pb));
+                break;
+            }
+        }
+    }
+    best / median * (1.0 + MARGIN)
 }

@@ -5,6 +5,7 @@
 use moire_model::{Camera, Pose};
 
 use crate::branch::{Branch, IDENTITY_PHASE_MARGIN_DEG, IDENTITY_TRUST_DEG, resolve_branch};
+use crate::colour_phase;
 use crate::diagnostics::{self, BranchReport, FullReport};
 use crate::errors::EstimateError;
 use crate::geometry::{self, Optics};
@@ -54,7 +55,7 @@ pub(crate) struct Inputs<'a> {
     pub(crate) hyps: &'a [lattice::Hypothesis],
     pub(crate) prior: &'a lattice::Prior,
     pub(crate) phases: &'a spectrum::Memo<'a>,
-    pub(crate) layout: &'a lattice::PhaseLayout,
+    pub(crate) layout: &'a colour_phase::PhaseLayout,
     pub(crate) expected: (f64, f64),
     pub(crate) centre_memo: &'a spectrum::Memo<'a>,
     /// The chosen reading's branch decision.

@@ -241,26 +241,6 @@ pub fn multilaterate(
     Ok((p, cost / pois_mm.len() as f64))
 }
 
-/// Expected relative phase (degrees) of the B moiré with respect to the R moiré, measured at
-/// the signed moiré vector `f_m = g − f_p`, for the X raster and the Y raster.
-///
-/// Derivation: primary `k` of the raster is `cos(2π(f_p·r) − 2πξ_k)` with `ξ_k` its subpixel
-/// centre in cell units along the raster direction; sampled on its CFA sub-lattice (offset `r_k`,
-/// lattice vector `g`) and interpolated it becomes `cos(2π f_m·r − 2π g·r_k + 2πξ_k)`, so
-/// `Δ = 2π(ξ_B − ξ_R) − 2π g·(r_B − r_R)`. RGB stripe on RGGB: X raster `240° − 180° = +60°`,
-/// Y raster `0° + 180° = 180°` (no information on the side). The far side has `f_m` reversed,
-/// so at a fixed measured vector the X-raster phase flips sign across `d_c`.
-pub fn expected_phases_deg(camera: &Camera, screen: &Screen) -> (f64, f64) {
-    let layout = crate::lattice::PhaseLayout::new(camera, screen);
-    let fc = 1.0 / camera.cfa_period_px() as f64;
-    let tau = 2.0 * std::f64::consts::PI;
-    // X raster: ξ along screen +X = cell x; g = (f_c, 0).
-    let dx = tau * layout.dxi[0] - tau * fc * layout.dr[0];
-    // Y raster: screen +Y is cell −y; g = (0, −f_c).
-    let dy = tau * layout.dxi[1] + tau * fc * layout.dr[1];
-    (wrap_pi(dx).to_degrees(), wrap_pi(dy).to_degrees())
-}
-
 /// A pose's world→camera rotation `r`, optical centre `c` (screen frame, mm) and translation
 /// `t = −r·c` (mm), computed once per pose ([`PinholeModel::frame`]).
 #[derive(Debug, Clone, Copy)]
@@ -662,14 +642,6 @@ mod tests {
             assert!(res < 1e-4);
         }
         assert!(multilaterate(&pois, &[1.0, f64::NAN, 1.0, 1.0], [0.0, 0.0, 1.0]).is_err());
-    }
-
-    #[test]
-    fn expected_phases_rgb_stripe_rggb() {
-        let (c, s) = devices();
-        let (px, py) = expected_phases_deg(&c, &s);
-        assert!((px - 60.0).abs() < 1e-9, "{px}");
-        assert!((py.abs() - 180.0).abs() < 1e-9, "{py}");
     }
 
     #[test]

@@ -109,6 +109,15 @@ pub fn centre_part(width_px: u32, height_px: u32) -> Rect {
     }
 }
 
+impl crate::pool::Pool {
+    /// Returns the planes' samples for reuse.
+    pub fn give_planes(&self, planes: impl IntoIterator<Item = Plane>) {
+        for p in planes {
+            self.give_real(p.data);
+        }
+    }
+}
+
 /// A real-valued image plane of one region, row-major.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plane {
@@ -221,11 +230,11 @@ impl Channel {
 
     /// The analysis planes of this channel built from the R, G, B planes.
     pub fn planes(self, rgb: &[Plane; 3]) -> Vec<Plane> {
-        self.planes_in(rgb, &crate::spectrum::Pool::default())
+        self.planes_in(rgb, &crate::pool::Pool::default())
     }
 
     /// [`Channel::planes`] into buffers from `pool`.
-    pub fn planes_in(self, rgb: &[Plane; 3], pool: &crate::spectrum::Pool) -> Vec<Plane> {
+    pub fn planes_in(self, rgb: &[Plane; 3], pool: &crate::pool::Pool) -> Vec<Plane> {
         let (w, h) = (rgb[0].width, rgb[0].height);
         self.weights()
             .into_iter()

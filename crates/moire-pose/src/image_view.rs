@@ -7,7 +7,7 @@ use image::RgbImage;
 
 use crate::errors::EstimateError;
 use crate::image_ops::{Plane, Rect};
-use crate::spectrum::Pool;
+use crate::pool::Pool;
 
 /// How the samples of an [`ImageView`] encode intensity.
 #[derive(Debug, Clone, Copy)]

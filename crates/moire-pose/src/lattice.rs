@@ -21,7 +21,7 @@
 //!
 //! Power cannot tell the side of `d_c`: the mirror `M' = 2·[g_X g_Y] − M` predicts exactly the
 //! negated alias set ([`Hypothesis::mirror`]). The colour phase of the labelled features decides
-//! ([`expected_phase_deg`]).
+//! ([`crate::colour_phase::expected_phase_deg`]).
 
 use nalgebra::{Matrix4, Vector4};
 use serde::Serialize;
@@ -581,71 +581,6 @@ pub fn search(peaks: &[Peak], prior: &Prior) -> Vec<Hypothesis> {
     }
     out.sort_by(|a, b| b.score.total_cmp(&a.score));
     out
-}
-
-/// Expected relative phase (degrees) of the B alias with respect to the R alias for feature
-/// label `(n, m)` with lattice point `g`, measured at the signed `k = G − (n f_pX + m f_pY)`:
-/// `2π(n·Δξ_X + m·Δξ_Y) − 2π G·(r_B − r_R)`, with `Δξ` the B−R subpixel-centre offsets in cell
-/// units along screen X and Y (screen +Y is cell −y) and `r` the mean CFA site of each colour.
-/// For `(1, 0)`, `G = g_X` this is [`crate::geometry::expected_phases_deg`]'s X value.
-pub fn expected_phase_deg(layout: &PhaseLayout, n: i32, m: i32, g: [f64; 2]) -> f64 {
-    let tau = 360.0;
-    let d = tau * (n as f64 * layout.dxi[0] + m as f64 * layout.dxi[1])
-        - tau * (g[0] * layout.dr[0] + g[1] * layout.dr[1]);
-    crate::geometry::wrap_pi(d.to_radians()).to_degrees()
-}
-
-/// Whether feature `(n, m)`'s expected colour phase is the CFA term alone: the B−R subpixel
-/// offsets add a whole number of cycles along its raster (e.g. `m` alone for an RGB stripe,
-/// whose subpixels share one row). Such a phase is exact whatever the colour crosstalk,
-/// demosaicing and colour matrix mix, since every primary has the same phase there.
-pub fn cfa_only_phase(layout: &PhaseLayout, n: i32, m: i32) -> bool {
-    let t = n as f64 * layout.dxi[0] + m as f64 * layout.dxi[1];
-    (t - t.round()).abs() < 1e-6
-}
-
-/// Subpixel and CFA offsets between B and R (see [`expected_phase_deg`]).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct PhaseLayout {
-    /// `(ξ_B − ξ_R)` along screen X and screen Y, screen-pixel units.
-    pub dxi: [f64; 2],
-    /// Mean B site minus mean R site of the CFA, `(col, row)` px.
-    pub dr: [f64; 2],
-}
-
-impl PhaseLayout {
-    /// From the devices.
-    pub fn new(camera: &moire_model::Camera, screen: &moire_model::Screen) -> PhaseLayout {
-        let rects = screen.subpixel_rects();
-        // `subpixel_rects` returns one rectangle per primary, indexed by primary.
-        let centre = |prim: usize| rects[prim].centre();
-        let (xr, yr) = centre(0);
-        let (xb, yb) = centre(2);
-        let p = camera.cfa_period_px();
-        let mean_pos = |colour: usize| {
-            let (mut sx, mut sy, mut n) = (0.0, 0.0, 0.0);
-            for row in 0..p {
-                for col in 0..p {
-                    if camera.color_at(col, row) == colour {
-                        sx += col as f64;
-                        sy += row as f64;
-                        n += 1.0;
-                    }
-                }
-            }
-            if n > 0.0 {
-                (sx / n, sy / n)
-            } else {
-                (0.0, 0.0)
-            }
-        };
-        let (cr, rr) = mean_pos(0);
-        let (cb, rb) = mean_pos(2);
-        PhaseLayout {
-            dxi: [xb - xr, -(yb - yr)],
-            dr: [cb - cr, rb - rr],
-        }
-    }
 }
 
 #[cfg(test)]

@@ -4,24 +4,27 @@
 //! 6-DoF pose relative to the screen's virtual origin from the moiré that the camera's colour
 //! filter array (CFA) makes with the projected screen raster.
 //!
-//! Use: [`Estimator::new`] once per camera, screen and option set (it keeps the FFT plans),
-//! then [`Estimator::estimate`] per photo on a borrowed [`ImageView`] (8-bit sRGB or 16-bit
-//! linear, any stride; only the centre part and the ROIs are read). [`estimate`] does both.
+//! Use: [`Estimator::new`] once per camera, screen and option set (it keeps the FFT plans and
+//! a pool of region-sized buffers), then [`Estimator::estimate`] per photo on a borrowed
+//! [`ImageView`] (8-bit sRGB or 16-bit linear, any stride; only the centre part and the ROIs
+//! are read). [`estimate`] does both, keeping the thread's last estimator.
 //!
-//! Pipeline (`run`, in this order; each stage is a module):
+//! Pipeline (`run`, in this order; each stage is a module, and the modules form no cycle):
 //! 1. Centre part and channel, §5.1: [`image_ops::centre_part`], [`channel`] (the moiré is
-//!    chromatic: the candidate colour combination whose two clusters are strongest), optional
-//!    enhancement [`image_ops::enhance_paper`].
+//!    chromatic: the candidate colour combination whose two clusters are strongest, candidates
+//!    that cannot win skipped by an exact bound), optional enhancement
+//!    [`image_ops::enhance_paper`].
 //! 2. Spectrum and peaks, §5.2 / Eq. 5: `centre` over [`spectrum`] (Hann-windowed FFT,
 //!    adaptive binarisation into impulse clusters), with the thumbnail path of §6.3 / Eq. 11
 //!    ([`thumbnail`]) for peaks above the direct band.
 //! 3. Lattice labelling: [`lattice::search`] explains every peak as an alias of a raster
 //!    harmonic under one projected raster `M = [f_pX f_pY]`.
 //! 4. Side and identity (Eq. 14 ambiguity): `branch`, by the B-vs-R colour phase
-//!    ([`lattice::expected_phase_deg`]) and the working-range rule ([`BranchRule`]).
+//!    ([`colour_phase::expected_phase_deg`]) and the working-range rule ([`BranchRule`]).
 //! 5. Distance (Eq. 9, vector form: the smaller singular value of `M`, thin lens),
-//!    POIs and multilateration (§6.2, Eq. 10: [`geometry::multilaterate`]) and the centre
-//!    pose (§7): `poi`; the POI field check chooses among rival readings.
+//!    POIs and multilateration (§6.2, Eq. 10: [`geometry::multilaterate`]), the centre pose
+//!    (§7) and the roll of Eq. 12 ([`geometry::roll_from_eq12`], a diagnostic): `poi`, whose
+//!    POI field check chooses among rival readings.
 //! 6. Full mode: the field fit of distance, tilts and roll to a grid of ROIs (`field`, with
 //!    the fits in [`full`], ROI spectra in `roi`, the simplex in [`simplex`]).
 //! 7. Confidence and diagnostics: `confidence`, [`diagnostics`].
@@ -42,6 +45,7 @@
 mod branch;
 mod centre;
 pub mod channel;
+pub mod colour_phase;
 mod confidence;
 pub mod diagnostics;
 pub mod errors;
@@ -53,6 +57,7 @@ pub mod image_view;
 pub mod lattice;
 pub mod options;
 mod poi;
+pub mod pool;
 mod roi;
 pub mod simplex;
 pub mod spectrum;
@@ -67,7 +72,7 @@ mod testutil;
 use moire_model::{Axes, Camera, Screen};
 use serde::Serialize;
 
-pub use channel::{ChannelChoice, ChannelScore, analysis_planes, select_channel};
+pub use channel::{ChannelChoice, ChannelScore, PairRule, analysis_planes, select_channel};
 pub use diagnostics::Diagnostics;
 pub use errors::EstimateError;
 pub use image_ops::{Channel, Rect, centre_part, decode_photo};
@@ -75,10 +80,10 @@ pub use image_view::ImageView;
 pub use options::{BranchRule, EstimateOptions, Mode};
 pub use roi::roi_side_px;
 
-use branch::{Branch, resolve_branch};
+use branch::resolve_branch;
 use centre::{measure_centre, peak_report};
 use confidence::confidence;
-use poi::{CentreReading, Ctx, read_centre};
+use poi::{CentreReading, Ctx, Reading, choose_reading};
 use track::refine_hypothesis;
 
 use errors::finite;
@@ -113,9 +118,11 @@ pub struct PoseEstimate {
 /// Smallest accepted short side of the photo, px (centre part ≥ 64 px).
 pub const MIN_IMAGE_SIDE_PX: u32 = 192;
 
-/// Estimates the camera pose from a photo of the screen: [`Estimator::new`] then
-/// [`Estimator::estimate`] (a caller estimating many photos of the same devices keeps the
-/// [`Estimator`], which keeps its FFT plans).
+/// Estimates the camera pose from a photo of the screen: [`Estimator::estimate`] of an
+/// [`Estimator`] for `camera`, `screen` and `options`. The calling thread keeps the last such
+/// estimator (its FFT plans and its buffers, about ten centre-part-sized arrays), so a loop
+/// over photos of the same devices and options builds it once; other devices or options
+/// replace it. Callers that want to own that memory keep an [`Estimator`] themselves.
 ///
 /// # Errors
 /// As [`Estimator::new`] and [`Estimator::estimate`].
@@ -125,11 +132,28 @@ pub fn estimate<'a>(
     screen: &Screen,
     options: &EstimateOptions,
 ) -> Result<PoseEstimate, EstimateError> {
-    Estimator::new(camera, screen, options)?.estimate(&image.into())
+    thread_local! {
+        static LAST: std::cell::RefCell<Option<Estimator>> = const { std::cell::RefCell::new(None) };
+    }
+    let image = image.into();
+    LAST.with(|last| {
+        let mut last = last.borrow_mut();
+        let fits =
+            |e: &Estimator| e.camera == *camera && e.screen == *screen && e.options == *options;
+        if !last.as_ref().is_some_and(fits) {
+            *last = Some(Estimator::new(camera, screen, options)?);
+        }
+        match &*last {
+            Some(e) => e.estimate(&image),
+            None => Estimator::new(camera, screen, options)?.estimate(&image),
+        }
+    })
 }
 
 /// The estimator for one camera, screen and option set, built once and used for any number of
-/// photos: it keeps the FFT plans of the region sizes it has seen.
+/// photos: it keeps the FFT plans of the region sizes it has seen and a pool of region-sized
+/// buffers (the centre part's arrays are megasamples; reusing them spares the page faults and
+/// zeroing of fresh ones on every photo).
 pub struct Estimator {
     camera: Camera,
     screen: Screen,
@@ -194,7 +218,8 @@ impl Estimator {
     }
 }
 
-/// The pipeline of [`Estimator::estimate`] on validated devices and options.
+/// The pipeline of [`Estimator::estimate`] on validated devices and options: the stages in
+/// the order of the module list above, each a typed value handed to the next.
 fn run(
     image: ImageView<'_>,
     camera: &Camera,
@@ -212,72 +237,56 @@ fn run(
     }
     let optics = Optics::new(camera, screen);
     let fc = optics.cfa_frequency();
-    let centre = centre_part(w, h);
-    let principal = [(w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0];
+    let pool = &fft.pool;
     let mut notes = Vec::new();
 
-    // Step 1: centre part, channel.
-    let pool = &fft.pool;
+    // 1. Centre part and channel (§5.1).
+    let centre = centre_part(w, h);
+    let principal = [(w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0];
+    let band = [
+        options.min_cycles / centre.width as f64,
+        options.max_thumbnail_frac * fc,
+    ];
     let rgb = image.rgb_planes_in(centre, pool);
-    let band_lo = options.min_cycles / centre.width as f64;
-    let band_hi = options.max_thumbnail_frac * fc;
     let mut prep_rgb = spectrum::prepare_in(&rgb, pool);
-    let ChannelChoice {
-        channel,
-        scores: channel_scores,
-        spectrum: centre_spectrum,
-    } = select_channel(fft, &prep_rgb, options.channel, band_lo, band_hi);
+    let choice = select_channel(
+        fft,
+        &prep_rgb,
+        options.channel,
+        band[0],
+        band[1],
+        &options.pair_rule,
+    );
+    let channel = choice.channel;
     let planes = analysis_planes(&rgb, channel, options.enhance, pool);
     pool.give_planes(rgb);
 
-    // Step 2–3: spectrum of the centre part, its peaks, and the raster hypothesis explaining them.
-    let centre_meas = measure_centre(
-        fft,
-        &planes,
-        // The enhancement changes the planes: their spectrum is not the selection's.
-        centre_spectrum.filter(|_| !options.enhance),
-        options,
-        band_lo,
-        fc,
-        &mut notes,
-    )?;
+    // 2. Spectrum and peaks (§5.2, Eq. 5), the thumbnail path for peaks above the direct band
+    //    (§6.3). The enhancement changes the planes: their spectrum is not the selection's.
+    let known = choice.spectrum.filter(|_| !options.enhance);
+    let centre_meas = measure_centre(fft, &planes, known, options, band[0], fc, &mut notes)?;
     pool.give_planes(planes);
-    // The colour phase's R and B planes, prepared alike.
-    let prep_rb = spectrum::Prepared {
-        planes: vec![
-            std::mem::take(&mut prep_rgb.planes[0]),
-            std::mem::take(&mut prep_rgb.planes[2]),
-        ],
-        ..prep_rgb
-    };
-    pool.give_real(std::mem::take(&mut prep_rgb.planes[1]));
+    let prep_rb = colour_phase_planes(&mut prep_rgb, pool);
     let phases = spectrum::Memo::new(&prep_rb);
     let centre_memo = spectrum::Memo::new(&centre_meas.prep);
-    let layout = lattice::PhaseLayout::new(camera, screen);
-    let expected = geometry::expected_phases_deg(camera, screen);
-    let bin = 1.0 / centre.width as f64;
-    let prior = lattice::Prior {
-        fc,
-        fp_range: [0.35 * fc, 1.9 * fc],
-        max_roll: 40f64.to_radians(),
-        min_sv_ratio: 30f64.to_radians().cos(),
-        tol: 3.0 * bin,
-        penalty_band: [options.min_cycles * bin, 0.9 * centre_meas.band_used],
-    };
+
+    // 3. Lattice labelling: one projected raster explaining every peak.
+    let prior = lattice_prior(options, fc, centre.width, centre_meas.band_used);
     let hyps = lattice::search(&centre_meas.peaks, &prior);
     if hyps.is_empty() {
         return Err(EstimateError::NoRaster {
             peaks: centre_meas.peaks.len(),
         });
     }
-    let Branch {
-        mut hyp,
-        report: mut branch,
-        colour,
-        conclusive,
-        variants,
-    } = resolve_branch(&hyps, &prior, &phases, &layout, expected, &optics, options)?;
-    refine_hypothesis(&mut hyp, &centre_memo, options.subbin);
+
+    // 4. Side and identity by the colour phase (the Eq. 14 ambiguity) and the branch rule.
+    let layout = colour_phase::PhaseLayout::new(camera, screen);
+    let expected = colour_phase::expected_phases_deg(camera, screen);
+    let mut branch = resolve_branch(&hyps, &prior, &phases, &layout, expected, &optics, options)?;
+    refine_hypothesis(&mut branch.hyp, &centre_memo, options.subbin);
+
+    // 5. Distance (Eq. 9), POIs and multilateration (§6.2, Eq. 10), the centre pose (§7); the
+    //    POIs' field check chooses among rival readings.
     let ctx = Ctx {
         image,
         fft,
@@ -290,180 +299,174 @@ fn run(
         prep: &centre_meas.prep,
         rois: Default::default(),
     };
-    let mut reading = read_centre(&ctx, &hyp)?;
-    branch.candidates[branch.chosen].poi_residual_cyc_per_px = reading.poi_residual;
-    // Where the colour phase did not decide, or the reading misfits the POIs, the POIs decide
-    // among the readings the rule admits: each predicts the moiré at the four POIs through its
-    // own pose, and only the photo's raster predicts the perspective change between them.
-    let misfits =
-        reading.poi_residual.is_nan() || reading.poi_residual > options.max_residual_cyc_per_px;
-    if !conclusive || misfits {
-        let mut best: Option<(usize, lattice::Hypothesis, CentreReading)> = None;
-        for (i, alt) in variants.iter().enumerate() {
-            if i == branch.chosen || !options.branch.allows(&branch.candidates[i]) {
-                continue;
-            }
-            let mut alt = alt.clone();
-            refine_hypothesis(&mut alt, &centre_memo, options.subbin);
-            let Ok(r) = read_centre(&ctx, &alt) else {
-                continue;
-            };
-            branch.candidates[i].poi_residual_cyc_per_px = r.poi_residual;
-            let lead = best
-                .as_ref()
-                .map_or(reading.poi_residual / POI_RIVAL_MARGIN, |b| {
-                    b.2.poi_residual
-                });
-            if r.poi_residual < lead || (lead.is_nan() && r.poi_residual.is_finite()) {
-                best = Some((i, alt, r));
-            }
-        }
-        if let Some((i, alt, r)) = best {
-            branch.chosen = i;
-            branch.side = branch.candidates[i].side;
-            branch.poi_override = Some(diagnostics::PoiOverride {
-                chosen_residual_cyc_per_px: r.poi_residual,
-                replaced_residual_cyc_per_px: reading.poi_residual,
-            });
-            hyp = alt;
-            reading = r;
-        }
-    }
+    let Reading {
+        hyp,
+        reading,
+        report,
+        colour,
+    } = choose_reading(&ctx, branch, &centre_memo)?;
     notes.extend(reading.notes.iter().cloned());
-    let CentreReading {
-        k_x,
-        k_y,
-        snr_x,
-        snr_y,
-        sigma_fx,
-        sigma_fy,
-        d0,
-        v,
-        centre_sigma,
-        centre_tilt_deg,
-        roll_x,
-        roll_y,
-        pois,
-        ml_residual,
-        dist_ml,
-        ml_pose,
-        centre_pose,
-        poi_residual,
-        roll_eq12,
-        ..
-    } = reading;
     let mut diag = Diagnostics {
-        image_size_px: [w, h],
-        centre_part: centre,
-        channel,
-        channel_scores,
-        enhanced: options.enhance,
         band_cyc_per_px: [
-            band_lo,
+            band[0],
             if options.thumbnail {
-                band_hi
+                band[1]
             } else {
                 options.max_direct_frac * fc
             },
         ],
-        centre_x: peak_report(k_x, snr_x, sigma_fx),
-        centre_y: peak_report(k_y, snr_y, sigma_fy),
+        channel_scores: choice.scores,
         centre_clusters: centre_meas.clusters.clone(),
         thumbnail: centre_meas.thumbnail.clone(),
-        colour_phase: colour,
-        branch,
-        raster: hyp.clone(),
-        image_distance_mm: v,
-        critical_distance_mm: optics.critical_distance_mm(options.lens_correction),
-        centre_distance_mm: d0,
-        centre_sigma_distance_mm: centre_sigma,
-        centre_tilt_deg,
-        pois,
-        multilateration_residual_mm: ml_residual,
-        poi_residual_cyc_per_px: poi_residual,
-        multilateration_distance_mm: dist_ml,
-        roll_eq12_deg: roll_eq12,
-        roll_vectors_deg: [roll_x.to_degrees(), roll_y.to_degrees()],
-        full: None,
-        confidence: 0.0,
-        notes,
+        ..centre_diagnostics(&ctx, &reading, &hyp, report, colour, notes)
     };
 
-    let (position_mm, axes, distance_mm, roll_deg, yaw_deg, pitch_deg, sigma_distance_mm) =
-        match options.mode {
-            Mode::Paper => {
-                if poi_residual > options.max_residual_cyc_per_px {
-                    return Err(EstimateError::FieldMisfit {
-                        region: "centre and POIs",
-                        residual_cyc_per_px: poi_residual,
-                        limit_cyc_per_px: options.max_residual_cyc_per_px,
-                    });
-                }
-                let p = centre_pose.camera_position_rel_mm();
-                let disagreement = 0.5 * (centre_pose.distance_mm - dist_ml);
-                (
-                    p.into(),
-                    centre_pose.axes(),
-                    centre_pose.distance_mm,
-                    centre_pose.roll_deg,
-                    centre_pose.yaw_deg,
-                    centre_pose.pitch_deg,
-                    centre_sigma.hypot(disagreement),
-                )
-            }
-            Mode::Full => {
-                let (pose, report, note) = field::fit_field(&field::Inputs {
-                    image,
-                    fft,
-                    camera,
-                    optics: &optics,
-                    options,
-                    channel,
-                    principal,
-                    hyp: &hyp,
-                    hyps: &hyps,
-                    prior: &prior,
-                    phases: &phases,
-                    layout: &layout,
-                    expected,
-                    centre_memo: &centre_memo,
-                    branch: &diag.branch,
-                    centre_pose,
-                    ml_pose,
-                })?;
-                diag.notes.extend(note);
-                let sigma = report.sigma[0];
-                diag.full = Some(report);
-                let pos = pose.camera_position_rel_mm();
-                (
-                    pos.into(),
-                    pose.axes(),
-                    pose.distance_mm,
-                    pose.roll_deg,
-                    pose.yaw_deg,
-                    pose.pitch_deg,
-                    sigma,
-                )
-            }
-        };
+    // 6. The pose: the paper's centre pose, or the full model's field fit.
+    let (pose, sigma_distance_mm) = match options.mode {
+        Mode::Paper => paper_pose(&reading, options)?,
+        Mode::Full => {
+            let (pose, report, note) = field::fit_field(&field::Inputs {
+                image,
+                fft,
+                camera,
+                optics: &optics,
+                options,
+                channel,
+                principal,
+                hyp: &hyp,
+                hyps: &hyps,
+                prior: &prior,
+                phases: &phases,
+                layout: &layout,
+                expected,
+                centre_memo: &centre_memo,
+                branch: &diag.branch,
+                centre_pose: reading.centre_pose,
+                ml_pose: reading.ml_pose,
+            })?;
+            diag.notes.extend(note);
+            let sigma = report.sigma[0];
+            diag.full = Some(report);
+            (pose, sigma)
+        }
+    };
+    let position_mm: [f64; 3] = pose.camera_position_rel_mm().into();
     for v in position_mm {
         finite(v, "position")?;
     }
-    diag.confidence = confidence(&diag, options, distance_mm);
+
+    // 7. Confidence and diagnostics.
+    diag.confidence = confidence(&diag, options, pose.distance_mm);
     pool.give_prepared(prep_rb);
     pool.give_prepared(centre_meas.prep);
     Ok(PoseEstimate {
         position_mm,
-        axes,
-        distance_mm,
-        roll_deg,
-        yaw_deg,
-        pitch_deg,
+        axes: pose.axes(),
+        distance_mm: pose.distance_mm,
+        roll_deg: pose.roll_deg,
+        yaw_deg: pose.yaw_deg,
+        pitch_deg: pose.pitch_deg,
         sigma_distance_mm,
         mode: options.mode,
         diagnostics: diag,
     })
 }
 
-/// Factor by which a rival reading's POI misfit must beat the chosen one's to replace it.
-const POI_RIVAL_MARGIN: f64 = 2.0;
+/// The lattice search's prior from the options, for a centre part of `side_px` whose peaks
+/// were searched up to `band_used` cycles/px.
+fn lattice_prior(
+    options: &EstimateOptions,
+    fc: f64,
+    side_px: u32,
+    band_used: f64,
+) -> lattice::Prior {
+    let bin = 1.0 / side_px as f64;
+    lattice::Prior {
+        fc,
+        fp_range: options.raster_frac_range.map(|f| f * fc),
+        max_roll: options.max_roll_deg.to_radians(),
+        min_sv_ratio: options.max_tilt_deg.to_radians().cos(),
+        tol: options.peak_match_bins * bin,
+        penalty_band: [
+            options.min_cycles * bin,
+            options.penalty_band_frac * band_used,
+        ],
+    }
+}
+
+/// The colour phase's R and B planes (prepared as the channel selection prepared them), taken
+/// from the prepared R, G, B planes; the G plane goes back to the pool.
+fn colour_phase_planes(prep_rgb: &mut spectrum::Prepared, pool: &pool::Pool) -> spectrum::Prepared {
+    let rb = spectrum::Prepared {
+        planes: vec![
+            std::mem::take(&mut prep_rgb.planes[0]),
+            std::mem::take(&mut prep_rgb.planes[2]),
+        ],
+        ..*prep_rgb
+    };
+    pool.give_real(std::mem::take(&mut prep_rgb.planes[1]));
+    rb
+}
+
+/// The paper mode's answer: the centre pose, refused when the POIs misfit it; its distance
+/// error combines the centre's floor with half the centre/multilateration disagreement.
+///
+/// # Errors
+/// [`EstimateError::FieldMisfit`] when the POI residual exceeds the option's limit.
+fn paper_pose(
+    reading: &CentreReading,
+    options: &EstimateOptions,
+) -> Result<(moire_model::Pose, f64), EstimateError> {
+    if reading.poi_residual > options.max_residual_cyc_per_px {
+        return Err(EstimateError::FieldMisfit {
+            region: "centre and POIs",
+            residual_cyc_per_px: reading.poi_residual,
+            limit_cyc_per_px: options.max_residual_cyc_per_px,
+        });
+    }
+    let pose = reading.centre_pose;
+    let disagreement = 0.5 * (pose.distance_mm - reading.dist_ml);
+    Ok((pose, reading.centre_sigma.hypot(disagreement)))
+}
+
+/// The diagnostics of the centre reading (the band, channel scores, clusters and thumbnail
+/// are the caller's).
+fn centre_diagnostics(
+    ctx: &Ctx<'_>,
+    r: &CentreReading,
+    hyp: &lattice::Hypothesis,
+    branch: diagnostics::BranchReport,
+    colour_phase: diagnostics::ColourPhaseReport,
+    notes: Vec<String>,
+) -> Diagnostics {
+    let (w, h) = ctx.image.dimensions();
+    Diagnostics {
+        image_size_px: [w, h],
+        centre_part: ctx.centre,
+        channel: ctx.channel,
+        channel_scores: Vec::new(),
+        enhanced: ctx.options.enhance,
+        band_cyc_per_px: [0.0; 2],
+        centre_x: peak_report(r.k_x, r.snr_x, r.sigma_fx),
+        centre_y: peak_report(r.k_y, r.snr_y, r.sigma_fy),
+        centre_clusters: Vec::new(),
+        thumbnail: None,
+        colour_phase,
+        branch,
+        raster: hyp.clone(),
+        image_distance_mm: r.v,
+        critical_distance_mm: ctx.optics.critical_distance_mm(ctx.options.lens_correction),
+        centre_distance_mm: r.d0,
+        centre_sigma_distance_mm: r.centre_sigma,
+        centre_tilt_deg: r.centre_tilt_deg,
+        pois: r.pois.clone(),
+        multilateration_residual_mm: r.ml_residual,
+        poi_residual_cyc_per_px: r.poi_residual,
+        multilateration_distance_mm: r.dist_ml,
+        roll_eq12_deg: r.roll_eq12,
+        roll_vectors_deg: [r.roll_x.to_degrees(), r.roll_y.to_degrees()],
+        full: None,
+        confidence: 0.0,
+        notes,
+    }
+}

@@ -3,6 +3,7 @@
 
 use serde::Serialize;
 
+use crate::channel::PairRule;
 use crate::diagnostics::BranchCandidate;
 use crate::errors::EstimateError;
 use crate::geometry::Side;
@@ -107,6 +108,32 @@ pub struct EstimateOptions {
     /// also consults its POIs on the rival readings of the centre where the chosen one fits
     /// worse than this.
     pub max_residual_cyc_per_px: f64,
+    /// Channel selection: the cluster and partner tests of the candidates' pair score.
+    pub pair_rule: PairRule,
+    /// Lattice search: projected raster frequencies considered, fractions of `f_c` (0.35–1.9:
+    /// distances from about 0.5·d_c to 2.9·d_c, wider than any camera's working range).
+    pub raster_frac_range: [f64; 2],
+    /// Lattice search: largest roll considered, degrees (a phone held within 40° of upright;
+    /// beyond 45° the X and Y rasters trade places).
+    pub max_roll_deg: f64,
+    /// Lattice search: largest tilt of the centre's projected raster considered, degrees (the
+    /// smaller singular value of `M` at least cos 30° of the larger; the paper's range is ±20°).
+    pub max_tilt_deg: f64,
+    /// Lattice search: distance within which a peak matches a predicted alias, centre-part FFT
+    /// bins (3: the grid estimate's half bin plus a tilt's spread of the harmonics).
+    pub peak_match_bins: f64,
+    /// Lattice search: an absent X fundamental is penalised up to this fraction of the band
+    /// searched (0.9: a fundamental at the band's edge may be lost to the window's leakage).
+    pub penalty_band_frac: f64,
+    /// Most centre peaks handed to the lattice search, strongest first (weaker ones explain
+    /// little and are matched by chance).
+    pub max_peaks: usize,
+    /// Factor by which a rival reading's POI misfit must beat the chosen one's to replace it (so
+    /// that noise in the POI residuals does not overturn the colour phase or the branch rule).
+    pub poi_rival_margin: f64,
+    /// Thumbnail ratios `δ` searched (§6.3), `[min, max]` (0.2–0.95: 1/δ up to 5 recovers
+    /// moiré up to the colour lattice's Nyquist; δ → 1 is the photo itself).
+    pub thumbnail_delta_range: [f64; 2],
 }
 
 impl Default for EstimateOptions {
@@ -130,6 +157,15 @@ impl Default for EstimateOptions {
             full_grid: 5,
             full_extent_frac: 0.6,
             max_residual_cyc_per_px: 3e-3,
+            pair_rule: PairRule::default(),
+            raster_frac_range: [0.35, 1.9],
+            max_roll_deg: 40.0,
+            max_tilt_deg: 30.0,
+            peak_match_bins: 3.0,
+            penalty_band_frac: 0.9,
+            max_peaks: 12,
+            poi_rival_margin: 2.0,
+            thumbnail_delta_range: [0.2, 0.95],
         }
     }
 }
@@ -180,6 +216,42 @@ impl EstimateOptions {
         }
         if self.max_residual_cyc_per_px.is_nan() || self.max_residual_cyc_per_px <= 0.0 {
             return bad("max_residual_cyc_per_px", "must be > 0");
+        }
+        let [f0, f1] = self.raster_frac_range;
+        if !(f0 > 0.0 && f0 < f1 && f1.is_finite()) {
+            return bad("raster_frac_range", "need 0 < min < max, finite");
+        }
+        if !(self.max_roll_deg > 0.0 && self.max_roll_deg < 90.0) {
+            return bad("max_roll_deg", "must be in (0, 90)");
+        }
+        if !(self.max_tilt_deg > 0.0 && self.max_tilt_deg < 90.0) {
+            return bad("max_tilt_deg", "must be in (0, 90)");
+        }
+        if !(self.peak_match_bins.is_finite() && self.peak_match_bins > 0.0) {
+            return bad("peak_match_bins", "must be a finite number of bins > 0");
+        }
+        if !(self.penalty_band_frac > 0.0 && self.penalty_band_frac <= 1.0) {
+            return bad("penalty_band_frac", "must be in (0, 1]");
+        }
+        if self.max_peaks == 0 {
+            return bad("max_peaks", "must be ≥ 1");
+        }
+        if !(self.poi_rival_margin.is_finite() && self.poi_rival_margin >= 1.0) {
+            return bad("poi_rival_margin", "must be a finite factor ≥ 1");
+        }
+        let [d0, d1] = self.thumbnail_delta_range;
+        if !(d0 > 0.0 && d0 < d1 && d1 <= 1.0) {
+            return bad("thumbnail_delta_range", "need 0 < min < max ≤ 1");
+        }
+        let p = self.pair_rule;
+        if !(p.min_bin_snr.is_finite() && p.min_bin_snr > 1.0) {
+            return bad("pair_rule.min_bin_snr", "must be a finite ratio > 1");
+        }
+        if !(p.min_angle_deg >= 0.0 && p.min_angle_deg < 90.0) {
+            return bad("pair_rule.min_angle_deg", "must be in [0, 90)");
+        }
+        if !(p.magnitude_ratio > 0.0 && p.magnitude_ratio < 1.0) {
+            return bad("pair_rule.magnitude_ratio", "must be in (0, 1)");
         }
         if let BranchRule::RangeMm { min_mm, max_mm } = self.branch
             && !(min_mm.is_finite() && max_mm.is_finite() && min_mm < max_mm)

@@ -5,7 +5,8 @@
 use moire_model::Camera;
 
 use crate::MIN_IMAGE_SIDE_PX;
-use crate::diagnostics::PoiReport;
+use crate::branch::Branch;
+use crate::diagnostics::{BranchReport, ColourPhaseReport, PoiOverride, PoiReport};
 use crate::errors::{EstimateError, finite};
 use crate::geometry::{self, Optics};
 use crate::image_ops::{Channel, Rect};
@@ -13,7 +14,7 @@ use crate::image_view::ImageView;
 use crate::options::EstimateOptions;
 use crate::roi::{RoiSpectrum, roi_side_px};
 use crate::spectrum::{self};
-use crate::track::tracked_features;
+use crate::track::{refine_hypothesis, tracked_features};
 use crate::{full, lattice};
 
 /// What the photo gives the paper's pipeline for one reading of the centre's peaks.
@@ -278,5 +279,88 @@ pub(crate) fn read_centre(
         poi_residual,
         roll_eq12,
         notes,
+    })
+}
+
+/// The reading of the centre the pipeline goes on with, and the decision behind it.
+pub(crate) struct Reading {
+    /// The raster hypothesis read.
+    pub(crate) hyp: lattice::Hypothesis,
+    /// Its reading through the paper's pipeline.
+    pub(crate) reading: CentreReading,
+    /// The branch decision, with the POI residuals of the readings tried.
+    pub(crate) report: BranchReport,
+    /// The colour phases behind the decision.
+    pub(crate) colour: ColourPhaseReport,
+}
+
+/// Reads the chosen hypothesis of `branch`; where the colour phase did not decide, or the
+/// reading misfits the POIs, the POIs decide among the readings the branch rule admits: each
+/// predicts the moiré at the four POIs through its own pose, and only the photo's raster
+/// predicts the perspective change between them. A rival replaces the chosen reading when its
+/// POI residual is `options.poi_rival_margin` times smaller.
+///
+/// # Errors
+/// As [`read_centre`] for the chosen hypothesis.
+pub(crate) fn choose_reading(
+    ctx: &Ctx<'_>,
+    branch: Branch,
+    centre_memo: &spectrum::Memo<'_>,
+) -> Result<Reading, EstimateError> {
+    let Branch {
+        mut hyp,
+        report: mut branch,
+        colour,
+        conclusive,
+        variants,
+    } = branch;
+    let options = ctx.options;
+    let mut reading = read_centre(ctx, &hyp)?;
+    branch.candidates[branch.chosen].poi_residual_cyc_per_px = reading.poi_residual;
+    let misfits =
+        reading.poi_residual.is_nan() || reading.poi_residual > options.max_residual_cyc_per_px;
+    if conclusive && !misfits {
+        return Ok(Reading {
+            hyp,
+            reading,
+            report: branch,
+            colour,
+        });
+    }
+    let mut best: Option<(usize, lattice::Hypothesis, CentreReading)> = None;
+    for (i, alt) in variants.iter().enumerate() {
+        if i == branch.chosen || !options.branch.allows(&branch.candidates[i]) {
+            continue;
+        }
+        let mut alt = alt.clone();
+        refine_hypothesis(&mut alt, centre_memo, options.subbin);
+        let Ok(r) = read_centre(ctx, &alt) else {
+            continue;
+        };
+        branch.candidates[i].poi_residual_cyc_per_px = r.poi_residual;
+        let lead = best
+            .as_ref()
+            .map_or(reading.poi_residual / options.poi_rival_margin, |b| {
+                b.2.poi_residual
+            });
+        if r.poi_residual < lead || (lead.is_nan() && r.poi_residual.is_finite()) {
+            best = Some((i, alt, r));
+        }
+    }
+    if let Some((i, alt, r)) = best {
+        branch.chosen = i;
+        branch.side = branch.candidates[i].side;
+        branch.poi_override = Some(PoiOverride {
+            chosen_residual_cyc_per_px: r.poi_residual,
+            replaced_residual_cyc_per_px: reading.poi_residual,
+        });
+        hyp = alt;
+        reading = r;
+    }
+    Ok(Reading {
+        hyp,
+        reading,
+        report: branch,
+        colour,
     })
 }

@@ -13,6 +13,7 @@ use rustfft::num_complex::Complex64;
 use serde::Serialize;
 
 use crate::image_ops::{Plane, gaussian_blur_into};
+pub use crate::pool::Pool;
 
 /// Windowed, mean-removed analysis planes of one region, ready for FFT and DTFT evaluation.
 #[derive(Debug, Clone)]
@@ -86,95 +87,6 @@ pub fn prepare_in(planes: &[Plane], pool: &Pool) -> Prepared {
         planes,
         window_sum,
         window_sq_sum,
-    }
-}
-
-/// Buffers of region-sized sample and spectrum arrays, handed out again after use: the centre
-/// part's arrays are megasamples each, and fresh ones are page-faulted in and zeroed on every
-/// photo. A buffer from the pool is empty, with at least the capacity asked for.
-#[derive(Default)]
-pub struct Pool {
-    real: std::cell::RefCell<Vec<Vec<f64>>>,
-    complex: std::cell::RefCell<Vec<Vec<Complex64>>>,
-}
-
-impl std::fmt::Debug for Pool {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("Pool")
-    }
-}
-
-/// Most buffers of each kind a [`Pool`] keeps.
-const POOL_BUFFERS: usize = 16;
-
-/// The smallest buffer of `free` with capacity ≥ `len`, emptied, or a new one.
-fn take_fitting<T>(free: &mut Vec<Vec<T>>, len: usize) -> Vec<T> {
-    let best = free
-        .iter()
-        .enumerate()
-        .filter(|(_, v)| v.capacity() >= len)
-        .min_by_key(|(_, v)| v.capacity())
-        .map(|(i, _)| i);
-    match best {
-        Some(i) => {
-            let mut v = free.swap_remove(i);
-            v.clear();
-            v
-        }
-        None => Vec::with_capacity(len),
-    }
-}
-
-/// Keeps `v` in `free`, replacing the smallest kept buffer when full.
-fn keep<T>(free: &mut Vec<Vec<T>>, v: Vec<T>) {
-    if v.capacity() == 0 {
-        return;
-    }
-    if free.len() < POOL_BUFFERS {
-        free.push(v);
-    } else if let Some((i, _)) = free
-        .iter()
-        .enumerate()
-        .min_by_key(|(_, b)| b.capacity())
-        .filter(|(_, b)| b.capacity() < v.capacity())
-    {
-        free[i] = v;
-    }
-}
-
-impl Pool {
-    /// An empty real buffer with capacity for `len` samples.
-    pub fn real(&self, len: usize) -> Vec<f64> {
-        take_fitting(&mut self.real.borrow_mut(), len)
-    }
-
-    /// An empty complex buffer with capacity for `len` bins.
-    pub fn complex(&self, len: usize) -> Vec<Complex64> {
-        take_fitting(&mut self.complex.borrow_mut(), len)
-    }
-
-    /// Returns a real buffer for reuse.
-    pub fn give_real(&self, v: Vec<f64>) {
-        keep(&mut self.real.borrow_mut(), v);
-    }
-
-    /// Returns a complex buffer for reuse.
-    pub fn give_complex(&self, v: Vec<Complex64>) {
-        keep(&mut self.complex.borrow_mut(), v);
-    }
-
-    /// Returns a prepared region's planes for reuse.
-    pub fn give_prepared(&self, prep: Prepared) {
-        for p in prep.planes {
-            self.give_real(p);
-        }
-    }
-
-    /// Returns the planes' samples for reuse.
-    pub fn give_planes(&self, planes: impl IntoIterator<Item = Plane>) {
-        for p in planes {
-            self.give_real(p.data);
-        }
     }
 }
 
@@ -258,6 +170,15 @@ fn transpose(data: &[Complex64], out: &mut [Complex64], nx: usize, ny: usize) {
                     out[x * ny + y] = data[y * nx + x];
                 }
             }
+        }
+    }
+}
+
+impl Pool {
+    /// Returns a prepared region's planes for reuse.
+    pub fn give_prepared(&self, prep: Prepared) {
+        for p in prep.planes {
+            self.give_real(p);
         }
     }
 }
@@ -384,114 +305,6 @@ pub struct ClusterSearch {
     pub clusters: Vec<Cluster>,
     /// Median power over the band: the background level SNRs refer to.
     pub background_power: f64,
-}
-
-/// An upper bound of [`crate::channel::pair_score`] of the clusters [`find_clusters`] finds in
-/// `grid`'s band `[band_lo, band_hi]` cycles/px, without its blur and flood fill.
-///
-/// A cluster's peak is a foreground bin (above `min_bin_snr` × the band's median) that no
-/// 8-neighbour exceeds; the candidates are every such bin, with margins for the rounding of the
-/// log power `find_clusters` compares, so they include every cluster's peak. The score pairs the
-/// strongest cluster with a partner ([`crate::channel::is_partner`], here with the slack of the
-/// clusters' sub-bin offsets); the bound is the best `min(a, b)` over candidate pairs that could
-/// be partners, over the background `find_clusters` takes. `0` when no pair qualifies.
-pub fn pair_snr_bound(
-    grid: &PowerGrid,
-    band_lo: f64,
-    band_hi: f64,
-    min_bin_snr: f64,
-    pool: &Pool,
-) -> f64 {
-    let (nx, ny) = (grid.nx, grid.ny);
-    if nx == 0 || ny == 0 {
-        return 0.0;
-    }
-    // The same membership test as `find_clusters` (a function of the bin's frequency only);
-    // rows and columns beyond `band_hi` hold no band bin.
-    let cols: Vec<(usize, f64)> = (0..nx)
-        .map(|i| (i, bin_frequency(i, nx)))
-        .filter(|(_, k)| k.abs() <= band_hi)
-        .collect();
-    let rows: Vec<(usize, f64)> = (0..ny)
-        .map(|j| (j, bin_frequency(j, ny)))
-        .filter(|(_, k)| k.abs() <= band_hi)
-        .collect();
-    let band_bins = || {
-        rows.iter().flat_map(|&(j, fy)| {
-            cols.iter().filter_map(move |&(i, kx)| {
-                let m = (kx * kx + fy * fy).sqrt();
-                (m >= band_lo && m <= band_hi).then_some((i, j))
-            })
-        })
-    };
-    let mut band_powers = pool.real(rows.len() * cols.len());
-    band_powers.extend(band_bins().map(|(i, j)| grid.power[j * nx + i]));
-    if band_powers.is_empty() {
-        return 0.0;
-    }
-    let median = median_of(&mut band_powers)
-        .max(grid.noise_floor)
-        .max(1e-300);
-    pool.give_real(band_powers);
-    const MARGIN: f64 = 1e-9;
-    let gate = median * min_bin_snr * (1.0 - MARGIN);
-    // Shifted coordinates (DC at (n/2, n/2)), where `find_clusters` looks for neighbours
-    // (those beyond the grid's edge do not count).
-    let to_shifted = |g: usize, n: usize| ((g + n / 2) % n) as isize;
-    let to_grid = |s: isize, n: usize| (s as usize + n - n / 2) % n;
-    let (cx, cy) = ((nx / 2) as isize, (ny / 2) as isize);
-    let mut peaks: Vec<((isize, isize), f64)> = Vec::new();
-    for (i, j) in band_bins() {
-        let p = grid.power[j * nx + i];
-        if !(p > gate) {
-            continue;
-        }
-        let (si, sj) = (to_shifted(i, nx), to_shifted(j, ny));
-        let beaten = (-1isize..=1).any(|dj| {
-            (-1isize..=1).any(|di| {
-                let (ii, jj) = (si + di, sj + dj);
-                (di, dj) != (0, 0)
-                    && ii >= 0
-                    && jj >= 0
-                    && ii < nx as isize
-                    && jj < ny as isize
-                    && grid.power[to_grid(jj, ny) * nx + to_grid(ii, nx)] > p * (1.0 + MARGIN)
-            })
-        });
-        if beaten {
-            continue;
-        }
-        let (ki, kj) = (si - cx, sj - cy);
-        let key = if ki > 0 || (ki == 0 && kj > 0) {
-            (ki, kj)
-        } else {
-            (-ki, -kj)
-        };
-        peaks.push((key, p));
-    }
-    // One entry per canonical bin (its larger member), strongest first.
-    peaks.sort_by(|a, b| a.0.cmp(&b.0).then(b.1.total_cmp(&a.1)));
-    peaks.dedup_by(|a, b| a.0 == b.0);
-    peaks.sort_by(|a, b| b.1.total_cmp(&a.1));
-    // A cluster's `k` is its peak bin's centre moved by at most half a bin per axis.
-    let slack = (0.5 / nx as f64).hypot(0.5 / ny as f64);
-    let k_of = |(ki, kj): (isize, isize)| [ki as f64 / nx as f64, kj as f64 / ny as f64];
-    let mut best = 0.0f64;
-    for (a_i, &(ka, pa)) in peaks.iter().enumerate() {
-        if pa <= best {
-            break;
-        }
-        for (b_i, &(kb, pb)) in peaks.iter().enumerate() {
-            if pb <= best {
-                break;
-            }
-            if b_i != a_i && crate::channel::may_be_partner(k_of(ka), k_of(kb), slack) {
-                best = best.max(pa.min(pb));
-                break;
-            }
-        }
-    }
-    best / median * (1.0 + MARGIN)
 }
 
 /// Most clusters [`find_clusters`] keeps (strongest first) before pairing mirror images.

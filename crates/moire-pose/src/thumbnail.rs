@@ -88,11 +88,31 @@ pub fn brenner(p: &Plane) -> f64 {
 /// [`brenner`] of [`thumbnail`]`(p, delta)`, the same sums in the same order, without storing
 /// the thumbnail: its rows are made one at a time into a ring of three (the gradient pairs
 /// each row with the next but one), so the ratio search's dozens of thumbnails stay in cache.
-fn thumbnail_brenner(p: &Plane, delta: f64, ring: &mut [Vec<f64>; 3]) -> f64 {
+fn thumbnail_brenner(p: &Plane, delta: f64, bufs: &mut ThumbnailBuffers) -> f64 {
     let step = 1.0 / delta;
     let w = ((p.width as f64 - 1.0) / step).floor() as usize + 1;
     let h = ((p.height as f64 - 1.0) / step).floor() as usize + 1;
     let (tx, ty) = (taps(p.width, step, w), taps(p.height, step, h));
+    let ThumbnailBuffers { ring, rows } = bufs;
+    // Source rows interpolated along x, the last two kept: consecutive thumbnail rows share a
+    // source row whenever the step is below 2 px.
+    rows.iter_mut().for_each(|r| r.0 = usize::MAX);
+    // The slot holding source row `y` along x, computed into the slot not holding `keep`.
+    let across = |rows: &mut [(usize, Vec<f64>); 2], y: usize, keep: usize| -> usize {
+        if let Some(i) = rows.iter().position(|r| r.0 == y) {
+            return i;
+        }
+        let i = usize::from(rows[0].0 == keep);
+        let r = p.row(y);
+        let (idx, v) = &mut rows[i];
+        *idx = y;
+        v.clear();
+        v.extend(
+            tx.iter()
+                .map(|&(x0, x1, fx)| r[x0] * (1.0 - fx) + r[x1] * fx),
+        );
+        i
+    };
     let mut s = [0.0f64; 4];
     let horizontal = |s: &mut [f64; 4], row: &[f64]| {
         if w > 2 {
@@ -104,12 +124,14 @@ fn thumbnail_brenner(p: &Plane, delta: f64, ring: &mut [Vec<f64>; 3]) -> f64 {
     for (y, &(y0, y1, fy)) in ty.iter().enumerate() {
         let mut row = std::mem::take(&mut ring[y % 3]);
         row.clear();
-        let (r0, r1) = (p.row(y0), p.row(y1));
-        row.extend(tx.iter().map(|&(x0, x1, fx)| {
-            let top = r0[x0] * (1.0 - fx) + r0[x1] * fx;
-            let bot = r1[x0] * (1.0 - fx) + r1[x1] * fx;
-            top * (1.0 - fy) + bot * fy
-        }));
+        let i0 = across(rows, y0, y1);
+        let i1 = across(rows, y1, y0);
+        let (top, bot) = (&rows[i0].1, &rows[i1].1);
+        row.extend(
+            top.iter()
+                .zip(bot)
+                .map(|(top, bot)| top * (1.0 - fy) + bot * fy),
+        );
         ring[y % 3] = row;
         // Row `y − 2` now has its partner two rows down.
         if y >= 2 {
@@ -132,11 +154,20 @@ fn thumbnail_brenner(p: &Plane, delta: f64, ring: &mut [Vec<f64>; 3]) -> f64 {
     }
 }
 
+/// The rows [`thumbnail_brenner`] works in.
+#[derive(Default)]
+struct ThumbnailBuffers {
+    /// The last three thumbnail rows.
+    ring: [Vec<f64>; 3],
+    /// The last two source rows interpolated along x, with their row index.
+    rows: [(usize, Vec<f64>); 2],
+}
+
 fn brenner_planes(planes: &[Plane], delta: f64) -> f64 {
-    let mut ring: [Vec<f64>; 3] = Default::default();
+    let mut bufs = ThumbnailBuffers::default();
     planes
         .iter()
-        .map(|p| thumbnail_brenner(p, delta, &mut ring))
+        .map(|p| thumbnail_brenner(p, delta, &mut bufs))
         .sum()
 }
 
