@@ -62,37 +62,21 @@ pub fn select_channel(
     let ffts = [fr, fg, fft.fft2(&prep.planes[2], nx, ny)];
     // The noise floor of one plane of this region (`noise_floor_power` sums over planes).
     let floor_per_plane = prep.noise_floor_power() / prep.planes.len().max(1) as f64;
-    // One power buffer is refilled per candidate; the leader's is kept.
+    // A candidate's power in one bin (the bound reads only the band and the neighbours of
+    // its strong bins), and its power spectrum in a buffer refilled per searched candidate
+    // (the leader's is kept).
+    let power_at = |weights: &[[f64; 3]], b: usize| {
+        weights
+            .iter()
+            .map(|wt| (ffts[0][b] * wt[0] + ffts[1][b] * wt[1] + ffts[2][b] * wt[2]).norm_sqr())
+            .fold(0.0, |a, p| a + p)
+    };
     let mut spare: Vec<f64> = fft.pool.real(nx * ny);
-    // A candidate's power spectrum: everywhere, or (for its bound) only the rows and columns
-    // within the band and one bin beyond, which is all `pair_snr_bound` reads; the other bins
-    // of a reused buffer keep stale values then.
-    let near_band =
-        |i: usize, n: usize| spectrum::bin_frequency(i, n).abs() <= band_hi + 1.5 / n as f64;
-    let band_rows: Vec<usize> = (0..ny).filter(|&j| near_band(j, ny)).collect();
-    let band_cols: Vec<usize> = (0..nx).filter(|&i| near_band(i, nx)).collect();
-    let all_rows: Vec<usize> = (0..ny).collect();
-    let all_cols: Vec<usize> = (0..nx).collect();
-    let grid_of = |ch: Channel, spare: &mut Vec<f64>, band_only: bool| {
+    let grid_of = |ch: Channel, spare: &mut Vec<f64>| {
         let weights = ch.weights();
         let mut power = std::mem::take(spare);
-        power.resize(nx * ny, 0.0);
-        let (rows, cols) = if band_only {
-            (&band_rows, &band_cols)
-        } else {
-            (&all_rows, &all_cols)
-        };
-        for &j in rows {
-            for &i in cols {
-                let b = j * nx + i;
-                power[b] = weights
-                    .iter()
-                    .map(|wt| {
-                        (ffts[0][b] * wt[0] + ffts[1][b] * wt[1] + ffts[2][b] * wt[2]).norm_sqr()
-                    })
-                    .fold(0.0, |a, p| a + p);
-            }
-        }
+        power.clear();
+        power.extend((0..nx * ny).map(|b| power_at(&weights, b)));
         spectrum::PowerGrid {
             nx,
             ny,
@@ -100,12 +84,20 @@ pub fn select_channel(
             noise_floor: floor_per_plane * weights.len() as f64,
         }
     };
+    let band = band_bins(nx, ny, band_lo, band_hi);
     let mut scores: Vec<ChannelScore> = Channel::CANDIDATES
         .iter()
         .map(|&ch| {
-            let grid = grid_of(ch, &mut spare, true);
-            let bound = pair_snr_bound(&grid, band_lo, band_hi, rule, &fft.pool);
-            spare = grid.power;
+            let weights = ch.weights();
+            let floor = floor_per_plane * weights.len() as f64;
+            let bound = pair_snr_bound(
+                |b| power_at(&weights, b),
+                (nx, ny),
+                floor,
+                &band,
+                rule,
+                &fft.pool,
+            );
             ChannelScore {
                 channel: ch,
                 score: None,
@@ -122,7 +114,7 @@ pub fn select_channel(
             // This and every later candidate (lower bounds) cannot reach the best score.
             break;
         }
-        let grid = grid_of(scores[i].channel, &mut spare, false);
+        let grid = grid_of(scores[i].channel, &mut spare);
         let s = spectrum::find_clusters(&grid, band_lo, band_hi, rule.min_bin_snr);
         let score = pair_score(&s.clusters, rule);
         scores[i].score = Some(score);
@@ -242,8 +234,33 @@ pub(crate) fn line_angle_deg(a: [f64; 2], b: [f64; 2]) -> f64 {
     d.clamp(0.0, 1.0).acos().to_degrees()
 }
 
-/// An upper bound of [`pair_score`] of the clusters [`spectrum::find_clusters`] finds in
-/// `grid`'s band `[band_lo, band_hi]` cycles/px under `rule`, without its blur and flood fill.
+/// The grid indices of the bins of an `nx × ny` FFT grid whose frequency magnitude lies in
+/// `[band_lo, band_hi]` cycles/px, by the membership test of [`spectrum::find_clusters`].
+pub(crate) fn band_bins(nx: usize, ny: usize, band_lo: f64, band_hi: f64) -> Vec<usize> {
+    // Rows and columns beyond `band_hi` hold no band bin.
+    let near = |n: usize| -> Vec<(usize, f64)> {
+        (0..n)
+            .map(|i| (i, spectrum::bin_frequency(i, n)))
+            .filter(|(_, k)| k.abs() <= band_hi)
+            .collect()
+    };
+    let (rows, cols) = (near(ny), near(nx));
+    let mut out = Vec::new();
+    for &(j, fy) in &rows {
+        for &(i, kx) in &cols {
+            let m = (kx * kx + fy * fy).sqrt();
+            if m >= band_lo && m <= band_hi {
+                out.push(j * nx + i);
+            }
+        }
+    }
+    out
+}
+
+/// An upper bound of [`pair_score`] of the clusters [`spectrum::find_clusters`] finds under
+/// `rule` in a power spectrum (`power` of each bin of the `nx × ny` grid, its background at
+/// least `noise_floor`), without its blur and flood fill; `band` holds the band's bins
+/// ([`band_bins`]).
 ///
 /// A cluster's peak is a foreground bin (above `rule.min_bin_snr` × the band's median) that no
 /// 8-neighbour exceeds; the candidates are every such bin, with margins for the rounding of the
@@ -252,43 +269,21 @@ pub(crate) fn line_angle_deg(a: [f64; 2], b: [f64; 2]) -> f64 {
 /// clusters' sub-bin offsets); the bound is the best `min(a, b)` over candidate pairs that could
 /// be partners, over the background `find_clusters` takes. `0` when no pair qualifies.
 pub fn pair_snr_bound(
-    grid: &spectrum::PowerGrid,
-    band_lo: f64,
-    band_hi: f64,
+    power: impl Fn(usize) -> f64,
+    (nx, ny): (usize, usize),
+    noise_floor: f64,
+    band: &[usize],
     rule: &PairRule,
     pool: &spectrum::Pool,
 ) -> f64 {
-    let (nx, ny) = (grid.nx, grid.ny);
-    if nx == 0 || ny == 0 {
+    if band.is_empty() {
         return 0.0;
     }
-    // The same membership test as `find_clusters` (a function of the bin's frequency only);
-    // rows and columns beyond `band_hi` hold no band bin.
-    let cols: Vec<(usize, f64)> = (0..nx)
-        .map(|i| (i, spectrum::bin_frequency(i, nx)))
-        .filter(|(_, k)| k.abs() <= band_hi)
-        .collect();
-    let rows: Vec<(usize, f64)> = (0..ny)
-        .map(|j| (j, spectrum::bin_frequency(j, ny)))
-        .filter(|(_, k)| k.abs() <= band_hi)
-        .collect();
-    let band_bins = || {
-        rows.iter().flat_map(|&(j, fy)| {
-            cols.iter().filter_map(move |&(i, kx)| {
-                let m = (kx * kx + fy * fy).sqrt();
-                (m >= band_lo && m <= band_hi).then_some((i, j))
-            })
-        })
-    };
-    let mut band_powers = pool.real(rows.len() * cols.len());
-    band_powers.extend(band_bins().map(|(i, j)| grid.power[j * nx + i]));
-    if band_powers.is_empty() {
-        return 0.0;
-    }
+    let mut band_powers = pool.real(band.len());
+    band_powers.extend(band.iter().map(|&b| power(b)));
     let median = spectrum::median_of(&mut band_powers)
-        .max(grid.noise_floor)
+        .max(noise_floor)
         .max(1e-300);
-    pool.give_real(band_powers);
     const MARGIN: f64 = 1e-9;
     let gate = median * rule.min_bin_snr * (1.0 - MARGIN);
     // Shifted coordinates (DC at (n/2, n/2)), where `find_clusters` looks for neighbours
@@ -297,11 +292,14 @@ pub fn pair_snr_bound(
     let to_grid = |s: isize, n: usize| (s as usize + n - n / 2) % n;
     let (cx, cy) = ((nx / 2) as isize, (ny / 2) as isize);
     let mut peaks: Vec<((isize, isize), f64)> = Vec::new();
-    for (i, j) in band_bins() {
-        let p = grid.power[j * nx + i];
+    // The band's powers again, in `band` order (the median reordered its copy).
+    band_powers.clear();
+    band_powers.extend(band.iter().map(|&b| power(b)));
+    for (&b, &p) in band.iter().zip(&band_powers) {
         if !(p > gate) {
             continue;
         }
+        let (i, j) = (b % nx, b / nx);
         let (si, sj) = (to_shifted(i, nx), to_shifted(j, ny));
         let beaten = (-1isize..=1).any(|dj| {
             (-1isize..=1).any(|di| {
@@ -311,7 +309,7 @@ pub fn pair_snr_bound(
                     && jj >= 0
                     && ii < nx as isize
                     && jj < ny as isize
-                    && grid.power[to_grid(jj, ny) * nx + to_grid(ii, nx)] > p * (1.0 + MARGIN)
+                    && power(to_grid(jj, ny) * nx + to_grid(ii, nx)) > p * (1.0 + MARGIN)
             })
         });
         if beaten {
@@ -347,5 +345,76 @@ pub fn pair_snr_bound(
             }
         }
     }
+    pool.give_real(band_powers);
     best / median * (1.0 + MARGIN)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f64::consts::PI;
+
+    #[test]
+    fn bounds_skip_only_candidates_that_cannot_win() {
+        // Two gratings 90° apart, in antiphase between R and B (a chroma moiré), a weak one in
+        // G, and noise.
+        let n = 160;
+        let mut rgb = [Plane::zeros(n, n), Plane::zeros(n, n), Plane::zeros(n, n)];
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut noise = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        for y in 0..n {
+            for x in 0..n {
+                let (xf, yf) = (x as f64, y as f64);
+                let a = (2.0 * PI * (0.11 * xf + 0.02 * yf)).cos();
+                let b = (2.0 * PI * (-0.02 * xf + 0.11 * yf) + 1.0).cos();
+                let i = y * n + x;
+                rgb[0].data[i] = 0.5 + 0.1 * a + 0.05 * b + 0.02 * noise();
+                rgb[1].data[i] = 0.5 + 0.01 * a + 0.02 * noise();
+                rgb[2].data[i] = 0.5 - 0.1 * a + 0.05 * b + 0.02 * noise();
+            }
+        }
+        let fft = spectrum::Fft::default();
+        let rule = PairRule::default();
+        let (lo, hi) = (6.0 / n as f64, 0.3);
+        let choice = select_channel(&fft, &spectrum::prepare(&rgb), Channel::Auto, lo, hi, &rule);
+        // Every candidate searched the long way: its planes transformed on their own.
+        let exhaustive: Vec<f64> = Channel::CANDIDATES
+            .iter()
+            .map(|ch| {
+                let grid = fft.power_grid(&spectrum::prepare(&ch.planes(&rgb)));
+                pair_score(
+                    &spectrum::find_clusters(&grid, lo, hi, rule.min_bin_snr).clusters,
+                    &rule,
+                )
+            })
+            .collect();
+        let mut skipped = 0;
+        for (s, &full) in choice.scores.iter().zip(&exhaustive) {
+            // The two routes to a spectrum differ by rounding only.
+            assert!(
+                s.bound >= full * (1.0 - 1e-6),
+                "{s:?} below its score {full}"
+            );
+            match s.score {
+                Some(v) => assert!((v - full).abs() <= 1e-6 * full.max(1.0), "{s:?} vs {full}"),
+                None => skipped += 1,
+            }
+        }
+        let best = exhaustive
+            .iter()
+            .enumerate()
+            .fold(0, |b, (i, &v)| if v > exhaustive[b] { i } else { b });
+        assert_eq!(
+            choice.channel,
+            Channel::CANDIDATES[best],
+            "{:?}",
+            choice.scores
+        );
+        assert!(skipped > 0, "no candidate was skipped: {:?}", choice.scores);
+    }
 }
