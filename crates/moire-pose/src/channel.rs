@@ -281,9 +281,12 @@ pub fn pair_snr_bound(
     }
     let mut band_powers = pool.real(band.len());
     band_powers.extend(band.iter().map(|&b| power(b)));
-    let median = spectrum::median_of(&mut band_powers)
+    let mut sorted = pool.real(band.len());
+    sorted.extend_from_slice(&band_powers);
+    let median = spectrum::median_of(&mut sorted)
         .max(noise_floor)
         .max(1e-300);
+    pool.give_real(sorted);
     const MARGIN: f64 = 1e-9;
     let gate = median * rule.min_bin_snr * (1.0 - MARGIN);
     // Shifted coordinates (DC at (n/2, n/2)), where `find_clusters` looks for neighbours
@@ -292,9 +295,6 @@ pub fn pair_snr_bound(
     let to_grid = |s: isize, n: usize| (s as usize + n - n / 2) % n;
     let (cx, cy) = ((nx / 2) as isize, (ny / 2) as isize);
     let mut peaks: Vec<((isize, isize), f64)> = Vec::new();
-    // The band's powers again, in `band` order (the median reordered its copy).
-    band_powers.clear();
-    band_powers.extend(band.iter().map(|&b| power(b)));
     for (&b, &p) in band.iter().zip(&band_powers) {
         if !(p > gate) {
             continue;

@@ -279,10 +279,35 @@ impl Fft {
 }
 
 /// The element at index `len/2` of `v` sorted by [`f64::total_cmp`] (the upper median), found
-/// by selection in O(n) rather than by sorting; `v` is reordered.
+/// by selection in O(n) rather than by sorting; `v` may be reordered.
+///
+/// Non-negative values (sign bit clear, as powers are) order by `total_cmp` as their bits do
+/// as integers: a histogram of the top 16 bits below the sign finds the bucket holding the
+/// median, and only that bucket (values within a factor `2^(1/32)`) is selected.
 pub fn median_of(v: &mut [f64]) -> f64 {
     let mid = v.len() / 2;
-    *v.select_nth_unstable_by(mid, f64::total_cmp).1
+    const SHIFT: u32 = 47;
+    if v.len() < 1 << 12 || v.iter().any(|x| x.is_sign_negative()) {
+        return *v.select_nth_unstable_by(mid, f64::total_cmp).1;
+    }
+    let mut counts = vec![0u32; 1 << 16];
+    for x in v.iter() {
+        counts[(x.to_bits() >> SHIFT) as usize] += 1;
+    }
+    let (mut below, mut bucket) = (0usize, 0u64);
+    for (i, &c) in counts.iter().enumerate() {
+        if below + c as usize > mid {
+            bucket = i as u64;
+            break;
+        }
+        below += c as usize;
+    }
+    let mut inside: Vec<f64> = v
+        .iter()
+        .copied()
+        .filter(|x| x.to_bits() >> SHIFT == bucket)
+        .collect();
+    *inside.select_nth_unstable_by(mid - below, f64::total_cmp).1
 }
 
 /// One impulse cluster of the binarised spectrum.
@@ -904,6 +929,38 @@ mod tests {
             );
             assert!(r.converged);
         }
+    }
+
+    #[test]
+    fn median_by_buckets_is_the_selected_one() {
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for len in [4096usize, 4097, 10_000, 65_537] {
+            // Exponential-like powers over many octaves, with repeated values and zeros.
+            let v: Vec<f64> = (0..len)
+                .map(|i| match i % 97 {
+                    0 => 0.0,
+                    1 => 1.5,
+                    _ => (-((next() >> 11) as f64 / (1u64 << 53) as f64 + 1e-300).ln()) * 1e-7,
+                })
+                .collect();
+            let mut sorted = v.clone();
+            sorted.sort_by(f64::total_cmp);
+            let mut w = v.clone();
+            assert_eq!(
+                median_of(&mut w).to_bits(),
+                sorted[len / 2].to_bits(),
+                "len {len}"
+            );
+        }
+        // A negative value takes the plain selection, with the same answer.
+        let mut v: Vec<f64> = (0..5000).map(|i| (i as f64 - 100.0) * 0.5).collect();
+        assert_eq!(median_of(&mut v), 1200.0);
     }
 
     #[test]
