@@ -294,11 +294,8 @@ pub fn pair_snr_bound(
     let to_shifted = |g: usize, n: usize| ((g + n / 2) % n) as isize;
     let to_grid = |s: isize, n: usize| (s as usize + n - n / 2) % n;
     let (cx, cy) = ((nx / 2) as isize, (ny / 2) as isize);
-    let mut peaks: Vec<((isize, isize), f64)> = Vec::new();
-    for (&b, &p) in band.iter().zip(&band_powers) {
-        if !(p > gate) {
-            continue;
-        }
+    // The canonical bin of a candidate peak, `None` where a neighbour beats it.
+    let classify = |b: usize, p: f64| -> Option<(isize, isize)> {
         let (i, j) = (b % nx, b / nx);
         let (si, sj) = (to_shifted(i, nx), to_shifted(j, ny));
         let beaten = (-1isize..=1).any(|dj| {
@@ -312,30 +309,47 @@ pub fn pair_snr_bound(
                     && power(to_grid(jj, ny) * nx + to_grid(ii, nx)) > p * (1.0 + MARGIN)
             })
         });
-        if beaten {
-            continue;
-        }
         let (ki, kj) = (si - cx, sj - cy);
-        let key = if ki > 0 || (ki == 0 && kj > 0) {
+        (!beaten).then_some(if ki > 0 || (ki == 0 && kj > 0) {
             (ki, kj)
         } else {
             (-ki, -kj)
-        };
-        peaks.push((key, p));
-    }
-    // One entry per canonical bin (its larger member), strongest first.
-    peaks.sort_by(|a, b| a.0.cmp(&b.0).then(b.1.total_cmp(&a.1)));
-    peaks.dedup_by(|a, b| a.0 == b.0);
-    peaks.sort_by(|a, b| b.1.total_cmp(&a.1));
+        })
+    };
+    // Bins above the gate, strongest first; they become peaks (one per canonical bin, its
+    // larger member) only as far as the pair search below reaches down the list.
+    let mut cand: Vec<(f64, usize)> = band
+        .iter()
+        .zip(&band_powers)
+        .filter(|&(_, &p)| p > gate)
+        .map(|(&b, &p)| (p, b))
+        .collect();
+    cand.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let mut cand = cand.into_iter();
+    let mut peaks: Vec<((isize, isize), f64)> = Vec::new();
+    let mut seen = std::collections::HashSet::new();
+    let mut peak = |i: usize, peaks: &mut Vec<((isize, isize), f64)>| {
+        while peaks.len() <= i {
+            let (p, b) = cand.next()?;
+            if let Some(key) = classify(b, p)
+                && seen.insert(key)
+            {
+                peaks.push((key, p));
+            }
+        }
+        Some(peaks[i])
+    };
     // A cluster's `k` is its peak bin's centre moved by at most half a bin per axis.
     let slack = (0.5 / nx as f64).hypot(0.5 / ny as f64);
     let k_of = |(ki, kj): (isize, isize)| [ki as f64 / nx as f64, kj as f64 / ny as f64];
     let mut best = 0.0f64;
-    for (a_i, &(ka, pa)) in peaks.iter().enumerate() {
+    let mut a_i = 0;
+    while let Some((ka, pa)) = peak(a_i, &mut peaks) {
         if pa <= best {
             break;
         }
-        for (b_i, &(kb, pb)) in peaks.iter().enumerate() {
+        let mut b_i = 0;
+        while let Some((kb, pb)) = peak(b_i, &mut peaks) {
             if pb <= best {
                 break;
             }
@@ -343,7 +357,9 @@ pub fn pair_snr_bound(
                 best = best.max(pa.min(pb));
                 break;
             }
+            b_i += 1;
         }
+        a_i += 1;
     }
     pool.give_real(band_powers);
     best / median * (1.0 + MARGIN)
