@@ -39,9 +39,6 @@ pub(crate) fn peak_report(k: [f64; 2], snr: f64, sigma: f64) -> PeakReport {
     }
 }
 
-/// Most peaks handed to the hypothesis search.
-pub(crate) const MAX_PEAKS: usize = 12;
-
 /// Spectrum of the centre part and its peaks; the thumbnail path when the strongest peak is
 /// above the direct band.
 pub(crate) fn measure_centre(
@@ -56,7 +53,7 @@ pub(crate) fn measure_centre(
     let side = planes.first().map_or(0, |p| p.width.min(p.height));
     let band_direct = options.max_direct_frac * fc;
     let band_ext = options.max_thumbnail_frac * fc;
-    let prep = spectrum::prepare(planes);
+    let prep = spectrum::prepare_in(planes, &fft.pool);
     // The channel selection searched the same band of the same spectrum.
     let (grid, search) = known.unwrap_or_else(|| {
         let grid = fft.power_grid(&prep);
@@ -87,19 +84,25 @@ pub(crate) fn measure_centre(
     // low band edge: its shoulders are not moiré of their own.
     let (mut low_p, mut low_f) = (0.0f64, 0.0);
     let lo_edge = 1.5 / side.max(1) as f64;
+    // Only rows and columns nearer DC than `band_lo` hold such bins (in scan order).
+    let low_cols: Vec<(usize, f64)> = (0..grid.nx)
+        .map(|i| (i, spectrum::bin_frequency(i, grid.nx)))
+        .filter(|(_, k)| k.abs() < band_lo)
+        .collect();
     for j in 0..grid.ny {
-        for i in 0..grid.nx {
-            let k = [
-                spectrum::bin_frequency(i, grid.nx),
-                spectrum::bin_frequency(j, grid.ny),
-            ];
-            let f = k[0].hypot(k[1]);
+        let ky = spectrum::bin_frequency(j, grid.ny);
+        if ky.abs() >= band_lo {
+            continue;
+        }
+        for &(i, kx) in &low_cols {
+            let f = kx.hypot(ky);
             if f >= lo_edge && f < band_lo && grid.power[j * grid.nx + i] > low_p {
                 low_p = grid.power[j * grid.nx + i];
                 low_f = f;
             }
         }
     }
+    fft.pool.give_real(grid.power);
     if low_p > 4.0 * search.clusters[0].peak_power {
         return Err(EstimateError::OutOfBand {
             frequency_cyc_per_px: low_f,
@@ -135,7 +138,8 @@ pub(crate) fn measure_centre(
     }
     if options.thumbnail && above {
         // §6.3: the peaks above the direct band are recovered through the thumbnail (Eq. 11).
-        let ratio = thumbnail::thumbnail_ratio(planes, 0.2, 0.95);
+        let [d_min, d_max] = options.thumbnail_delta_range;
+        let ratio = thumbnail::thumbnail_ratio(planes, d_min, d_max);
         let recovered = thumbnail::recover_peaks(fft, planes, &ratio, &prep, band_lo, band_ext, 8);
         if recovered.is_empty() && fa > band_direct {
             return Err(EstimateError::OutOfBand {
@@ -166,7 +170,7 @@ pub(crate) fn measure_centre(
     peaks.sort_by(|a, b| b.snr.total_cmp(&a.snr));
     // Weak peaks explain little and cost matches by chance.
     peaks.retain(|p| p.snr >= floor);
-    peaks.truncate(MAX_PEAKS);
+    peaks.truncate(options.max_peaks);
     Ok(CentreMeasurement {
         peaks,
         clusters: search.clusters,

@@ -13,6 +13,7 @@ use rustfft::num_complex::Complex64;
 use serde::Serialize;
 
 use crate::image_ops::{Plane, gaussian_blur_into};
+pub use crate::pool::Pool;
 
 /// Windowed, mean-removed analysis planes of one region, ready for FFT and DTFT evaluation.
 #[derive(Debug, Clone)]
@@ -40,6 +41,11 @@ fn hann(n: usize) -> Vec<f64> {
 /// Applies a 2-D Hann window to each plane after removing its window-weighted mean (so the DC
 /// impulse and its leakage vanish).
 pub fn prepare(planes: &[Plane]) -> Prepared {
+    prepare_in(planes, &Pool::default())
+}
+
+/// [`prepare`] into buffers from `pool`.
+pub fn prepare_in(planes: &[Plane], pool: &Pool) -> Prepared {
     let (w, h) = planes
         .first()
         .map(|p| (p.width, p.height))
@@ -68,15 +74,9 @@ pub fn prepare(planes: &[Plane]) -> Prepared {
             } else {
                 0.0
             };
-            let mut out = vec![0.0; w * h];
-            for ((o_row, row), wy) in out
-                .chunks_exact_mut(w.max(1))
-                .zip(p.data.chunks_exact(w.max(1)))
-                .zip(&hy)
-            {
-                for ((o, v), wx) in o_row.iter_mut().zip(row).zip(&hx) {
-                    *o = (v - mean) * wx * wy;
-                }
+            let mut out = pool.real(w * h);
+            for (row, wy) in p.data.chunks_exact(w.max(1)).zip(&hy) {
+                out.extend(row.iter().zip(&hx).map(|(v, wx)| (v - mean) * wx * wy));
             }
             out
         })
@@ -126,18 +126,27 @@ pub fn bin_frequency(i: usize, n: usize) -> f64 {
     }
 }
 
-/// FFT plans (one per length) and a scratch buffer, kept across regions and photos by the
-/// [`crate::Estimator`]: planning a length costs as much as a small transform.
+/// FFT plans (one per length), scratch buffers and a [`Pool`] of region-sized arrays, kept
+/// across regions and photos by the [`crate::Estimator`]: planning a length costs as much as a
+/// small transform, and fresh megasample buffers cost page faults. The buffers returned by
+/// its transforms come from the pool; give them back when done.
 pub struct Fft {
+    /// Region-sized buffers reused across regions and photos.
+    pub pool: Pool,
     planner: std::cell::RefCell<FftPlanner<f64>>,
     scratch: std::cell::RefCell<Vec<Complex64>>,
+    /// The transposed array of [`Fft::fft2_in_place`] (a fresh one per call is page-faulted
+    /// in each time).
+    transposed: std::cell::RefCell<Vec<Complex64>>,
 }
 
 impl Default for Fft {
     fn default() -> Self {
         Fft {
+            pool: Pool::default(),
             planner: std::cell::RefCell::new(FftPlanner::new()),
             scratch: Default::default(),
+            transposed: Default::default(),
         }
     }
 }
@@ -165,12 +174,22 @@ fn transpose(data: &[Complex64], out: &mut [Complex64], nx: usize, ny: usize) {
     }
 }
 
+impl Pool {
+    /// Returns a prepared region's planes for reuse.
+    pub fn give_prepared(&self, prep: Prepared) {
+        for p in prep.planes {
+            self.give_real(p);
+        }
+    }
+}
+
 impl Fft {
     /// 2-D FFT of a real row-major `nx × ny` array: every row, then every column (the columns
     /// transformed as rows of the transposed array, which keeps the passes sequential in
     /// memory; each 1-D transform is the same as on a gathered column).
     pub fn fft2(&self, data: &[f64], nx: usize, ny: usize) -> Vec<Complex64> {
-        let mut buf: Vec<Complex64> = data.iter().map(|&v| Complex64::new(v, 0.0)).collect();
+        let mut buf = self.pool.complex(data.len());
+        buf.extend(data.iter().map(|&v| Complex64::new(v, 0.0)));
         self.fft2_in_place(&mut buf, nx, ny);
         buf
     }
@@ -192,7 +211,9 @@ impl Fft {
             scratch.resize(need, Complex64::new(0.0, 0.0));
         }
         row_fft.process_with_scratch(buf, &mut scratch[..need]);
-        let mut cols = vec![Complex64::new(0.0, 0.0); nx * ny];
+        let mut cols = self.transposed.borrow_mut();
+        // Every element is overwritten by the transpose.
+        cols.resize(nx * ny, Complex64::new(0.0, 0.0));
         transpose(buf, &mut cols, nx, ny);
         col_fft.process_with_scratch(&mut cols, &mut scratch[..need]);
         transpose(&cols, buf, ny, nx);
@@ -207,35 +228,46 @@ impl Fft {
         nx: usize,
         ny: usize,
     ) -> (Vec<Complex64>, Vec<Complex64>) {
-        let mut buf: Vec<Complex64> = a
-            .iter()
-            .zip(b)
-            .map(|(&re, &im)| Complex64::new(re, im))
-            .collect();
+        let mut buf = self.pool.complex(a.len());
+        buf.extend(a.iter().zip(b).map(|(&re, &im)| Complex64::new(re, im)));
         self.fft2_in_place(&mut buf, nx, ny);
-        let mut fa = vec![Complex64::new(0.0, 0.0); nx * ny];
-        let mut fb = vec![Complex64::new(0.0, 0.0); nx * ny];
+        // `A` replaces `Z` in place: each bin and its mirror are read before either is written.
+        let mut fb = self.pool.complex(nx * ny);
+        fb.resize(nx * ny, Complex64::new(0.0, 0.0));
         for y in 0..ny {
             let ym = (ny - y) % ny;
             for x in 0..nx {
                 let xm = (nx - x) % nx;
-                let z = buf[y * nx + x];
-                let zm = buf[ym * nx + xm].conj();
-                fa[y * nx + x] = (z + zm) * 0.5;
-                fb[y * nx + x] = (z - zm) * Complex64::new(0.0, -0.5);
+                let (b, bm) = (y * nx + x, ym * nx + xm);
+                if bm < b {
+                    continue;
+                }
+                let (z, zm) = (buf[b], buf[bm]);
+                let split = |z: Complex64, zm: Complex64| {
+                    let zm = zm.conj();
+                    ((z + zm) * 0.5, (z - zm) * Complex64::new(0.0, -0.5))
+                };
+                let (a, bb) = split(z, zm);
+                let (am, bbm) = split(zm, z);
+                buf[b] = a;
+                fb[b] = bb;
+                buf[bm] = am;
+                fb[bm] = bbm;
             }
         }
-        (fa, fb)
+        (buf, fb)
     }
 
     /// Power spectrum of prepared planes (sum of `|F|²` over planes).
     pub fn power_grid(&self, prep: &Prepared) -> PowerGrid {
-        let mut power = vec![0.0; prep.width * prep.height];
+        let mut power = self.pool.real(prep.width * prep.height);
+        power.resize(prep.width * prep.height, 0.0);
         for p in &prep.planes {
             let f = self.fft2(p, prep.width, prep.height);
             for (a, c) in power.iter_mut().zip(&f) {
                 *a += c.norm_sqr();
             }
+            self.pool.give_complex(f);
         }
         PowerGrid {
             nx: prep.width,
@@ -247,10 +279,35 @@ impl Fft {
 }
 
 /// The element at index `len/2` of `v` sorted by [`f64::total_cmp`] (the upper median), found
-/// by selection in O(n) rather than by sorting; `v` is reordered.
+/// by selection in O(n) rather than by sorting; `v` may be reordered.
+///
+/// Non-negative values (sign bit clear, as powers are) order by `total_cmp` as their bits do
+/// as integers: a histogram of the top 16 bits below the sign finds the bucket holding the
+/// median, and only that bucket (values within a factor `2^(1/32)`) is selected.
 pub fn median_of(v: &mut [f64]) -> f64 {
     let mid = v.len() / 2;
-    *v.select_nth_unstable_by(mid, f64::total_cmp).1
+    const SHIFT: u32 = 47;
+    if v.len() < 1 << 12 || v.iter().any(|x| x.is_sign_negative()) {
+        return *v.select_nth_unstable_by(mid, f64::total_cmp).1;
+    }
+    let mut counts = vec![0u32; 1 << 16];
+    for x in v.iter() {
+        counts[(x.to_bits() >> SHIFT) as usize] += 1;
+    }
+    let (mut below, mut bucket) = (0usize, 0u64);
+    for (i, &c) in counts.iter().enumerate() {
+        if below + c as usize > mid {
+            bucket = i as u64;
+            break;
+        }
+        below += c as usize;
+    }
+    let mut inside: Vec<f64> = v
+        .iter()
+        .copied()
+        .filter(|x| x.to_bits() >> SHIFT == bucket)
+        .collect();
+    *inside.select_nth_unstable_by(mid - below, f64::total_cmp).1
 }
 
 /// One impulse cluster of the binarised spectrum.
@@ -872,6 +929,38 @@ mod tests {
             );
             assert!(r.converged);
         }
+    }
+
+    #[test]
+    fn median_by_buckets_is_the_selected_one() {
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for len in [4096usize, 4097, 10_000, 65_537] {
+            // Exponential-like powers over many octaves, with repeated values and zeros.
+            let v: Vec<f64> = (0..len)
+                .map(|i| match i % 97 {
+                    0 => 0.0,
+                    1 => 1.5,
+                    _ => (-((next() >> 11) as f64 / (1u64 << 53) as f64 + 1e-300).ln()) * 1e-7,
+                })
+                .collect();
+            let mut sorted = v.clone();
+            sorted.sort_by(f64::total_cmp);
+            let mut w = v.clone();
+            assert_eq!(
+                median_of(&mut w).to_bits(),
+                sorted[len / 2].to_bits(),
+                "len {len}"
+            );
+        }
+        // A negative value takes the plain selection, with the same answer.
+        let mut v: Vec<f64> = (0..5000).map(|i| (i as f64 - 100.0) * 0.5).collect();
+        assert_eq!(median_of(&mut v), 1200.0);
     }
 
     #[test]
