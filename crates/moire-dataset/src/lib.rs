@@ -3,7 +3,8 @@
 //! Synthetic moiré datasets at scale: a dataset spec (TOML) samples device pairs, distances,
 //! tilts, contents and any scene key per photo from (master seed, photo index) alone; `run`
 //! renders a BOP-style layout with a checksummed manifest, resumes after being killed, and
-//! renders one shard of a job array; `merge` joins shards; `verify` re-checks every file.
+//! renders one shard of a job array; `merge` joins shards; `verify` re-checks every file;
+//! [`Reader`] reads the photos back.
 //! The layout and the resume protocol are documented in `docs/datasets.md`.
 //!
 //! # Example
@@ -16,6 +17,7 @@
 
 pub mod cli;
 pub mod plan;
+pub mod reader;
 pub mod spec;
 pub mod store;
 
@@ -31,6 +33,7 @@ use moire_render::{GpuContext, Photo, RenderError};
 use serde::{Deserialize, Serialize};
 
 pub use plan::{PhotoParams, SPLITS, build_scene};
+pub use reader::{Reader, Sample};
 pub use spec::Spec;
 pub use store::{Entry, FileEntry, Gt, sha256_hex};
 
@@ -149,7 +152,11 @@ impl DatasetInfo {
         }
     }
 
-    fn read(dir: &Path) -> Result<Option<DatasetInfo>, DatasetError> {
+    /// `DIR/dataset.json`, or `None` when the folder has none.
+    ///
+    /// # Errors
+    /// I/O errors and an unparseable file, naming it.
+    pub fn read(dir: &Path) -> Result<Option<DatasetInfo>, DatasetError> {
         let p = dir.join("dataset.json");
         match std::fs::read(&p) {
             Ok(b) => serde_json::from_slice(&b)

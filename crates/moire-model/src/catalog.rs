@@ -289,8 +289,55 @@ pub fn load_device_file<T: DeserializeOwned + DeviceTable>(path: &str) -> Result
     T::resolve(Catalog::builtin(), &table, &src)
 }
 
+/// A device from an already parsed table (e.g. a Python dict), with the checks and messages of
+/// [`load_device_file`]; `label` names the table in messages (which carry no line and column).
+///
+/// # Errors
+/// Field errors naming `label` and the key.
+pub fn device_from_table<T: DeserializeOwned + DeviceTable>(
+    table: &toml::Table,
+    label: &str,
+) -> Result<T, ModelError> {
+    let none = BTreeMap::new();
+    let src = DeviceSource {
+        path: label,
+        text: "",
+        prefix: vec![],
+        overrides: &none,
+        id: None,
+    };
+    T::resolve(Catalog::builtin(), table, &src)
+}
+
+/// A device given as a TOML device file (when `spec` names an existing file, see
+/// [`load_device_file`]) or else as a catalog id (`C1`, `S2`, …).
+///
+/// # Errors
+/// The file's errors, or [`ModelError::UnknownDevice`] listing the catalog's ids.
+pub fn device_from_spec<T: DeserializeOwned + DeviceTable>(spec: &str) -> Result<T, ModelError> {
+    if std::path::Path::new(spec).is_file() {
+        return load_device_file::<T>(spec);
+    }
+    let cat = Catalog::builtin();
+    let src = DeviceSource::catalog(T::KIND, spec);
+    match cat.table(T::KIND, spec) {
+        Some(_) => T::resolve(cat, &toml::Table::new(), &src),
+        None => Err(ModelError::UnknownDevice {
+            kind: T::KIND.section(),
+            spec: spec.to_string(),
+            ids: match T::KIND {
+                DeviceKind::Screen => cat.screen_ids(),
+                DeviceKind::Camera => cat.camera_ids(),
+            }
+            .join(", "),
+        }),
+    }
+}
+
 /// A device type that can be resolved from a table (implemented for [`Screen`] and [`Camera`]).
 pub trait DeviceTable: Sized {
+    /// Which kind of device this is.
+    const KIND: DeviceKind;
     #[doc(hidden)]
     #[allow(private_interfaces)]
     fn resolve(
@@ -301,6 +348,7 @@ pub trait DeviceTable: Sized {
 }
 
 impl DeviceTable for Screen {
+    const KIND: DeviceKind = DeviceKind::Screen;
     #[allow(private_interfaces)]
     fn resolve(
         cat: &Catalog,
@@ -312,6 +360,7 @@ impl DeviceTable for Screen {
 }
 
 impl DeviceTable for Camera {
+    const KIND: DeviceKind = DeviceKind::Camera;
     #[allow(private_interfaces)]
     fn resolve(
         cat: &Catalog,

@@ -68,6 +68,16 @@ pub enum ModelError {
         /// What is wrong, in words.
         message: String,
     },
+    /// A device named by neither an existing file nor a catalog id.
+    #[error("{kind} {spec}: neither a file nor a catalog id ({ids})")]
+    UnknownDevice {
+        /// `screen` or `camera`.
+        kind: &'static str,
+        /// The name as given.
+        spec: String,
+        /// The catalog's ids of that kind, comma-separated.
+        ids: String,
+    },
     /// A `--set` argument is not of the form `key=value`.
     #[error("--set {arg}: {message}")]
     BadOverride {

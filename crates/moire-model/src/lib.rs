@@ -24,7 +24,7 @@ pub mod span;
 pub mod targets;
 pub mod truth;
 
-pub use catalog::{Catalog, DeviceKind, load_device_file};
+pub use catalog::{Catalog, DeviceKind, device_from_spec, device_from_table, load_device_file};
 pub use device::{
     Camera, CfaPattern, Dimming, Screen, Shutter, SubpixelLayout, SubpixelRect, Transfer,
     critical_distance_mm,

@@ -484,7 +484,33 @@ impl Scene {
         base_dir: &Path,
         overrides: &[String],
     ) -> Result<Scene, ModelError> {
-        let mut root: toml::Table = toml::from_str(text).map_err(|e| syntax(path, text, &e))?;
+        let root: toml::Table = toml::from_str(text).map_err(|e| syntax(path, text, &e))?;
+        Scene::from_root(root, path, text, base_dir, overrides)
+    }
+
+    /// A scene from an already parsed table (e.g. a Python dict), with the same checks and
+    /// messages as [`Scene::from_toml`]; `label` names the table in messages (which then carry
+    /// no line and column), relative content paths are taken from `base_dir`.
+    ///
+    /// # Errors
+    /// [`ModelError`] naming `label` (or the override) and the key.
+    pub fn from_table(
+        table: toml::Table,
+        label: &str,
+        base_dir: &Path,
+        overrides: &[String],
+    ) -> Result<Scene, ModelError> {
+        Scene::from_root(table, label, "", base_dir, overrides)
+    }
+
+    /// [`Scene::from_toml`] after parsing: `text` (empty for a table) locates keys in messages.
+    fn from_root(
+        mut root: toml::Table,
+        path: &str,
+        text: &str,
+        base_dir: &Path,
+        overrides: &[String],
+    ) -> Result<Scene, ModelError> {
         let mut set_keys = BTreeMap::new();
         for arg in overrides {
             let key = apply_override(&mut root, arg)?;

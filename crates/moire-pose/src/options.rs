@@ -147,6 +147,43 @@ impl EstimateOptions {
         }
     }
 
+    /// The options a front end names in words (the CLI's `--mode`, `--branch`, `--literal`;
+    /// the Python package's keywords): `mode` is `paper` or `full`; `branch` is `near`, `far`
+    /// or `colour` (`color`); `literal` starts from [`EstimateOptions::paper_literal`] instead
+    /// of the defaults.
+    ///
+    /// # Errors
+    /// [`EstimateError::InvalidOption`] naming the option and the accepted words.
+    pub fn from_names(mode: &str, branch: &str, literal: bool) -> Result<Self, EstimateError> {
+        let mut options = if literal {
+            EstimateOptions::paper_literal()
+        } else {
+            EstimateOptions::default()
+        };
+        options.mode = match mode {
+            "paper" => Mode::Paper,
+            "full" => Mode::Full,
+            m => {
+                return Err(EstimateError::InvalidOption {
+                    option: "mode",
+                    message: format!("`{m}`: expected paper or full"),
+                });
+            }
+        };
+        options.branch = match branch {
+            "near" => BranchRule::Near,
+            "far" => BranchRule::Far,
+            "colour" | "color" => BranchRule::ColourPhase,
+            b => {
+                return Err(EstimateError::InvalidOption {
+                    option: "branch",
+                    message: format!("`{b}`: expected near, far or colour"),
+                });
+            }
+        };
+        Ok(options)
+    }
+
     pub(crate) fn validate(&self) -> Result<(), EstimateError> {
         let bad = |option: &'static str, message: &str| {
             Err(EstimateError::InvalidOption {

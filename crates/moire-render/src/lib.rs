@@ -170,10 +170,24 @@ pub fn render_timed(
 /// # Errors
 /// As [`render`].
 pub fn render_with(scene: &Scene, ctx: &GpuContext) -> Result<Photo, RenderError> {
-    let mut tm = Timings::default();
-    let setup = tm.time("setup", || Setup::new(scene))?;
-    let electrons = integrate_gpu(ctx, &setup, &mut tm)?;
-    finish_timed(scene, &setup, electrons, &mut tm)
+    render_with_timed(scene, ctx, &mut Timings::default())
+}
+
+/// [`render_with`], recording the wall time of every stage in `tm` (the GPU stages as
+/// [`render_timed`]'s, without the device set-up that `ctx` already paid).
+///
+/// # Errors
+/// As [`render`].
+pub fn render_with_timed(
+    scene: &Scene,
+    ctx: &GpuContext,
+    tm: &mut Timings,
+) -> Result<Photo, RenderError> {
+    let setup = tm.time("setup (screen drive, projection, exposure)", || {
+        Setup::new(scene)
+    })?;
+    let electrons = integrate_gpu(ctx, &setup, tm)?;
+    finish_timed(scene, &setup, electrons, tm)
 }
 
 fn integrate_gpu(
