@@ -55,7 +55,7 @@ pub fn py_to_json(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<serde_json::Va
 pub fn json_to_toml(v: serde_json::Value, what: &str) -> PyResult<toml::Value> {
     if contains_null(&v) {
         return Err(PyTypeError::new_err(format!(
-            "{what}: None has no TOML form (leave the key out for its default)"
+            "{what}: None has no TOML form"
         )));
     }
     serde::Deserialize::deserialize(v).map_err(|e: serde_json::Error| {
@@ -72,12 +72,28 @@ fn contains_null(v: &serde_json::Value) -> bool {
     }
 }
 
-/// A Python dict as a TOML table.
+/// Removes the `null` members of every object (a key set to `None` in a dict means "the
+/// default", as a key left out of a TOML file); `null` inside arrays stays.
+fn drop_null_members(v: &mut serde_json::Value) {
+    match v {
+        serde_json::Value::Object(m) => {
+            m.retain(|_, v| !v.is_null());
+            m.values_mut().for_each(drop_null_members);
+        }
+        serde_json::Value::Array(a) => a.iter_mut().for_each(drop_null_members),
+        _ => {}
+    }
+}
+
+/// A Python dict as a TOML table; keys set to `None` are left out (their defaults apply), so
+/// the `scene` of a truth dict renders again.
 ///
 /// # Errors
 /// `TypeError` naming `what` when the dict has no TOML form.
 pub fn dict_to_table(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<toml::Table> {
-    match json_to_toml(py_to_json(obj, what)?, what)? {
+    let mut v = py_to_json(obj, what)?;
+    drop_null_members(&mut v);
+    match json_to_toml(v, what)? {
         toml::Value::Table(t) => Ok(t),
         _ => Err(PyTypeError::new_err(format!("{what}: expected a dict"))),
     }
