@@ -1,7 +1,10 @@
 //! Project tasks, run as `cargo xtask <task>`:
 //! - `demo`: render the built-in default scene (full 12 MP) and print where photo and truth are;
 //! - `test`: install what the tests need (Mesa lavapipe, when run as root on Debian) and run the
-//!   whole test suite in release mode (one shared build);
+//!   whole test suite in release mode (one shared build), then the Python package's pytest
+//!   tests (`crates/moire-py/tests`, in a venv under `target/py-venv`, built on the same
+//!   release build);
+//! - `test-py`: the Python package's tests alone;
 //! - `bench`: the renderer's convergence figures, the estimator's time per photo and mode, the
 //!   integral on every backend with their parity (`bench_render`), the stage breakdown of one
 //!   `moire render --timings`, then the yardstick (5 runs of each side) (`docs/performance.md`);
@@ -25,6 +28,7 @@ fn main() -> Result<()> {
     match task.as_str() {
         "demo" => demo(),
         "test" => test(),
+        "test-py" => python_tests(),
         "bench" => bench(),
         "yardstick" => {
             let reps = match std::env::args().nth(2) {
@@ -38,7 +42,7 @@ fn main() -> Result<()> {
             yardstick(reps)
         }
         _ => {
-            eprintln!("usage: cargo xtask <demo|test|bench|yardstick [REPS]>");
+            eprintln!("usage: cargo xtask <demo|test|test-py|bench|yardstick [REPS]>");
             bail!("unknown task `{task}`")
         }
     }
@@ -158,6 +162,90 @@ fn test() -> Result<()> {
     let mut cmd = cargo();
     cmd.args(["test", "--workspace", "--release"]);
     run(with_runtime_dir(&mut cmd)?)?;
+    python_tests()
+}
+
+/// The Python package's test venv and the packages it installs (PyPI name, version), pinned.
+const PY_VENV: &str = "target/py-venv";
+const PY_TEST_PINS: [(&str, &str); 3] = [
+    ("maturin", "1.16.0"),
+    ("numpy", "2.4.6"),
+    ("pytest", "9.2.0"),
+];
+
+/// The Python package's tests: a venv in `target/py-venv` with the pinned maturin, numpy and
+/// pytest (made once, updated when the pins change), the package built into it by
+/// `maturin develop --release` on the workspace's target folder (so the workspace crates'
+/// release build is shared; only PyO3 and the binding crate are compiled for it), then pytest
+/// on `crates/moire-py/tests` against the release `moire` binary. `MOIRE_SKIP_PYTHON_TESTS=1`
+/// skips them with a note (machines without Python 3.9+, venv or PyPI).
+fn python_tests() -> Result<()> {
+    if std::env::var_os("MOIRE_SKIP_PYTHON_TESTS").is_some_and(|v| v == "1") {
+        eprintln!("note: MOIRE_SKIP_PYTHON_TESTS=1: skipping the Python package's tests");
+        return Ok(());
+    }
+    let t0 = Instant::now();
+    let root = std::env::current_dir().context("cannot read the working directory")?;
+    let venv = root.join(PY_VENV);
+    let bin = venv.join(if cfg!(windows) { "Scripts" } else { "bin" });
+    let python = bin.join(if cfg!(windows) { "python.exe" } else { "python" });
+    let pins: Vec<String> = PY_TEST_PINS
+        .iter()
+        .map(|(package, version)| format!("{package}=={version}"))
+        .collect();
+    let probe = format!(
+        "import importlib.metadata as m; print(' '.join(f'{{p}}=={{m.version(p)}}' for p in {:?}))",
+        PY_TEST_PINS.map(|(package, _)| package)
+    );
+    let ready = || {
+        Command::new(&python)
+            .args(["-c", &probe])
+            .stderr(Stdio::null())
+            .output()
+            .map(|o| {
+                o.status.success() && String::from_utf8_lossy(&o.stdout).trim() == pins.join(" ")
+            })
+            .unwrap_or(false)
+    };
+    let hint = "Python 3.9+ with venv and pip (Debian: apt-get install python3-venv) and PyPI \
+                are needed, or set MOIRE_SKIP_PYTHON_TESTS=1";
+    if !ready() {
+        if !python.exists()
+            && let Err(e) = run(Command::new("python3").args(["-m", "venv"]).arg(&venv))
+        {
+            // A half-made venv would be taken for a broken one next time: remove it.
+            let _ = std::fs::remove_dir_all(&venv);
+            bail!("cannot make a Python venv in {} ({e:#}); {hint}", venv.display());
+        }
+        run(Command::new(&python)
+            .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check"])
+            .args(&pins))
+        .with_context(|| format!("{hint} (remove {} to start afresh)", venv.display()))?;
+    }
+    let path = std::env::join_paths(
+        std::iter::once(bin.clone()).chain(
+            std::env::var_os("PATH")
+                .map(|p| std::env::split_paths(&p).collect::<Vec<_>>())
+                .unwrap_or_default(),
+        ),
+    )
+    .context("PATH")?;
+    run(Command::new(&python)
+        .args(["-m", "maturin", "develop", "--release", "--quiet"])
+        .current_dir(root.join("crates/moire-py"))
+        .env("VIRTUAL_ENV", &venv)
+        .env("PATH", &path)
+        .env("CARGO_TARGET_DIR", root.join("target")))?;
+    run(cargo().args(["build", "--release", "-p", "moire-cli"]))?;
+    let mut pytest = Command::new(&python);
+    pytest
+        .args(["-m", "pytest", "-q", "-p", "no:cacheprovider", "crates/moire-py/tests"])
+        .env("MOIRE_BIN", root.join("target/release/moire"));
+    run(with_runtime_dir(&mut pytest)?)?;
+    eprintln!(
+        "Python package tests: {:.0} s (venv, build, pytest)",
+        t0.elapsed().as_secs_f64()
+    );
     Ok(())
 }
 
