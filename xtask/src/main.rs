@@ -188,7 +188,11 @@ fn python_tests() -> Result<()> {
     let root = std::env::current_dir().context("cannot read the working directory")?;
     let venv = root.join(PY_VENV);
     let bin = venv.join(if cfg!(windows) { "Scripts" } else { "bin" });
-    let python = bin.join(if cfg!(windows) { "python.exe" } else { "python" });
+    let python = bin.join(if cfg!(windows) {
+        "python.exe"
+    } else {
+        "python"
+    });
     let pins: Vec<String> = PY_TEST_PINS
         .iter()
         .map(|(package, version)| format!("{package}=={version}"))
@@ -215,10 +219,19 @@ fn python_tests() -> Result<()> {
         {
             // A half-made venv would be taken for a broken one next time: remove it.
             let _ = std::fs::remove_dir_all(&venv);
-            bail!("cannot make a Python venv in {} ({e:#}); {hint}", venv.display());
+            bail!(
+                "cannot make a Python venv in {} ({e:#}); {hint}",
+                venv.display()
+            );
         }
         run(Command::new(&python)
-            .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check"])
+            .args([
+                "-m",
+                "pip",
+                "install",
+                "--quiet",
+                "--disable-pip-version-check",
+            ])
             .args(&pins))
         .with_context(|| format!("{hint} (remove {} to start afresh)", venv.display()))?;
     }
@@ -239,7 +252,14 @@ fn python_tests() -> Result<()> {
     run(cargo().args(["build", "--release", "-p", "moire-cli"]))?;
     let mut pytest = Command::new(&python);
     pytest
-        .args(["-m", "pytest", "-q", "-p", "no:cacheprovider", "crates/moire-py/tests"])
+        .args([
+            "-m",
+            "pytest",
+            "-q",
+            "-p",
+            "no:cacheprovider",
+            "crates/moire-py/tests",
+        ])
         .env("MOIRE_BIN", root.join("target/release/moire"));
     run(with_runtime_dir(&mut pytest)?)?;
     eprintln!(

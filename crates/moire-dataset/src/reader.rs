@@ -115,9 +115,9 @@ impl Reader {
         })?;
         let [w, h] = e.gt.image_size;
         let find = |folder: &str, ext: &str| {
-            e.files
-                .iter()
-                .find(|f| f.path.starts_with(&format!("{}/{folder}/", e.split)) && f.path.ends_with(ext))
+            e.files.iter().find(|f| {
+                f.path.starts_with(&format!("{}/{folder}/", e.split)) && f.path.ends_with(ext)
+            })
         };
         let invalid = |f: &FileEntry, what: String| {
             DatasetError::Invalid(format!("{}: {what}", join(&self.dir, &f.path).display()))
@@ -135,7 +135,10 @@ impl Reader {
         let photo = find("rgb", ".png")
             .or_else(|| find("rgb", ".jpg"))
             .ok_or_else(|| {
-                DatasetError::Invalid(format!("photo {}: the manifest lists no rgb/ file", e.index))
+                DatasetError::Invalid(format!(
+                    "photo {}: the manifest lists no rgb/ file",
+                    e.index
+                ))
             })?;
         let img = image::load_from_memory(&self.read_file(photo, verify)?)
             .map_err(|err| invalid(photo, format!("cannot decode: {err}")))?
@@ -155,7 +158,10 @@ impl Reader {
             None => None,
         };
         let truth = find("truth", ".json").ok_or_else(|| {
-            DatasetError::Invalid(format!("photo {}: the manifest lists no truth/ file", e.index))
+            DatasetError::Invalid(format!(
+                "photo {}: the manifest lists no truth/ file",
+                e.index
+            ))
         })?;
         let truth_json = String::from_utf8(self.read_file(truth, verify)?)
             .map_err(|_| invalid(truth, "not UTF-8".into()))?;

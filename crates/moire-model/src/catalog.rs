@@ -467,4 +467,26 @@ mod tests {
         assert_eq!((c5.cfa_period_px(), c5.output_size_px()), (2, [6016, 4512]));
         assert!(matches!(cat.camera("C9"), Err(ModelError::Field { .. })));
     }
+
+    #[test]
+    fn devices_from_specs_and_tables() {
+        let c1 = Catalog::builtin().camera("C1").expect("C1");
+        assert_eq!(device_from_spec::<Camera>("C1").expect("id"), c1);
+        let err = device_from_spec::<Screen>("S9").expect_err("unknown id");
+        assert_eq!(
+            err.to_string(),
+            "screen S9: neither a file nor a catalog id (S1, S2, S3, S4, S5)"
+        );
+        // A table is a device file's content: an id plus overrides, checked field by field.
+        let table: toml::Table = toml::from_str("id = \"C1\"\nf_number = 2.2").expect("toml");
+        let cam: Camera = device_from_table(&table, "<camera dict>").expect("table");
+        assert_eq!(cam.f_number, 2.2);
+        assert_eq!(cam.focal_length_mm, c1.focal_length_mm);
+        let table: toml::Table = toml::from_str("id = \"C1\"\nf_number = \"wide\"").expect("toml");
+        let err = device_from_table::<Camera>(&table, "<camera dict>").expect_err("bad type");
+        assert!(
+            err.to_string().starts_with("<camera dict>: key `f_number`"),
+            "{err}"
+        );
+    }
 }

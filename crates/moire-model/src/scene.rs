@@ -919,3 +919,40 @@ fn apply_override(root: &mut toml::Table, arg: &str) -> Result<String, ModelErro
     }
     Ok(key.to_string())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TEXT: &str = "seed = 4\n[screen]\nid = \"S2\"\ncontent = \"checkerboard:8\"\n\
+                        [camera]\nid = \"C3\"\n[pose]\ndistance_mm = 300.0\nyaw_deg = 5.0\n";
+
+    #[test]
+    fn a_table_resolves_like_the_same_text() {
+        let base = Path::new(".");
+        let set = ["pose.roll_deg=2".to_string()];
+        let from_text = Scene::from_toml(TEXT, "s.toml", base, &set).expect("text");
+        let table: toml::Table = toml::from_str(TEXT).expect("toml");
+        let from_table = Scene::from_table(table, "<scene dict>", base, &set).expect("table");
+        assert_eq!(from_table, from_text);
+        assert_eq!(from_table.pose.roll_deg, 2.0);
+    }
+
+    #[test]
+    fn table_errors_name_the_label_and_key_without_a_line() {
+        let mut table: toml::Table = toml::from_str(TEXT).expect("toml");
+        table.insert("bogus".into(), toml::Value::Integer(1));
+        let err = Scene::from_table(table, "<scene dict>", Path::new("."), &[]).expect_err("bad");
+        assert!(
+            matches!(
+                &err,
+                ModelError::Field {
+                    origin: Origin::File { path, line: None, column: None },
+                    key,
+                    ..
+                } if path == "<scene dict>" && key == "bogus"
+            ),
+            "{err}"
+        );
+    }
+}

@@ -226,3 +226,27 @@ impl EstimateOptions {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn options_from_names() {
+        let o = EstimateOptions::from_names("full", "colour", false).expect("full");
+        assert_eq!((o.mode, o.branch), (Mode::Full, BranchRule::ColourPhase));
+        assert_eq!(o.min_snr, EstimateOptions::default().min_snr);
+        let lit = EstimateOptions::from_names("paper", "far", true).expect("literal");
+        assert_eq!(lit.branch, BranchRule::Far);
+        assert!(!lit.lens_correction && lit.enhance);
+        let err = EstimateOptions::from_names("quick", "near", false).expect_err("mode");
+        assert_eq!(
+            err,
+            EstimateError::InvalidOption {
+                option: "mode",
+                message: "`quick`: expected paper or full".into()
+            }
+        );
+        assert!(EstimateOptions::from_names("paper", "middle", false).is_err());
+    }
+}

@@ -28,10 +28,7 @@ pub fn json_to_py(py: Python<'_>, v: &serde_json::Value) -> PyResult<Py<PyAny>> 
 /// # Errors
 /// `json.JSONDecodeError` for invalid text.
 pub fn json_text_to_py(py: Python<'_>, text: &str) -> PyResult<Py<PyAny>> {
-    Ok(py
-        .import("json")?
-        .call_method1("loads", (text,))?
-        .unbind())
+    Ok(py.import("json")?.call_method1("loads", (text,))?.unbind())
 }
 
 /// A Python object as JSON (`json.dumps`, so NumPy scalars and arrays must be converted first).

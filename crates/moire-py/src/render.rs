@@ -26,16 +26,21 @@ impl SceneSource {
         if scene.is_instance_of::<PyDict>() {
             return Ok(SceneSource::Table(convert::dict_to_table(scene, "scene")?));
         }
-        scene.extract::<PathBuf>().map(SceneSource::File).map_err(|_| {
-            PyTypeError::new_err("scene: expected a path (str or os.PathLike) or a dict")
-        })
+        scene
+            .extract::<PathBuf>()
+            .map(SceneSource::File)
+            .map_err(|_| {
+                PyTypeError::new_err("scene: expected a path (str or os.PathLike) or a dict")
+            })
     }
 
     /// Resolves the scene (catalog, overrides, content), without the GIL.
     fn load(self, overrides: &[String]) -> Result<Scene, moire_model::ModelError> {
         match self {
             SceneSource::File(p) => Scene::load(&p, overrides),
-            SceneSource::Table(t) => Scene::from_table(t, "<scene dict>", Path::new("."), overrides),
+            SceneSource::Table(t) => {
+                Scene::from_table(t, "<scene dict>", Path::new("."), overrides)
+            }
         }
     }
 }
@@ -90,9 +95,7 @@ fn render_detached(
     let (photo, tm) = py.detach(|| {
         let mut tm = Timings::default();
         let scene = tm
-            .time("scene: parse, catalog, content", || {
-                source.load(&overrides)
-            })
+            .time("scene: parse, catalog, content", || source.load(&overrides))
             .map_err(Failure::Scene)?;
         let photo = match ctx {
             Some(ctx) => moire_render::render_with_timed(&scene, ctx, &mut tm),
@@ -265,8 +268,22 @@ impl Photo {
     fn save(&self, py: Python<'_>, dir: PathBuf, outputs: &str) -> PyResult<Py<PyAny>> {
         let outputs =
             moire_render::output::Outputs::parse(outputs).map_err(PyValueError::new_err)?;
-        let rgb = self.photo.bind(py).readonly().as_array().iter().copied().collect();
-        let raw_dn = self.raw.bind(py).readonly().as_array().iter().copied().collect();
+        let rgb = self
+            .photo
+            .bind(py)
+            .readonly()
+            .as_array()
+            .iter()
+            .copied()
+            .collect();
+        let raw_dn = self
+            .raw
+            .bind(py)
+            .readonly()
+            .as_array()
+            .iter()
+            .copied()
+            .collect();
         let photo = moire_render::Photo {
             rgb,
             jpeg: self.jpeg.clone(),
