@@ -28,7 +28,7 @@ fn main() -> Result<()> {
     match task.as_str() {
         "demo" => demo(),
         "test" => test(),
-        "test-py" => python_tests(),
+        "test-py" => python_tests(true),
         "bench" => bench(),
         "yardstick" => {
             let reps = match std::env::args().nth(2) {
@@ -162,7 +162,8 @@ fn test() -> Result<()> {
     let mut cmd = cargo();
     cmd.args(["test", "--workspace", "--release"]);
     run(with_runtime_dir(&mut cmd)?)?;
-    python_tests()
+    // `cargo test` has just built target/release/moire (for the CLI's integration tests).
+    python_tests(false)
 }
 
 /// The Python package's test venv and the packages it installs (PyPI name, version), pinned.
@@ -177,9 +178,11 @@ const PY_TEST_PINS: [(&str, &str); 3] = [
 /// pytest (made once, updated when the pins change), the package built into it by
 /// `maturin develop --release` on the workspace's target folder (so the workspace crates'
 /// release build is shared; only PyO3 and the binding crate are compiled for it), then pytest
-/// on `crates/moire-py/tests` against the release `moire` binary. `MOIRE_SKIP_PYTHON_TESTS=1`
-/// skips them with a note (machines without Python 3.9+, venv or PyPI).
-fn python_tests() -> Result<()> {
+/// on `crates/moire-py/tests` against the release `moire` binary (built first when `build_cli`;
+/// after `cargo test` it is fresh, and building it alone would compile the workspace crates
+/// again with other features). `MOIRE_SKIP_PYTHON_TESTS=1` skips them with a note (machines
+/// without Python 3.9+, venv or PyPI).
+fn python_tests(build_cli: bool) -> Result<()> {
     if std::env::var_os("MOIRE_SKIP_PYTHON_TESTS").is_some_and(|v| v == "1") {
         eprintln!("note: MOIRE_SKIP_PYTHON_TESTS=1: skipping the Python package's tests");
         return Ok(());
@@ -249,7 +252,9 @@ fn python_tests() -> Result<()> {
         .env("VIRTUAL_ENV", &venv)
         .env("PATH", &path)
         .env("CARGO_TARGET_DIR", root.join("target")))?;
-    run(cargo().args(["build", "--release", "-p", "moire-cli"]))?;
+    if build_cli {
+        run(cargo().args(["build", "--release", "-p", "moire-cli"]))?;
+    }
     let mut pytest = Command::new(&python);
     pytest
         .args([
