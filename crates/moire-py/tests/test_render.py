@@ -1,6 +1,9 @@
 """moire.render / Renderer / Photo: arrays, truth and files against the CLI, errors."""
 
 import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -145,3 +148,35 @@ def test_catalog_matches_the_cli():
             c = cat["cameras"][fields[0]]
             w, h = c["output_size_px"]
             assert f"{w}x{h}" in fields and f"{c['cfa_period_px']}" == fields[-2]
+
+
+GIL_SCRIPT = r'''
+import os, sys, threading
+import moire
+d = sys.argv[1]
+src = moire.render({"screen": {"id": "S1"}, "camera": {"id": "C1"}, "pose": {"distance_mm": 350},
+                    "render": {"window_px": [0, 0, 8, 8]}}, backend="simd")
+png = open(src.save(d, outputs="photo")["photo"], "rb").read()
+fifo = os.path.join(d, "content.png")
+os.mkfifo(fifo)
+scene = {"screen": {"id": "S1", "content": fifo}, "camera": {"id": "C1"},
+         "pose": {"distance_mm": 350}, "render": {"window_px": [2000, 1500, 8, 8]}}
+out = {}
+t = threading.Thread(target=lambda: out.setdefault("photo", moire.render(scene, backend="simd")))
+t.start()
+# The render thread blocks reading the content image from the pipe. This thread can write the
+# image only if that thread waits without the GIL; otherwise both wait forever.
+with open(fifo, "wb") as f:
+    f.write(png)
+t.join()
+print("rendered", out["photo"].photo.shape)
+'''
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="needs named pipes")
+def test_the_gil_is_released_while_rendering(tmp_path):
+    out = subprocess.run(
+        [sys.executable, "-c", GIL_SCRIPT, str(tmp_path)], capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "rendered (8, 8, 3)"
