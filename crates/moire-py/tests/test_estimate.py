@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import moire
-from conftest import centred_window, run_cli
+from conftest import DEFAULT_SCENE, centred_window, run_cli
 
 
 @pytest.fixture(scope="module")
@@ -47,8 +47,10 @@ def test_estimator_reads_strided_and_copied_layouts_alike(photo):
     assert est.estimate(view) == ref
     fortran = np.asfortranarray(photo.photo)  # not packed RGB rows: copied
     assert est.estimate(fortran) == ref
-    # A different photo gives a different answer (the comparison can fail).
-    assert est.estimate(np.ascontiguousarray(photo.photo[:, ::-1])) != ref
+    # Another photo gives another answer (the comparisons can fail).
+    nearer = moire.render(DEFAULT_SCENE, {
+        "render.window_px": photo.truth["window_px"], "pose.distance_mm": 330.0}, backend="simd")
+    assert abs(est.estimate(nearer.photo)["distance_mm"] - 330.0) < 1.0
 
 
 def test_device_dicts_and_files(photo, tmp_path):
