@@ -289,8 +289,55 @@ pub fn load_device_file<T: DeserializeOwned + DeviceTable>(path: &str) -> Result
     T::resolve(Catalog::builtin(), &table, &src)
 }
 
+/// A device from an already parsed table (e.g. a Python dict), with the checks and messages of
+/// [`load_device_file`]; `label` names the table in messages (which carry no line and column).
+///
+/// # Errors
+/// Field errors naming `label` and the key.
+pub fn device_from_table<T: DeserializeOwned + DeviceTable>(
+    table: &toml::Table,
+    label: &str,
+) -> Result<T, ModelError> {
+    let none = BTreeMap::new();
+    let src = DeviceSource {
+        path: label,
+        text: "",
+        prefix: vec![],
+        overrides: &none,
+        id: None,
+    };
+    T::resolve(Catalog::builtin(), table, &src)
+}
+
+/// A device given as a TOML device file (when `spec` names an existing file, see
+/// [`load_device_file`]) or else as a catalog id (`C1`, `S2`, …).
+///
+/// # Errors
+/// The file's errors, or [`ModelError::UnknownDevice`] listing the catalog's ids.
+pub fn device_from_spec<T: DeserializeOwned + DeviceTable>(spec: &str) -> Result<T, ModelError> {
+    if std::path::Path::new(spec).is_file() {
+        return load_device_file::<T>(spec);
+    }
+    let cat = Catalog::builtin();
+    let src = DeviceSource::catalog(T::KIND, spec);
+    match cat.table(T::KIND, spec) {
+        Some(_) => T::resolve(cat, &toml::Table::new(), &src),
+        None => Err(ModelError::UnknownDevice {
+            kind: T::KIND.section(),
+            spec: spec.to_string(),
+            ids: match T::KIND {
+                DeviceKind::Screen => cat.screen_ids(),
+                DeviceKind::Camera => cat.camera_ids(),
+            }
+            .join(", "),
+        }),
+    }
+}
+
 /// A device type that can be resolved from a table (implemented for [`Screen`] and [`Camera`]).
 pub trait DeviceTable: Sized {
+    /// Which kind of device this is.
+    const KIND: DeviceKind;
     #[doc(hidden)]
     #[allow(private_interfaces)]
     fn resolve(
@@ -301,6 +348,7 @@ pub trait DeviceTable: Sized {
 }
 
 impl DeviceTable for Screen {
+    const KIND: DeviceKind = DeviceKind::Screen;
     #[allow(private_interfaces)]
     fn resolve(
         cat: &Catalog,
@@ -312,6 +360,7 @@ impl DeviceTable for Screen {
 }
 
 impl DeviceTable for Camera {
+    const KIND: DeviceKind = DeviceKind::Camera;
     #[allow(private_interfaces)]
     fn resolve(
         cat: &Catalog,
@@ -417,5 +466,27 @@ mod tests {
         let c5 = cat.camera("C5").expect("C5");
         assert_eq!((c5.cfa_period_px(), c5.output_size_px()), (2, [6016, 4512]));
         assert!(matches!(cat.camera("C9"), Err(ModelError::Field { .. })));
+    }
+
+    #[test]
+    fn devices_from_specs_and_tables() {
+        let c1 = Catalog::builtin().camera("C1").expect("C1");
+        assert_eq!(device_from_spec::<Camera>("C1").expect("id"), c1);
+        let err = device_from_spec::<Screen>("S9").expect_err("unknown id");
+        assert_eq!(
+            err.to_string(),
+            "screen S9: neither a file nor a catalog id (S1, S2, S3, S4, S5)"
+        );
+        // A table is a device file's content: an id plus overrides, checked field by field.
+        let table: toml::Table = toml::from_str("id = \"C1\"\nf_number = 2.2").expect("toml");
+        let cam: Camera = device_from_table(&table, "<camera dict>").expect("table");
+        assert_eq!(cam.f_number, 2.2);
+        assert_eq!(cam.focal_length_mm, c1.focal_length_mm);
+        let table: toml::Table = toml::from_str("id = \"C1\"\nf_number = \"wide\"").expect("toml");
+        let err = device_from_table::<Camera>(&table, "<camera dict>").expect_err("bad type");
+        assert!(
+            err.to_string().starts_with("<camera dict>: key `f_number`"),
+            "{err}"
+        );
     }
 }

@@ -484,7 +484,33 @@ impl Scene {
         base_dir: &Path,
         overrides: &[String],
     ) -> Result<Scene, ModelError> {
-        let mut root: toml::Table = toml::from_str(text).map_err(|e| syntax(path, text, &e))?;
+        let root: toml::Table = toml::from_str(text).map_err(|e| syntax(path, text, &e))?;
+        Scene::from_root(root, path, text, base_dir, overrides)
+    }
+
+    /// A scene from an already parsed table (e.g. a Python dict), with the same checks and
+    /// messages as [`Scene::from_toml`]; `label` names the table in messages (which then carry
+    /// no line and column), relative content paths are taken from `base_dir`.
+    ///
+    /// # Errors
+    /// [`ModelError`] naming `label` (or the override) and the key.
+    pub fn from_table(
+        table: toml::Table,
+        label: &str,
+        base_dir: &Path,
+        overrides: &[String],
+    ) -> Result<Scene, ModelError> {
+        Scene::from_root(table, label, "", base_dir, overrides)
+    }
+
+    /// [`Scene::from_toml`] after parsing: `text` (empty for a table) locates keys in messages.
+    fn from_root(
+        mut root: toml::Table,
+        path: &str,
+        text: &str,
+        base_dir: &Path,
+        overrides: &[String],
+    ) -> Result<Scene, ModelError> {
         let mut set_keys = BTreeMap::new();
         for arg in overrides {
             let key = apply_override(&mut root, arg)?;
@@ -892,4 +918,41 @@ fn apply_override(root: &mut toml::Table, arg: &str) -> Result<String, ModelErro
         table.insert(last.to_string(), value);
     }
     Ok(key.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TEXT: &str = "seed = 4\n[screen]\nid = \"S2\"\ncontent = \"checkerboard:8\"\n\
+                        [camera]\nid = \"C3\"\n[pose]\ndistance_mm = 300.0\nyaw_deg = 5.0\n";
+
+    #[test]
+    fn a_table_resolves_like_the_same_text() {
+        let base = Path::new(".");
+        let set = ["pose.roll_deg=2".to_string()];
+        let from_text = Scene::from_toml(TEXT, "s.toml", base, &set).expect("text");
+        let table: toml::Table = toml::from_str(TEXT).expect("toml");
+        let from_table = Scene::from_table(table, "<scene dict>", base, &set).expect("table");
+        assert_eq!(from_table, from_text);
+        assert_eq!(from_table.pose.roll_deg, 2.0);
+    }
+
+    #[test]
+    fn table_errors_name_the_label_and_key_without_a_line() {
+        let mut table: toml::Table = toml::from_str(TEXT).expect("toml");
+        table.insert("bogus".into(), toml::Value::Integer(1));
+        let err = Scene::from_table(table, "<scene dict>", Path::new("."), &[]).expect_err("bad");
+        assert!(
+            matches!(
+                &err,
+                ModelError::Field {
+                    origin: Origin::File { path, line: None, column: None },
+                    key,
+                    ..
+                } if path == "<scene dict>" && key == "bogus"
+            ),
+            "{err}"
+        );
+    }
 }
