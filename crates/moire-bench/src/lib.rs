@@ -6,11 +6,15 @@
 //!
 //! Stages: [`plan`] (which photos) → [`runner`] (render, estimate, score, append rows) →
 //! [`report`] (working ranges, tables, plots). [`check`] compares a run with a stored baseline.
+//! [`ranges`] finds working-range edges by bisection on the same render → estimate → score
+//! path ([`runner::run_job`]), reported by [`ranges_report`].
 #![deny(missing_docs)]
 
 pub mod aruco;
 pub mod baselines;
 pub mod plan;
+pub mod ranges;
+pub mod ranges_report;
 pub mod report;
 pub mod runner;
 pub mod score;
@@ -39,6 +43,9 @@ pub enum BenchError {
     /// Reading or writing a file failed.
     #[error("{0}")]
     Io(String),
+    /// A range spec, shard or output folder that does not fit (field or file named).
+    #[error("ranges: {0}")]
+    Spec(String),
     /// The baseline file is unreadable.
     #[error("baseline {path}: {message}")]
     Baseline {

@@ -175,8 +175,22 @@ pub const ARUCO_CONTENT: &str = "aruco:0:48";
 pub const SWEEP_BAND_CPP: (f64, f64) = (0.015, 0.24);
 
 /// Scene seed of job `idx` of a plan seeded `seed`.
-fn job_seed(seed: u64, idx: usize) -> u64 {
+pub(crate) fn job_seed(seed: u64, idx: usize) -> u64 {
     seed.wrapping_mul(1_000_003).wrapping_add(idx as u64)
+}
+
+/// The bench's random pose number `key` of a run seeded `seed`: tilt of the optical axis
+/// uniform in `[0, max_tilt_deg]` in a uniformly random direction, roll uniform in
+/// `±max_roll_deg`. Returns `(yaw_deg, pitch_deg, roll_deg)`.
+pub fn draw_pose(seed: u64, key: u64, max_tilt_deg: f64, max_roll_deg: f64) -> (f64, f64, f64) {
+    let rnd = |draw: u64| moire_render::sensor::uniform(seed, key, draw);
+    let tilt = max_tilt_deg * rnd(1);
+    let az = 2.0 * std::f64::consts::PI * rnd(2);
+    (
+        tilt * az.cos(),
+        tilt * az.sin(),
+        max_roll_deg * (2.0 * rnd(3) - 1.0),
+    )
 }
 
 /// The jobs of a plan, in index order.
@@ -186,7 +200,6 @@ fn job_seed(seed: u64, idx: usize) -> u64 {
 pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, String> {
     let cat = Catalog::builtin();
     let mut out = Vec::new();
-    let rnd = |idx: usize, draw: u64| moire_render::sensor::uniform(spec.seed, idx as u64, draw);
     let push_with = |out: &mut Vec<Job>,
                      sweep,
                      s: &str,
@@ -196,18 +209,17 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, String> {
                      brightness: f64,
                      overrides: &[&str]| {
         let idx = out.len();
-        // Tilt direction uniform, magnitude uniform in [0, max]; roll uniform in ±max.
-        let tilt = spec.max_tilt_deg * rnd(idx, 1);
-        let az = 2.0 * std::f64::consts::PI * rnd(idx, 2);
+        let (yaw_deg, pitch_deg, roll_deg) =
+            draw_pose(spec.seed, idx as u64, spec.max_tilt_deg, spec.max_roll_deg);
         out.push(Job {
             index: idx,
             sweep,
             screen: s.into(),
             camera: c.into(),
             distance_mm: d,
-            yaw_deg: tilt * az.cos(),
-            pitch_deg: tilt * az.sin(),
-            roll_deg: spec.max_roll_deg * (2.0 * rnd(idx, 3) - 1.0),
+            yaw_deg,
+            pitch_deg,
+            roll_deg,
             content: content.into(),
             brightness,
             seed: job_seed(spec.seed, idx),

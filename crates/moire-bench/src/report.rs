@@ -593,7 +593,7 @@ pub fn svg_bars(
 
 /// An SVG document of `size` (px) with a white background, `title` centred over the plot
 /// area and the plot area's frame (`margins` = left, right, top, bottom, px); left open.
-fn svg_frame(title: &str, size: (f64, f64), margins: (f64, f64, f64, f64)) -> String {
+pub(crate) fn svg_frame(title: &str, size: (f64, f64), margins: (f64, f64, f64, f64)) -> String {
     let (w, h) = size;
     let (l, r, t, b) = margins;
     let mut s = format!(
@@ -614,7 +614,7 @@ fn svg_frame(title: &str, size: (f64, f64), margins: (f64, f64, f64, f64)) -> St
     s
 }
 
-fn fmt_tick(v: f64) -> String {
+pub(crate) fn fmt_tick(v: f64) -> String {
     if v.abs() >= 100.0 {
         format!("{v:.0}")
     } else if v.abs() >= 1.0 {
@@ -624,7 +624,7 @@ fn fmt_tick(v: f64) -> String {
     }
 }
 
-fn esc(s: &str) -> String {
+pub(crate) fn esc(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")

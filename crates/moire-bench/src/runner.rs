@@ -5,7 +5,7 @@ use std::io::Write;
 use std::path::Path;
 use std::time::Instant;
 
-use moire_model::{Catalog, Scene};
+use moire_model::Scene;
 use moire_pose::{BranchRule, EstimateOptions, Mode};
 
 use crate::BenchError;
@@ -218,20 +218,25 @@ impl Row {
 /// # Errors
 /// [`BenchError::Scene`] when the job does not make a valid scene.
 pub fn scene(job: &Job) -> Result<Scene, BenchError> {
-    let cat = Catalog::builtin();
-    let screen = cat
-        .screen(&job.screen)
-        .map_err(|e| BenchError::Scene(e.to_string()))?;
-    let camera = cat
-        .camera(&job.camera)
-        .map_err(|e| BenchError::Scene(e.to_string()))?;
+    // The devices as the job's overrides leave them (a `camera.resolution_px` crop changes
+    // the photo's size, hence its window).
+    let whole = scene_text(job, None)?;
+    let (screen, camera) = (&whole.screen, &whole.camera);
     let f_p = camera.output_pitch_um() * 1e-3 * (job.distance_mm - camera.focal_length_mm)
         / (screen.pitch_um * 1e-3 * camera.focal_length_mm);
     let period = camera.cfa_period_px();
     let f_m = (f_p - 1.0 / period as f64).abs();
-    let [x0, y0, w, h] = window_px(camera.output_size_px(), period, f_m);
+    let window = window_px(camera.output_size_px(), period, f_m);
+    scene_text(job, Some(window))
+}
+
+/// The job's scene, rendered over `window` (`None`: the whole photo).
+fn scene_text(job: &Job, window: Option<[u32; 4]>) -> Result<Scene, BenchError> {
+    let render = window
+        .map(|[x0, y0, w, h]| format!("[render]\nwindow_px = [{x0}, {y0}, {w}, {h}]\n"))
+        .unwrap_or_default();
     let text = format!(
-        "seed = {seed}\n[screen]\nid = \"{s}\"\ncontent = \"{content}\"\nbrightness = {b}\n[camera]\nid = \"{c}\"\n[pose]\ndistance_mm = {d}\nyaw_deg = {yaw}\npitch_deg = {pitch}\nroll_deg = {roll}\n[sensor]\nnoise = true\n[render]\nwindow_px = [{x0}, {y0}, {w}, {h}]\n",
+        "seed = {seed}\n[screen]\nid = \"{s}\"\ncontent = \"{content}\"\nbrightness = {b}\n[camera]\nid = \"{c}\"\n[pose]\ndistance_mm = {d}\nyaw_deg = {yaw}\npitch_deg = {pitch}\nroll_deg = {roll}\n[sensor]\nnoise = true\n{render}",
         seed = job.seed,
         s = job.screen,
         content = job.content,

@@ -33,7 +33,7 @@ pub struct Args<'a> {
     pub seed: Option<u64>,
 }
 
-fn parse_pairs(s: &str) -> anyhow::Result<Vec<(String, String)>> {
+pub(crate) fn parse_pairs(s: &str) -> anyhow::Result<Vec<(String, String)>> {
     if s == "all" {
         return Ok(PlanSpec::all_pairs());
     }

@@ -8,6 +8,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 
 mod bench;
 mod estimate;
+mod ranges;
 
 /// Moiré-based camera-to-screen pose: simulator and tools.
 #[derive(Debug, Parser)]
@@ -104,6 +105,9 @@ enum Command {
         #[arg(long)]
         seed: Option<u64>,
     },
+    /// Working-range edges per pair, side and estimator by bisection on the distance;
+    /// `merge` joins shards.
+    Ranges(ranges::RangesArgs),
     /// List the catalog's screens and cameras.
     Catalog,
     /// Render a dataset from a spec (BOP layout, manifest, resume, shards); merge; verify.
@@ -247,6 +251,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             seed,
         }),
         Command::Dataset(args) => Ok(moire_dataset::cli::run(args)?),
+        Command::Ranges(args) => ranges::run(args),
         Command::Catalog => {
             let cat = moire_model::Catalog::builtin();
             for id in cat.screen_ids() {
