@@ -12,6 +12,7 @@
 
 pub mod aruco;
 pub mod baselines;
+pub mod external;
 pub mod plan;
 pub mod ranges;
 pub mod ranges_report;

@@ -95,6 +95,10 @@ pub struct PlanSpec {
     /// camera and every screen is seen on both sides).
     #[serde(default)]
     pub alternate_sides: bool,
+    /// External estimators run on every photo besides the built-in ones
+    /// ([`crate::external`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub externals: Vec<crate::external::External>,
 }
 
 impl PlanSpec {
@@ -127,6 +131,7 @@ impl PlanSpec {
             seed: 1,
             estimators: Vec::new(),
             alternate_sides: false,
+            externals: Vec::new(),
         }
     }
 
@@ -144,6 +149,7 @@ impl PlanSpec {
             seed: 1,
             estimators: vec!["paper".into(), "full".into()],
             alternate_sides: true,
+            externals: Vec::new(),
         }
     }
 }

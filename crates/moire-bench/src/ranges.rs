@@ -145,6 +145,10 @@ pub struct RangeSpec {
     pub max_roll_deg: f64,
     /// Master seed of the poses and the sensor noise.
     pub seed: u64,
+    /// External estimators searched besides `estimators` ([`crate::external`]; they see the
+    /// same photos of white screens).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub externals: Vec<crate::external::External>,
 }
 
 impl RangeSpec {
@@ -161,7 +165,17 @@ impl RangeSpec {
             max_tilt_deg: 15.0,
             max_roll_deg: 30.0,
             seed: 1,
+            externals: Vec::new(),
         }
+    }
+
+    /// Every estimator searched, built-in then external, in the order of `results.csv`.
+    pub fn names(&self) -> Vec<String> {
+        self.estimators
+            .iter()
+            .cloned()
+            .chain(self.externals.iter().map(|x| x.name.clone()))
+            .collect()
     }
 
     /// The parsed criterion.
@@ -194,12 +208,19 @@ impl RangeSpec {
                 return bad(format!("pairs: {}:{} given twice", p.0, p.1));
             }
         }
-        if self.estimators.is_empty() {
+        if self.estimators.is_empty() && self.externals.is_empty() {
             return bad("estimators: none given".into());
+        }
+        for x in &self.externals {
+            x.check()?;
+        }
+        let names = self.names();
+        if names.iter().collect::<BTreeSet<_>>().len() != names.len() {
+            return bad(format!("estimators: a name is given twice in {names:?}"));
         }
         let known = runner::estimators();
         for e in &self.estimators {
-            match known.iter().find(|k| k.name == e) {
+            match known.iter().find(|k| k.name == *e) {
                 Some(k) if matches!(k.method, Method::Moire(_)) => {}
                 Some(_) => {
                     return bad(format!(
@@ -212,7 +233,7 @@ impl RangeSpec {
                         known
                             .iter()
                             .filter(|k| matches!(k.method, Method::Moire(_)))
-                            .map(|k| k.name)
+                            .map(|k| k.name.as_str())
                             .collect::<Vec<_>>()
                             .join(", ")
                     ));
@@ -246,6 +267,23 @@ impl RangeSpec {
                 self.max_roll_deg
             ));
         }
+        for (s, c) in &self.pairs {
+            let cam = cat
+                .camera(c)
+                .map_err(|e| BenchError::Spec(format!("pairs: {s}:{c}: {e}")))?;
+            let mut cropped = cam.clone();
+            if let Some(o) = self.overrides(&cam).first() {
+                cropped.resolution_px = crop_px(o);
+            }
+            let [w, h] = cropped.output_size_px();
+            if w.min(h) < moire_pose::MIN_IMAGE_SIDE_PX {
+                return bad(format!(
+                    "resolution_pct: {} % leaves {c} a {w}×{h} photo, below the estimator's {} px short side",
+                    self.resolution_pct,
+                    moire_pose::MIN_IMAGE_SIDE_PX
+                ));
+            }
+        }
         self.criterion().map(|_| ())
     }
 
@@ -266,6 +304,20 @@ impl RangeSpec {
             side(camera.resolution_px[1])
         )]
     }
+}
+
+/// The `[w, h]` of a `camera.resolution_px=[w, h]` override.
+fn crop_px(o: &str) -> [u32; 2] {
+    let v: Vec<u32> = o
+        .trim_start_matches("camera.resolution_px=[")
+        .trim_end_matches(']')
+        .split(", ")
+        .filter_map(|t| t.parse().ok())
+        .collect();
+    [
+        v.first().copied().unwrap_or(0),
+        v.get(1).copied().unwrap_or(0),
+    ]
 }
 
 /// Most photos per probe.
@@ -727,10 +779,14 @@ pub fn run(config: &RangeConfig, out: &Path) -> Result<RangeOutcome, BenchError>
     if let Some(s) = &shard_json {
         write_atomic(&shard_path, s.as_bytes())?;
     }
-    let est = runner::estimators_of(&crate::PlanSpec {
-        estimators: spec.estimators.clone(),
-        ..crate::PlanSpec::quick()
-    });
+    let est: Vec<runner::Estimator> = runner::estimators()
+        .into_iter()
+        .filter(|e| spec.estimators.contains(&e.name))
+        .chain(spec.externals.iter().map(|x| runner::Estimator {
+            name: x.name.clone(),
+            method: Method::External(x.clone()),
+        }))
+        .collect();
     let results = out.join("results.csv");
     let (file, done) = runner::ResultsFile::open(&results, est.len())?;
     let mut old: BTreeMap<usize, Vec<Rec>> = BTreeMap::new();
@@ -822,7 +878,7 @@ pub fn run(config: &RangeConfig, out: &Path) -> Result<RangeOutcome, BenchError>
                     resumed: 0,
                 };
                 let rs = spec
-                    .estimators
+                    .names()
                     .iter()
                     .map(|e| pr.search(e, &crit))
                     .collect::<Result<Vec<_>, _>>()?;
@@ -999,12 +1055,7 @@ mod tests {
                 ..RangeSpec::new(vec![("S1".into(), c.clone())])
             };
             let o = spec.overrides(&cam);
-            let v: Vec<u32> = o[0]
-                .trim_start_matches("camera.resolution_px=[")
-                .trim_end_matches(']')
-                .split(", ")
-                .map(|t| t.parse().unwrap())
-                .collect();
+            let v = crop_px(&o[0]);
             let m = 4 * cam.cfa_cell * cam.binning;
             assert!(v[0] % m == 0 && v[1] % m == 0, "{c}: {v:?}");
             let r = v[0] as f64 / cam.resolution_px[0] as f64;

@@ -138,14 +138,15 @@ pub fn ranges_md(
             .iter()
             .find(|r| r.screen == s && r.camera == c && r.side == side && r.estimator == e)
     };
+    let names = spec.names();
     let mut md = String::new();
     let _ = writeln!(md, "# Working ranges\n");
     let _ = writeln!(
         md,
         "{} pairs × 2 sides of the critical distance × {} estimators ({}); {} photos. A probe distance passes when all of its {} photos (tilt ≤ {}° in a random direction, roll ±{}°; the same poses at every distance of a pair and side) meet the criterion: {}. Edges by bracketing and bisection from the analytic band, to {} % of the distance. Sensor {} % of each side of the catalogued array (centred crop), seed {}.\n",
         pairs.len(),
-        spec.estimators.len(),
-        spec.estimators.join(", "),
+        names.len(),
+        names.join(", "),
         photos,
         spec.poses,
         spec.max_tilt_deg,
@@ -159,7 +160,7 @@ pub fn ranges_md(
         md,
         "Cells: near side / far side of the critical distance, cm for S1–S3 and mm for S4; `≤`/`≥` marks an edge whose last bracketing step still passed (the range reaches at least that far), `none` a side where no starting probe passed, `·` a pair not run.\n"
     );
-    for e in &spec.estimators {
+    for e in &names {
         let _ = writeln!(md, "## Measured: `{e}`\n");
         table3(&mut md, &screens, &cameras, &|s, c| {
             let n = find(s, c, "near", e)?;
@@ -172,7 +173,7 @@ pub fn ranges_md(
         md,
         "## Analytic: the paper's direct band `f_m ∈ [0.03, 0.15]·2/P` cycles/px\n"
     );
-    let first = spec.estimators.first().map(String::as_str).unwrap_or("");
+    let first = names.first().map(String::as_str).unwrap_or("");
     table3(&mut md, &screens, &cameras, &|s, c| {
         let n = find(s, c, "near", first)?;
         let f = find(s, c, "far", first)?;
@@ -242,7 +243,8 @@ pub fn ranges_svg(spec: &RangeSpec, results: &[RangeResult]) -> String {
     for r in results {
         by_screen.entry(&r.screen).or_default().push(r);
     }
-    let n_est = spec.estimators.len();
+    let names = spec.names();
+    let n_est = names.len();
     let bar = 10.0;
     let row_h = bar * (n_est as f64 + 1.0) + 10.0;
     let (w, l, r) = (820.0, 60.0, 20.0);
@@ -271,7 +273,7 @@ pub fn ranges_svg(spec: &RangeSpec, results: &[RangeResult]) -> String {
         bar * 2.0,
         l + bar * 2.0 + 4.0
     );
-    for (i, e) in spec.estimators.iter().enumerate() {
+    for (i, e) in names.iter().enumerate() {
         let x = l + 220.0 + 130.0 * i as f64;
         let _ = writeln!(
             svg,
@@ -355,11 +357,11 @@ pub fn ranges_svg(spec: &RangeSpec, results: &[RangeResult]) -> String {
                         bar - 2.0
                     );
                 };
-                if spec.estimators.first() == Some(&rr.estimator) {
+                if names.first() == Some(&rr.estimator) {
                     rect(rr.direct_band_mm.0, rr.direct_band_mm.1, ry, "#bbb");
                 }
                 if let (Some(i), Some(n), Some(f)) = (
-                    spec.estimators.iter().position(|e| *e == rr.estimator),
+                    names.iter().position(|e| *e == rr.estimator),
                     rr.near,
                     rr.far,
                 ) {

@@ -21,13 +21,15 @@ pub enum Method {
     CheckerboardPnp,
     /// ArUco + PnP ([`crate::aruco`]); applies to photos of `aruco` content.
     ArucoPnp,
+    /// A program run per photo ([`crate::external`]).
+    External(crate::external::External),
 }
 
 /// An estimator under test.
 #[derive(Debug, Clone)]
 pub struct Estimator {
     /// Name in the results.
-    pub name: &'static str,
+    pub name: String,
     /// What it runs.
     pub method: Method,
 }
@@ -45,46 +47,51 @@ pub fn estimators() -> Vec<Estimator> {
     };
     vec![
         Estimator {
-            name: "paper",
+            name: "paper".into(),
             method: Method::Moire(ours),
         },
         Estimator {
-            name: "paper-no-thumbnail",
+            name: "paper-no-thumbnail".into(),
             method: Method::Moire(EstimateOptions {
                 thumbnail: false,
                 ..ours
             }),
         },
         Estimator {
-            name: "paper-literal",
+            name: "paper-literal".into(),
             method: Method::Moire(EstimateOptions {
                 full_extent_frac: FULL_EXTENT_FRAC,
                 ..EstimateOptions::paper_literal()
             }),
         },
         Estimator {
-            name: "full",
+            name: "full".into(),
             method: Method::Moire(EstimateOptions {
                 mode: Mode::Full,
                 ..ours
             }),
         },
         Estimator {
-            name: "checkerboard-pnp",
+            name: "checkerboard-pnp".into(),
             method: Method::CheckerboardPnp,
         },
         Estimator {
-            name: "aruco-pnp",
+            name: "aruco-pnp".into(),
             method: Method::ArucoPnp,
         },
     ]
 }
 
-/// The estimators a plan asks for (all when it names none).
+/// The estimators a plan asks for (all built-in ones when it names none), then its external
+/// estimators.
 pub fn estimators_of(plan: &crate::PlanSpec) -> Vec<Estimator> {
     estimators()
         .into_iter()
-        .filter(|e| plan.estimators.is_empty() || plan.estimators.iter().any(|n| n == e.name))
+        .filter(|e| plan.estimators.is_empty() || plan.estimators.contains(&e.name))
+        .chain(plan.externals.iter().map(|x| Estimator {
+            name: x.name.clone(),
+            method: Method::External(x.clone()),
+        }))
         .collect()
 }
 
@@ -114,7 +121,8 @@ pub fn aruco_marker(content: &str) -> Option<(u32, u32)> {
 /// and the full mode's ROI grid, each with half an ROI (16 moiré cycles) around it.
 pub fn window_px(size: [u32; 2], period: u32, f_m: f64) -> [u32; 4] {
     let short = size[0].min(size[1]) as f64;
-    let roi = (16.0 / f_m.max(1e-3)).clamp(128.0, short / 3.0);
+    // At least 128 px, unless the photo is too small for that (a cropped sensor).
+    let roi = (16.0 / f_m.max(1e-3)).clamp(128f64.min(short / 3.0), short / 3.0);
     let need = (short / 3.0 + roi).max(FULL_EXTENT_FRAC * short + roi) * 1.05;
     let side = (need.min(short) as u32 / (2 * period)) * 2 * period;
     let x0 = ((size[0] - side) / 2 / period) * period;
@@ -345,7 +353,7 @@ pub fn run_job(job: &Job, how: Render<'_>, est: &[Estimator]) -> Result<Vec<Row>
         let t = Instant::now();
         let blank = |skipped: bool, failure: Option<String>, time_ms: f64| Row {
             job: job.clone(),
-            estimator: e.name.into(),
+            estimator: e.name.clone(),
             failure,
             skipped,
             errors: None,
@@ -397,6 +405,31 @@ pub fn run_job(job: &Job, how: Render<'_>, est: &[Estimator]) -> Result<Vec<Row>
                 aruco_marker(&job.content)
                     .map(|(id, m)| crate::aruco::aruco_pnp(&img, &sc.camera, &sc.screen, id, m)),
             ),
+            Method::External(x) => {
+                let work = std::env::temp_dir().join(format!(
+                    "moire-external-{}-{}-{}",
+                    std::process::id(),
+                    job.index,
+                    x.name
+                ));
+                let r = crate::external::run(x, &work, &img, &sc.camera, &sc.screen, &job.content);
+                let ms = t.elapsed().as_secs_f64() * 1e3;
+                match r {
+                    Ok(crate::external::Answer::Pose {
+                        position_mm,
+                        axes,
+                        distance_mm,
+                        sigma_distance_mm,
+                    }) => Row {
+                        errors: Some(score(position_mm, &axes, distance_mm, &truth)),
+                        est_distance_mm: distance_mm,
+                        sigma_distance_mm,
+                        ..blank(false, None, ms)
+                    },
+                    Ok(crate::external::Answer::Skipped(_)) => blank(true, None, ms),
+                    Err(reason) => blank(false, Some(reason), ms),
+                }
+            }
         }
     };
     let rows = std::thread::scope(|scope| {

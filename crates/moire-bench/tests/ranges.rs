@@ -45,7 +45,9 @@ fn untimed(dir: &Path) -> Vec<Vec<String>> {
     let head: Vec<&str> = text.lines().next().expect("header").split(',').collect();
     let skip = [
         head.iter().position(|c| *c == "time_ms").expect("time_ms"),
-        head.iter().position(|c| *c == "render_s").expect("render_s"),
+        head.iter()
+            .position(|c| *c == "render_s")
+            .expect("render_s"),
     ];
     text.lines()
         .map(|l| {
@@ -86,9 +88,17 @@ fn ranges_bracket_their_side_resume_and_merge_to_the_unsharded_bytes() {
         // slow, and overlaps the paper's analytic band on that side.
         let dc = r.critical_distance_mm;
         if r.side == "near" {
-            assert!(f.distance_mm < dc, "{what}: far edge {} ≥ d_c {dc}", f.distance_mm);
+            assert!(
+                f.distance_mm < dc,
+                "{what}: far edge {} ≥ d_c {dc}",
+                f.distance_mm
+            );
         } else {
-            assert!(n.distance_mm > dc, "{what}: near edge {} ≤ d_c {dc}", n.distance_mm);
+            assert!(
+                n.distance_mm > dc,
+                "{what}: near edge {} ≤ d_c {dc}",
+                n.distance_mm
+            );
         }
         assert!(n.distance_mm < f.distance_mm, "{what}: {n:?} {f:?}");
         assert!(
@@ -109,9 +119,15 @@ fn ranges_bracket_their_side_resume_and_merge_to_the_unsharded_bytes() {
         };
         for (e, outward) in [(n, -1.0), (f, 1.0)] {
             let here = at(e.distance_mm);
-            assert!(!here.is_empty() && here.iter().all(|x| crit.passes(x)), "{what}: {e:?}");
+            assert!(
+                !here.is_empty() && here.iter().all(|x| crit.passes(x)),
+                "{what}: {e:?}"
+            );
             if e.status == EdgeStatus::Bracketed {
-                assert!(e.uncertainty_mm <= 0.1 * e.distance_mm + 1e-9, "{what}: {e:?}");
+                assert!(
+                    e.uncertainty_mm <= 0.1 * e.distance_mm + 1e-9,
+                    "{what}: {e:?}"
+                );
                 let beyond = at(e.distance_mm + outward * e.uncertainty_mm);
                 assert!(
                     !beyond.is_empty() && !beyond.iter().all(|x| crit.passes(x)),
@@ -145,7 +161,10 @@ fn ranges_bracket_their_side_resume_and_merge_to_the_unsharded_bytes() {
     let (s0, s1, merged) = (fresh("s0"), fresh("s1"), fresh("merged"));
     run(&config(Some((0, 2))), &s0).expect("shard 0");
     run(&config(Some((1, 2))), &s1).expect("shard 1");
-    assert!(merge(&merged, std::slice::from_ref(&s0)).is_err(), "one shard of two");
+    assert!(
+        merge(&merged, std::slice::from_ref(&s0)).is_err(),
+        "one shard of two"
+    );
     merge(&merged, &[s1.clone(), s0.clone()]).expect("merge");
     for f in ["ranges.csv", "ranges.md", "ranges.svg", "ranges.json"] {
         assert!(read(&one, f) == read(&merged, f), "{f} differs after merge");

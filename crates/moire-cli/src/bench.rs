@@ -31,6 +31,8 @@ pub struct Args<'a> {
     pub estimators: Option<&'a str>,
     /// Override of the plan's master seed.
     pub seed: Option<u64>,
+    /// External estimators to add to the plan.
+    pub externals: Vec<moire_bench::external::External>,
 }
 
 pub(crate) fn parse_pairs(s: &str) -> anyhow::Result<Vec<(String, String)>> {
@@ -75,7 +77,8 @@ pub fn run(a: Args<'_>) -> anyhow::Result<()> {
         || a.photos_per_distance.is_some()
         || a.photos_per_factor.is_some()
         || a.estimators.is_some()
-        || a.seed.is_some();
+        || a.seed.is_some()
+        || !a.externals.is_empty();
     anyhow::ensure!(
         baseline.is_none() || !changes_plan,
         "--check recomputes the baseline's own plan; drop the plan options"
@@ -92,15 +95,16 @@ pub fn run(a: Args<'_>) -> anyhow::Result<()> {
     if let Some(s) = a.seed {
         plan.seed = s;
     }
+    plan.externals = a.externals;
     if let Some(list) = a.estimators {
-        let known: Vec<&str> = moire_bench::runner::estimators()
-            .iter()
+        let known: Vec<String> = moire_bench::runner::estimators()
+            .into_iter()
             .map(|e| e.name)
             .collect();
         plan.estimators = Vec::new();
         for name in list.split(',').map(str::trim).filter(|n| !n.is_empty()) {
             anyhow::ensure!(
-                known.contains(&name),
+                known.iter().any(|k| k == name),
                 "--estimators: unknown estimator `{name}` (known: {})",
                 known.join(", ")
             );

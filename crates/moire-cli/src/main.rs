@@ -104,6 +104,8 @@ enum Command {
         /// Master seed of the poses and noise (overrides the plan).
         #[arg(long)]
         seed: Option<u64>,
+        #[command(flatten)]
+        externals: ranges::ExternalArgs,
     },
     /// Working-range edges per pair, side and estimator by bisection on the distance;
     /// `merge` joins shards.
@@ -236,6 +238,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             photos_per_factor,
             estimators,
             seed,
+            externals,
         } => bench::run(bench::Args {
             out: &out,
             quick,
@@ -249,6 +252,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             photos_per_factor,
             estimators: estimators.as_deref(),
             seed,
+            externals: externals.load()?,
         }),
         Command::Dataset(args) => Ok(moire_dataset::cli::run(args)?),
         Command::Ranges(args) => ranges::run(args),

@@ -51,6 +51,50 @@ pub struct RangesArgs {
     /// No progress line on stderr.
     #[arg(long)]
     quiet: bool,
+    #[command(flatten)]
+    externals: ExternalArgs,
+}
+
+/// External estimators (docs/bench.md, "External estimators").
+#[derive(Debug, Args)]
+pub struct ExternalArgs {
+    /// An external estimator, NAME='COMMAND {photo} {camera} {screen}' (also {content},
+    /// {dir}); it prints one JSON pose (`moire estimate --json` convention) or
+    /// {"error": REASON} or {"skipped": REASON} (repeatable).
+    #[arg(long = "external", value_name = "NAME=COMMAND")]
+    external: Vec<String>,
+    /// A TOML file of external estimators: [[estimator]] tables with name, command and
+    /// optionally timeout_s.
+    #[arg(long = "externals", value_name = "FILE")]
+    file: Option<PathBuf>,
+    /// Wall-time limit of each --external per photo, s (killed beyond it: a failed row).
+    #[arg(long, default_value_t = moire_bench::external::DEFAULT_TIMEOUT_S)]
+    external_timeout_s: f64,
+}
+
+impl ExternalArgs {
+    /// The external estimators given: the file's, then the --external ones.
+    pub fn load(&self) -> anyhow::Result<Vec<moire_bench::external::External>> {
+        let mut v = match &self.file {
+            Some(f) => moire_bench::external::load(f)?,
+            None => Vec::new(),
+        };
+        for e in &self.external {
+            v.push(moire_bench::external::External::parse(
+                e,
+                self.external_timeout_s,
+            )?);
+        }
+        let mut names = std::collections::BTreeSet::new();
+        for e in &v {
+            anyhow::ensure!(
+                names.insert(e.name.clone()),
+                "external estimator `{}` given twice",
+                e.name
+            );
+        }
+        Ok(v)
+    }
 }
 
 #[derive(Debug, Subcommand)]
@@ -123,7 +167,9 @@ pub fn run(a: RangesArgs) -> anyhow::Result<()> {
     let out = a.out.context("--out DIR is required")?;
     let pairs = crate::bench::parse_pairs(&a.pairs)?;
     Criterion::parse(&a.criterion).map_err(|e| anyhow::anyhow!("--criterion: {e}"))?;
+    let externals = a.externals.load()?;
     let spec = RangeSpec {
+        externals,
         estimators: a
             .estimators
             .split(',')
