@@ -29,7 +29,7 @@ fn main() {
         .and_then(|v| v.parse().ok())
         .unwrap_or(0);
     for k in first..n {
-        let u = |d: u64| moire_render::sensor::uniform(7, k as u64, d);
+        let u = |d: u64| moire_model::rng::uniform(7, k as u64, d);
         let (tilt, az) = (15.0 * u(1), std::f64::consts::TAU * u(2));
         let roll = 30.0 * (2.0 * u(3) - 1.0);
         let dist = 270.0 + 100.0 * u(4);

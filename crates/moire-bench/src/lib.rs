@@ -90,14 +90,10 @@ fn io(path: &Path) -> impl Fn(std::io::Error) -> BenchError + '_ {
     move |e| BenchError::Io(format!("{}: {e}", path.display()))
 }
 
-/// Writes `bytes` to `path` under a temporary name and renames it.
+/// Writes `bytes` to `path` under a temporary name, fsynced, and renames it
+/// ([`moire_model::files::write_atomic`]).
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), BenchError> {
-    let tmp = path.with_extension(format!(
-        "{}.partial",
-        path.extension().and_then(|e| e.to_str()).unwrap_or("")
-    ));
-    std::fs::write(&tmp, bytes).map_err(io(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(io(path))
+    moire_model::files::write_atomic(path, bytes).map_err(|e| io(&e.path)(e.source))
 }
 
 /// Runs (or resumes) a bench into `out` and writes the report.

@@ -189,7 +189,7 @@ pub(crate) fn job_seed(seed: u64, idx: usize) -> u64 {
 /// uniform in `[0, max_tilt_deg]` in a uniformly random direction, roll uniform in
 /// `±max_roll_deg`. Returns `(yaw_deg, pitch_deg, roll_deg)`.
 pub fn draw_pose(seed: u64, key: u64, max_tilt_deg: f64, max_roll_deg: f64) -> (f64, f64, f64) {
-    let rnd = |draw: u64| moire_render::sensor::uniform(seed, key, draw);
+    let rnd = |draw: u64| moire_model::rng::uniform(seed, key, draw);
     let tilt = max_tilt_deg * rnd(1);
     let az = 2.0 * std::f64::consts::PI * rnd(2);
     (

@@ -127,8 +127,12 @@ fn parse_shard(s: &str) -> Result<(usize, usize), String> {
     Ok((k, n))
 }
 
+/// Prints the run's summary on stdout (a closed pipe is not an error of the run).
 fn summary(o: &RangeOutcome, seconds: f64) {
-    println!(
+    use std::io::Write as _;
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(
+        out,
         "{} probes, {} photos ({} resumed, {} rendered on the {}) in {seconds:.0} s",
         o.probes, o.photos, o.resumed, o.rendered, o.backend
     );
@@ -136,7 +140,8 @@ fn summary(o: &RangeOutcome, seconds: f64) {
         let e = |x: &Option<moire_bench::ranges::Edge>| {
             x.map_or("none".to_string(), |e| format!("{:.1}", e.distance_mm))
         };
-        println!(
+        let _ = writeln!(
+            out,
             "  {}:{} {:<4} {:<20} {:>8} – {:<8} mm  ({} probes; direct band {:.0}–{:.0} mm)",
             r.screen,
             r.camera,
@@ -157,7 +162,7 @@ pub fn run(a: RangesArgs) -> anyhow::Result<()> {
     if let Some(RangesCommand::Merge { out, shards }) = a.command {
         let o = moire_bench::ranges::merge(&out, &shards)?;
         summary(&o, t.elapsed().as_secs_f64());
-        println!(
+        eprintln!(
             "merged {} shard(s): {}",
             shards.len(),
             out.join("ranges.md").display()
@@ -196,6 +201,6 @@ pub fn run(a: RangesArgs) -> anyhow::Result<()> {
         &out,
     )?;
     summary(&o, t.elapsed().as_secs_f64());
-    println!("report: {}", out.join("ranges.md").display());
+    eprintln!("report: {}", out.join("ranges.md").display());
     Ok(())
 }

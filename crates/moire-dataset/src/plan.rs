@@ -1,11 +1,11 @@
 //! Per-photo parameters: a pure function of (spec, photo index). Every draw is counter-based —
-//! `moire_render::sensor::uniform(master_seed, index, draw)` — so a photo's parameters do not
+//! `moire_model::rng::uniform(master_seed, index, draw)` — so a photo's parameters do not
 //! depend on the count, the shard, the number of jobs or the order photos are rendered in.
 
 use std::collections::BTreeMap;
 
+use moire_model::rng::uniform;
 use moire_model::{ModelError, Origin, Scene};
-use moire_render::sensor::uniform;
 use serde::Serialize;
 
 use crate::spec::{ContentChoice, Spec, Vary, segs};

@@ -18,7 +18,9 @@
 pub mod catalog;
 pub mod device;
 pub mod errors;
+pub mod files;
 pub mod pose;
+pub mod rng;
 pub mod scene;
 pub mod span;
 pub mod targets;

@@ -3,7 +3,6 @@
 //! written to a temporary name in the output folder and renamed, so a failed render leaves no
 //! partial file and no mix of old and new files.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use image::{ImageBuffer, ImageEncoder, Luma, Rgb};
@@ -280,17 +279,12 @@ pub fn write_photo_with(
     let t_write = std::time::Instant::now();
     let mut temps = Vec::new();
     for &(name, bytes) in &files {
-        let tmp = dir.join(format!(".{name}.partial"));
-        let res = std::fs::File::create(&tmp).and_then(|mut f| {
-            f.write_all(bytes)?;
-            f.sync_all()
-        });
-        if let Err(e) = res {
-            let _ = std::fs::remove_file(&tmp);
+        let tmp = moire_model::files::temp_path(&dir.join(name));
+        if let Err(e) = moire_model::files::write_synced(&tmp, bytes) {
             for t in &temps {
                 let _ = std::fs::remove_file(t);
             }
-            return Err(werr(&tmp)(e));
+            return Err(werr(&tmp)(e.source));
         }
         temps.push(tmp);
     }

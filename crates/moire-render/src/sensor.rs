@@ -792,18 +792,8 @@ pub fn clip_area(quad: &[[f64; 2]; 4], x0: f64, y0: f64, x1: f64, y1: f64) -> f6
 }
 
 /// Counter-based random numbers keyed by (seed, pixel, draw): the same on every backend and
-/// thread count.
-pub fn uniform(seed: u64, index: u64, draw: u64) -> f64 {
-    let mut z =
-        seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ draw.wrapping_mul(0xD1B5_4A32_D192_ED03);
-    for _ in 0..2 {
-        z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
-    }
-    ((z >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-}
+/// thread count (the project's one generator, [`moire_model::rng::uniform`]).
+pub use moire_model::rng::uniform;
 
 /// Standard normal draw (Box–Muller on two counter-based uniforms).
 pub fn normal(seed: u64, index: u64, draw: u64) -> f64 {
