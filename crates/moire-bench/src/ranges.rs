@@ -14,7 +14,7 @@
 //! Files in the output folder: `ranges.json` (the spec; a different spec in the same folder is
 //! refused), `shard.json` (`[K, N]`, sharded runs only), `results.csv` (bench rows, sorted by
 //! job at the end of a run), `ranges.csv`, `ranges.md`, `ranges.svg`
-//! ([`crate::ranges_report`]).
+//! ([`crate::report::ranges`]).
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -914,7 +914,7 @@ pub fn run(config: &RangeConfig, out: &Path) -> Result<RangeOutcome, BenchError>
         outcome.rendered += rendered;
         outcome.resumed += resumed;
     }
-    crate::ranges_report::write(out, spec, &crit, &outcome.results, outcome.photos)?;
+    crate::report::ranges::write(out, spec, &crit, &outcome.results, outcome.photos)?;
     Ok(outcome)
 }
 

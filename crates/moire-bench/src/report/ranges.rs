@@ -6,8 +6,8 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 use std::path::Path;
 
+use super::{esc, fmt_tick, svg_frame};
 use crate::ranges::{Criterion, Edge, EdgeStatus, RangeResult, RangeSpec};
-use crate::report::{esc, fmt_tick, svg_frame};
 use crate::{BenchError, write_atomic};
 
 fn num(v: f64) -> String {
