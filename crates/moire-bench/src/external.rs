@@ -116,12 +116,12 @@ struct ExternalsFile {
 /// Loads a TOML file of external estimators.
 ///
 /// # Errors
-/// [`BenchError::Spec`] naming the file, line and column.
+/// [`BenchError::Io`], [`BenchError::Toml`] (file, line and column), [`BenchError::Spec`] for a
+/// bad entry.
 pub fn load(path: &Path) -> Result<Vec<External>, BenchError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| BenchError::Io(format!("{}: {e}", path.display())))?;
-    let f: ExternalsFile = toml::from_str(&text).map_err(|e| {
-        let (line, col) = e
+    let text = std::fs::read_to_string(path).map_err(crate::io(path))?;
+    let f: ExternalsFile = toml::from_str(&text).map_err(|source| {
+        let (line, column) = source
             .span()
             .map(|s| {
                 let before = &text[..s.start.min(text.len())];
@@ -131,11 +131,12 @@ pub fn load(path: &Path) -> Result<Vec<External>, BenchError> {
                 )
             })
             .unwrap_or((0, 0));
-        BenchError::Spec(format!(
-            "{} line {line} column {col}: {}",
-            path.display(),
-            e.message()
-        ))
+        BenchError::Toml {
+            path: path.to_path_buf(),
+            line,
+            column,
+            source,
+        }
     })?;
     for e in &f.estimator {
         e.check()
@@ -399,6 +400,31 @@ mod tests {
         );
         assert!(answer("Traceback (most recent call last):").is_err());
         assert!(answer(r#"{"distance_mm": 3}"#).is_err());
+    }
+
+    #[test]
+    fn a_bad_externals_file_names_its_line_and_column_and_keeps_the_source() {
+        let dir = std::env::temp_dir().join(format!("moire-externals-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("ext.toml");
+        std::fs::write(
+            &p,
+            "[[estimator]]\nname = \"a\"\ncommand = \"x {photo}\"\ntimeout_s = \"soon\"\n",
+        )
+        .unwrap();
+        let e = load(&p).unwrap_err();
+        let text = e.to_string();
+        assert!(text.contains("ext.toml line 4 column 13"), "{text}");
+        assert_eq!(text.lines().count(), 1, "{text}");
+        assert!(std::error::Error::source(&e).is_some());
+        std::fs::write(
+            &p,
+            "[[estimator]]\nname = \"ok\"\ncommand = \"x {photo}\"\n\n[[estimator]]\nname = \"paper\"\ncommand = \"y\"\n",
+        )
+        .unwrap();
+        let e = load(&p).unwrap_err().to_string();
+        assert!(e.contains("built-in"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

@@ -12,6 +12,7 @@
 
 pub mod aruco;
 pub mod baselines;
+pub mod errors;
 pub mod external;
 pub mod plan;
 pub mod ranges;
@@ -27,34 +28,10 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+pub use errors::BenchError;
 pub use plan::{Job, PlanSpec, Sweep};
 pub use report::Summary;
 pub use report::markdown::write_report;
-
-/// Why a bench run failed (estimator failures are rows, not errors).
-#[derive(Debug, thiserror::Error)]
-pub enum BenchError {
-    /// A job does not make a valid scene.
-    #[error("bench scene: {0}")]
-    Scene(String),
-    /// A photo could not be rendered.
-    #[error("render: {0}")]
-    Render(String),
-    /// Reading or writing a file failed.
-    #[error("{0}")]
-    Io(String),
-    /// A range spec, shard or output folder that does not fit (field or file named).
-    #[error("ranges: {0}")]
-    Spec(String),
-    /// The baseline file is unreadable.
-    #[error("baseline {path}: {message}")]
-    Baseline {
-        /// File.
-        path: String,
-        /// Why.
-        message: String,
-    },
-}
 
 /// Settings of a run.
 #[derive(Debug, Clone)]
@@ -85,8 +62,20 @@ pub struct Outcome {
     pub summaries: BTreeMap<String, Summary>,
 }
 
-fn io(path: &Path) -> impl Fn(std::io::Error) -> BenchError + '_ {
-    move |e| BenchError::Io(format!("{}: {e}", path.display()))
+/// Maps an I/O error on `path`.
+pub(crate) fn io(path: &Path) -> impl Fn(std::io::Error) -> BenchError + '_ {
+    move |source| BenchError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Maps a JSON error on `path`.
+pub(crate) fn json(path: &Path) -> impl Fn(serde_json::Error) -> BenchError + '_ {
+    move |source| BenchError::Json {
+        path: path.to_path_buf(),
+        source,
+    }
 }
 
 /// Writes `bytes` to `path` under a temporary name, fsynced, and renames it
@@ -101,21 +90,20 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), BenchError> 
 /// [`BenchError`] for I/O or a photo that cannot be rendered.
 pub fn run(config: &Config, out: &Path) -> Result<Outcome, BenchError> {
     std::fs::create_dir_all(out).map_err(io(out))?;
-    let jobs = plan::jobs(&config.plan).map_err(BenchError::Scene)?;
+    let jobs = plan::jobs(&config.plan).map_err(BenchError::Device)?;
     let est = runner::estimators_of(&config.plan);
     if est.is_empty() {
-        return Err(BenchError::Scene(format!(
+        return Err(BenchError::Plan(format!(
             "the plan names no known estimator: {:?}",
             config.plan.estimators
         )));
     }
     let spec_path = out.join("plan.json");
-    let spec_json =
-        serde_json::to_vec_pretty(&config.plan).map_err(|e| BenchError::Io(e.to_string()))?;
+    let spec_json = serde_json::to_vec_pretty(&config.plan).map_err(json(&spec_path))?;
     if let Ok(old) = std::fs::read(&spec_path)
         && old != spec_json
     {
-        return Err(BenchError::Io(format!(
+        return Err(BenchError::Plan(format!(
             "{} holds a different plan: use another --out or delete it",
             spec_path.display()
         )));
@@ -146,18 +134,18 @@ pub fn run(config: &Config, out: &Path) -> Result<Outcome, BenchError> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(config.jobs.max(1))
         .build()
-        .map_err(|e| BenchError::Io(e.to_string()))?;
+        .map_err(BenchError::Threads)?;
     pool.install(|| {
         todo.par_iter()
             .try_for_each(|job| -> Result<(), BenchError> {
                 let rows = runner::run_job(job, how, &est)?;
                 file.lock()
-                    .map_err(|_| BenchError::Io("results lock".into()))?
+                    .map_err(|_| BenchError::Poisoned("results.csv"))?
                     .append(&rows)?;
                 if config.progress {
                     let mut p = progress
                         .lock()
-                        .map_err(|_| BenchError::Io("progress lock".into()))?;
+                        .map_err(|_| BenchError::Poisoned("progress"))?;
                     p.0 += 1;
                     draw_progress(p.0, total, p.1.elapsed().as_secs_f64());
                 }
@@ -277,7 +265,7 @@ impl Baseline {
 /// # Errors
 /// [`BenchError::Io`].
 pub fn save_baseline(path: &Path, base: &Baseline) -> Result<(), BenchError> {
-    let mut text = serde_json::to_string_pretty(base).map_err(|e| BenchError::Io(e.to_string()))?;
+    let mut text = serde_json::to_string_pretty(base).map_err(json(path))?;
     text.push('\n');
     write_atomic(path, text.as_bytes())
 }
@@ -285,13 +273,8 @@ pub fn save_baseline(path: &Path, base: &Baseline) -> Result<(), BenchError> {
 /// Loads a baseline file.
 ///
 /// # Errors
-/// [`BenchError::Baseline`].
+/// [`BenchError::Io`], [`BenchError::Json`] (its message gives the line and column).
 pub fn load_baseline(path: &Path) -> Result<Baseline, BenchError> {
-    let err = |m: String| BenchError::Baseline {
-        path: path.display().to_string(),
-        message: m,
-    };
-    let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
-    serde_json::from_str(&text)
-        .map_err(|e| err(format!("line {} column {}: {e}", e.line(), e.column())))
+    let text = std::fs::read_to_string(path).map_err(io(path))?;
+    serde_json::from_str(&text).map_err(json(path))
 }

@@ -202,8 +202,8 @@ pub fn draw_pose(seed: u64, key: u64, max_tilt_deg: f64, max_roll_deg: f64) -> (
 /// The jobs of a plan, in index order.
 ///
 /// # Errors
-/// An unknown id, as text.
-pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, String> {
+/// An unknown screen or camera id.
+pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, moire_model::ModelError> {
     let cat = Catalog::builtin();
     let mut out = Vec::new();
     let push_with = |out: &mut Vec<Job>,
@@ -237,8 +237,8 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, String> {
             push_with(out, sweep, s, c, d, content, brightness, &[])
         };
     for (pair, (s, c)) in spec.pairs.iter().enumerate() {
-        let screen = cat.screen(s).map_err(|e| e.to_string())?;
-        let camera = cat.camera(c).map_err(|e| e.to_string())?;
+        let screen = cat.screen(s)?;
+        let camera = cat.camera(c)?;
         let scale = 2.0 / camera.cfa_period_px() as f64;
         let (lo, hi) = (SWEEP_BAND_CPP.0 * scale, SWEEP_BAND_CPP.1 * scale);
         let sides: &[f64] = match (spec.alternate_sides, pair % 2) {
@@ -263,8 +263,8 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, String> {
     }
     // Factor sweeps on the first pair, on the far side at a comfortable moiré frequency.
     if let Some((s, c)) = spec.pairs.first() {
-        let screen = cat.screen(s).map_err(|e| e.to_string())?;
-        let camera = cat.camera(c).map_err(|e| e.to_string())?;
+        let screen = cat.screen(s)?;
+        let camera = cat.camera(c)?;
         let d = distance_for_moire_mm(
             &screen,
             &camera,

@@ -28,7 +28,7 @@ use serde::{Deserialize, Serialize};
 use crate::plan::{Job, Sweep, critical_distance_mm, distance_for_moire_mm, draw_pose, job_seed};
 use crate::report::{self, Rec};
 use crate::runner::{self, Method, Render};
-use crate::{BenchError, write_atomic};
+use crate::{BenchError, io, json, write_atomic};
 
 /// When a probe passes for an estimator: every one of its photos meets this.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -590,7 +590,7 @@ impl Prober<'_, '_> {
                 self.ctx
                     .file
                     .lock()
-                    .map_err(|_| BenchError::Io("results lock".into()))?
+                    .map_err(|_| BenchError::Poisoned("results.csv"))?
                     .append(&out)?;
                 if let Some(pr) = &self.ctx.progress
                     && let Ok(mut pr) = pr.lock()
@@ -712,10 +712,6 @@ impl Prober<'_, '_> {
     }
 }
 
-fn io(path: &Path) -> impl Fn(std::io::Error) -> BenchError + '_ {
-    move |e| BenchError::Io(format!("{}: {e}", path.display()))
-}
-
 /// Rewrites `results.csv` with its rows sorted by job (stable: a job's rows keep the
 /// estimators' order), so the bytes do not depend on `--jobs` or on sharding.
 fn sort_results(path: &Path) -> Result<(), BenchError> {
@@ -753,8 +749,7 @@ pub fn run(config: &RangeConfig, out: &Path) -> Result<RangeOutcome, BenchError>
     }
     std::fs::create_dir_all(out).map_err(io(out))?;
     let spec_path = out.join("ranges.json");
-    let mut spec_json =
-        serde_json::to_vec_pretty(spec).map_err(|e| BenchError::Io(e.to_string()))?;
+    let mut spec_json = serde_json::to_vec_pretty(spec).map_err(json(&spec_path))?;
     spec_json.push(b'\n');
     if let Ok(old) = std::fs::read(&spec_path)
         && old != spec_json
@@ -853,7 +848,7 @@ pub fn run(config: &RangeConfig, out: &Path) -> Result<RangeOutcome, BenchError>
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(config.jobs.max(1))
         .build()
-        .map_err(|e| BenchError::Io(e.to_string()))?;
+        .map_err(BenchError::Threads)?;
     let per_unit: Vec<(Vec<RangeResult>, usize, usize, usize)> = pool.install(|| {
         units
             .par_iter()
@@ -933,14 +928,7 @@ pub fn merge(out: &Path, shards: &[PathBuf]) -> Result<RangeOutcome, BenchError>
     for dir in shards {
         let p = dir.join("ranges.json");
         let bytes = std::fs::read(&p).map_err(io(&p))?;
-        let s: RangeSpec = serde_json::from_slice(&bytes).map_err(|e| {
-            BenchError::Spec(format!(
-                "{}: line {} column {}: {e}",
-                p.display(),
-                e.line(),
-                e.column()
-            ))
-        })?;
+        let s: RangeSpec = serde_json::from_slice(&bytes).map_err(json(&p))?;
         match &spec {
             Some((b, _)) if *b != bytes => {
                 return Err(BenchError::Spec(format!(
@@ -954,14 +942,7 @@ pub fn merge(out: &Path, shards: &[PathBuf]) -> Result<RangeOutcome, BenchError>
         }
         let sp = dir.join("shard.json");
         let text = std::fs::read_to_string(&sp).map_err(io(&sp))?;
-        let kn: Vec<usize> = serde_json::from_str(&text).map_err(|e| {
-            BenchError::Spec(format!(
-                "{}: line {} column {}: {e}",
-                sp.display(),
-                e.line(),
-                e.column()
-            ))
-        })?;
+        let kn: Vec<usize> = serde_json::from_str(&text).map_err(json(&sp))?;
         let [k, n] = kn[..] else {
             return Err(BenchError::Spec(format!("{}: want [K, N]", sp.display())));
         };

@@ -261,7 +261,10 @@ fn scene_text(job: &Job, window: Option<[u32; 4]>) -> Result<Scene, BenchError> 
         Path::new("."),
         &job.overrides,
     )
-    .map_err(|e| BenchError::Scene(e.to_string()))
+    .map_err(|source| BenchError::Scene {
+        job: job.index,
+        source,
+    })
 }
 
 /// A bench photo: the job's scene, the delivered image (the rendered window in a black frame
@@ -308,7 +311,10 @@ pub fn photo_with(job: &Job, how: Render<'_>) -> Result<BenchPhoto, BenchError> 
         Render::Simd => moire_render::render(&sc, moire_render::Backend::Simd),
         Render::Reference => moire_render::render(&sc, moire_render::Backend::Cpu),
     }
-    .map_err(|e| BenchError::Render(format!("job {}: {e}", job.index)))?;
+    .map_err(|source| BenchError::Render {
+        job: job.index,
+        source,
+    })?;
     let render_s = t0.elapsed().as_secs_f64();
     // Place the window in a black frame of the camera's full size: the estimator works on the
     // delivered photo, and reads only the window's pixels.
@@ -445,6 +451,7 @@ pub fn run_job(job: &Job, how: Render<'_>, est: &[Estimator]) -> Result<Vec<Row>
 /// `results.csv` opened for appending whole rows, after dropping any torn tail of a killed run.
 pub struct ResultsFile {
     file: std::fs::File,
+    path: std::path::PathBuf,
 }
 
 impl ResultsFile {
@@ -458,7 +465,7 @@ impl ResultsFile {
         path: &Path,
         n_estimators: usize,
     ) -> Result<(ResultsFile, std::collections::BTreeSet<usize>), BenchError> {
-        let io = |e: std::io::Error| BenchError::Io(format!("{}: {e}", path.display()));
+        let io = crate::io(path);
         let text = std::fs::read_to_string(path).unwrap_or_default();
         let mut lines: Vec<&str> = text
             .split_inclusive('\n')
@@ -498,7 +505,13 @@ impl ResultsFile {
             .append(true)
             .open(path)
             .map_err(io)?;
-        Ok((ResultsFile { file }, done))
+        Ok((
+            ResultsFile {
+                file,
+                path: path.to_path_buf(),
+            },
+            done,
+        ))
     }
 
     /// Appends all rows of one job in a single write and syncs it to disk.
@@ -514,6 +527,6 @@ impl ResultsFile {
         self.file
             .write_all(buf.as_bytes())
             .and_then(|_| self.file.sync_data())
-            .map_err(|e| BenchError::Io(format!("results.csv: {e}")))
+            .map_err(crate::io(&self.path))
     }
 }
