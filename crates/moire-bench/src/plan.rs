@@ -95,6 +95,10 @@ pub struct PlanSpec {
     /// camera and every screen is seen on both sides).
     #[serde(default)]
     pub alternate_sides: bool,
+    /// External estimators run on every photo besides the built-in ones
+    /// ([`crate::external`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub externals: Vec<crate::external::External>,
 }
 
 impl PlanSpec {
@@ -127,6 +131,7 @@ impl PlanSpec {
             seed: 1,
             estimators: Vec::new(),
             alternate_sides: false,
+            externals: Vec::new(),
         }
     }
 
@@ -144,6 +149,7 @@ impl PlanSpec {
             seed: 1,
             estimators: vec!["paper".into(), "full".into()],
             alternate_sides: true,
+            externals: Vec::new(),
         }
     }
 }
@@ -175,18 +181,31 @@ pub const ARUCO_CONTENT: &str = "aruco:0:48";
 pub const SWEEP_BAND_CPP: (f64, f64) = (0.015, 0.24);
 
 /// Scene seed of job `idx` of a plan seeded `seed`.
-fn job_seed(seed: u64, idx: usize) -> u64 {
+pub(crate) fn job_seed(seed: u64, idx: usize) -> u64 {
     seed.wrapping_mul(1_000_003).wrapping_add(idx as u64)
+}
+
+/// The bench's random pose number `key` of a run seeded `seed`: tilt of the optical axis
+/// uniform in `[0, max_tilt_deg]` in a uniformly random direction, roll uniform in
+/// `±max_roll_deg`. Returns `(yaw_deg, pitch_deg, roll_deg)`.
+pub fn draw_pose(seed: u64, key: u64, max_tilt_deg: f64, max_roll_deg: f64) -> (f64, f64, f64) {
+    let rnd = |draw: u64| moire_model::rng::uniform(seed, key, draw);
+    let tilt = max_tilt_deg * rnd(1);
+    let az = 2.0 * std::f64::consts::PI * rnd(2);
+    (
+        tilt * az.cos(),
+        tilt * az.sin(),
+        max_roll_deg * (2.0 * rnd(3) - 1.0),
+    )
 }
 
 /// The jobs of a plan, in index order.
 ///
 /// # Errors
-/// An unknown id, as text.
-pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, String> {
+/// An unknown screen or camera id.
+pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, moire_model::ModelError> {
     let cat = Catalog::builtin();
     let mut out = Vec::new();
-    let rnd = |idx: usize, draw: u64| moire_render::sensor::uniform(spec.seed, idx as u64, draw);
     let push_with = |out: &mut Vec<Job>,
                      sweep,
                      s: &str,
@@ -196,18 +215,17 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, String> {
                      brightness: f64,
                      overrides: &[&str]| {
         let idx = out.len();
-        // Tilt direction uniform, magnitude uniform in [0, max]; roll uniform in ±max.
-        let tilt = spec.max_tilt_deg * rnd(idx, 1);
-        let az = 2.0 * std::f64::consts::PI * rnd(idx, 2);
+        let (yaw_deg, pitch_deg, roll_deg) =
+            draw_pose(spec.seed, idx as u64, spec.max_tilt_deg, spec.max_roll_deg);
         out.push(Job {
             index: idx,
             sweep,
             screen: s.into(),
             camera: c.into(),
             distance_mm: d,
-            yaw_deg: tilt * az.cos(),
-            pitch_deg: tilt * az.sin(),
-            roll_deg: spec.max_roll_deg * (2.0 * rnd(idx, 3) - 1.0),
+            yaw_deg,
+            pitch_deg,
+            roll_deg,
             content: content.into(),
             brightness,
             seed: job_seed(spec.seed, idx),
@@ -219,8 +237,8 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, String> {
             push_with(out, sweep, s, c, d, content, brightness, &[])
         };
     for (pair, (s, c)) in spec.pairs.iter().enumerate() {
-        let screen = cat.screen(s).map_err(|e| e.to_string())?;
-        let camera = cat.camera(c).map_err(|e| e.to_string())?;
+        let screen = cat.screen(s)?;
+        let camera = cat.camera(c)?;
         let scale = 2.0 / camera.cfa_period_px() as f64;
         let (lo, hi) = (SWEEP_BAND_CPP.0 * scale, SWEEP_BAND_CPP.1 * scale);
         let sides: &[f64] = match (spec.alternate_sides, pair % 2) {
@@ -245,8 +263,8 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, String> {
     }
     // Factor sweeps on the first pair, on the far side at a comfortable moiré frequency.
     if let Some((s, c)) = spec.pairs.first() {
-        let screen = cat.screen(s).map_err(|e| e.to_string())?;
-        let camera = cat.camera(c).map_err(|e| e.to_string())?;
+        let screen = cat.screen(s)?;
+        let camera = cat.camera(c)?;
         let d = distance_for_moire_mm(
             &screen,
             &camera,

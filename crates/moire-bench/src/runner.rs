@@ -5,7 +5,7 @@ use std::io::Write;
 use std::path::Path;
 use std::time::Instant;
 
-use moire_model::{Catalog, Scene};
+use moire_model::Scene;
 use moire_pose::{BranchRule, EstimateOptions, Mode};
 
 use crate::BenchError;
@@ -21,13 +21,15 @@ pub enum Method {
     CheckerboardPnp,
     /// ArUco + PnP ([`crate::aruco`]); applies to photos of `aruco` content.
     ArucoPnp,
+    /// A program run per photo ([`crate::external`]).
+    External(crate::external::External),
 }
 
 /// An estimator under test.
 #[derive(Debug, Clone)]
 pub struct Estimator {
     /// Name in the results.
-    pub name: &'static str,
+    pub name: String,
     /// What it runs.
     pub method: Method,
 }
@@ -45,46 +47,51 @@ pub fn estimators() -> Vec<Estimator> {
     };
     vec![
         Estimator {
-            name: "paper",
+            name: "paper".into(),
             method: Method::Moire(ours),
         },
         Estimator {
-            name: "paper-no-thumbnail",
+            name: "paper-no-thumbnail".into(),
             method: Method::Moire(EstimateOptions {
                 thumbnail: false,
                 ..ours
             }),
         },
         Estimator {
-            name: "paper-literal",
+            name: "paper-literal".into(),
             method: Method::Moire(EstimateOptions {
                 full_extent_frac: FULL_EXTENT_FRAC,
                 ..EstimateOptions::paper_literal()
             }),
         },
         Estimator {
-            name: "full",
+            name: "full".into(),
             method: Method::Moire(EstimateOptions {
                 mode: Mode::Full,
                 ..ours
             }),
         },
         Estimator {
-            name: "checkerboard-pnp",
+            name: "checkerboard-pnp".into(),
             method: Method::CheckerboardPnp,
         },
         Estimator {
-            name: "aruco-pnp",
+            name: "aruco-pnp".into(),
             method: Method::ArucoPnp,
         },
     ]
 }
 
-/// The estimators a plan asks for (all when it names none).
+/// The estimators a plan asks for (all built-in ones when it names none), then its external
+/// estimators.
 pub fn estimators_of(plan: &crate::PlanSpec) -> Vec<Estimator> {
     estimators()
         .into_iter()
-        .filter(|e| plan.estimators.is_empty() || plan.estimators.iter().any(|n| n == e.name))
+        .filter(|e| plan.estimators.is_empty() || plan.estimators.contains(&e.name))
+        .chain(plan.externals.iter().map(|x| Estimator {
+            name: x.name.clone(),
+            method: Method::External(x.clone()),
+        }))
         .collect()
 }
 
@@ -114,7 +121,8 @@ pub fn aruco_marker(content: &str) -> Option<(u32, u32)> {
 /// and the full mode's ROI grid, each with half an ROI (16 moiré cycles) around it.
 pub fn window_px(size: [u32; 2], period: u32, f_m: f64) -> [u32; 4] {
     let short = size[0].min(size[1]) as f64;
-    let roi = (16.0 / f_m.max(1e-3)).clamp(128.0, short / 3.0);
+    // At least 128 px, unless the photo is too small for that (a cropped sensor).
+    let roi = (16.0 / f_m.max(1e-3)).clamp(128f64.min(short / 3.0), short / 3.0);
     let need = (short / 3.0 + roi).max(FULL_EXTENT_FRAC * short + roi) * 1.05;
     let side = (need.min(short) as u32 / (2 * period)) * 2 * period;
     let x0 = ((size[0] - side) / 2 / period) * period;
@@ -218,20 +226,25 @@ impl Row {
 /// # Errors
 /// [`BenchError::Scene`] when the job does not make a valid scene.
 pub fn scene(job: &Job) -> Result<Scene, BenchError> {
-    let cat = Catalog::builtin();
-    let screen = cat
-        .screen(&job.screen)
-        .map_err(|e| BenchError::Scene(e.to_string()))?;
-    let camera = cat
-        .camera(&job.camera)
-        .map_err(|e| BenchError::Scene(e.to_string()))?;
+    // The devices as the job's overrides leave them (a `camera.resolution_px` crop changes
+    // the photo's size, hence its window).
+    let whole = scene_text(job, None)?;
+    let (screen, camera) = (&whole.screen, &whole.camera);
     let f_p = camera.output_pitch_um() * 1e-3 * (job.distance_mm - camera.focal_length_mm)
         / (screen.pitch_um * 1e-3 * camera.focal_length_mm);
     let period = camera.cfa_period_px();
     let f_m = (f_p - 1.0 / period as f64).abs();
-    let [x0, y0, w, h] = window_px(camera.output_size_px(), period, f_m);
+    let window = window_px(camera.output_size_px(), period, f_m);
+    scene_text(job, Some(window))
+}
+
+/// The job's scene, rendered over `window` (`None`: the whole photo).
+fn scene_text(job: &Job, window: Option<[u32; 4]>) -> Result<Scene, BenchError> {
+    let render = window
+        .map(|[x0, y0, w, h]| format!("[render]\nwindow_px = [{x0}, {y0}, {w}, {h}]\n"))
+        .unwrap_or_default();
     let text = format!(
-        "seed = {seed}\n[screen]\nid = \"{s}\"\ncontent = \"{content}\"\nbrightness = {b}\n[camera]\nid = \"{c}\"\n[pose]\ndistance_mm = {d}\nyaw_deg = {yaw}\npitch_deg = {pitch}\nroll_deg = {roll}\n[sensor]\nnoise = true\n[render]\nwindow_px = [{x0}, {y0}, {w}, {h}]\n",
+        "seed = {seed}\n[screen]\nid = \"{s}\"\ncontent = \"{content}\"\nbrightness = {b}\n[camera]\nid = \"{c}\"\n[pose]\ndistance_mm = {d}\nyaw_deg = {yaw}\npitch_deg = {pitch}\nroll_deg = {roll}\n[sensor]\nnoise = true\n{render}",
         seed = job.seed,
         s = job.screen,
         content = job.content,
@@ -248,7 +261,10 @@ pub fn scene(job: &Job) -> Result<Scene, BenchError> {
         Path::new("."),
         &job.overrides,
     )
-    .map_err(|e| BenchError::Scene(e.to_string()))
+    .map_err(|source| BenchError::Scene {
+        job: job.index,
+        source,
+    })
 }
 
 /// A bench photo: the job's scene, the delivered image (the rendered window in a black frame
@@ -295,7 +311,10 @@ pub fn photo_with(job: &Job, how: Render<'_>) -> Result<BenchPhoto, BenchError> 
         Render::Simd => moire_render::render(&sc, moire_render::Backend::Simd),
         Render::Reference => moire_render::render(&sc, moire_render::Backend::Cpu),
     }
-    .map_err(|e| BenchError::Render(format!("job {}: {e}", job.index)))?;
+    .map_err(|source| BenchError::Render {
+        job: job.index,
+        source,
+    })?;
     let render_s = t0.elapsed().as_secs_f64();
     // Place the window in a black frame of the camera's full size: the estimator works on the
     // delivered photo, and reads only the window's pixels.
@@ -340,7 +359,7 @@ pub fn run_job(job: &Job, how: Render<'_>, est: &[Estimator]) -> Result<Vec<Row>
         let t = Instant::now();
         let blank = |skipped: bool, failure: Option<String>, time_ms: f64| Row {
             job: job.clone(),
-            estimator: e.name.into(),
+            estimator: e.name.clone(),
             failure,
             skipped,
             errors: None,
@@ -392,6 +411,31 @@ pub fn run_job(job: &Job, how: Render<'_>, est: &[Estimator]) -> Result<Vec<Row>
                 aruco_marker(&job.content)
                     .map(|(id, m)| crate::aruco::aruco_pnp(&img, &sc.camera, &sc.screen, id, m)),
             ),
+            Method::External(x) => {
+                let work = std::env::temp_dir().join(format!(
+                    "moire-external-{}-{}-{}",
+                    std::process::id(),
+                    job.index,
+                    x.name
+                ));
+                let r = crate::external::run(x, &work, &img, &sc.camera, &sc.screen, &job.content);
+                let ms = t.elapsed().as_secs_f64() * 1e3;
+                match r {
+                    Ok(crate::external::Answer::Pose {
+                        position_mm,
+                        axes,
+                        distance_mm,
+                        sigma_distance_mm,
+                    }) => Row {
+                        errors: Some(score(position_mm, &axes, distance_mm, &truth)),
+                        est_distance_mm: distance_mm,
+                        sigma_distance_mm,
+                        ..blank(false, None, ms)
+                    },
+                    Ok(crate::external::Answer::Skipped(_)) => blank(true, None, ms),
+                    Err(reason) => blank(false, Some(reason), ms),
+                }
+            }
         }
     };
     let rows = std::thread::scope(|scope| {
@@ -407,6 +451,7 @@ pub fn run_job(job: &Job, how: Render<'_>, est: &[Estimator]) -> Result<Vec<Row>
 /// `results.csv` opened for appending whole rows, after dropping any torn tail of a killed run.
 pub struct ResultsFile {
     file: std::fs::File,
+    path: std::path::PathBuf,
 }
 
 impl ResultsFile {
@@ -420,7 +465,7 @@ impl ResultsFile {
         path: &Path,
         n_estimators: usize,
     ) -> Result<(ResultsFile, std::collections::BTreeSet<usize>), BenchError> {
-        let io = |e: std::io::Error| BenchError::Io(format!("{}: {e}", path.display()));
+        let io = crate::io(path);
         let text = std::fs::read_to_string(path).unwrap_or_default();
         let mut lines: Vec<&str> = text
             .split_inclusive('\n')
@@ -460,7 +505,13 @@ impl ResultsFile {
             .append(true)
             .open(path)
             .map_err(io)?;
-        Ok((ResultsFile { file }, done))
+        Ok((
+            ResultsFile {
+                file,
+                path: path.to_path_buf(),
+            },
+            done,
+        ))
     }
 
     /// Appends all rows of one job in a single write and syncs it to disk.
@@ -476,6 +527,6 @@ impl ResultsFile {
         self.file
             .write_all(buf.as_bytes())
             .and_then(|_| self.file.sync_data())
-            .map_err(|e| BenchError::Io(format!("results.csv: {e}")))
+            .map_err(crate::io(&self.path))
     }
 }

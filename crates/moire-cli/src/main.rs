@@ -8,6 +8,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 
 mod bench;
 mod estimate;
+mod ranges;
 
 /// Moiré-based camera-to-screen pose: simulator and tools.
 #[derive(Debug, Parser)]
@@ -103,7 +104,12 @@ enum Command {
         /// Master seed of the poses and noise (overrides the plan).
         #[arg(long)]
         seed: Option<u64>,
+        #[command(flatten)]
+        externals: ranges::ExternalArgs,
     },
+    /// Working-range edges per pair, side and estimator by bisection on the distance;
+    /// `merge` joins shards.
+    Ranges(ranges::RangesArgs),
     /// List the catalog's screens and cameras.
     Catalog,
     /// Render a dataset from a spec (BOP layout, manifest, resume, shards); merge; verify.
@@ -232,6 +238,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             photos_per_factor,
             estimators,
             seed,
+            externals,
         } => bench::run(bench::Args {
             out: &out,
             quick,
@@ -245,8 +252,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             photos_per_factor,
             estimators: estimators.as_deref(),
             seed,
+            externals: externals.load()?,
         }),
         Command::Dataset(args) => Ok(moire_dataset::cli::run(args)?),
+        Command::Ranges(args) => ranges::run(args),
         Command::Catalog => {
             let cat = moire_model::Catalog::builtin();
             for id in cat.screen_ids() {

@@ -3,7 +3,6 @@
 //! written to a temporary name in the output folder and renamed, so a failed render leaves no
 //! partial file and no mix of old and new files.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use image::{ImageBuffer, ImageEncoder, Luma, Rgb};
@@ -253,15 +252,8 @@ pub fn write_photo_with(
             let bytes = encode()?;
             let encode_s = t.elapsed().as_secs_f64();
             let t = std::time::Instant::now();
-            let tmp = dir.join(format!(".{name}.partial"));
-            let res = std::fs::File::create(&tmp).and_then(|mut f| {
-                f.write_all(&bytes)?;
-                f.sync_all()
-            });
-            if let Err(e) = res {
-                let _ = std::fs::remove_file(&tmp);
-                return Err(werr(&tmp)(e));
-            }
+            let tmp = moire_model::files::temp_path(&dir.join(name));
+            moire_model::files::write_synced(&tmp, &bytes).map_err(|e| werr(&tmp)(e.source))?;
             Ok(Staged {
                 name,
                 tmp,
