@@ -87,3 +87,15 @@ def test_bad_images_and_arguments_raise(photo, tmp_path):
     bad.write_text('id = "S1"\npitch_um = [1\n')
     with pytest.raises(moire.SceneError, match=r"screen.toml:2:\d+: TOML syntax error"):
         moire.estimate(photo.photo, "C1", str(bad))
+
+
+def test_linear_uint16_images_are_read_as_linear(photo):
+    c = photo.photo / 255.0
+    linear = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    lin16 = np.round(linear * 65535).astype(np.uint16)
+    a = moire.estimate(photo.photo, "C1", "S1")
+    b = moire.estimate(lin16, "C1", "S1")
+    assert abs(a["distance_mm"] - b["distance_mm"]) < 0.05
+    assert abs(a["roll_deg"] - b["roll_deg"]) < 0.01
+    # Read as sRGB code values instead, the same numbers are another (darker, distorted) image.
+    assert moire.estimate(photo.photo.astype(np.uint16) * 257, "C1", "S1") != b
