@@ -3,12 +3,13 @@
 //! depend on the count, the shard, the number of jobs or the order photos are rendered in.
 
 use std::collections::BTreeMap;
+use std::path::Path;
 
 use moire_model::rng::uniform;
-use moire_model::{ModelError, Origin, Scene};
+use moire_model::{ModelError, Scene};
 use serde::Serialize;
 
-use crate::spec::{ContentChoice, Spec, Vary, segs};
+use crate::spec::{ContentChoice, Spec, Vary, map_scene_error, segs};
 
 /// Draw numbers of the counter-based generator (fixed forever: changing one changes datasets).
 mod draw {
@@ -312,58 +313,62 @@ fn with_context(e: ModelError, p: &PhotoParams) -> ModelError {
     }
 }
 
-/// Maps an error of the generated scene back to the spec: keys the dataset set per photo go to
-/// the spec key that drew them (`map`: scene key → spec key), the rest to `scene.<key>`.
-pub(crate) fn map_scene_error(
-    e: ModelError,
-    path: &str,
-    text: &str,
-    map: &BTreeMap<String, Vec<String>>,
-) -> ModelError {
-    let at = |key: &[String]| moire_model::catalog::file_origin(path, text, key);
-    match e {
-        ModelError::Field {
-            origin,
-            key,
-            message,
-        } => {
-            let spec_key = match &origin {
-                Origin::Override(arg) => {
-                    let k = arg.split_once('=').map(|(a, _)| a).unwrap_or("");
-                    map.get(k).cloned()
-                }
-                Origin::File { .. } => None,
-            }
-            .or_else(|| map.get(&key).cloned())
-            .unwrap_or_else(|| {
-                let mut k = vec!["scene".to_string()];
-                k.extend(segs(&key));
-                k
-            });
-            ModelError::Field {
-                origin: at(&spec_key),
-                key: spec_key.join("."),
-                message: format!("scene key `{key}`: {message}"),
-            }
-        }
-        ModelError::Syntax { message, .. } => ModelError::Field {
-            origin: at(&segs("scene")),
-            key: "scene".into(),
-            message,
-        },
-        ModelError::BadOverride { arg, message } => {
-            let k = arg
-                .split_once('=')
-                .map(|(a, _)| a)
-                .unwrap_or("")
-                .to_string();
-            let spec_key = map.get(&k).cloned().unwrap_or_else(|| segs("scene"));
-            ModelError::Field {
-                origin: at(&spec_key),
-                key: spec_key.join("."),
-                message: format!("`{arg}`: {message}"),
-            }
-        }
-        other => other,
+impl Spec {
+    /// Loads and checks a spec file ([`Spec::from_toml`]).
+    ///
+    /// # Errors
+    /// [`ModelError`] naming the file, key, line and column.
+    pub fn load(path: &Path) -> Result<Spec, ModelError> {
+        let text = moire_model::catalog::read_text(path)?;
+        let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        Spec::from_toml(&text, &path.display().to_string(), &base)
     }
+
+    /// Parses and checks spec text; relative content paths are taken from `base_dir`. Three
+    /// stages: parse (TOML into typed tables), check (values, keys, devices, pairs; both in
+    /// `spec.rs`), plan (every pair built as scenes at the corners of its ranges, here).
+    ///
+    /// # Errors
+    /// [`ModelError`] naming the file, key, line and column.
+    pub fn from_toml(text: &str, path: &str, base_dir: &Path) -> Result<Spec, ModelError> {
+        let spec = Spec::parse_and_check(text, path, base_dir)?;
+        check_corners(&spec)?;
+        Ok(spec)
+    }
+}
+
+/// Resolves every pair at the corners of its distance and tilt ranges (and every `[vary]`
+/// extreme), so a spec whose photos could not all be built fails before any render.
+fn check_corners(spec: &Spec) -> Result<(), ModelError> {
+    let p = &spec.pose;
+    for (pi, pair) in spec.pairs.iter().enumerate() {
+        for d in [pair.distance_mm.lo, pair.distance_mm.hi] {
+            for yaw in [p.yaw_deg.lo, p.yaw_deg.hi] {
+                for pitch in [p.pitch_deg.lo, p.pitch_deg.hi] {
+                    let params = PhotoParams::corner(spec, pi, d, yaw, pitch, p.roll_deg.lo);
+                    build_scene(spec, &params)?;
+                }
+            }
+        }
+    }
+    // Each [vary] extreme once, on the first pair's nearest corner.
+    for (k, v) in &spec.vary {
+        let values: Vec<toml::Value> = match v {
+            Vary::Range(r) => vec![toml::Value::Float(r.lo), toml::Value::Float(r.hi)],
+            Vary::OneOf(l) => l.clone(),
+        };
+        for val in values {
+            let mut params = PhotoParams::corner(
+                spec,
+                0,
+                spec.pairs[0].distance_mm.lo,
+                p.yaw_deg.lo,
+                p.pitch_deg.lo,
+                p.roll_deg.lo,
+            );
+            params.vary.insert(k.clone(), val);
+            build_scene(spec, &params)?;
+        }
+    }
+    Ok(())
 }

@@ -337,27 +337,17 @@ pub fn segs(key: &str) -> Vec<String> {
 }
 
 impl Spec {
-    /// Loads and checks a spec file.
+    /// Stage 1 of [`Spec::from_toml`]: the TOML text into the file's typed tables (syntax,
+    /// unknown keys and types, located).
     ///
     /// # Errors
     /// [`ModelError`] naming the file, key, line and column.
-    pub fn load(path: &Path) -> Result<Spec, ModelError> {
-        let text = moire_model::catalog::read_text(path)?;
-        let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
-        Spec::from_toml(&text, &path.display().to_string(), &base)
-    }
-
-    /// Parses and checks spec text; relative content paths are taken from `base_dir`.
-    ///
-    /// # Errors
-    /// [`ModelError`] naming the file, key, line and column.
-    pub fn from_toml(text: &str, path: &str, base_dir: &Path) -> Result<Spec, ModelError> {
+    fn parse(text: &str, path: &str) -> Result<SpecFile, ModelError> {
         let field = |key: &[String], message: String| ModelError::Field {
             origin: origin_at(path, text, key),
             key: key.join("."),
             message,
         };
-        let f = |key: &str, message: String| field(&segs(key), message);
         let value: toml::Value =
             toml::from_str(text).map_err(|e| moire_model::catalog::syntax(path, text, &e))?;
         let file: SpecFile = serde_path_to_error::deserialize(value).map_err(|e| {
@@ -384,6 +374,21 @@ impl Spec {
             }
             field(&key, msg.join("; ").trim_end_matches('.').to_string())
         })?;
+        Ok(file)
+    }
+
+    /// Stage 2 of [`Spec::from_toml`]: checks the values (counts, fractions, ranges, keys,
+    /// contents, outputs, devices) and resolves the pairs and their distance ranges.
+    ///
+    /// # Errors
+    /// [`ModelError`] naming the file, key, line and column.
+    fn check(file: SpecFile, text: &str, path: &str, base_dir: &Path) -> Result<Spec, ModelError> {
+        let field = |key: &[String], message: String| ModelError::Field {
+            origin: origin_at(path, text, key),
+            key: key.join("."),
+            message,
+        };
+        let f = |key: &str, message: String| field(&segs(key), message);
 
         if file.count == 0 {
             return Err(f("count", "must be at least 1".into()));
@@ -616,6 +621,42 @@ impl Spec {
             ));
         }
 
+        let (pairs, scene_text) = Spec::resolve_pairs(&file, text, path, base_dir)?;
+        let spec = Spec {
+            path: path.into(),
+            text: text.into(),
+            base_dir: base_dir.to_path_buf(),
+            count: file.count,
+            seed: file.seed,
+            split: file.split,
+            pairs,
+            pose: file.pose,
+            contents,
+            brightness: file.screen.brightness,
+            render: file.render,
+            output: file.output,
+            scene_text,
+            vary,
+        };
+        Ok(spec)
+    }
+
+    /// Part of stage 2: the screen × camera pairs of `[devices]`, each with its critical
+    /// distance and distance range, and the pass-through `[scene]` text.
+    ///
+    /// # Errors
+    /// [`ModelError`] naming the file, key, line and column.
+    fn resolve_pairs(
+        file: &SpecFile,
+        text: &str,
+        path: &str,
+        base_dir: &Path,
+    ) -> Result<(Vec<Pair>, String), ModelError> {
+        let f = |key: &str, message: String| ModelError::Field {
+            origin: origin_at(path, text, &segs(key)),
+            key: segs(key).join("."),
+            message,
+        };
         // Devices.
         let cat = Catalog::builtin();
         let ids =
@@ -752,25 +793,20 @@ impl Spec {
                 distance_key: key,
             });
         }
+        Ok((pairs, scene_text))
+    }
 
-        let spec = Spec {
-            path: path.into(),
-            text: text.into(),
-            base_dir: base_dir.to_path_buf(),
-            count: file.count,
-            seed: file.seed,
-            split: file.split,
-            pairs,
-            pose: file.pose,
-            contents,
-            brightness: file.screen.brightness,
-            render: file.render,
-            output: file.output,
-            scene_text,
-            vary,
-        };
-        spec.check_corners()?;
-        Ok(spec)
+    /// Parses and checks spec text without building scenes (stages 1 and 2; the plan's corner
+    /// check, stage 3, is in [`Spec::from_toml`]).
+    ///
+    /// # Errors
+    /// [`ModelError`] naming the file, key, line and column.
+    pub(crate) fn parse_and_check(
+        text: &str,
+        path: &str,
+        base_dir: &Path,
+    ) -> Result<Spec, ModelError> {
+        Spec::check(Spec::parse(text, path)?, text, path, base_dir)
     }
 
     /// A [`ModelError`] at a spec key.
@@ -780,49 +816,6 @@ impl Spec {
             key: key.join("."),
             message,
         }
-    }
-
-    /// Resolves every pair at the corners of its distance and tilt ranges (and every `[vary]`
-    /// extreme), so a spec whose photos could not all be built fails before any render.
-    fn check_corners(&self) -> Result<(), ModelError> {
-        let p = &self.pose;
-        for (pi, pair) in self.pairs.iter().enumerate() {
-            for d in [pair.distance_mm.lo, pair.distance_mm.hi] {
-                for yaw in [p.yaw_deg.lo, p.yaw_deg.hi] {
-                    for pitch in [p.pitch_deg.lo, p.pitch_deg.hi] {
-                        let params = crate::plan::PhotoParams::corner(
-                            self,
-                            pi,
-                            d,
-                            yaw,
-                            pitch,
-                            p.roll_deg.lo,
-                        );
-                        crate::plan::build_scene(self, &params)?;
-                    }
-                }
-            }
-        }
-        // Each [vary] extreme once, on the first pair's nearest corner.
-        for (k, v) in &self.vary {
-            let values: Vec<toml::Value> = match v {
-                Vary::Range(r) => vec![toml::Value::Float(r.lo), toml::Value::Float(r.hi)],
-                Vary::OneOf(l) => l.clone(),
-            };
-            for val in values {
-                let mut params = crate::plan::PhotoParams::corner(
-                    self,
-                    0,
-                    self.pairs[0].distance_mm.lo,
-                    p.yaw_deg.lo,
-                    p.pitch_deg.lo,
-                    p.roll_deg.lo,
-                );
-                params.vary.insert(k.clone(), val);
-                crate::plan::build_scene(self, &params)?;
-            }
-        }
-        Ok(())
     }
 }
 
@@ -870,10 +863,66 @@ fn critical_distance_mm(
         "pose.distance_mm=1000000.0".to_string(),
     ];
     let scene = Scene::from_toml(scene_text, "[scene]", base_dir, &sets)
-        .map_err(|e| crate::plan::map_scene_error(e, path, spec_text, &BTreeMap::new()))?;
+        .map_err(|e| map_scene_error(e, path, spec_text, &BTreeMap::new()))?;
     Ok(moire_model::critical_distance_mm(
         &scene.screen,
         &scene.camera,
         scene.optics.focus_distance_mm,
     ))
+}
+
+/// Maps an error of the generated scene back to the spec: keys the dataset set per photo go to
+/// the spec key that drew them (`map`: scene key → spec key), the rest to `scene.<key>`.
+pub(crate) fn map_scene_error(
+    e: ModelError,
+    path: &str,
+    text: &str,
+    map: &BTreeMap<String, Vec<String>>,
+) -> ModelError {
+    let at = |key: &[String]| moire_model::catalog::file_origin(path, text, key);
+    match e {
+        ModelError::Field {
+            origin,
+            key,
+            message,
+        } => {
+            let spec_key = match &origin {
+                Origin::Override(arg) => {
+                    let k = arg.split_once('=').map(|(a, _)| a).unwrap_or("");
+                    map.get(k).cloned()
+                }
+                Origin::File { .. } => None,
+            }
+            .or_else(|| map.get(&key).cloned())
+            .unwrap_or_else(|| {
+                let mut k = vec!["scene".to_string()];
+                k.extend(segs(&key));
+                k
+            });
+            ModelError::Field {
+                origin: at(&spec_key),
+                key: spec_key.join("."),
+                message: format!("scene key `{key}`: {message}"),
+            }
+        }
+        ModelError::Syntax { message, .. } => ModelError::Field {
+            origin: at(&segs("scene")),
+            key: "scene".into(),
+            message,
+        },
+        ModelError::BadOverride { arg, message } => {
+            let k = arg
+                .split_once('=')
+                .map(|(a, _)| a)
+                .unwrap_or("")
+                .to_string();
+            let spec_key = map.get(&k).cloned().unwrap_or_else(|| segs("scene"));
+            ModelError::Field {
+                origin: at(&spec_key),
+                key: spec_key.join("."),
+                message: format!("`{arg}`: {message}"),
+            }
+        }
+        other => other,
+    }
 }
