@@ -39,18 +39,6 @@ pub(crate) fn phase_error(
     (mean(se, sw), mean(ie, iw))
 }
 
-/// The CFA-only colour phases decide which peak is which raster only when the best reading
-/// fits them within this, degrees. On 28 S1 × C1 renders examined (README) the true reading
-/// fitted within 0.1–7.8° in most cases, but by 24–64° in others (a weak Y raster near the
-/// colour Nyquist, where the demosaic's phase response and neighbouring aliases bend it), and
-/// there a wrong reading could fit better.
-pub(crate) const IDENTITY_TRUST_DEG: f64 = 10.0;
-
-/// When trusted, readings whose CFA-only phase error exceeds the best one's by more than this
-/// are dropped, degrees. Where the best fitted within 10°, swapped readings were 19° and more
-/// worse; the true reading was always the best.
-pub(crate) const IDENTITY_PHASE_MARGIN_DEG: f64 = 15.0;
-
 /// Resolves the near/far ambiguity (Eq. 14): the best-scoring raster hypothesis and its mirror
 /// explain the same peaks; the working-range rule or the colour phase picks one.
 pub(crate) fn resolve_branch(
@@ -118,9 +106,9 @@ pub(crate) fn resolve_branch(
     let keep: Vec<bool> = cands
         .iter()
         .map(|c| {
-            best_id > IDENTITY_TRUST_DEG
+            best_id > options.identity_trust_deg
                 || !c.identity_phase_error_deg.is_finite()
-                || c.identity_phase_error_deg <= best_id + IDENTITY_PHASE_MARGIN_DEG
+                || c.identity_phase_error_deg <= best_id + options.identity_margin_deg
         })
         .collect();
     let mut it = keep.iter();

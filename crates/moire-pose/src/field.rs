@@ -4,7 +4,7 @@
 
 use moire_model::{Camera, Pose};
 
-use crate::branch::{Branch, IDENTITY_PHASE_MARGIN_DEG, IDENTITY_TRUST_DEG, resolve_branch};
+use crate::branch::{Branch, resolve_branch};
 use crate::colour_phase;
 use crate::diagnostics::{self, BranchReport, FullReport};
 use crate::errors::EstimateError;
@@ -15,30 +15,6 @@ use crate::options::EstimateOptions;
 use crate::spectrum::{self, Fft};
 use crate::track::{full_track, refine_hypothesis};
 use crate::{full, lattice};
-
-/// Most alternative explanations of the centre's peaks the full model screens.
-const FULL_ALTERNATIVES: usize = 3;
-
-/// An alternative explanation is screened when its lattice-search score is at least this
-/// fraction of the best one's (a pair of second harmonics scores half of the same peaks read
-/// as fundamentals).
-const FULL_ALTERNATIVE_SCORE_FRAC: f64 = 0.35;
-
-/// Factor by which a rival explanation's coarse residual must beat the centre's own.
-const FULL_RIVAL_MARGIN: f64 = 2.0;
-
-/// Most screened poses fitted on the full grid with sub-bin peaks (the leader and the distinct
-/// poses within [`FULL_RIVAL_MARGIN`] of its coarse residual).
-const FULL_FINALISTS: usize = 2;
-
-/// Starts on a ring of tilt axes where only one raster is seen.
-const FULL_RING_STARTS: usize = 8;
-
-/// Least tilt of the ring starts, degrees (a start at zero tilt has no axis to move along).
-const FULL_RING_MIN_TILT_DEG: f64 = 8.0;
-
-/// Side of the coarse ROI grid the full model screens explanations on.
-const FULL_SCREEN_GRID: usize = 3;
 
 /// What the field fit starts from: the photo, the devices, the centre's reading and its rivals.
 pub(crate) struct Inputs<'a> {
@@ -103,9 +79,9 @@ pub(crate) fn fit_field(
     let top = hyps[0].score;
     for alt in hyps
         .iter()
-        .filter(|a| a.score >= FULL_ALTERNATIVE_SCORE_FRAC * top)
+        .filter(|a| a.score >= options.full_alternative_score_frac * top)
     {
-        if explanations.len() > FULL_ALTERNATIVES {
+        if explanations.len() > options.full_alternatives {
             break;
         }
         let Ok(Branch {
@@ -128,8 +104,8 @@ pub(crate) fn fit_field(
         // the layout has them (a fronto-parallel field cannot tell a swapped reading).
         let id_of = |b: &BranchReport| b.candidates[b.chosen].identity_phase_error_deg;
         let best_id = id_of(inputs.branch).min(id_of(&alt_branch));
-        if best_id <= IDENTITY_TRUST_DEG
-            && id_of(&alt_branch) > id_of(inputs.branch) + IDENTITY_PHASE_MARGIN_DEG
+        if best_id <= options.identity_trust_deg
+            && id_of(&alt_branch) > id_of(inputs.branch) + options.identity_margin_deg
         {
             continue;
         }
@@ -166,9 +142,9 @@ pub(crate) fn fit_field(
             let tilt = base
                 .yaw_deg
                 .hypot(base.pitch_deg)
-                .max(FULL_RING_MIN_TILT_DEG);
-            for k in 0..FULL_RING_STARTS {
-                let phi = std::f64::consts::TAU * k as f64 / FULL_RING_STARTS as f64;
+                .max(options.full_ring_min_tilt_deg);
+            for k in 0..options.full_ring_starts {
+                let phi = std::f64::consts::TAU * k as f64 / options.full_ring_starts as f64;
                 starts.push((
                     i,
                     moire_model::Pose {
@@ -221,7 +197,7 @@ pub(crate) fn fit_field(
         // misfits by ~10⁻² cycles/px, a bin is ~10⁻³), then fit the best on the full
         // grid with sub-bin peaks.
         let coarse = EstimateOptions {
-            full_grid: FULL_SCREEN_GRID.min(options.full_grid),
+            full_grid: options.full_screen_grid.min(options.full_grid),
             subbin: false,
             ..*options
         };
@@ -236,7 +212,13 @@ pub(crate) fn fit_field(
         let mut first_err = None;
         // The centre's own explanation keeps the lead unless a rival fits the field
         // clearly better (bin-limited residuals of two good fits differ by < 2×).
-        let handicap = |i: usize| if i == 0 { 1.0 } else { FULL_RIVAL_MARGIN };
+        let handicap = |i: usize| {
+            if i == 0 {
+                1.0
+            } else {
+                options.full_rival_margin
+            }
+        };
         let beats = |i: usize, b: &full::Fitted, a: &(usize, full::Fitted)| {
             b.1.residual_rms_cyc_per_px * handicap(i)
                 < a.1.1.residual_rms_cyc_per_px * handicap(a.0)
@@ -275,7 +257,7 @@ pub(crate) fn fit_field(
         // apart (a nearly fronto-parallel view at roll 25° read two ways fitted to
         // 2.2·10⁻³ and 2.8·10⁻³); sub-bin peaks over the full grid can (the wrong
         // reading then misfits by 10⁻³, the right one by 3·10⁻⁵).
-        let near_rms = FULL_RIVAL_MARGIN * coarse_best.residual_rms_cyc_per_px;
+        let near_rms = options.full_rival_margin * coarse_best.residual_rms_cyc_per_px;
         let mut finalists: Vec<(usize, moire_model::Pose)> = vec![(i, p)];
         let mut by_rms = coarse_fits.clone();
         by_rms.sort_by(|a, b| a.2.total_cmp(&b.2));
@@ -285,7 +267,7 @@ pub(crate) fn fit_field(
                     || geometry::wrap_pi((f.roll_deg - q.roll_deg).to_radians()).abs()
                         > 1f64.to_radians()
             });
-            if rms < near_rms && distinct && finalists.len() < FULL_FINALISTS {
+            if rms < near_rms && distinct && finalists.len() < options.full_finalists {
                 finalists.push((j, q));
             }
         }

@@ -134,6 +134,33 @@ pub struct EstimateOptions {
     /// Thumbnail ratios `δ` searched (§6.3), `[min, max]` (0.2–0.95: 1/δ up to 5 recovers
     /// moiré up to the colour lattice's Nyquist; δ → 1 is the photo itself).
     pub thumbnail_delta_range: [f64; 2],
+    /// The CFA-only colour phases decide which peak is which raster only when the best reading
+    /// fits them within this, degrees (on 28 S1 × C1 renders the true reading fitted within
+    /// 0.1–7.8° mostly, but by 24–64° near the colour Nyquist, where a wrong one could fit
+    /// better).
+    pub identity_trust_deg: f64,
+    /// When trusted, readings whose CFA-only phase error exceeds the best one's by more than
+    /// this are dropped, degrees (where the best fitted within 10°, swapped readings were 19°
+    /// and more worse).
+    pub identity_margin_deg: f64,
+    /// Full mode: most alternative explanations of the centre's peaks screened.
+    pub full_alternatives: usize,
+    /// Full mode: an alternative is screened when its lattice-search score is at least this
+    /// fraction of the best one's (a pair of second harmonics scores half of the same peaks
+    /// read as fundamentals).
+    pub full_alternative_score_frac: f64,
+    /// Full mode: factor by which a rival explanation's coarse residual must beat the centre's
+    /// own (and the window of finalists around the leader's).
+    pub full_rival_margin: f64,
+    /// Full mode: most screened poses fitted on the full grid with sub-bin peaks.
+    pub full_finalists: usize,
+    /// Full mode: starts on a ring of tilt axes where only one raster is seen.
+    pub full_ring_starts: usize,
+    /// Full mode: least tilt of the ring starts, degrees (a start at zero tilt has no axis to
+    /// move along).
+    pub full_ring_min_tilt_deg: f64,
+    /// Full mode: side of the coarse ROI grid explanations are screened on.
+    pub full_screen_grid: usize,
 }
 
 impl Default for EstimateOptions {
@@ -166,6 +193,15 @@ impl Default for EstimateOptions {
             max_peaks: 12,
             poi_rival_margin: 2.0,
             thumbnail_delta_range: [0.2, 0.95],
+            identity_trust_deg: 10.0,
+            identity_margin_deg: 15.0,
+            full_alternatives: 3,
+            full_alternative_score_frac: 0.35,
+            full_rival_margin: 2.0,
+            full_finalists: 2,
+            full_ring_starts: 8,
+            full_ring_min_tilt_deg: 8.0,
+            full_screen_grid: 3,
         }
     }
 }
@@ -242,6 +278,24 @@ impl EstimateOptions {
         let [d0, d1] = self.thumbnail_delta_range;
         if !(d0 > 0.0 && d0 < d1 && d1 <= 1.0) {
             return bad("thumbnail_delta_range", "need 0 < min < max ≤ 1");
+        }
+        if !(self.identity_trust_deg >= 0.0 && self.identity_margin_deg >= 0.0) {
+            return bad("identity_trust_deg", "the identity angles must be ≥ 0");
+        }
+        if !(self.full_alternative_score_frac > 0.0 && self.full_alternative_score_frac <= 1.0) {
+            return bad("full_alternative_score_frac", "must be in (0, 1]");
+        }
+        if !(self.full_rival_margin.is_finite() && self.full_rival_margin >= 1.0) {
+            return bad("full_rival_margin", "must be a finite factor ≥ 1");
+        }
+        if self.full_finalists == 0 || self.full_ring_starts == 0 || self.full_screen_grid < 2 {
+            return bad(
+                "full_finalists",
+                "need full_finalists ≥ 1, full_ring_starts ≥ 1 and full_screen_grid ≥ 2",
+            );
+        }
+        if !(self.full_ring_min_tilt_deg > 0.0 && self.full_ring_min_tilt_deg < 90.0) {
+            return bad("full_ring_min_tilt_deg", "must be in (0, 90)");
         }
         let p = self.pair_rule;
         if !(p.min_bin_snr.is_finite() && p.min_bin_snr > 1.0) {
