@@ -520,7 +520,7 @@ impl<'a> Frame<'a> {
                         spacing: [TILE as f64, my],
                         back: None,
                     };
-                    if self.tile_terms(&anchor, None, &mut sc, &mut st) {
+                    if self.tile_terms(&anchor, &mut sc, &mut st) {
                         st.tiles[1] += 2;
                         self.eval_tile(&nodes, tile, [2.0 * mx, my], rows, &mut sc, None)?;
                         let (rt, rn, _) = &right;
@@ -547,7 +547,7 @@ impl<'a> Frame<'a> {
                 anchor.back = Some((&nodes[3], &nodes[1]));
             }
             if let Some(a) = &affine
-                && self.tile_terms(&anchor, Some(a), &mut sc, &mut st)
+                && self.tile_terms_affine(&anchor, a, &mut sc, &mut st)
             {
                 // Smooth content: the whole tile from the harmonics of its affine drive.
                 st.tiles[2] += 1;
@@ -559,11 +559,11 @@ impl<'a> Frame<'a> {
             }
             match class {
                 TileClass::Zero => st.tiles[0] += 1,
-                TileClass::Fourier if self.tile_terms(&anchor, None, &mut sc, &mut st) => {
+                TileClass::Fourier if self.tile_terms(&anchor, &mut sc, &mut st) => {
                     st.tiles[1] += 1;
                     self.eval_tile(&nodes, tile, [mx, my], rows, &mut sc, None)?;
                 }
-                TileClass::General if self.tile_terms(&anchor, None, &mut sc, &mut st) => {
+                TileClass::General if self.tile_terms(&anchor, &mut sc, &mut st) => {
                     // The screen's border, or an edge of the content: the pixels whose every
                     // primary the reference itself sums by the Fourier series, with the drive of
                     // the tile's harmonics, go to the harmonics.
@@ -710,24 +710,17 @@ impl<'a> Frame<'a> {
     /// The harmonic coefficients per filter colour at an anchor node, and their gradients from
     /// the anchor's right and lower nodes; `false` when a primary at the anchor has no PSF or
     /// needs more harmonics than the Fourier path has (the tile then goes to the reference).
-    fn tile_terms(
-        &self,
-        anchor: &Anchor<'_>,
-        affine: Option<&Affine>,
-        sc: &mut Scratch,
-        st: &mut SpectralTimings,
-    ) -> bool {
+    fn tile_terms(&self, anchor: &Anchor<'_>, sc: &mut Scratch, st: &mut SpectralTimings) -> bool {
         let s = self.setup;
         let c = anchor.at;
         let (oi, oj) = (c[0].floor(), c[1].floor());
         let mut k = [[0usize; 2]; 3];
         let mut drive = [0.0f64; 3];
         for p in 0..3 {
-            drive[p] = match (&s.screen.drive, affine) {
-                (None, _) => s.screen.uniform[p] as f64,
-                (Some(_), Some(a)) => a.at(p, [c[0], c[1]]),
+            drive[p] = match &s.screen.drive {
+                None => s.screen.uniform[p] as f64,
                 // Flat over the tile's reach (the classifier checked): the centre cell's value.
-                (Some(_), None) => s.screen.drive_at(oi as i64, oj as i64)[p] as f64,
+                Some(_) => s.screen.drive_at(oi as i64, oj as i64)[p] as f64,
             };
             for ax in 0..2 {
                 let sigma = c[6 + p] * blur_norm(c[2 + 2 * ax], c[3 + 2 * ax]);
@@ -738,39 +731,120 @@ impl<'a> Frame<'a> {
             }
         }
         sc.drive = drive.map(|d| d as f32);
-        let [m0, mu, mv, mub, mvb] = &mut sc.models;
-        m0.set(self, c, &k, affine.is_some());
-        mu.set(self, anchor.u, &k, affine.is_some());
-        mv.set(self, anchor.v, &k, affine.is_some());
-        if let Some((ub, vb)) = anchor.back {
-            mub.set(self, ub, &k, affine.is_some());
-            mvb.set(self, vb, &k, affine.is_some());
-        }
-        let (mub, mvb) = (&*mub, &*mvb);
-        let central = anchor.back.is_some();
+        let [m0, mu, mv, ..] = &mut sc.models;
+        m0.set(self, c, &k, false);
+        mu.set(self, anchor.u, &k, false);
+        mv.set(self, anchor.v, &k, false);
         let spacing = anchor.spacing;
-        // The drive at the three model nodes (one value for a flat drive).
-        let node_drive = |n: &[f64; 10]| match affine {
-            Some(a) => [0, 1, 2].map(|p| a.at(p, [n[0], n[1]])),
-            None => drive,
-        };
-        let (d0, du_, dv_) = (drive, node_drive(anchor.u), node_drive(anchor.v));
-        let (dub, dvb) = match anchor.back {
-            Some((ub, vb)) => (node_drive(ub), node_drive(vb)),
-            None => (d0, d0),
-        };
-        let g = affine.map_or([[0.0; 2]; 3], |a| a.g);
         let weights: [[f64; 3]; 3] =
             [0, 1, 2].map(|k| [0, 1, 2].map(|p| self.mix[k][p] * drive[p]));
         let wmax = [0, 1, 2].map(|p| (0..3).map(|k| weights[k][p].abs()).fold(0.0, f64::max));
+        for (col, (t, g)) in sc.terms.iter_mut().zip(sc.grads.iter_mut()).enumerate() {
+            t.clear();
+            g.clear();
+            t.dc = (0..3)
+                .map(|p| weights[col][p] * m0.amp[p][0][0] * m0.amp[p][1][0])
+                .sum::<f64>() as f32;
+        }
+        let kmax = [0, 1].map(|ax| (0..3).map(|p| k[p][ax]).max().unwrap_or(0));
+        // 2 |a_x a_y| w bounds each primary's term (|G| ≤ 1): rows and terms that cannot pass
+        // the cut skip the transfer functions.
+        let bx = [0, 1, 2].map(|p| m0.amp[p][0].map(|a| (2.0 * a * wmax[p]).abs()));
+        let bx_max = bx.map(|b| b.iter().fold(0.0f64, |m, &v| m.max(v)));
+        for ky in 0..=kmax[1] {
+            let ay = [0, 1, 2].map(|p| m0.amp[p][1][ky].abs());
+            if (0..3).map(|p| bx_max[p] * ay[p]).sum::<f64>() < TERM_CUT {
+                continue;
+            }
+            let kx_lo = if ky == 0 { 1 } else { -(kmax[0] as i64) };
+            for kx in kx_lo..=kmax[0] as i64 {
+                let ukx = kx.unsigned_abs() as usize;
+                let bound = bx[0][ukx] * ay[0] + bx[1][ukx] * ay[1] + bx[2][ukx] * ay[2];
+                if bound < TERM_CUT {
+                    continue;
+                }
+                let z0 = m0.primaries(self, kx, ky);
+                let mut zg: Option<([[f64; 2]; 3], [[f64; 2]; 3])> = None;
+                for col in 0..3 {
+                    let mix = |z: &[[f64; 2]; 3]| {
+                        let mut v = [0.0f64; 2];
+                        for p in 0..3 {
+                            v[0] += weights[col][p] * z[p][0];
+                            v[1] += weights[col][p] * z[p][1];
+                        }
+                        v
+                    };
+                    let c0 = mix(&z0);
+                    if c0[0].abs() + c0[1].abs() < TERM_CUT {
+                        continue;
+                    }
+                    sc.terms[col].push(kx, ky, [c0[0] as f32, c0[1] as f32]);
+                    let (zu, zv) = zg.get_or_insert_with(|| {
+                        (mu.primaries(self, kx, ky), mv.primaries(self, kx, ky))
+                    });
+                    let (cu, cv) = (mix(zu), mix(zv));
+                    let du = [(cu[0] - c0[0]) / spacing[0], (cu[1] - c0[1]) / spacing[0]];
+                    let dv = [(cv[0] - c0[0]) / spacing[1], (cv[1] - c0[1]) / spacing[1]];
+                    let reach = (du[0].abs() + du[1].abs()) * spacing[0]
+                        + (dv[0].abs() + dv[1].abs()) * spacing[1];
+                    if reach >= GRADIENT_CUT {
+                        sc.grads[col].push(kx, ky, [du[0], du[1], dv[0], dv[1]].map(|v| v as f32));
+                    }
+                }
+            }
+        }
+        for (t, g) in sc.terms.iter().zip(&sc.grads) {
+            st.harmonics[0] += t.kx.len() as u64;
+            st.harmonics[1] += g.kx.len() as u64;
+        }
+        true
+    }
+
+    /// [`Frame::tile_terms`] for an affine drive ([`Affine`]): the coefficients at the anchor
+    /// with their drive-gradient terms, carried across the tile by central differences (the
+    /// anchor's `back` nodes); `false` also when they bend across the tile by more than
+    /// [`AFFINE_CUT`].
+    fn tile_terms_affine(
+        &self,
+        anchor: &Anchor<'_>,
+        fit: &Affine,
+        sc: &mut Scratch,
+        st: &mut SpectralTimings,
+    ) -> bool {
+        let c = anchor.at;
+        let mut k = [[0usize; 2]; 3];
+        let mut drive = [0.0f64; 3];
+        for p in 0..3 {
+            drive[p] = fit.at(p, [c[0], c[1]]);
+            for ax in 0..2 {
+                let sigma = c[6 + p] * blur_norm(c[2 + 2 * ax], c[3 + 2 * ax]);
+                match fourier_terms(sigma) {
+                    Some(n) if c[6 + p] > 0.0 => k[p][ax] = n,
+                    _ => return false,
+                }
+            }
+        }
+        sc.drive = drive.map(|d| d as f32);
+        let [m0, mu, mv, mub, mvb] = &mut sc.models;
+        m0.set(self, c, &k, true);
+        mu.set(self, anchor.u, &k, true);
+        mv.set(self, anchor.v, &k, true);
+        let Some((ub, vb)) = anchor.back else {
+            return false;
+        };
+        mub.set(self, ub, &k, true);
+        mvb.set(self, vb, &k, true);
+        let (mub, mvb) = (&*mub, &*mvb);
+        let spacing = anchor.spacing;
+        // The drive at the model nodes.
+        let node_drive = |n: &[f64; 10]| [0, 1, 2].map(|p| fit.at(p, [n[0], n[1]]));
+        let (d0, du_, dv_) = (drive, node_drive(anchor.u), node_drive(anchor.v));
+        let (dub, dvb) = (node_drive(ub), node_drive(vb));
+        let span = [2.0 * spacing[0], 2.0 * spacing[1]];
+        let g = fit.g;
         // DC per colour at a node of drive `d`: `Σ_p m_p (d_p wx wy − g_p · T₀)`,
         // `T₀ = wx wy (cx, cy)`.
         let dc = |col: usize, d: &[f64; 3]| -> f64 {
-            if affine.is_none() {
-                return (0..3)
-                    .map(|p| weights[col][p] * m0.amp[p][0][0] * m0.amp[p][1][0])
-                    .sum::<f64>();
-            }
             (0..3)
                 .map(|p| {
                     let area = m0.amp[p][0][0] * m0.amp[p][1][0];
@@ -784,28 +858,17 @@ impl<'a> Frame<'a> {
             gr.clear();
             let at = dc(col, &d0);
             t.dc = at as f32;
-            if affine.is_some() {
-                let (bu, bv, span) = if central {
-                    (dc(col, &dub), dc(col, &dvb), [2.0 * spacing[0], 2.0 * spacing[1]])
-                } else {
-                    (at, at, spacing)
-                };
-                t.dc_grad = [
-                    ((dc(col, &du_) - bu) / span[0]) as f32,
-                    ((dc(col, &dv_) - bv) / span[1]) as f32,
-                ];
-            }
+            let (bu, bv) = (dc(col, &dub), dc(col, &dvb));
+            t.dc_grad = [
+                ((dc(col, &du_) - bu) / span[0]) as f32,
+                ((dc(col, &dv_) - bv) / span[1]) as f32,
+            ];
         }
         let kmax = [0, 1].map(|ax| (0..3).map(|p| k[p][ax]).max().unwrap_or(0));
-        // 2 |a_x a_y| w bounds each primary's flat term (|G| ≤ 1): rows and terms that cannot
-        // pass the cut skip the transfer functions. (An affine drive's terms have no such
-        // bound here: every harmonic is computed.)
-        let bx = [0, 1, 2].map(|p| m0.amp[p][0].map(|a| (2.0 * a * wmax[p]).abs()));
-        let bx_max = bx.map(|b| b.iter().fold(0.0f64, |m, &v| m.max(v)));
-        let bounded = affine.is_none();
         let mut curvature = [0.0f64; 3];
-        // For an affine drive, a bound of every colour's coefficient of harmonic (kx, ky) from
-        // |G| ≤ 1 and |H| ≤ Σ_n w_n |a t_n| ([`Model::affine_primaries`]).
+        // A bound of every colour's coefficient of harmonic (kx, ky) from |G| ≤ 1 and
+        // |H| ≤ Σ_n w_n |a t_n| ([`Model::affine_primaries`]): terms that cannot pass the cut
+        // skip the transfer functions.
         let h_max: f64 = m0.gw.iter().zip(&m0.offset).map(|(w, t)| w * t.abs()).sum();
         let mix_max = [0, 1, 2].map(|p| (0..3).map(|k| self.mix[k][p].abs()).fold(0.0, f64::max));
         let jabs = [m0.at[2].abs() + m0.at[3].abs(), m0.at[4].abs() + m0.at[5].abs()];
@@ -828,42 +891,20 @@ impl<'a> Frame<'a> {
                 .sum()
         };
         for ky in 0..=kmax[1] {
-            let ay = [0, 1, 2].map(|p| m0.amp[p][1][ky].abs());
-            if bounded && (0..3).map(|p| bx_max[p] * ay[p]).sum::<f64>() < TERM_CUT {
-                continue;
-            }
             let kx_lo = if ky == 0 { 1 } else { -(kmax[0] as i64) };
             for kx in kx_lo..=kmax[0] as i64 {
-                let ukx = kx.unsigned_abs() as usize;
-                let bound = bx[0][ukx] * ay[0] + bx[1][ukx] * ay[1] + bx[2][ukx] * ay[2];
-                if bounded && bound < TERM_CUT {
+                if affine_bound(kx, ky) < TERM_CUT {
                     continue;
                 }
-                if !bounded && affine_bound(kx, ky) < TERM_CUT {
-                    continue;
-                }
-                // Per model: the flat coefficients per primary and, for an affine drive, the
-                // gradient ones.
-                let c0s = if bounded {
-                    (m0.primaries(self, kx, ky), [[[0.0; 2]; 2]; 3])
-                } else {
-                    m0.affine_primaries(self, kx, ky)
-                };
+                // The anchor's flat and drive-gradient coefficients per primary.
+                let c0s = m0.affine_primaries(self, kx, ky);
                 // The other nodes: the flat coefficients; the gradient ones of the anchor (they
                 // are ~10⁻³ of the flat ones and change by ~10⁻⁴ across a tile).
                 let coefs = |m: &Model| (m.primaries(self, kx, ky), c0s.1);
-                let mut cuv: Option<(_, _, Option<(_, _)>)> = None;
+                let mut cuv: Option<[_; 4]> = None;
                 for col in 0..3 {
                     let mix = |(z, y): &([[f64; 2]; 3], [[[f64; 2]; 2]; 3]), d: &[f64; 3]| {
                         let mut v = [0.0f64; 2];
-                        if bounded {
-                            // A flat drive: `d` is the tile's drive, as in `weights`.
-                            for p in 0..3 {
-                                v[0] += weights[col][p] * z[p][0];
-                                v[1] += weights[col][p] * z[p][1];
-                            }
-                            return v;
-                        }
                         for p in 0..3 {
                             let m = self.mix[col][p];
                             for ri in 0..2 {
@@ -878,27 +919,16 @@ impl<'a> Frame<'a> {
                         continue;
                     }
                     sc.terms[col].push(kx, ky, [c0[0] as f32, c0[1] as f32]);
-                    let (zu, zv, zb) = cuv.get_or_insert_with(|| {
-                        let zb = central.then(|| (coefs(mub), coefs(mvb)));
-                        (coefs(mu), coefs(mv), zb)
-                    });
+                    let [zu, zv, zub, zvb] =
+                        cuv.get_or_insert_with(|| [mu, mv, mub, mvb].map(|m| coefs(m)));
                     let (cu, cv) = (mix(zu, &du_), mix(zv, &dv_));
-                    let (bu, bv, span) = match zb {
-                        Some((zub, zvb)) => (
-                            mix(zub, &dub),
-                            mix(zvb, &dvb),
-                            [2.0 * spacing[0], 2.0 * spacing[1]],
-                        ),
-                        None => (c0, c0, spacing),
-                    };
-                    if central {
-                        // What the linear model misses at the tile's edges: half the second
-                        // difference along each axis.
-                        for (c1, c2) in [(cu, bu), (cv, bv)] {
-                            curvature[col] += 0.5
-                                * ((c1[0] + c2[0] - 2.0 * c0[0]).abs()
-                                    + (c1[1] + c2[1] - 2.0 * c0[1]).abs());
-                        }
+                    let (bu, bv) = (mix(zub, &dub), mix(zvb, &dvb));
+                    // What the linear model misses at the tile's edges: half the second
+                    // difference along each axis.
+                    for (c1, c2) in [(cu, bu), (cv, bv)] {
+                        curvature[col] += 0.5
+                            * ((c1[0] + c2[0] - 2.0 * c0[0]).abs()
+                                + (c1[1] + c2[1] - 2.0 * c0[1]).abs());
                     }
                     let du = [(cu[0] - bu[0]) / span[0], (cu[1] - bu[1]) / span[0]];
                     let dv = [(cv[0] - bv[0]) / span[1], (cv[1] - bv[1]) / span[1]];
