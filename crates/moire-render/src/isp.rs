@@ -558,6 +558,32 @@ impl Isp {
         color: &(dyn Fn(usize, usize) -> usize + Sync),
         cell: usize,
     ) -> Planes {
+        self.with_mosaic(dn, width, height, color, cell, |mosaic, wb| {
+            let mut planes = match self.settings.demosaic {
+                Demosaic::Malvar => demosaic_malvar(mosaic),
+                Demosaic::Bilinear => demosaic_bilinear(mosaic),
+                Demosaic::HamiltonAdams => demosaic_hamilton_adams(mosaic),
+            };
+            let ccm = self.ccm.cast::<f32>();
+            let [r, g, b] = &mut planes.rgb;
+            r.par_iter_mut()
+                .zip(g.par_iter_mut())
+                .zip(b.par_iter_mut())
+                .for_each(|((r, g), b)| [*r, *g, *b] = correct(&ccm, wb, [*r, *g, *b]));
+            planes
+        })
+    }
+
+    /// `f` of the normalised mosaic ([`Isp::normalise`]) and its white-balance gains.
+    fn with_mosaic<T>(
+        &self,
+        dn: &[u16],
+        width: usize,
+        height: usize,
+        color: &(dyn Fn(usize, usize) -> usize + Sync),
+        cell: usize,
+        f: impl FnOnce(&Mosaic<'_>, [f32; 3]) -> T,
+    ) -> T {
         let lin = self.normalise(dn);
         let wb = self.gains(&lin, width, color);
         let mosaic = Mosaic {
@@ -567,18 +593,7 @@ impl Isp {
             color,
             cell,
         };
-        let mut planes = match self.settings.demosaic {
-            Demosaic::Malvar => demosaic_malvar(&mosaic),
-            Demosaic::Bilinear => demosaic_bilinear(&mosaic),
-            Demosaic::HamiltonAdams => demosaic_hamilton_adams(&mosaic),
-        };
-        let ccm = self.ccm.cast::<f32>();
-        let [r, g, b] = &mut planes.rgb;
-        r.par_iter_mut()
-            .zip(g.par_iter_mut())
-            .zip(b.par_iter_mut())
-            .for_each(|((r, g), b)| [*r, *g, *b] = correct(&ccm, wb, [*r, *g, *b]));
-        planes
+        f(&mosaic, wb)
     }
 
     /// DN → linear values: black level subtracted, exposure normalised.
@@ -604,35 +619,28 @@ impl Isp {
         color: &(dyn Fn(usize, usize) -> usize + Sync),
         cell: usize,
     ) -> Vec<u8> {
-        let lin = self.normalise(dn);
-        let wb = self.gains(&lin, width, color);
-        let mosaic = Mosaic {
-            width,
-            height,
-            values: &lin,
-            color,
-            cell,
-        };
-        let fill = match self.settings.demosaic {
-            Demosaic::Malvar => malvar_rows(&mosaic),
-            _ => bilinear_rows(&mosaic),
-        };
-        let ccm = self.ccm.cast::<f32>();
-        let q = Quantiser::new(self.settings.tone);
-        let mut out = vec![0u8; width * height * 3];
-        out.par_chunks_mut(3 * width).enumerate().for_each_init(
-            || [vec![0.0f32; width], vec![0.0f32; width], vec![0.0f32; width]],
-            |[r, g, b], (y, row)| {
-                fill(y, [r, g, b]);
-                for (x, px) in row.chunks_exact_mut(3).enumerate() {
-                    let o = correct(&ccm, wb, [r[x], g[x], b[x]]);
-                    for k in 0..3 {
-                        px[k] = q.byte(o[k]);
+        self.with_mosaic(dn, width, height, color, cell, |mosaic, wb| {
+            let fill = match self.settings.demosaic {
+                Demosaic::Malvar => malvar_rows(mosaic),
+                _ => bilinear_rows(mosaic),
+            };
+            let ccm = self.ccm.cast::<f32>();
+            let q = Quantiser::new(self.settings.tone);
+            let mut out = vec![0u8; width * height * 3];
+            out.par_chunks_mut(3 * width).enumerate().for_each_init(
+                || [vec![0.0f32; width], vec![0.0f32; width], vec![0.0f32; width]],
+                |[r, g, b], (y, row)| {
+                    fill(y, [r, g, b]);
+                    for (x, px) in row.chunks_exact_mut(3).enumerate() {
+                        let o = correct(&ccm, wb, [r[x], g[x], b[x]]);
+                        for k in 0..3 {
+                            px[k] = q.byte(o[k]);
+                        }
                     }
-                }
-            },
-        );
-        out
+                },
+            );
+            out
+        })
     }
 
     /// Whether every output row depends on the mosaic alone: a row-local demosaic and no

@@ -178,6 +178,31 @@ impl<const N: usize> Terms<N> {
     }
 }
 
+impl Terms<4> {
+    /// Pushes the gradient of harmonic `(kx, ky)` per pixel along u and v, the differences
+    /// `ahead − behind` over `span` pixels, unless its change across `spacing` is below
+    /// [`GRADIENT_CUT`].
+    fn push_gradient(
+        &mut self,
+        kx: i64,
+        ky: usize,
+        ahead: [[f64; 2]; 2],
+        behind: [[f64; 2]; 2],
+        span: [f64; 2],
+        spacing: [f64; 2],
+    ) {
+        let [cu, cv] = ahead;
+        let [bu, bv] = behind;
+        let du = [(cu[0] - bu[0]) / span[0], (cu[1] - bu[1]) / span[0]];
+        let dv = [(cv[0] - bv[0]) / span[1], (cv[1] - bv[1]) / span[1]];
+        let reach =
+            (du[0].abs() + du[1].abs()) * spacing[0] + (dv[0].abs() + dv[1].abs()) * spacing[1];
+        if reach >= GRADIENT_CUT {
+            self.push(kx, ky, [du[0], du[1], dv[0], dv[1]].map(|v| v as f32));
+        }
+    }
+}
+
 /// The amplitude model of a tile at one footprint node: what the harmonic coefficients depend on
 /// besides the phase (the Jacobian through the aperture transfer and the blur, σ).
 struct Model {
@@ -714,22 +739,14 @@ impl<'a> Frame<'a> {
         let s = self.setup;
         let c = anchor.at;
         let (oi, oj) = (c[0].floor(), c[1].floor());
-        let mut k = [[0usize; 2]; 3];
-        let mut drive = [0.0f64; 3];
-        for p in 0..3 {
-            drive[p] = match &s.screen.drive {
-                None => s.screen.uniform[p] as f64,
-                // Flat over the tile's reach (the classifier checked): the centre cell's value.
-                Some(_) => s.screen.drive_at(oi as i64, oj as i64)[p] as f64,
-            };
-            for ax in 0..2 {
-                let sigma = c[6 + p] * blur_norm(c[2 + 2 * ax], c[3 + 2 * ax]);
-                match fourier_terms(sigma) {
-                    Some(n) if c[6 + p] > 0.0 => k[p][ax] = n,
-                    _ => return false,
-                }
-            }
-        }
+        let Some(k) = harmonic_counts(c) else {
+            return false;
+        };
+        let drive = [0, 1, 2].map(|p| match &s.screen.drive {
+            None => s.screen.uniform[p] as f64,
+            // Flat over the tile's reach (the classifier checked): the centre cell's value.
+            Some(_) => s.screen.drive_at(oi as i64, oj as i64)[p] as f64,
+        });
         sc.drive = drive.map(|d| d as f32);
         let [m0, mu, mv, ..] = &mut sc.models;
         m0.set(self, c, &k, false);
@@ -783,13 +800,7 @@ impl<'a> Frame<'a> {
                         (mu.primaries(self, kx, ky), mv.primaries(self, kx, ky))
                     });
                     let (cu, cv) = (mix(zu), mix(zv));
-                    let du = [(cu[0] - c0[0]) / spacing[0], (cu[1] - c0[1]) / spacing[0]];
-                    let dv = [(cv[0] - c0[0]) / spacing[1], (cv[1] - c0[1]) / spacing[1]];
-                    let reach = (du[0].abs() + du[1].abs()) * spacing[0]
-                        + (dv[0].abs() + dv[1].abs()) * spacing[1];
-                    if reach >= GRADIENT_CUT {
-                        sc.grads[col].push(kx, ky, [du[0], du[1], dv[0], dv[1]].map(|v| v as f32));
-                    }
+                    sc.grads[col].push_gradient(kx, ky, [cu, cv], [c0, c0], spacing, spacing);
                 }
             }
         }
@@ -812,18 +823,10 @@ impl<'a> Frame<'a> {
         st: &mut SpectralTimings,
     ) -> bool {
         let c = anchor.at;
-        let mut k = [[0usize; 2]; 3];
-        let mut drive = [0.0f64; 3];
-        for p in 0..3 {
-            drive[p] = fit.at(p, [c[0], c[1]]);
-            for ax in 0..2 {
-                let sigma = c[6 + p] * blur_norm(c[2 + 2 * ax], c[3 + 2 * ax]);
-                match fourier_terms(sigma) {
-                    Some(n) if c[6 + p] > 0.0 => k[p][ax] = n,
-                    _ => return false,
-                }
-            }
-        }
+        let Some(k) = harmonic_counts(c) else {
+            return false;
+        };
+        let drive = [0, 1, 2].map(|p| fit.at(p, [c[0], c[1]]));
         sc.drive = drive.map(|d| d as f32);
         let [m0, mu, mv, mub, mvb] = &mut sc.models;
         m0.set(self, c, &k, true);
@@ -930,13 +933,7 @@ impl<'a> Frame<'a> {
                             * ((c1[0] + c2[0] - 2.0 * c0[0]).abs()
                                 + (c1[1] + c2[1] - 2.0 * c0[1]).abs());
                     }
-                    let du = [(cu[0] - bu[0]) / span[0], (cu[1] - bu[1]) / span[0]];
-                    let dv = [(cv[0] - bv[0]) / span[1], (cv[1] - bv[1]) / span[1]];
-                    let reach = (du[0].abs() + du[1].abs()) * spacing[0]
-                        + (dv[0].abs() + dv[1].abs()) * spacing[1];
-                    if reach >= GRADIENT_CUT {
-                        sc.grads[col].push(kx, ky, [du[0], du[1], dv[0], dv[1]].map(|v| v as f32));
-                    }
+                    sc.grads[col].push_gradient(kx, ky, [cu, cv], [bu, bv], span, spacing);
                 }
             }
         }
@@ -1115,6 +1112,22 @@ enum PixelPath {
     Harmonics,
     Reference,
     Zero,
+}
+
+/// The harmonic count per primary and axis at footprint node `c`; `None` when a primary has no
+/// PSF there or needs more harmonics than the Fourier path has.
+fn harmonic_counts(c: &[f64; 10]) -> Option<[[usize; 2]; 3]> {
+    let mut k = [[0usize; 2]; 3];
+    for p in 0..3 {
+        for ax in 0..2 {
+            let sigma = c[6 + p] * blur_norm(c[2 + 2 * ax], c[3 + 2 * ax]);
+            match fourier_terms(sigma) {
+                Some(n) if c[6 + p] > 0.0 => k[p][ax] = n,
+                _ => return None,
+            }
+        }
+    }
+    Some(k)
 }
 
 /// Per-worker power tables of [`eval_lanes`]: `e^{2πi k qx}` for `k = −K..=K` at index
