@@ -22,9 +22,11 @@
 //! and the parity tests): the amplitudes use the Jacobian and σ of the tile's centre (they change
 //! by ≈ 10⁻⁴ relative over 8 px); harmonics whose combined amplitude is below [`TERM_CUT`] are
 //! dropped; the footprint is the GPU kernel's biquadratic per-tile interpolation; the sum is in
-//! f32. Tiles that are not separable (screen border, patterned content that is not locally flat,
-//! tiny σ, no PSF) are computed pixel by pixel by the f64 reference itself, and tiles whose every
-//! reach is off the screen are exactly zero, as on the GPU.
+//! f32. Tiles of smooth content, whose drive is one affine function of the cell index over their
+//! reach (to [`AFFINE_CUT`]), take the harmonics of that affine drive ([`Affine`]). Tiles that are
+//! neither (screen border, content edges and texture, tiny σ, no PSF) are computed pixel by pixel
+//! by the f64 reference itself, except for the pixels whose own reach is flat, and tiles whose
+//! every reach is off the screen are exactly zero, as on the GPU.
 
 use rayon::prelude::*;
 
