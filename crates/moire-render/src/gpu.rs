@@ -33,7 +33,8 @@ use std::sync::Mutex;
 use std::time::Instant;
 
 use crate::errors::RenderError;
-use crate::sensor::{FOURIER_K_MAX, Harmonics, Setup};
+use crate::aperture::{FOURIER_K_MAX, Harmonics};
+use crate::sensor::Setup;
 
 /// Tile side in pixels: one f64 footprint record per tile.
 pub const TILE: u32 = 8;
@@ -801,7 +802,7 @@ impl<'a> Classifier<'a> {
             tm: setup.aperture_px * setup.nodes.first().map_or(0.0, |n| n.0.abs()),
             half: setup.aperture_px / 2.0,
             drive: setup.screen.drive.as_deref(),
-            s_min: (crate::sensor::FOURIER_CUT / (2.0 * std::f64::consts::PI.powi(2))).sqrt()
+            s_min: (crate::aperture::FOURIER_CUT / (2.0 * std::f64::consts::PI.powi(2))).sqrt()
                 / FOURIER_K_MAX as f64,
         }
     }
@@ -1068,8 +1069,8 @@ mod tests {
             ("TILE_STRIDE", TILE_STRIDE as f64),
             ("LIST_STRIDE", LIST_STRIDE as f64),
             ("K_MAX", FOURIER_K_MAX as f64),
-            ("FOURIER_CUT", crate::sensor::FOURIER_CUT),
-            ("REACH", crate::sensor::REACH_SIGMAS),
+            ("FOURIER_CUT", crate::aperture::FOURIER_CUT),
+            ("REACH", crate::aperture::REACH_SIGMAS),
         ];
         for (name, host) in pairs {
             assert_eq!(wgsl(name), host, "{name}: WGSL vs host");

@@ -2,8 +2,8 @@
 //!
 //! A physically based renderer of phone photos of screens, one module per stage in the order
 //! light travels: [`screen`] (subpixel raster, content, brightness) → [`geometry`] (pose,
-//! focused pinhole, distortion) → [`optics`] (PSF, relative illumination) → [`sensor`] (exact
-//! pixel-aperture integral, CFA, [`exposure`]) → [`light`] (PWM × rolling-shutter temporal gain,
+//! focused pinhole, distortion) → [`optics`] (PSF, relative illumination) → [`aperture`] (exact
+//! pixel-aperture integral) → [`sensor`] (CFA, [`exposure`]) → [`light`] (PWM × rolling-shutter temporal gain,
 //! ambient reflection, veiling glare) → [`sensor::Adc`] (PRNU, dark current, shot noise, DSNU,
 //! full well, read noise, ISO gain, ADC) → [`isp`] (black level, WB, demosaic, CCM, tone,
 //! sharpening) → [`jpeg`] → [`output`] (PNG or JPEG, raw PNG, [`dng`], truth JSON, BOP JSON).
@@ -33,6 +33,7 @@
 //! ```
 #![deny(missing_docs)]
 
+pub mod aperture;
 pub mod dng;
 pub mod errors;
 pub mod exposure;

@@ -34,10 +34,10 @@ use crate::errors::RenderError;
 use crate::gpu::{
     CLASS_MARGIN_CELLS, Classifier, TILE, TileClass, lagrange, node_spacing, tile_nodes,
 };
-use crate::sensor::{
-    FOURIER_K_MAX, FastErf, Harmonics, REACH_SIGMAS, Setup, blur_norm, cis_turns, cmul,
-    fourier_terms,
+use crate::aperture::{
+    FOURIER_K_MAX, FastErf, Harmonics, REACH_SIGMAS, blur_norm, cis_turns, cmul, fourier_terms,
 };
+use crate::sensor::Setup;
 
 /// Harmonics whose coefficient (relative radiance, the cell average of full white = 1) is below
 /// this in every filter colour are dropped: a bound far below 1 DN of any catalogue camera

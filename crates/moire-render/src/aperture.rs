@@ -1,0 +1,1002 @@
+//! Stage 4a — the pixel aperture integral: the irradiance blurred by the PSF and integrated
+//! over each pixel's aperture, per primary (the f64 reference of the GPU kernel in
+//! `shaders/integrate.wgsl`; the functions carry the names of their WGSL counterparts).
+//!
+//! **Integration method.** The pixel value is `∫ box(x − x_c) (g ⊛ E)(x) dx`: the irradiance
+//! blurred by the Gaussian PSF `g`, integrated over the pixel's square aperture. Over one pixel
+//! the map from sensor to screen is affine to within 10⁻⁴ px (the Jacobians of the homography
+//! and of the distortion barely change over 1 px), so:
+//! - the PSF, pulled back to the screen, is a Gaussian of covariance `σ² J Jᵀ`; its diagonal
+//!   (exact for any roll and for tilt about one screen axis, a sub-percent approximation of σ
+//!   otherwise) blurs each axis-aligned subpixel rectangle into a product of two erf steps, in
+//!   closed form. Where the drive is one value over every cell the blur reaches (solid
+//!   content away from the screen's border; patterned content where it is locally flat), the
+//!   sum over cells separates per axis into a 1-periodic function with a closed-form Fourier
+//!   series (see [`Harmonics`]), evaluated with a handful of harmonics instead of erf calls;
+//!   where it depends on one cell index only ([`DriveProfile`]) it separates into one axis of
+//!   erf steps times the other axis's raster;
+//! - that blurred raster is smooth (scale σ), so the aperture integral converges fast under an
+//!   `n × n` Gauss–Legendre rule over the box (`render.aperture_nodes = n`, the convergence
+//!   knob; see `docs/physics.md` for the measured convergence);
+//! - without a PSF (`optics.psf = "none"`) the raster is piecewise constant and the aperture
+//!   integral is computed *exactly*: the area of the aperture's parallelogram image clipped
+//!   against each subpixel rectangle.
+
+use moire_model::SubpixelRect;
+use rayon::prelude::*;
+
+use crate::errors::RenderError;
+use crate::sensor::Setup;
+use nalgebra::DMatrix;
+
+impl Setup {
+    /// Box-and-PSF-filtered relative radiance of the three primaries at full-image pixel
+    /// `(x, y)`, and the relative illumination there. `None` when the pixel misses the screen
+    /// plane.
+    pub fn primaries_at(&self, x: u32, y: u32) -> Option<([f64; 3], f64)> {
+        self.primaries_with::<ExactErf>(&Harmonics::new(&self.screen.rects), x, y, false)
+    }
+
+    /// [`Setup::primaries_at`] by the original method, erf steps everywhere (no Fourier path):
+    /// the reference the fast path is tested against.
+    #[doc(hidden)]
+    pub fn primaries_at_erf(&self, x: u32, y: u32) -> Option<([f64; 3], f64)> {
+        self.primaries_with::<ExactErf>(&Harmonics::new(&self.screen.rects), x, y, true)
+    }
+
+    fn primaries_with<E: Erf>(
+        &self,
+        h: &Harmonics,
+        x: u32,
+        y: u32,
+        erf_only: bool,
+    ) -> Option<([f64; 3], f64)> {
+        let fp = self.proj.footprint(x as f64, y as f64)?;
+        let t = self.screen.pitch_mm;
+        let jm = fp.jacobian_mm_per_px;
+        // Cell coordinates run along +X and −Y.
+        let jq = [
+            [jm[(0, 0)] / t, jm[(0, 1)] / t],
+            [-jm[(1, 0)] / t, -jm[(1, 1)] / t],
+        ];
+        let q0 = self.screen.to_cell(fp.point_mm[0], fp.point_mm[1]);
+        let a = self.aperture_px;
+        let mut phases = None;
+        let mut out = [0.0; 3];
+        for (p, value) in out.iter_mut().enumerate() {
+            let rect = self.screen.rects[p];
+            let sigma = self.optics.sigma_px(p, fp.depth_mm);
+            let acc = if sigma > 0.0 {
+                // PSF covariance pulled back to the screen: σ² J Jᵀ (cells²); its diagonal.
+                let sx = sigma * blur_norm(jq[0][0], jq[0][1]);
+                let sy = sigma * blur_norm(jq[1][0], jq[1][1]);
+                if erf_only {
+                    self.general_aperture::<E>(q0, jq, sx, sy, p)
+                } else {
+                    self.psf_aperture::<E>(h, &mut phases, q0, jq, [sx, sy], p)
+                }
+            } else {
+                let area_par = (jq[0][0] * jq[1][1] - jq[0][1] * jq[1][0]).abs() * a * a;
+                self.box_integral(q0, jq, a / 2.0, rect, p) / area_par
+            };
+            *value = acc / rect.area();
+        }
+        Some((out, self.optics.relative_illumination(fp.cos_field)))
+    }
+
+    /// `Σ_nodes w_u w_v · (blurred raster of primary p)(q(u, v))`, the aperture rule with a PSF.
+    ///
+    /// Where the drive is constant over every cell any node's blur reaches (always for solid
+    /// content, up to the screen border), the raster separates: `d · Sx(q_x) · Sy(q_y)` with
+    /// `S(t) = Σ_i step(i + x0, i + x1; t, σ)`. Away from the border that sum is 1-periodic and
+    /// each axis is evaluated from its Fourier series (see [`Harmonics`]); near the border, or
+    /// when σ is so small that more than [`FOURIER_K_MAX`] harmonics would be needed, from the
+    /// erf steps clamped to the screen. Otherwise (patterned content) the erf double sum.
+    fn psf_aperture<E: Erf>(
+        &self,
+        h: &Harmonics,
+        phases: &mut Option<NodePhases>,
+        q0: [f64; 2],
+        jq: [[f64; 2]; 2],
+        s: [f64; 2],
+        p: usize,
+    ) -> f64 {
+        let rect = self.screen.rects[p];
+        let n = self.nodes.len();
+        let a = self.aperture_px;
+        let tm = a * self.nodes[0].0.abs();
+        let lo = [rect.x0, rect.y0];
+        let hi = [rect.x1, rect.y1];
+        let res = self.screen.resolution_px.map(i64::from);
+        // Cells the erf sum of any node can touch, and whether they all lie on the screen.
+        let mut range = [[0i64; 2]; 2];
+        let mut inside = [false; 2];
+        for ax in 0..2 {
+            let b = tm * (jq[ax][0].abs() + jq[ax][1].abs());
+            let reach = REACH_SIGMAS * s[ax];
+            let c0 = (q0[ax] - b - reach - hi[ax]).floor() as i64;
+            let c1 = (q0[ax] + b + reach - lo[ax]).floor() as i64;
+            range[ax] = [c0, c1];
+            inside[ax] = c0 >= 0 && c1 < res[ax];
+        }
+        let drive = match &self.screen.drive {
+            None => Some(self.screen.uniform[p]),
+            Some(v) if inside[0] && inside[1] => local_drive(v, res[0] as usize, range, p),
+            Some(_) => None,
+        };
+        let Some(d) = drive else {
+            let profile = match &self.screen.drive {
+                Some(v) => DriveProfile::of(v, res, range, p),
+                None => None,
+            };
+            return match profile {
+                Some(pr) => self.psf_aperture_profile::<E>(h, phases, q0, jq, s, p, &pr),
+                None => self.general_aperture::<E>(q0, jq, s[0], s[1], p),
+            };
+        };
+        if d == 0.0 {
+            return 0.0;
+        }
+        // Per axis: the Gaussian-damped harmonic amplitudes, or None for the erf steps.
+        let mut coef = [[0.0f64; FOURIER_K_MAX + 1]; 2];
+        let mut terms = [None; 2];
+        for ax in 0..2 {
+            if inside[ax] {
+                terms[ax] = fourier_terms(s[ax]);
+                if let Some(k) = terms[ax] {
+                    damped_amplitudes(&h.amp[p][ax], s[ax], k, &mut coef[ax]);
+                }
+            }
+        }
+        let ph = if terms.iter().any(Option::is_some) {
+            Some(&*phases.get_or_insert_with(|| self.node_phases(q0, jq)))
+        } else {
+            None
+        };
+        // Node-row phase factors of the Fourier axes, e^{2πi (q0 − c)} · e^{2πi jq[ax][1] a t_v}.
+        let mut zv = [[[0.0f64; 2]; MAX_NODES]; 2];
+        if let Some(ph) = ph {
+            for ax in 0..2 {
+                if terms[ax].is_some() {
+                    let z0 = cmul(ph.z[ax], h.rot[p][ax]);
+                    for (zb, &b) in zv[ax].iter_mut().zip(&ph.b[ax]).take(n) {
+                        *zb = cmul(z0, b);
+                    }
+                }
+            }
+        }
+        // Nodes in blocks of BLOCK, row-major (u fastest).
+        let nn = n * n;
+        let mut acc = 0.0;
+        let (mut m0, mut u0, mut v0) = (0, 0, 0);
+        while m0 < nn {
+            let len = (nn - m0).min(BLOCK);
+            // Padding entries: node (0, 0) with weight 0.
+            let mut uv = [(0usize, 0usize); BLOCK];
+            let mut wm = [0.0f64; BLOCK];
+            for (e, wl) in uv.iter_mut().zip(wm.iter_mut()).take(len) {
+                *e = (u0, v0);
+                *wl = self.nodes[u0].1 * self.nodes[v0].1;
+                u0 += 1;
+                if u0 == n {
+                    (u0, v0) = (0, v0 + 1);
+                }
+            }
+            let mut vals = [[0.0f64; BLOCK]; 2];
+            for ax in 0..2 {
+                match (terms[ax], ph) {
+                    (Some(k), Some(ph)) => {
+                        let mut x = [0.0f64; BLOCK];
+                        for (xl, &(u, v)) in x.iter_mut().zip(&uv) {
+                            let (zb, za) = (zv[ax][v], ph.a[ax][u]);
+                            *xl = zb[0] * za[0] - zb[1] * za[1];
+                        }
+                        clenshaw_block(&coef[ax], k, h.width[p][ax], &x, &mut vals[ax]);
+                    }
+                    _ => {
+                        for (val, &(u, v)) in vals[ax].iter_mut().zip(&uv).take(len) {
+                            let (du, dv) = (a * self.nodes[u].0, a * self.nodes[v].0);
+                            let t = q0[ax] + jq[ax][0] * du + jq[ax][1] * dv;
+                            *val = clamped_step_sum::<E>(t, s[ax], lo[ax], hi[ax], res[ax]);
+                        }
+                    }
+                }
+            }
+            for l in 0..BLOCK {
+                acc += wm[l] * vals[0][l] * vals[1][l];
+            }
+            m0 += len;
+        }
+        d as f64 * acc
+    }
+
+    /// [`Setup::psf_aperture`] where the drive over the reach depends on one cell index only
+    /// (`pr`: a column profile near a vertical edge or for a horizontal ramp, a row profile near
+    /// a horizontal edge): the double sum over cells separates into the profile-weighted erf
+    /// steps along that axis times the other axis's raster, from its Fourier series away from
+    /// the screen's border and from its screen-clamped erf steps near it. The same integral as
+    /// the double sum, with one axis's steps instead of two and no product over cells.
+    #[allow(clippy::too_many_arguments)]
+    fn psf_aperture_profile<E: Erf>(
+        &self,
+        h: &Harmonics,
+        phases: &mut Option<NodePhases>,
+        q0: [f64; 2],
+        jq: [[f64; 2]; 2],
+        s: [f64; 2],
+        p: usize,
+        pr: &DriveProfile,
+    ) -> f64 {
+        let rect = self.screen.rects[p];
+        let lo = [rect.x0, rect.y0];
+        let hi = [rect.x1, rect.y1];
+        let res = self.screen.resolution_px.map(i64::from);
+        let a = self.aperture_px;
+        let (va, ot) = (pr.axis, 1 - pr.axis);
+        // The other axis: its harmonics when every cell it reaches is on the screen.
+        let tm = a * self.nodes[0].0.abs();
+        let b = tm * (jq[ot][0].abs() + jq[ot][1].abs());
+        let reach = REACH_SIGMAS * s[ot];
+        let inside = (q0[ot] - b - reach - hi[ot]).floor() as i64 >= 0
+            && ((q0[ot] + b + reach - lo[ot]).floor() as i64) < res[ot];
+        let terms = if inside { fourier_terms(s[ot]) } else { None };
+        let mut coef = [0.0f64; FOURIER_K_MAX + 1];
+        let mut zv = [[0.0f64; 2]; MAX_NODES];
+        let ph = terms.map(|k| {
+            damped_amplitudes(&h.amp[p][ot], s[ot], k, &mut coef);
+            let ph = &*phases.get_or_insert_with(|| self.node_phases(q0, jq));
+            let z0 = cmul(ph.z[ot], h.rot[p][ot]);
+            for (zb, &bb) in zv.iter_mut().zip(&ph.b[ot]).take(self.nodes.len()) {
+                *zb = cmul(z0, bb);
+            }
+            ph
+        });
+        let mut acc = 0.0;
+        for (v, &(tv, wv)) in self.nodes.iter().enumerate() {
+            for (u, &(tu, wu)) in self.nodes.iter().enumerate() {
+                let (du, dv) = (a * tu, a * tv);
+                let t = [
+                    q0[0] + jq[0][0] * du + jq[0][1] * dv,
+                    q0[1] + jq[1][0] * du + jq[1][1] * dv,
+                ];
+                let other = match (terms, ph) {
+                    (Some(k), Some(ph)) => {
+                        let (zb, za) = (zv[v], ph.a[ot][u]);
+                        clenshaw_one(&coef, k, h.width[p][ot], zb[0] * za[0] - zb[1] * za[1])
+                    }
+                    _ => clamped_step_sum::<E>(t[ot], s[ot], lo[ot], hi[ot], res[ot]),
+                };
+                if other == 0.0 {
+                    continue;
+                }
+                let (tt, ss) = (t[va], s[va]);
+                let reach = REACH_SIGMAS * ss;
+                let c0 = ((tt - reach - hi[va]).floor() as i64).max(pr.first);
+                let c1 = ((tt + reach - lo[va]).floor() as i64).min(pr.first + pr.len as i64 - 1);
+                let mut along = 0.0;
+                for c in c0..=c1 {
+                    let dv = pr.values[(c - pr.first) as usize];
+                    if dv != 0.0 {
+                        along += dv * step::<E>(c as f64 + lo[va], c as f64 + hi[va], tt, ss);
+                    }
+                }
+                acc += wu * wv * along * other;
+            }
+        }
+        acc
+    }
+
+    /// The per-pixel phase factors shared by every primary of the Fourier path.
+    fn node_phases(&self, q0: [f64; 2], jq: [[f64; 2]; 2]) -> NodePhases {
+        let n = self.nodes.len();
+        let a = self.aperture_px;
+        let mut ph = NodePhases {
+            z: [cis_turns(q0[0]), cis_turns(q0[1])],
+            a: [[[0.0; 2]; MAX_NODES]; 2],
+            b: [[[0.0; 2]; MAX_NODES]; 2],
+        };
+        // The nodes are symmetric about 0: the mirrored node's factor is the conjugate.
+        for u in 0..n.div_ceil(2) {
+            let t = a * self.nodes[u].0;
+            for (ax, row) in jq.iter().enumerate() {
+                let fa = cis_turns(row[0] * t);
+                let fb = cis_turns(row[1] * t);
+                ph.a[ax][u] = fa;
+                ph.b[ax][u] = fb;
+                ph.a[ax][n - 1 - u] = [fa[0], -fa[1]];
+                ph.b[ax][n - 1 - u] = [fb[0], -fb[1]];
+            }
+        }
+        ph
+    }
+
+    /// The aperture rule over the erf-blurred raster, node by node (the original method; any
+    /// content).
+    fn general_aperture<E: Erf>(
+        &self,
+        q0: [f64; 2],
+        jq: [[f64; 2]; 2],
+        sx: f64,
+        sy: f64,
+        p: usize,
+    ) -> f64 {
+        let rect = self.screen.rects[p];
+        let a = self.aperture_px;
+        let mut acc = 0.0;
+        for &(v, wv) in &self.nodes {
+            for &(u, wu) in &self.nodes {
+                let (du, dv) = (a * u, a * v);
+                let q = [
+                    q0[0] + jq[0][0] * du + jq[0][1] * dv,
+                    q0[1] + jq[1][0] * du + jq[1][1] * dv,
+                ];
+                acc += wu * wv * self.blurred_raster::<E>(q, sx, sy, rect, p);
+            }
+        }
+        acc
+    }
+
+    /// Radiance of primary `p` at cell point `q` after a Gaussian blur of σ = (`sx`, `sy`)
+    /// cells: each axis-aligned subpixel rectangle blurs to a product of two erf steps.
+    fn blurred_raster<E: Erf>(
+        &self,
+        q: [f64; 2],
+        sx: f64,
+        sy: f64,
+        rect: SubpixelRect,
+        p: usize,
+    ) -> f64 {
+        let [w, h] = self.screen.resolution_px.map(i64::from);
+        let Some(drive) = &self.screen.drive else {
+            // Uniform drive: the double sum separates, except at the screen's border.
+            return self.screen.uniform[p] as f64
+                * clamped_step_sum::<E>(q[0], sx, rect.x0, rect.x1, w)
+                * clamped_step_sum::<E>(q[1], sy, rect.y0, rect.y1, h);
+        };
+        // Beyond 6σ the erf tails are below 1e-9.
+        let reach_x = REACH_SIGMAS * sx;
+        let reach_y = REACH_SIGMAS * sy;
+        // Off-screen cells have zero drive: clamp the ranges.
+        let i0 = ((q[0] - reach_x - rect.x1).floor() as i64).max(0);
+        let i1 = ((q[0] + reach_x - rect.x0).floor() as i64).min(w - 1);
+        let j0 = ((q[1] - reach_y - rect.y1).floor() as i64).max(0);
+        let j1 = ((q[1] + reach_y - rect.y0).floor() as i64).min(h - 1);
+        if i1 < i0 || j1 < j0 {
+            return 0.0;
+        }
+        let nx = (i1 - i0 + 1) as usize;
+        let mut stack = [0.0f64; 64];
+        let mut heap = Vec::new();
+        let hxs: &mut [f64] = if nx <= stack.len() {
+            &mut stack[..nx]
+        } else {
+            heap.resize(nx, 0.0);
+            &mut heap
+        };
+        for (k, hx) in hxs.iter_mut().enumerate() {
+            let i = i0 + k as i64;
+            *hx = step::<E>(i as f64 + rect.x0, i as f64 + rect.x1, q[0], sx);
+        }
+        let mut acc = 0.0;
+        for j in j0..=j1 {
+            let vy = step::<E>(j as f64 + rect.y0, j as f64 + rect.y1, q[1], sy);
+            if vy == 0.0 {
+                continue;
+            }
+            let row = &drive[(j * w + i0) as usize..][..nx];
+            for (d, hx) in row.iter().zip(hxs.iter()) {
+                let d = d[p] as f64;
+                if d != 0.0 {
+                    acc += d * hx * vy;
+                }
+            }
+        }
+        acc
+    }
+
+    /// `Σ_cells drive · area(parallelogram ∩ subpixel)` for a box of half side `half` px centred
+    /// at cell coordinates `c`.
+    fn box_integral(
+        &self,
+        c: [f64; 2],
+        jq: [[f64; 2]; 2],
+        half: f64,
+        rect: SubpixelRect,
+        p: usize,
+    ) -> f64 {
+        // Local origin at the containing cell keeps the clipping arithmetic small.
+        let (ox, oy) = (c[0].floor(), c[1].floor());
+        let (lx, ly) = (c[0] - ox, c[1] - oy);
+        let ex = [jq[0][0] * half, jq[1][0] * half];
+        let ey = [jq[0][1] * half, jq[1][1] * half];
+        let quad = [
+            [lx - ex[0] - ey[0], ly - ex[1] - ey[1]],
+            [lx + ex[0] - ey[0], ly + ex[1] - ey[1]],
+            [lx + ex[0] + ey[0], ly + ex[1] + ey[1]],
+            [lx - ex[0] + ey[0], ly - ex[1] + ey[1]],
+        ];
+        let rx = ex[0].abs() + ey[0].abs();
+        let ry = ex[1].abs() + ey[1].abs();
+        let (i0, i1) = ((lx - rx).floor() as i64, (lx + rx).floor() as i64);
+        let (j0, j1) = ((ly - ry).floor() as i64, (ly + ry).floor() as i64);
+        let mut acc = 0.0;
+        for j in j0..=j1 {
+            for i in i0..=i1 {
+                let drive = self.screen.drive_at(ox as i64 + i, oy as i64 + j)[p] as f64;
+                if drive == 0.0 {
+                    continue;
+                }
+                let (x0, x1) = (i as f64 + rect.x0, i as f64 + rect.x1);
+                let (y0, y1) = (j as f64 + rect.y0, j as f64 + rect.y1);
+                if x1 <= lx - rx || x0 >= lx + rx || y1 <= ly - ry || y0 >= ly + ry {
+                    continue;
+                }
+                acc += drive * clip_area(&quad, x0, y0, x1, y1);
+            }
+        }
+        acc
+    }
+
+    /// Expected photo-electrons of every pixel of the window (row-major), before clipping and
+    /// noise: the CPU reference of the GPU kernel.
+    ///
+    /// # Errors
+    /// [`RenderError::NotInView`] when a pixel misses the screen plane.
+    pub fn expected_electrons_cpu(&self) -> Result<Vec<f32>, RenderError> {
+        let [x0, y0, w, h] = self.window_px;
+        let harmonics = Harmonics::new(&self.screen.rects);
+        let mut out = vec![0.0f32; w as usize * h as usize];
+        out.par_chunks_mut(w as usize)
+            .enumerate()
+            .try_for_each(|(r, row)| {
+                let y = y0 + r as u32;
+                for (i, v) in row.iter_mut().enumerate() {
+                    let x = x0 + i as u32;
+                    *v = self
+                        .pixel_electrons(&harmonics, x, y)
+                        .ok_or(RenderError::NotInView { x, y })?;
+                }
+                Ok(())
+            })?;
+        Ok(out)
+    }
+
+    /// Expected photo-electrons of full-image pixel `(x, y)` by the reference method; `None`
+    /// when it misses the screen plane.
+    pub(crate) fn pixel_electrons(&self, harmonics: &Harmonics, x: u32, y: u32) -> Option<f32> {
+        self.pixel_electrons_with::<ExactErf>(harmonics, x, y)
+    }
+
+    /// [`Setup::pixel_electrons`] with the erf steps evaluated by `E`.
+    pub(crate) fn pixel_electrons_with<E: Erf>(
+        &self,
+        harmonics: &Harmonics,
+        x: u32,
+        y: u32,
+    ) -> Option<f32> {
+        let (prim, ri) = self.primaries_with::<E>(harmonics, x, y, false)?;
+        let m = self.crosstalk[self.color_at(x, y)];
+        let s = m[0] * prim[0] + m[1] * prim[1] + m[2] * prim[2];
+        Some((self.electrons_per_unit * ri * s) as f32)
+    }
+}
+
+/// Gauss–Legendre nodes and weights on `[−½, ½]`, weights summing to 1 (Golub–Welsch).
+pub fn gauss_legendre(n: usize) -> Vec<(f64, f64)> {
+    let n = n.max(1);
+    let mut j = DMatrix::<f64>::zeros(n, n);
+    for k in 1..n {
+        let b = k as f64 / ((4 * k * k - 1) as f64).sqrt();
+        j[(k - 1, k)] = b;
+        j[(k, k - 1)] = b;
+    }
+    let eig = j.symmetric_eigen();
+    let mut nodes: Vec<(f64, f64)> = (0..n)
+        .map(|i| (eig.eigenvalues[i] / 2.0, eig.eigenvectors[(0, i)].powi(2)))
+        .collect();
+    nodes.sort_by(|a, b| a.0.total_cmp(&b.0));
+    // Symmetrise against round-off so a symmetric pixel stays exactly symmetric.
+    for i in 0..n / 2 {
+        let (t, w) = (
+            (nodes[n - 1 - i].0 - nodes[i].0) / 2.0,
+            (nodes[i].1 + nodes[n - 1 - i].1) / 2.0,
+        );
+        nodes[i] = (-t, w);
+        nodes[n - 1 - i] = (t, w);
+    }
+    if n % 2 == 1 {
+        nodes[n / 2].0 = 0.0;
+    }
+    let total: f64 = nodes.iter().map(|x| x.1).sum();
+    nodes.iter().map(|&(t, w)| (t, w / total)).collect()
+}
+
+/// Erf steps beyond this many σ are dropped (tails below 1e-9).
+pub(crate) const REACH_SIGMAS: f64 = 6.0;
+/// Highest harmonic the Fourier path evaluates; a blur that would need more (σ below
+/// ≈ 0.043 cell) uses the erf steps instead.
+pub const FOURIER_K_MAX: usize = 24;
+/// Harmonics whose Gaussian factor `exp(−2π²σ²k²)` is below `exp(−FOURIER_CUT)` ≈ 1e-9 are
+/// dropped.
+pub const FOURIER_CUT: f64 = 20.7;
+/// Largest number of Gauss–Legendre nodes per axis (`render.aperture_nodes` ≤ 16).
+const MAX_NODES: usize = 16;
+/// Aperture nodes evaluated together by the Fourier path.
+const BLOCK: usize = 16;
+
+/// Per-render constants of the Fourier path of the blurred raster.
+///
+/// Away from the screen's border the uniform-content raster along one axis is the 1-periodic
+/// `S(t) = Σ_i step(i + x0, i + x1; t, σ)` (a box of width `w = x1 − x0` centred at `c`, repeated
+/// every cell, blurred by a Gaussian of σ cells), whose Fourier series is, in closed form,
+/// `S(t) = w + Σ_{k≥1} (2 sin(πkw)/(πk)) · exp(−2π²σ²k²) · cos(2πk(t − c))`.
+#[derive(Debug, Clone)]
+pub struct Harmonics {
+    /// Per primary and axis (x, y): `2 sin(πkw)/(πk)` at index `k` (index 0 unused).
+    pub amp: [[[f64; FOURIER_K_MAX + 1]; 2]; 3],
+    /// Per primary and axis: the subpixel width `w` (cells).
+    pub width: [[f64; 2]; 3],
+    /// Per primary and axis: `e^{−2πi c}` as `[cos, sin]`, `c` the subpixel centre (cells).
+    pub rot: [[[f64; 2]; 2]; 3],
+}
+
+impl Harmonics {
+    /// The constants of the three subpixel rectangles.
+    pub fn new(rects: &[SubpixelRect; 3]) -> Harmonics {
+        let mut h = Harmonics {
+            amp: [[[0.0; FOURIER_K_MAX + 1]; 2]; 3],
+            width: [[0.0; 2]; 3],
+            rot: [[[0.0; 2]; 2]; 3],
+        };
+        for (p, r) in rects.iter().enumerate() {
+            for (ax, (lo, hi)) in [(r.x0, r.x1), (r.y0, r.y1)].into_iter().enumerate() {
+                let w = hi - lo;
+                h.width[p][ax] = w;
+                let z = cis_turns(-0.5 * (lo + hi));
+                h.rot[p][ax] = z;
+                for k in 1..=FOURIER_K_MAX {
+                    let pk = std::f64::consts::PI * k as f64;
+                    h.amp[p][ax][k] = 2.0 * (pk * w).sin() / pk;
+                }
+            }
+        }
+        h
+    }
+}
+
+/// Per-pixel phase factors of the Fourier path, shared by the three primaries: per axis
+/// `e^{2πi q0}` and, per node offset `a t`, `e^{2πi J[ax][0] a t}` (`a`) and
+/// `e^{2πi J[ax][1] a t}` (`b`), so that the phase at node `(u, v)` is `z · a[u] · b[v]`.
+struct NodePhases {
+    z: [[f64; 2]; 2],
+    a: [[[f64; 2]; MAX_NODES]; 2],
+    b: [[[f64; 2]; MAX_NODES]; 2],
+}
+
+/// `e^{2πi x}` as `[cos, sin]`, reduced to one turn first.
+#[inline]
+pub(crate) fn cis_turns(x: f64) -> [f64; 2] {
+    let (s, c) = (std::f64::consts::TAU * (x - x.round())).sin_cos();
+    [c, s]
+}
+
+#[inline]
+pub(crate) fn cmul(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
+    [a[0] * b[0] - a[1] * b[1], a[0] * b[1] + a[1] * b[0]]
+}
+
+/// Length of a Jacobian row (cells/px): the factor that pulls the PSF's σ back to the screen
+/// along that axis (the diagonal of σ² J Jᵀ). Every backend computes it with this expression,
+/// so they decide the harmonic count alike.
+#[inline]
+pub(crate) fn blur_norm(a: f64, b: f64) -> f64 {
+    (a.powi(2) + b.powi(2)).sqrt()
+}
+
+/// Number of harmonics of the Fourier path for a blur of `s` cells, `None` when more than
+/// [`FOURIER_K_MAX`] would be needed.
+#[inline]
+pub(crate) fn fourier_terms(s: f64) -> Option<usize> {
+    let beta = 2.0 * std::f64::consts::PI.powi(2) * s * s;
+    let k = (FOURIER_CUT / beta).sqrt();
+    (k <= FOURIER_K_MAX as f64).then_some(k as usize)
+}
+
+/// `amp[k] · exp(−2π²s²k²)` for `k = 1..=terms` (one exp, then the ratio recurrence).
+#[inline]
+fn damped_amplitudes(amp: &[f64; FOURIER_K_MAX + 1], s: f64, terms: usize, out: &mut [f64]) {
+    let beta = 2.0 * std::f64::consts::PI.powi(2) * s * s;
+    let e = (-beta).exp();
+    let e2 = e * e;
+    let (mut g, mut r) = (1.0, e);
+    for k in 1..=terms {
+        g *= r;
+        r *= e2;
+        out[k] = amp[k] * g;
+    }
+}
+
+/// `out[l] = w + Σ_{k=1..terms} coef[k] T_k(x[l])` (Clenshaw), with `x = cos θ`.
+#[inline]
+fn clenshaw_block(
+    coef: &[f64; FOURIER_K_MAX + 1],
+    terms: usize,
+    w: f64,
+    x: &[f64; BLOCK],
+    out: &mut [f64; BLOCK],
+) {
+    let mut b1 = [0.0f64; BLOCK];
+    let mut b2 = [0.0f64; BLOCK];
+    let x2 = x.map(|v| 2.0 * v);
+    for &c in coef[1..=terms].iter().rev() {
+        for l in 0..BLOCK {
+            let b0 = c + x2[l] * b1[l] - b2[l];
+            b2[l] = b1[l];
+            b1[l] = b0;
+        }
+    }
+    for l in 0..BLOCK {
+        out[l] = w + x[l] * b1[l] - b2[l];
+    }
+}
+
+/// [`clenshaw_block`] of one value (the same arithmetic per value).
+#[inline]
+fn clenshaw_one(coef: &[f64; FOURIER_K_MAX + 1], terms: usize, w: f64, x: f64) -> f64 {
+    let (mut b1, mut b2) = (0.0f64, 0.0f64);
+    for &c in coef[1..=terms].iter().rev() {
+        let b0 = c + 2.0 * x * b1 - b2;
+        b2 = b1;
+        b1 = b0;
+    }
+    w + x * b1 - b2
+}
+
+/// An implementation of the error function for the erf steps.
+pub(crate) trait Erf {
+    fn erf(x: f64) -> f64;
+}
+
+/// The reference's erf (libm, correctly rounded to within an ulp or so).
+pub(crate) struct ExactErf;
+
+impl Erf for ExactErf {
+    #[inline]
+    fn erf(x: f64) -> f64 {
+        libm::erf(x)
+    }
+}
+
+/// Abramowitz & Stegun 7.1.26 (|error| ≤ 1.5·10⁻⁷), the GPU kernel's erf: a few times cheaper
+/// than libm's, for the fast backend's screen-border pixels.
+pub(crate) struct FastErf;
+
+impl Erf for FastErf {
+    #[inline]
+    fn erf(x: f64) -> f64 {
+        let z = x.abs();
+        let t = 1.0 / (1.0 + 0.327_591_1 * z);
+        let poly = t
+            * (0.254_829_592
+                + t * (-0.284_496_736
+                    + t * (1.421_413_741 + t * (-1.453_152_027 + t * 1.061_405_429))));
+        let r = 1.0 - poly * (-z * z).exp();
+        if x >= 0.0 { r } else { -r }
+    }
+}
+
+/// Gaussian-blurred box `[lo, hi]` at `t`: `½ (erf((hi − t)/(√2 s)) − erf((lo − t)/(√2 s)))`.
+#[inline]
+fn step<E: Erf>(lo: f64, hi: f64, t: f64, s: f64) -> f64 {
+    let k = std::f64::consts::FRAC_1_SQRT_2 / s;
+    0.5 * (E::erf((hi - t) * k) - E::erf((lo - t) * k))
+}
+
+/// `Σ_i step(i + lo, i + hi; t, s)` over the cells `0 ≤ i < n` within reach (the screen's
+/// cells along one axis).
+#[inline]
+fn clamped_step_sum<E: Erf>(t: f64, s: f64, lo: f64, hi: f64, n: i64) -> f64 {
+    let reach = REACH_SIGMAS * s;
+    let i0 = ((t - reach - hi).floor() as i64).max(0);
+    let i1 = ((t + reach - lo).floor() as i64).min(n - 1);
+    (i0..=i1)
+        .map(|i| step::<E>(i as f64 + lo, i as f64 + hi, t, s))
+        .sum()
+}
+
+/// The drive of primary `p` when it is the same over every cell of `range` (all on screen).
+fn local_drive(drive: &[[f32; 3]], w: usize, range: [[i64; 2]; 2], p: usize) -> Option<f32> {
+    let [[i0, i1], [j0, j1]] = range.map(|r| r.map(|c| c as usize));
+    let d = drive[j0 * w + i0][p];
+    for j in j0..=j1 {
+        if drive[j * w + i0..=j * w + i1].iter().any(|c| c[p] != d) {
+            return None;
+        }
+    }
+    Some(d)
+}
+
+/// The drive of one primary over a pixel's reach when it depends on one cell index only: the
+/// axis it varies along (0: columns, 1: rows), the first cell (on the screen) and the values
+/// (cells off the screen have zero drive and are left out).
+pub(crate) struct DriveProfile {
+    axis: usize,
+    first: i64,
+    len: usize,
+    values: [f64; DriveProfile::MAX],
+}
+
+impl DriveProfile {
+    /// Longest profile kept (cells): longer reaches take the double sum.
+    const MAX: usize = 64;
+
+    /// The profile of `range` (clipped to the screen), when every column (or else every row)
+    /// of it holds one drive value.
+    fn of(drive: &[[f32; 3]], res: [i64; 2], range: [[i64; 2]; 2], p: usize) -> Option<Self> {
+        let [[i0, i1], [j0, j1]] = range;
+        let (i0, i1, j0, j1) = (i0.max(0), i1.min(res[0] - 1), j0.max(0), j1.min(res[1] - 1));
+        if i1 < i0 || j1 < j0 {
+            return None;
+        }
+        let w = res[0];
+        let at = |i: i64, j: i64| drive[(j * w + i) as usize][p];
+        for axis in 0..2 {
+            let (a0, a1, b0, b1) = if axis == 0 {
+                (i0, i1, j0, j1)
+            } else {
+                (j0, j1, i0, i1)
+            };
+            let len = (a1 - a0 + 1) as usize;
+            if len > Self::MAX {
+                continue;
+            }
+            let mut values = [0.0f64; Self::MAX];
+            let cell = |a: i64, b: i64| if axis == 0 { at(a, b) } else { at(b, a) };
+            let uniform = (a0..=a1).all(|a| {
+                let v = cell(a, b0);
+                values[(a - a0) as usize] = v as f64;
+                (b0..=b1).all(|b| cell(a, b) == v)
+            });
+            if uniform {
+                return Some(DriveProfile {
+                    axis,
+                    first: a0,
+                    len,
+                    values,
+                });
+            }
+        }
+        None
+    }
+}
+
+/// Area of a convex quadrilateral ∩ the axis-aligned rectangle `[x0, x1] × [y0, y1]`
+/// (Sutherland–Hodgman clipping, then the shoelace formula).
+pub fn clip_area(quad: &[[f64; 2]; 4], x0: f64, y0: f64, x1: f64, y1: f64) -> f64 {
+    let mut a = [[0.0; 2]; 8];
+    let mut b = [[0.0; 2]; 8];
+    a[..4].copy_from_slice(quad);
+    let mut n = 4;
+    // (axis, bound, keep-below?)
+    for (axis, bound, below) in [
+        (0usize, x0, false),
+        (0, x1, true),
+        (1, y0, false),
+        (1, y1, true),
+    ] {
+        let inside = |p: &[f64; 2]| {
+            if below {
+                p[axis] <= bound
+            } else {
+                p[axis] >= bound
+            }
+        };
+        let mut m = 0;
+        for k in 0..n {
+            let cur = a[k];
+            let prev = a[(k + n - 1) % n];
+            let (ci, pi) = (inside(&cur), inside(&prev));
+            if ci != pi {
+                let t = (bound - prev[axis]) / (cur[axis] - prev[axis]);
+                b[m] = [
+                    prev[0] + t * (cur[0] - prev[0]),
+                    prev[1] + t * (cur[1] - prev[1]),
+                ];
+                b[m][axis] = bound;
+                m += 1;
+            }
+            if ci {
+                b[m] = cur;
+                m += 1;
+            }
+        }
+        n = m;
+        if n == 0 {
+            return 0.0;
+        }
+        std::mem::swap(&mut a, &mut b);
+    }
+    let mut s = 0.0;
+    for k in 0..n {
+        let (p, q) = (a[k], a[(k + 1) % n]);
+        s += p[0] * q[1] - q[0] * p[1];
+    }
+    (s / 2.0).abs()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn clip_area_of_unit_square_pieces() {
+        let sq = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]];
+        assert!((clip_area(&sq, -1.0, -1.0, 2.0, 2.0) - 1.0).abs() < 1e-15);
+        assert!((clip_area(&sq, 0.25, 0.0, 0.75, 0.5) - 0.25).abs() < 1e-15);
+        assert_eq!(clip_area(&sq, 2.0, 2.0, 3.0, 3.0), 0.0);
+        // A diamond of area 2 centred at (1, 1): the right half of [0,2]x[0,2] holds half of it.
+        let d = [[1.0, 0.0], [2.0, 1.0], [1.0, 2.0], [0.0, 1.0]];
+        assert!((clip_area(&d, 1.0, 0.0, 2.0, 2.0) - 1.0).abs() < 1e-15);
+        assert!((clip_area(&d, 0.0, 0.0, 1.0, 1.0) - 0.5).abs() < 1e-15);
+    }
+
+    #[test]
+    fn gauss_legendre_integrates_polynomials_exactly() {
+        for n in 1..10 {
+            let q = gauss_legendre(n);
+            for p in 0..(2 * n as i32) {
+                // ∫_{−½}^{½} t^p dt.
+                let exact = if p % 2 == 1 {
+                    0.0
+                } else {
+                    2.0 * 0.5f64.powi(p + 1) / (p + 1) as f64
+                };
+                let got: f64 = q.iter().map(|&(t, w)| w * t.powi(p)).sum();
+                assert!((got - exact).abs() < 1e-13, "n={n} p={p}: {got} vs {exact}");
+            }
+        }
+    }
+
+    /// The closed-form Fourier series of the periodic blurred subpixel row (as the fast path
+    /// evaluates it: damped amplitudes, Clenshaw on cos 2π(t − c)) equals the erf sum away from
+    /// the border, for σ from the smallest the Fourier path takes to several cells.
+    #[test]
+    fn fourier_series_matches_erf_steps() {
+        let rects = [
+            (0.0333, 0.3, 0.06, 0.94),
+            (0.4, 0.6, 0.0, 1.0),
+            (0.7, 0.9667, 0.2, 0.5),
+        ]
+        .map(|(x0, x1, y0, y1)| SubpixelRect {
+            primary: 0,
+            x0,
+            y0,
+            x1,
+            y1,
+        });
+        let h = Harmonics::new(&rects);
+        let mut worst = 0.0f64;
+        for s in [0.045, 0.07, 0.12, 0.173, 0.3, 0.6, 1.5, 4.0] {
+            let k = fourier_terms(s).expect("within the Fourier path");
+            for (p, r) in rects.iter().enumerate() {
+                for (ax, (lo, hi)) in [(r.x0, r.x1), (r.y0, r.y1)].into_iter().enumerate() {
+                    let mut coef = [0.0; FOURIER_K_MAX + 1];
+                    damped_amplitudes(&h.amp[p][ax], s, k, &mut coef);
+                    let mut x = [0.0; BLOCK];
+                    let mut ts = [0.0; BLOCK];
+                    for (l, (xl, tl)) in x.iter_mut().zip(ts.iter_mut()).enumerate() {
+                        *tl = 500.0 + 0.0617 * l as f64 + 0.37 * s;
+                        let z = cmul(cis_turns(*tl), h.rot[p][ax]);
+                        *xl = z[0];
+                    }
+                    let mut out = [0.0; BLOCK];
+                    clenshaw_block(&coef, k, h.width[p][ax], &x, &mut out);
+                    for (t, f) in ts.iter().zip(out) {
+                        let e = clamped_step_sum::<ExactErf>(*t, s, lo, hi, 1000);
+                        worst = worst.max((f - e).abs());
+                    }
+                }
+            }
+        }
+        eprintln!("Fourier vs erf sum: max |Δ| {worst:.2e}");
+        assert!(worst < 1e-8, "{worst}");
+        // Tiny blurs go to the erf steps.
+        assert!(fourier_terms(0.03).is_none());
+    }
+
+    fn scene_setup(text: &str, extra: &[&str]) -> Setup {
+        let ov: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+        let scene =
+            moire_model::Scene::from_toml(text, "inline.toml", std::path::Path::new("."), &ov)
+                .expect("scene");
+        Setup::new(&scene).expect("setup")
+    }
+
+    /// Expected electrons of `(x, y)` by the fast path and by the erf-only reference, in full
+    /// wells.
+    fn both_paths(s: &Setup, x: u32, y: u32) -> Option<(f64, f64)> {
+        let e = |(prim, ri): ([f64; 3], f64)| {
+            let m = s.crosstalk[s.color_at(x, y)];
+            s.electrons_per_unit * ri * (m[0] * prim[0] + m[1] * prim[1] + m[2] * prim[2])
+                / s.full_well_e
+        };
+        Some((e(s.primaries_at(x, y)?), e(s.primaries_at_erf(x, y)?)))
+    }
+
+    /// The Fourier fast path agrees with the original erf path to ≤ 1e-7 of full well (RMS and
+    /// max), on a grid over the default scene's frame, on the pixels along the screen's border
+    /// (where the erf fallback takes over), on a tilted defocused pose, and for patterned
+    /// content (locally uniform cells take the fast path).
+    #[test]
+    fn fourier_path_matches_erf_path() {
+        let default = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../scenes/default.toml"
+        ))
+        .expect("default scene");
+        let near = "seed = 1\n[screen]\nid = \"S1\"\n[camera]\nid = \"C1\"\n[pose]\ndistance_mm = 260.0\nyaw_deg = 20.0\npitch_deg = -12.0\nroll_deg = 30.0\n";
+        let checker = "seed = 1\n[screen]\nid = \"S2\"\ncontent = \"checkerboard:8\"\n[camera]\nid = \"C2\"\n[pose]\ndistance_mm = 300.0\nroll_deg = 4.0\n";
+        for (name, text, extra) in [
+            ("default", default.as_str(), vec![]),
+            (
+                "default, 5 nodes",
+                default.as_str(),
+                vec!["render.aperture_nodes=5"],
+            ),
+            ("near, tilted", near, vec![]),
+            ("checkerboard", checker, vec![]),
+            ("gradient", default.as_str(), vec!["screen.content=\"gradient\""]),
+            (
+                "stripes, rolled",
+                checker,
+                vec!["screen.content=\"stripes_h:3\"", "pose.roll_deg=31.0"],
+            ),
+        ] {
+            let s = scene_setup(text, &extra);
+            let [w, h] = s.screen.resolution_px;
+            let t = s.screen.pitch_mm;
+            let (iw, ih) = (s.window_px[2], s.window_px[3]);
+            let mut pixels: Vec<(u32, u32)> = (0..24)
+                .flat_map(|j| (0..24).map(move |i| (i * (iw - 1) / 23, j * (ih - 1) / 23)))
+                .collect();
+            // Pixels around the projected screen border.
+            let (hw, hh) = (w as f64 * t / 2.0, h as f64 * t / 2.0);
+            for k in 0..=40 {
+                let f = k as f64 / 40.0;
+                for pt in [
+                    [-hw + 2.0 * hw * f, hh],
+                    [-hw + 2.0 * hw * f, -hh],
+                    [-hw, -hh + 2.0 * hh * f],
+                    [hw, -hh + 2.0 * hh * f],
+                ] {
+                    let Some([px, py]) = s.proj.project(nalgebra::Vector3::new(pt[0], pt[1], 0.0))
+                    else {
+                        continue;
+                    };
+                    for d in -3..=3 {
+                        let (x, y) = (px.round() as i64 + d, py.round() as i64 + d / 2);
+                        if x >= 0 && y >= 0 && x < iw as i64 && y < ih as i64 {
+                            pixels.push((x as u32, y as u32));
+                        }
+                    }
+                }
+            }
+            let (mut ss, mut max, mut n) = (0.0f64, 0.0f64, 0usize);
+            for &(x, y) in &pixels {
+                if let Some((fast, erf)) = both_paths(&s, x, y) {
+                    let d = fast - erf;
+                    ss += d * d;
+                    max = max.max(d.abs());
+                    n += 1;
+                }
+            }
+            let rms = (ss / n.max(1) as f64).sqrt();
+            eprintln!("{name}: {n} pixels, fast vs erf max {max:.2e} RMS {rms:.2e} of full well");
+            assert!(n > 500, "{name}: only {n} pixels in view");
+            assert!(
+                rms <= 1e-7 && max <= 1e-7,
+                "{name}: max {max:e}, RMS {rms:e}"
+            );
+        }
+    }
+}
