@@ -130,7 +130,7 @@ impl Setup {
                 None => None,
             };
             return match profile {
-                Some(pr) => self.psf_aperture_profile::<E>(h, phases, q0, jq, s, p, &pr),
+                Some(pr) => self.psf_aperture_profile::<E>(h, phases, q0, jq, s, p, &pr, inside),
                 None => self.general_aperture::<E>(q0, jq, s[0], s[1], p),
             };
         };
@@ -158,10 +158,7 @@ impl Setup {
         if let Some(ph) = ph {
             for ax in 0..2 {
                 if terms[ax].is_some() {
-                    let z0 = cmul(ph.z[ax], h.rot[p][ax]);
-                    for (zb, &b) in zv[ax].iter_mut().zip(&ph.b[ax]).take(n) {
-                        *zb = cmul(z0, b);
-                    }
+                    zv[ax] = ph.row_factors(h, p, ax, n);
                 }
             }
         }
@@ -226,6 +223,7 @@ impl Setup {
         s: [f64; 2],
         p: usize,
         pr: &DriveProfile,
+        inside: [bool; 2],
     ) -> f64 {
         let rect = self.screen.rects[p];
         let lo = [rect.x0, rect.y0];
@@ -234,21 +232,17 @@ impl Setup {
         let a = self.aperture_px;
         let (va, ot) = (pr.axis, 1 - pr.axis);
         // The other axis: its harmonics when every cell it reaches is on the screen.
-        let tm = a * self.nodes[0].0.abs();
-        let b = tm * (jq[ot][0].abs() + jq[ot][1].abs());
-        let reach = REACH_SIGMAS * s[ot];
-        let inside = (q0[ot] - b - reach - hi[ot]).floor() as i64 >= 0
-            && ((q0[ot] + b + reach - lo[ot]).floor() as i64) < res[ot];
-        let terms = if inside { fourier_terms(s[ot]) } else { None };
+        let terms = if inside[ot] {
+            fourier_terms(s[ot])
+        } else {
+            None
+        };
         let mut coef = [0.0f64; FOURIER_K_MAX + 1];
         let mut zv = [[0.0f64; 2]; MAX_NODES];
         let ph = terms.map(|k| {
             damped_amplitudes(&h.amp[p][ot], s[ot], k, &mut coef);
             let ph = &*phases.get_or_insert_with(|| self.node_phases(q0, jq));
-            let z0 = cmul(ph.z[ot], h.rot[p][ot]);
-            for (zb, &bb) in zv.iter_mut().zip(&ph.b[ot]).take(self.nodes.len()) {
-                *zb = cmul(z0, bb);
-            }
+            zv = ph.row_factors(h, p, ot, self.nodes.len());
             ph
         });
         let mut acc = 0.0;
@@ -571,6 +565,19 @@ struct NodePhases {
     z: [[f64; 2]; 2],
     a: [[[f64; 2]; MAX_NODES]; 2],
     b: [[[f64; 2]; MAX_NODES]; 2],
+}
+
+impl NodePhases {
+    /// Per node row `v` of primary `p`'s Fourier axis `ax`: `e^{2πi (q0 − c)} · b[v]` (`c` the
+    /// subpixel centre), the factor the node's column factor `a[u]` completes.
+    fn row_factors(&self, h: &Harmonics, p: usize, ax: usize, n: usize) -> [[f64; 2]; MAX_NODES] {
+        let mut zv = [[0.0f64; 2]; MAX_NODES];
+        let z0 = cmul(self.z[ax], h.rot[p][ax]);
+        for (zb, &b) in zv.iter_mut().zip(&self.b[ax]).take(n) {
+            *zb = cmul(z0, b);
+        }
+        zv
+    }
 }
 
 /// `e^{2πi x}` as `[cos, sin]`, reduced to one turn first.
@@ -945,7 +952,11 @@ mod tests {
             ),
             ("near, tilted", near, vec![]),
             ("checkerboard", checker, vec![]),
-            ("gradient", default.as_str(), vec!["screen.content=\"gradient\""]),
+            (
+                "gradient",
+                default.as_str(),
+                vec!["screen.content=\"gradient\""],
+            ),
             (
                 "stripes, rolled",
                 checker,

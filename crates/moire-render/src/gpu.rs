@@ -32,8 +32,8 @@ use std::collections::HashMap;
 use std::sync::Mutex;
 use std::time::Instant;
 
-use crate::errors::RenderError;
 use crate::aperture::{FOURIER_K_MAX, Harmonics};
+use crate::errors::RenderError;
 use crate::sensor::Setup;
 
 /// Tile side in pixels: one f64 footprint record per tile.

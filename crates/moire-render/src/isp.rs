@@ -628,7 +628,13 @@ impl Isp {
             let q = Quantiser::new(self.settings.tone);
             let mut out = vec![0u8; width * height * 3];
             out.par_chunks_mut(3 * width).enumerate().for_each_init(
-                || [vec![0.0f32; width], vec![0.0f32; width], vec![0.0f32; width]],
+                || {
+                    [
+                        vec![0.0f32; width],
+                        vec![0.0f32; width],
+                        vec![0.0f32; width],
+                    ]
+                },
                 |[r, g, b], (y, row)| {
                     fill(y, [r, g, b]);
                     for (x, px) in row.chunks_exact_mut(3).enumerate() {
@@ -724,9 +730,10 @@ impl Isp {
         tm: &mut crate::Timings,
     ) -> Vec<u8> {
         if self.by_rows() {
-            return tm.time("isp: black level, demosaic, WB, CCM, tone, 8-bit (by rows)", || {
-                self.process_by_rows(dn, width, height, color, cell)
-            });
+            return tm.time(
+                "isp: black level, demosaic, WB, CCM, tone, 8-bit (by rows)",
+                || self.process_by_rows(dn, width, height, color, cell),
+            );
         }
         let planes = tm.time("isp: black level, demosaic, WB, CCM", || {
             self.linear(dn, width, height, color, cell)

@@ -173,7 +173,11 @@ pub fn write_photo(photo: &Photo, dir: &Path) -> Result<Written, RenderError> {
 }
 
 /// One output file of [`write_photo_with`]: its name, whether it is wanted, its encoder.
-type File<'a> = (&'static str, bool, &'a (dyn Fn() -> Result<Vec<u8>, RenderError> + Sync));
+type File<'a> = (
+    &'static str,
+    bool,
+    &'a (dyn Fn() -> Result<Vec<u8>, RenderError> + Sync),
+);
 
 /// A file written and synced under its temporary name, not yet renamed into place.
 struct Staged {
@@ -269,10 +273,7 @@ pub fn write_photo_with(
         ("raw.dng", outputs.dng, &encode_dng),
     ];
     let [a, b, c] = images;
-    let (sa, (sb, sc)) = rayon::join(
-        || stage(a),
-        || rayon::join(|| stage(b), || stage(c)),
-    );
+    let (sa, (sb, sc)) = rayon::join(|| stage(a), || rayon::join(|| stage(b), || stage(c)));
     let mut results = vec![sa, sb, sc];
     let images_s = t_all.elapsed().as_secs_f64();
     let t_json = std::time::Instant::now();
@@ -301,7 +302,10 @@ pub fn write_photo_with(
         tm.add(&format!("· encode {}", s.name), s.encode_s);
         tm.add(&format!("· write and fsync {}", s.name), s.write_s);
     }
-    tm.add("image files: encode, write, fsync (side by side), wall time", images_s);
+    tm.add(
+        "image files: encode, write, fsync (side by side), wall time",
+        images_s,
+    );
     if outputs.truth {
         tm.add("truth.json + BOP JSON: encode, write, fsync", json_s);
     }

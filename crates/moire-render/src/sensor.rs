@@ -7,10 +7,10 @@
 use moire_model::Scene;
 use rayon::prelude::*;
 
+use crate::aperture::gauss_legendre;
 use crate::errors::RenderError;
 use crate::geometry::Projection;
 use crate::optics::Optics;
-use crate::aperture::gauss_legendre;
 use crate::screen::ScreenRadiance;
 
 /// Photons per second per m² at 1 lux for 555 nm light (1 lux = 1/683 W/m²).
@@ -114,7 +114,6 @@ impl Setup {
     pub fn color_at(&self, x: u32, y: u32) -> usize {
         self.cfa.color_at(x / self.cfa_cell, y / self.cfa_cell)
     }
-
 }
 
 /// Mean linear drive per primary over the screen.
@@ -368,7 +367,8 @@ impl FixedPattern {
             prnu: draws(draw::PRNU),
             dsnu: draws(draw::DSNU),
         });
-        *FIXED_PATTERN.lock().unwrap_or_else(|e| e.into_inner()) = FixedPatternCache::Kept(t.clone());
+        *FIXED_PATTERN.lock().unwrap_or_else(|e| e.into_inner()) =
+            FixedPatternCache::Kept(t.clone());
         Some(t)
     }
 }
@@ -391,7 +391,9 @@ mod tests {
         let window = setup.window_px;
         let width = scene.camera.output_size_px()[0];
         let index = |i: usize| (200 + i as u64 / 64) * width as u64 + 100 + i as u64 % 64;
-        let electrons: Vec<f32> = (0..64 * 48).map(|i| 20.0 + (i % 97) as f32 * 60.0).collect();
+        let electrons: Vec<f32> = (0..64 * 48)
+            .map(|i| 20.0 + (i % 97) as f32 * 60.0)
+            .collect();
         let inline: Vec<u16> = electrons
             .iter()
             .enumerate()
@@ -413,12 +415,6 @@ mod tests {
         }
         assert_eq!(adc.convert(&electrons, window, width), inline);
     }
-
-
-
-
-
-
 
     #[test]
     fn noise_draws_have_the_right_moments() {

@@ -30,12 +30,12 @@
 
 use rayon::prelude::*;
 
+use crate::aperture::{
+    FOURIER_K_MAX, FastErf, Harmonics, REACH_SIGMAS, blur_norm, cis_turns, cmul, fourier_terms,
+};
 use crate::errors::RenderError;
 use crate::gpu::{
     CLASS_MARGIN_CELLS, Classifier, TILE, TileClass, lagrange, node_spacing, tile_nodes,
-};
-use crate::aperture::{
-    FOURIER_K_MAX, FastErf, Harmonics, REACH_SIGMAS, blur_norm, cis_turns, cmul, fourier_terms,
 };
 use crate::sensor::Setup;
 
@@ -254,7 +254,9 @@ impl Model {
                 *a = [0.0; KN];
                 a[0] = frame.harmonics.width[p][ax];
                 let b = &mut self.odd[p][ax];
-                *b = [0.0; KN];
+                if affine {
+                    *b = [0.0; KN];
+                }
                 // exp(−βk²) by the ratio recurrence.
                 let e = (-beta).exp();
                 let (mut g, mut rr) = (1.0, e);
@@ -406,7 +408,7 @@ struct Anchor<'n> {
 /// `g` ([`Model::affine_primaries`]), and the flat coefficient takes the drive at the pixel
 /// (`d_ref + g·(q₀ − c_ref)`, linear across the tile: carried by the gradients). The series of
 /// `T` per axis: `P_k = ∫ t e^{−2πikt} dt` over the box `[c − h, c + h]`
-/// `= e^{−2πikc} (c a_k + i b_k)`, `a_k = sin(ωh)/(ω/2)`… as in [`Harmonics`], and
+/// `= e^{−2πikc} (c a_k + i b_k)`, with `a_k = 2 sin(ωh)/ω` the half-amplitude of [`Harmonics`] and
 /// `b_k = −2 (sin(ωh)/ω² − h cos(ωh)/ω)`, `ω = 2πk`.
 #[derive(Debug, Clone, Copy)]
 struct Affine {
@@ -418,7 +420,9 @@ struct Affine {
 impl Affine {
     /// The drive of primary `p` at cell coordinates `q`.
     fn at(&self, p: usize, q: [f64; 2]) -> f64 {
-        self.d_ref[p] + self.g[p][0] * (q[0] - self.c_ref[0]) + self.g[p][1] * (q[1] - self.c_ref[1])
+        self.d_ref[p]
+            + self.g[p][0] * (q[0] - self.c_ref[0])
+            + self.g[p][1] * (q[1] - self.c_ref[1])
     }
 }
 
@@ -435,6 +439,14 @@ struct Scratch {
 }
 
 impl Scratch {
+    /// Adds the harmonics and gradients kept in `terms` and `grads` to the tile statistics.
+    fn count_harmonics(&self, st: &mut SpectralTimings) {
+        for (t, g) in self.terms.iter().zip(&self.grads) {
+            st.harmonics[0] += t.kx.len() as u64;
+            st.harmonics[1] += g.kx.len() as u64;
+        }
+    }
+
     fn new() -> Scratch {
         Scratch {
             terms: Default::default(),
@@ -806,10 +818,7 @@ impl<'a> Frame<'a> {
                 }
             }
         }
-        for (t, g) in sc.terms.iter().zip(&sc.grads) {
-            st.harmonics[0] += t.kx.len() as u64;
-            st.harmonics[1] += g.kx.len() as u64;
-        }
+        sc.count_harmonics(st);
         true
     }
 
@@ -876,7 +885,10 @@ impl<'a> Frame<'a> {
         // skip the transfer functions.
         let h_max: f64 = m0.gw.iter().zip(&m0.offset).map(|(w, t)| w * t.abs()).sum();
         let mix_max = [0, 1, 2].map(|p| (0..3).map(|k| self.mix[k][p].abs()).fold(0.0, f64::max));
-        let jabs = [m0.at[2].abs() + m0.at[3].abs(), m0.at[4].abs() + m0.at[5].abs()];
+        let jabs = [
+            m0.at[2].abs() + m0.at[3].abs(),
+            m0.at[4].abs() + m0.at[5].abs(),
+        ];
         let affine_bound = |kx: i64, ky: usize| -> f64 {
             let ukx = kx.unsigned_abs() as usize;
             let kv = [ukx as f64, ky as f64];
@@ -914,7 +926,9 @@ impl<'a> Frame<'a> {
                             let m = self.mix[col][p];
                             for ri in 0..2 {
                                 v[ri] += m
-                                    * (d[p] * z[p][ri] + g[p][0] * y[p][0][ri] + g[p][1] * y[p][1][ri]);
+                                    * (d[p] * z[p][ri]
+                                        + g[p][0] * y[p][0][ri]
+                                        + g[p][1] * y[p][1][ri]);
                             }
                         }
                         v
@@ -944,10 +958,7 @@ impl<'a> Frame<'a> {
             // steep drive times amplitudes that change with the perspective).
             return false;
         }
-        for (t, g) in sc.terms.iter().zip(&sc.grads) {
-            st.harmonics[0] += t.kx.len() as u64;
-            st.harmonics[1] += g.kx.len() as u64;
-        }
+        sc.count_harmonics(st);
         true
     }
 
@@ -1392,11 +1403,20 @@ mod tests {
                 sq += d * d;
             }
             let rms = (sq / fast.len() as f64).sqrt();
-            eprintln!("{label}: max {max:.2e}, RMS {rms:.2e}, affine tiles {}", tm.affine_tiles);
-            assert!(max < 2e-5 && rms < 5e-6, "{label}: max {max:.2e}, RMS {rms:.2e}");
+            eprintln!(
+                "{label}: max {max:.2e}, RMS {rms:.2e}, affine tiles {}",
+                tm.affine_tiles
+            );
+            assert!(
+                max < 2e-5 && rms < 5e-6,
+                "{label}: max {max:.2e}, RMS {rms:.2e}"
+            );
             tm.affine_tiles
         };
-        let gradient = &["screen.content=\"gradient\"", "render.window_px=[1900,1400,128,128]"];
+        let gradient = &[
+            "screen.content=\"gradient\"",
+            "render.window_px=[1900,1400,128,128]",
+        ];
         assert_eq!(check(&setup(gradient), "gradient"), 256);
         let ramp = |slope: f64| {
             let mut s = setup(&[
