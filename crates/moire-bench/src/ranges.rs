@@ -13,7 +13,7 @@
 //!
 //! Files in the output folder: `ranges.json` (the spec; a different spec in the same folder is
 //! refused), `shard.json` (`[K, N]`, sharded runs only), `results.csv` (bench rows, sorted by
-//! job at the end of a run), `ranges.csv`, `ranges.md`, `ranges.svg`
+//! job at the end of a run), `ranges.csv`, `ranges.md`, `ranges.svg`, `ranges_calibration.svg`
 //! ([`crate::report::ranges`]).
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -941,7 +941,8 @@ pub fn run(config: &RangeConfig, out: &Path) -> Result<RangeOutcome, BenchError>
         outcome.rendered += rendered;
         outcome.resumed += resumed;
     }
-    crate::report::ranges::write(out, spec, &crit, &outcome.results, outcome.photos)?;
+    let recs = report::parse(&std::fs::read_to_string(&results).map_err(io(&results))?);
+    crate::report::ranges::write(out, spec, &crit, &outcome.results, outcome.photos, &recs)?;
     Ok(outcome)
 }
 

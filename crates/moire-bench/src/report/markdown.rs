@@ -1,4 +1,5 @@
-//! `report.md`, `working_ranges.csv` and the bench's SVG plots from the parsed rows.
+//! `report.md`, `working_ranges.csv` and the bench's SVG plots (`calibration.svg` among them)
+//! from the parsed rows.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -6,7 +7,8 @@ use std::path::Path;
 
 use crate::{BenchError, PlanSpec, report, runner, score, write_atomic};
 
-/// Writes `report.md`, `working_ranges.csv` and the SVG plots.
+/// Writes `report.md`, `working_ranges.csv` and the SVG plots (`calibration.svg`: the σ
+/// calibration of [`report::quality`]).
 ///
 /// # Errors
 /// [`BenchError::Io`].
@@ -74,14 +76,7 @@ pub fn write_report(
     // up to `max_thumbnail_frac·f_c`)? Roll speeds the moiré up, so a swept distance can hold
     // photos on both sides of the band edge.
     let est = moire_pose::EstimateOptions::default();
-    let band_of = |r: &report::Rec| -> Option<bool> {
-        let cam = moire_model::Catalog::builtin().camera(&r.camera).ok()?;
-        let [w, h] = cam.output_size_px();
-        let lo = est.min_cycles / moire_pose::centre_part(w, h).width as f64;
-        let hi = est.max_thumbnail_frac / cam.cfa_period_px() as f64;
-        let f = r.truth_moire_cpp;
-        f.is_finite().then_some(f >= lo && f <= hi)
-    };
+    let band_of = report::quality::band_of;
     let _ = writeln!(
         md,
         "\nBy the truth moiré (the faster raster's moiré vector at the image centre, tilt and roll included) against the resolvable band `[{} cycles per centre part, {}·f_c]`. A wrong pose is one returned as a success but off by more than {:.0} % of the distance or {}° of posture (MAE): nobody should trust it, and there should be none; beyond the band refusing is right.\n\n| estimator | in band: photos | success | wrong | median pos. error (mm) | beyond the band: photos | success (should fail) | wrong |\n|---|---|---|---|---|---|---|---|",
@@ -176,6 +171,12 @@ pub fn write_report(
         "\n![CDF of position error](cdf_position.svg) ![CDF of orientation error](cdf_orientation.svg)\n"
     );
 
+    // Coverage, wrong poses and σ calibration per screen and camera, and its plot.
+    write_atomic(
+        &out.join("calibration.svg"),
+        report::quality::calibration_svg(recs).as_bytes(),
+    )?;
+    let _ = writeln!(md, "{}", report::quality::section(recs, "calibration.svg"));
     let _ = writeln!(
         md,
         "## Working ranges\n\nA distance passes when every photo there succeeds with position error ≤ {:.0} % of the distance and MAE ≤ {}°; the range is the longest run of passing swept distances on each side of the critical distance `d_c = f + T_s·f/(c·P)`. Predicted: the distances where the centre moiré frequency lies in the paper's resolvable band `f_m ∈ [0.03, 0.15]` cycles/px (direct) and `[0.03, 0.4]` (thumbnail), scaled by `2/P` for a colour period `P` (the 0.4 limit exceeds the colour lattice's Nyquist frequency 1/(2P) = 0.25, so it cannot be reached).\n",

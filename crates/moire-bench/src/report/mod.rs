@@ -1,5 +1,6 @@
 //! Aggregating `results.csv`: parsing, working ranges of the bench's grid and summaries (here),
-//! `report.md` and the bench's plots ([`markdown`]), the range finder's reports ([`ranges`]), SVG
+//! `report.md` and the bench's plots ([`markdown`]), the range finder's reports ([`ranges`]),
+//! coverage, wrong poses and σ calibration per screen and camera for both ([`quality`]), SVG
 //! drawing ([`svg`]).
 
 use std::collections::BTreeMap;
@@ -8,6 +9,7 @@ use std::fmt::Write as _;
 use moire_model::Catalog;
 
 pub mod markdown;
+pub mod quality;
 pub mod ranges;
 pub mod svg;
 
@@ -30,6 +32,8 @@ pub struct Rec {
     pub camera: String,
     /// True distance, mm.
     pub distance_mm: f64,
+    /// True roll of the camera about its optical axis, degrees.
+    pub roll_deg: f64,
     /// Content.
     pub content: String,
     /// Brightness.
@@ -122,6 +126,7 @@ pub fn parse(text: &str) -> Vec<Rec> {
             screen: s("screen"),
             camera: s("camera"),
             distance_mm: f("distance_mm"),
+            roll_deg: f("roll_deg"),
             content: s("content"),
             brightness: f("brightness"),
             overrides: s("overrides"),

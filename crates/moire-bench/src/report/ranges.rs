@@ -1,12 +1,14 @@
 //! The range finder's reports: `ranges.csv`, `ranges.md` (the paper's Table 3 layout: rows
-//! C1–C7, columns S1–S4, cm for the near-field screens S1–S3, mm for the LED wall S4) and
-//! `ranges.svg` (a bar per pair on a distance axis, one panel per screen).
+//! C1–C7, columns S1–S4, cm for the near-field screens S1–S3, mm for the LED wall S4; after the
+//! edges, coverage, wrong poses and σ calibration per screen and camera over every probe photo,
+//! [`super::quality`]), `ranges.svg` (a bar per pair on a distance axis, one panel per screen)
+//! and `ranges_calibration.svg` (the σ calibration plot).
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 use std::path::Path;
 
-use super::{esc, fmt_tick, svg_frame};
+use super::{Rec, esc, fmt_tick, quality, svg_frame};
 use crate::ranges::{Criterion, Edge, EdgeStatus, RangeResult, RangeSpec};
 use crate::{BenchError, write_atomic};
 
@@ -110,12 +112,14 @@ fn table3(
     }
 }
 
-/// `ranges.md`.
+/// `ranges.md`; `recs`: the rows of `results.csv` (every probe photo × estimator), for the
+/// coverage, wrong-pose and calibration section.
 pub fn ranges_md(
     spec: &RangeSpec,
     criterion: &Criterion,
     results: &[RangeResult],
     photos: usize,
+    recs: &[Rec],
 ) -> String {
     let screens: Vec<String> = results
         .iter()
@@ -229,8 +233,16 @@ pub fn ranges_md(
             edges.iter().max().unwrap_or(&0)
         );
     }
+    let _ = write!(
+        md,
+        "\nOver every probe photo of the searches (the bisection crowds them at the band's edges, so they are no uniform sample of the range).\n\n{}",
+        quality::section(recs, CALIBRATION_SVG)
+    );
     md
 }
+
+/// The file name of the range finder's calibration plot.
+pub const CALIBRATION_SVG: &str = "ranges_calibration.svg";
 
 const COLOURS: [&str; 4] = ["#1f77b4", "#2ca02c", "#ff7f0e", "#9467bd"];
 
@@ -392,7 +404,8 @@ pub fn ranges_svg(spec: &RangeSpec, results: &[RangeResult]) -> String {
     svg
 }
 
-/// Writes `ranges.csv`, `ranges.md` and `ranges.svg` into `out` (each atomically).
+/// Writes `ranges.csv`, `ranges.md`, `ranges.svg` and `ranges_calibration.svg` into `out`
+/// (each atomically); `recs`: the rows of `results.csv`.
 ///
 /// # Errors
 /// [`BenchError::Io`].
@@ -402,6 +415,7 @@ pub fn write(
     criterion: &Criterion,
     results: &[RangeResult],
     photos: usize,
+    recs: &[Rec],
 ) -> Result<(), BenchError> {
     write_atomic(
         &out.join("ranges.csv"),
@@ -413,6 +427,10 @@ pub fn write(
     )?;
     write_atomic(
         &out.join("ranges.md"),
-        ranges_md(spec, criterion, results, photos).as_bytes(),
+        ranges_md(spec, criterion, results, photos, recs).as_bytes(),
+    )?;
+    write_atomic(
+        &out.join(CALIBRATION_SVG),
+        quality::calibration_svg(recs).as_bytes(),
     )
 }
