@@ -417,11 +417,11 @@ pub fn calibration_svg(recs: &[Rec]) -> String {
     }
     let _ = writeln!(
         s,
-        "<text x=\"{}\" y=\"{}\" text-anchor=\"middle\">|distance error| / σ_d (log; beyond {}–{} drawn at the edge)</text>",
+        "<text x=\"{}\" y=\"{}\" text-anchor=\"middle\">|distance error| / σ_d (log; outside {}–{} drawn at the edge)</text>",
         (w - r + l) / 2.0,
         h - 12.0,
-        fmt_tick(PLOT_RANGE.0),
-        fmt_tick(PLOT_RANGE.1)
+        PLOT_RANGE.0,
+        PLOT_RANGE.1
     );
     let _ = writeln!(
         s,
