@@ -176,9 +176,16 @@ fn the_repository_baseline_still_holds() {
         "results.csv",
         "working_ranges.csv",
         "cdf_position.svg",
+        "calibration.svg",
     ] {
         assert!(out.join(f).exists(), "{f} written");
     }
+    let md = std::fs::read_to_string(out.join("report.md")).expect("report.md");
+    assert!(
+        md.contains("## Coverage, wrong poses and σ calibration")
+            && md.contains("](calibration.svg)"),
+        "{md}"
+    );
     let _ = std::fs::remove_dir_all(&out);
 }
 

@@ -137,6 +137,19 @@ fn ranges_bracket_their_side_resume_and_merge_to_the_unsharded_bytes() {
         }
         assert!((3..=30).contains(&r.probes), "{what}: {} probes", r.probes);
     }
+    // The coverage and calibration section after the edges, one row per camera of the run,
+    // with a plot beside it.
+    let md = String::from_utf8(read(&one, "ranges.md")).expect("utf-8");
+    let at = md
+        .find("## Coverage, wrong poses and σ calibration")
+        .expect("section");
+    assert!(at > md.find("## Edges").expect("edges"));
+    for r in &o.results {
+        let row = format!("| {} | {} |", r.estimator, r.camera);
+        assert!(md[at..].contains(&row), "{row} in {md}");
+    }
+    assert!(md.contains("](ranges_calibration.svg)"));
+    assert!(read(&one, "ranges_calibration.svg").ends_with(b"</svg>\n"));
 
     // Killed mid-run: keep the first half of the rows and a torn line; the rerun renders only
     // the rest and writes the same reports.
@@ -152,7 +165,13 @@ fn ranges_bracket_their_side_resume_and_merge_to_the_unsharded_bytes() {
     let o2 = run(&config(None), &again).expect("resume");
     assert_eq!(o2.resumed, keep - 1);
     assert_eq!(o2.rendered, o.photos - (keep - 1));
-    for f in ["ranges.csv", "ranges.md", "ranges.svg", "ranges.json"] {
+    for f in [
+        "ranges.csv",
+        "ranges.md",
+        "ranges.svg",
+        "ranges_calibration.svg",
+        "ranges.json",
+    ] {
         assert!(read(&one, f) == read(&again, f), "{f} differs after resume");
     }
     assert_eq!(untimed(&one), untimed(&again));
@@ -166,7 +185,13 @@ fn ranges_bracket_their_side_resume_and_merge_to_the_unsharded_bytes() {
         "one shard of two"
     );
     merge(&merged, &[s1.clone(), s0.clone()]).expect("merge");
-    for f in ["ranges.csv", "ranges.md", "ranges.svg", "ranges.json"] {
+    for f in [
+        "ranges.csv",
+        "ranges.md",
+        "ranges.svg",
+        "ranges_calibration.svg",
+        "ranges.json",
+    ] {
         assert!(read(&one, f) == read(&merged, f), "{f} differs after merge");
     }
     assert_eq!(untimed(&one), untimed(&merged));
