@@ -552,16 +552,20 @@ mod tests {
     #[test]
     fn the_band_follows_the_camera_and_its_crop() {
         let r = rec("full", "S1", "C1", 0.1);
-        let [lo, hi] = resolvable_band_cpp(&r).unwrap();
-        let cam = Catalog::builtin().camera("C1").unwrap();
+        let [lo, hi] = resolvable_band_cpp(&r).expect("C1 is catalogued");
+        let cam = Catalog::builtin().camera("C1").expect("C1");
         let [w, h] = cam.output_size_px();
-        assert_eq!(lo, 6.0 / moire_pose::centre_part(w, h).width as f64);
-        assert_eq!(hi, 0.49 / cam.cfa_period_px() as f64);
+        let est = moire_pose::EstimateOptions::default();
+        assert_eq!(
+            lo,
+            est.min_cycles / moire_pose::centre_part(w, h).width as f64
+        );
+        assert_eq!(hi, est.max_thumbnail_frac / cam.cfa_period_px() as f64);
         assert!(lo < 0.01 && hi > 0.2, "{lo} {hi}");
         // A quarter of the sensor's side: a centre part a quarter as wide, a low edge 4× higher.
         let mut cropped = r.clone();
         cropped.overrides = format!("camera.resolution_px=[{}, {}]", w / 4, h / 4);
-        let [lo4, hi4] = resolvable_band_cpp(&cropped).unwrap();
+        let [lo4, hi4] = resolvable_band_cpp(&cropped).expect("cropped C1");
         assert!((lo4 / lo - 4.0).abs() < 0.05, "{lo4} vs {lo}");
         assert_eq!(hi4, hi);
         assert_eq!(band_of(&rec("full", "S1", "C1", 0.5 * hi)), Some(true));
