@@ -107,10 +107,10 @@ pub struct PoseEstimate {
     pub yaw_deg: f64,
     /// Pitch of the optical axis (moire_model::Pose convention), degrees.
     pub pitch_deg: f64,
-    /// Standard error of `distance_mm`, mm. Full mode: the least-squares error of the fit
-    /// (residual scatter through the Jacobian). Paper mode: the centre's Cramér–Rao-style
-    /// floor combined with half the disagreement between the centre's distance and the
-    /// multilateration's, the paper pipeline's only internal check of its own model error.
+    /// Standard error of `distance_mm`, mm. Full mode: the fit's covariance clustered by ROI
+    /// (the ROIs' residuals through the Jacobian). Paper mode: the centre's Cramér–Rao-style
+    /// floor combined with the perspective error of the centre part on a tilted screen,
+    /// `d·(tan θ·tan φ)²` (θ the centre's tilt, φ the centre part's half-angle).
     pub sigma_distance_mm: f64,
     /// Estimator used.
     pub mode: Mode,
@@ -337,7 +337,7 @@ fn run(
 
     // 6. The pose: the paper's centre pose, or the full model's field fit.
     let (pose, sigma_distance_mm) = match options.mode {
-        Mode::Paper => paper_pose(&reading, options)?,
+        Mode::Paper => paper_pose(&reading, &optics, centre.width, options)?,
         Mode::Full => {
             let (pose, report, note) = field::fit_field(&field::Inputs {
                 image,
@@ -399,7 +399,14 @@ fn lattice_prior(
     lattice::Prior {
         fc,
         lattice: optics.lattice,
-        fp_range: options.raster_frac_range.map(|f| f * fc),
+        // A raster slower than (1 − max_thumbnail_frac)·f_c is nearer the origin than any
+        // lattice point by more than the band's edge (the nearest non-zero point lies f_c away):
+        // none of its aliases is an in-band moiré, so a reading there is screen content or a
+        // harmonic read as the fundamental, never a pose to return.
+        fp_range: [
+            options.raster_frac_range[0].max(1.0 - options.max_thumbnail_frac) * fc,
+            options.raster_frac_range[1] * fc,
+        ],
         max_roll: options.max_roll_deg.to_radians(),
         min_sv_ratio: options.max_tilt_deg.to_radians().cos(),
         tol: options.peak_match_bins * bin,
@@ -424,13 +431,16 @@ fn colour_phase_planes(prep_rgb: &mut spectrum::Prepared, pool: &pool::Pool) -> 
     rb
 }
 
-/// The paper mode's answer: the centre pose, refused when the POIs misfit it; its distance
-/// error combines the centre's floor with half the centre/multilateration disagreement.
+/// The paper mode's answer: the centre pose, refused when the POIs misfit it. Its distance
+/// error combines the centre's Cramér–Rao floor with the perspective term of a tilted screen
+/// ([`perspective_sigma_mm`]).
 ///
 /// # Errors
 /// [`EstimateError::FieldMisfit`] when the POI residual exceeds the option's limit.
 fn paper_pose(
     reading: &CentreReading,
+    optics: &Optics,
+    centre_side_px: u32,
     options: &EstimateOptions,
 ) -> Result<(moire_model::Pose, f64), EstimateError> {
     if reading.poi_residual > options.max_residual_cyc_per_px {
@@ -441,8 +451,33 @@ fn paper_pose(
         });
     }
     let pose = reading.centre_pose;
-    let disagreement = 0.5 * (pose.distance_mm - reading.dist_ml);
-    Ok((pose, reading.centre_sigma.hypot(disagreement)))
+    let perspective = perspective_sigma_mm(
+        pose.distance_mm,
+        reading.centre_tilt_deg,
+        optics,
+        centre_side_px,
+    );
+    Ok((pose, reading.centre_sigma.hypot(perspective)))
+}
+
+/// The paper mode's model error of distance, mm: `d·(tan θ·tan φ)²` for a screen tilted by `θ`
+/// (the centre's own tilt, degrees) seen through a centre part of half-angle `φ`
+/// (`tan φ = ½·side·c/f`).
+///
+/// Why: Eq. 9 reads the distance off the centre part's one spectral peak, the mean of the
+/// local raster frequency over the part. On a tilted screen the depth of the rays across the
+/// part varies by `±tan θ·tan φ` of the distance; the first-order part of the frequency's
+/// variation averages out over the symmetric window, the second-order part does not and
+/// biases the peak by a fraction of order `(tan θ·tan φ)²`. The coefficient 1 is the order of
+/// magnitude, not fitted (docs/bench.md, "σ calibration", gives the measured |error|/σ).
+fn perspective_sigma_mm(
+    distance_mm: f64,
+    tilt_deg: f64,
+    optics: &Optics,
+    centre_side_px: u32,
+) -> f64 {
+    let tan_phi = 0.5 * centre_side_px as f64 * optics.pixel_pitch_mm / optics.focal_length_mm;
+    distance_mm * (tilt_deg.to_radians().tan() * tan_phi).powi(2)
 }
 
 /// The diagnostics of the centre reading (the band, channel scores, clusters and thumbnail

@@ -111,7 +111,9 @@ pub struct EstimateOptions {
     /// Channel selection: the cluster and partner tests of the candidates' pair score.
     pub pair_rule: PairRule,
     /// Lattice search: projected raster frequencies considered, fractions of `f_c` (0.35–1.9:
-    /// distances from about 0.5·d_c to 2.9·d_c, wider than any camera's working range).
+    /// distances from about 0.5·d_c to 2.9·d_c, wider than any camera's working range). The
+    /// lower end is raised to `1 − max_thumbnail_frac` (0.51): a slower raster has no alias in
+    /// the band.
     pub raster_frac_range: [f64; 2],
     /// Lattice search: largest roll considered, degrees (a phone held within 40° of upright;
     /// beyond 45° the X and Y rasters trade places).

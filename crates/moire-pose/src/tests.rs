@@ -205,6 +205,43 @@ fn thumbnail_path_for_high_moire_frequency() {
 }
 
 #[test]
+fn a_raster_slower_than_the_band_allows_gets_no_pose() {
+    let (cam, scr) = devices();
+    // At 140 mm (0.44·d_c) S1's raster projects to ≈ 0.43·f_c on C1: resolved directly, and its
+    // nearest non-zero lattice point lies 0.57·f_c away, beyond the band's 0.49·f_c, so no alias
+    // of it is an in-band moiré. Its peaks at ≈ 0.21 cycles/px also fit a raster near d_c read
+    // against another lattice point, or this one read against G = 0; neither is to be returned.
+    let img = render(&cam, &scr, pose(140.0, 0.0, 0.0, 3.0), W, H, 0.0);
+    for mode in [Mode::Paper, Mode::Full] {
+        let options = EstimateOptions {
+            mode,
+            ..Default::default()
+        };
+        match estimate(&img, &cam, &scr, &options) {
+            Ok(e) => panic!(
+                "{mode:?}: a pose at {:.1} mm from a photo without an in-band moiré",
+                e.distance_mm
+            ),
+            Err(e) => eprintln!("{mode:?}: refused: {e}"),
+        }
+    }
+}
+
+#[test]
+fn paper_sigma_grows_with_the_tilt_as_the_perspective_term() {
+    let (cam, scr) = devices();
+    let optics = geometry::Optics::new(&cam, &scr);
+    let side = 1008;
+    assert_eq!(perspective_sigma_mm(350.0, 0.0, &optics, side), 0.0);
+    // tan φ = ½·1008·1.4 µm / 4.3 mm = 0.1641; at 10°: 350·(0.1763·0.1641)² = 0.293 mm.
+    let s10 = perspective_sigma_mm(350.0, 10.0, &optics, side);
+    assert!((s10 - 0.2930).abs() < 2e-3, "{s10}");
+    let s20 = perspective_sigma_mm(350.0, 20.0, &optics, side);
+    let tan2 = |deg: f64| deg.to_radians().tan().powi(2);
+    assert!((s20 / s10 - tan2(20.0) / tan2(10.0)).abs() < 1e-9);
+}
+
+#[test]
 fn noisy_photo_and_sigma() {
     let (cam, scr) = devices();
     let d = 262.0;
