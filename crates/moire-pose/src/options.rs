@@ -133,6 +133,12 @@ pub struct EstimateOptions {
     /// Factor by which a rival reading's POI misfit must beat the chosen one's to replace it (so
     /// that noise in the POI residuals does not overturn the colour phase or the branch rule).
     pub poi_rival_margin: f64,
+    /// The POIs overrule the branch's reading only where it misfits them by more than this,
+    /// cycles/px (true readings misfit by 1e-5–7e-4 on 46 photos of S1/S3 × C1–C4, tilt to 15°
+    /// and roll to 30°; the readings the POIs rightly replaced misfit by 3e-3–2e-2; below this
+    /// a rival's better fit is model error, and one such rival 2.4× farther replaced a true
+    /// reading that fitted to 1.4e-5).
+    pub poi_rival_min_residual_cyc_per_px: f64,
     /// Thumbnail ratios `δ` searched (§6.3), `[min, max]` (0.2–0.95: 1/δ up to 5 recovers
     /// moiré up to the colour lattice's Nyquist; δ → 1 is the photo itself).
     pub thumbnail_delta_range: [f64; 2],
@@ -219,6 +225,7 @@ impl Default for EstimateOptions {
             penalty_band_frac: 0.9,
             max_peaks: 12,
             poi_rival_margin: 2.0,
+            poi_rival_min_residual_cyc_per_px: 1e-3,
             thumbnail_delta_range: [0.2, 0.95],
             identity_trust_deg: 10.0,
             identity_margin_deg: 15.0,
@@ -342,6 +349,14 @@ impl EstimateOptions {
         }
         if !(self.poi_rival_margin.is_finite() && self.poi_rival_margin >= 1.0) {
             return bad("poi_rival_margin", "must be a finite factor ≥ 1");
+        }
+        if !(self.poi_rival_min_residual_cyc_per_px.is_finite()
+            && self.poi_rival_min_residual_cyc_per_px >= 0.0)
+        {
+            return bad(
+                "poi_rival_min_residual_cyc_per_px",
+                "must be finite and ≥ 0",
+            );
         }
         let [d0, d1] = self.thumbnail_delta_range;
         if !(d0 > 0.0 && d0 < d1 && d1 <= 1.0) {

@@ -301,8 +301,10 @@ pub(crate) struct Reading {
 /// Reads the chosen hypothesis of `branch`; where the colour phase did not decide, or the
 /// reading misfits the POIs, the POIs decide among the readings the branch rule admits: each
 /// predicts the moiré at the four POIs through its own pose, and only the photo's raster
-/// predicts the perspective change between them. A rival replaces the chosen reading when its
-/// POI residual is `options.poi_rival_margin` times smaller.
+/// predicts the perspective change between them. A rival replaces the chosen reading when the
+/// chosen one misfits the POIs by more than `options.poi_rival_min_residual_cyc_per_px` (more
+/// than true readings do) and the rival's POI residual is `options.poi_rival_margin` times
+/// smaller.
 ///
 /// # Errors
 /// As [`read_centre`] for the chosen hypothesis.
@@ -323,7 +325,8 @@ pub(crate) fn choose_reading(
     branch.candidates[branch.chosen].poi_residual_cyc_per_px = reading.poi_residual;
     let misfits =
         reading.poi_residual.is_nan() || reading.poi_residual > options.max_residual_cyc_per_px;
-    if conclusive && !misfits {
+    let fits_as_true_readings = reading.poi_residual <= options.poi_rival_min_residual_cyc_per_px;
+    if (conclusive && !misfits) || fits_as_true_readings {
         return Ok(Reading {
             hyp,
             reading,
