@@ -566,41 +566,28 @@ pub fn refit_rms(
 }
 
 /// Standard errors of `[distance (mm), yaw, pitch, roll (degrees)]` at the optimum `p` of
-/// `problem`: the Jacobian `J` of the weighted residual vector by central differences and the
-/// covariance clustered by ROI (the sandwich `B·(Σ_g J_gᵀ r_g r_gᵀ J_g)·B`, `B = (JᵀJ)⁻¹`, with
-/// the small-sample factor `G/(G − 1)·(N − 1)/(N − 4)` for `G` ROIs and `N` residuals).
-///
-/// Why clustered: the features of one ROI (a raster's fundamental and its harmonics, both
-/// rasters) are read off one local spectrum, so their errors share that spectrum's error and
-/// are not independent; the residual scatter `s²·(JᵀJ)⁻¹` treats them as independent and gave
-/// σ about half the measured distance error on the 28-pair sweep. The ROIs are the independent
-/// units. `NaN` where the fit has too few ROIs (G ≤ 4) or the normal matrix is singular.
+/// `problem`: the Jacobian of the weighted residual vector by central differences, and
+/// `cov = s²·(JᵀJ)⁻¹` with `s² = Σ r²/(N − 4)`. `NaN` where the fit has no redundancy or the
+/// normal matrix is singular.
 fn covariance_sigma(problem: &FitProblem<'_>, p: &[f64]) -> [f64; 4] {
-    // The weighted residuals, one group per ROI.
-    let grouped = |q: &[f64]| -> Option<Vec<Vec<f64>>> {
+    let stacked = |q: &[f64]| -> Option<Vec<f64>> {
         let res = problem.residuals(problem.pose(q))?;
         Some(
             res.iter()
-                .map(|roi| {
-                    roi.iter()
-                        .flat_map(|(a, w)| {
-                            let sw = w.max(0.0).sqrt();
-                            [a[0] * sw, a[1] * sw]
-                        })
-                        .collect()
+                .flatten()
+                .flat_map(|(a, w)| {
+                    let sw = w.max(0.0).sqrt();
+                    [a[0] * sw, a[1] * sw]
                 })
                 .collect(),
         )
     };
     let nan = [f64::NAN; 4];
-    let Some(g0) = grouped(p) else {
+    let Some(r0) = stacked(p) else {
         return nan;
     };
-    let sizes: Vec<usize> = g0.iter().map(Vec::len).collect();
-    let groups = sizes.iter().filter(|&&n| n > 0).count();
-    let r0: Vec<f64> = g0.into_iter().flatten().collect();
     let n = r0.len();
-    if n <= 4 || groups <= 4 {
+    if n <= 4 {
         return nan;
     }
     // Steps: 1e-6 of the distance, 1e-6 rad (the residuals are smooth in both).
@@ -610,13 +597,9 @@ fn covariance_sigma(problem: &FitProblem<'_>, p: &[f64]) -> [f64; 4] {
         let (mut qp, mut qm) = (p.to_vec(), p.to_vec());
         qp[i] += h;
         qm[i] -= h;
-        let (Some(gp), Some(gm)) = (grouped(&qp), grouped(&qm)) else {
+        let (Some(rp), Some(rm)) = (stacked(&qp), stacked(&qm)) else {
             return nan;
         };
-        let (rp, rm): (Vec<f64>, Vec<f64>) = (
-            gp.into_iter().flatten().collect(),
-            gm.into_iter().flatten().collect(),
-        );
         if rp.len() != n || rm.len() != n {
             return nan;
         }
@@ -624,25 +607,11 @@ fn covariance_sigma(problem: &FitProblem<'_>, p: &[f64]) -> [f64; 4] {
             jac[(j, i)] = (rp[j] - rm[j]) / (2.0 * h);
         }
     }
-    let Some(bread) = (jac.transpose() * &jac).try_inverse() else {
+    let s2 = r0.iter().map(|v| v * v).sum::<f64>() / (n - 4) as f64;
+    let Some(inv) = (jac.transpose() * &jac).try_inverse() else {
         return nan;
     };
-    let mut meat = nalgebra::Matrix4::<f64>::zeros();
-    let mut row = 0;
-    for size in sizes {
-        let mut score = nalgebra::Vector4::<f64>::zeros();
-        for j in row..row + size {
-            for i in 0..4 {
-                score[i] += jac[(j, i)] * r0[j];
-            }
-        }
-        meat += score * score.transpose();
-        row += size;
-    }
-    let bread = nalgebra::Matrix4::<f64>::from_fn(|i, j| bread[(i, j)]);
-    let small_sample = groups as f64 / (groups - 1) as f64 * (n - 1) as f64 / (n - 4) as f64;
-    let cov = bread * meat * bread * small_sample;
-    let sd = |i: usize| cov[(i, i)].max(0.0).sqrt();
+    let sd = |i: usize| (s2 * inv[(i, i)]).max(0.0).sqrt();
     [
         problem.d_init_mm * sd(0),
         sd(1).to_degrees(),

@@ -107,8 +107,8 @@ pub struct PoseEstimate {
     pub yaw_deg: f64,
     /// Pitch of the optical axis (moire_model::Pose convention), degrees.
     pub pitch_deg: f64,
-    /// Standard error of `distance_mm`, mm. Full mode: the fit's covariance clustered by ROI
-    /// (the ROIs' residuals through the Jacobian). Paper mode: the centre's Cramér–Rao-style
+    /// Standard error of `distance_mm`, mm. Full mode: the least-squares error of the fit
+    /// (residual scatter through the Jacobian). Paper mode: the centre's Cramér–Rao-style
     /// floor combined with the perspective error of the centre part on a tilted screen,
     /// `d·(tan θ·tan φ)²` (θ the centre's tilt, φ the centre part's half-angle).
     pub sigma_distance_mm: f64,
@@ -469,7 +469,8 @@ fn paper_pose(
 /// part varies by `±tan θ·tan φ` of the distance; the first-order part of the frequency's
 /// variation averages out over the symmetric window, the second-order part does not and
 /// biases the peak by a fraction of order `(tan θ·tan φ)²`. The coefficient 1 is the order of
-/// magnitude, not fitted (docs/bench.md, "σ calibration", gives the measured |error|/σ).
+/// magnitude, not fitted (crates/moire-pose/README.md, "Standard errors and confidence", gives
+/// the measured |error|/σ).
 fn perspective_sigma_mm(
     distance_mm: f64,
     tilt_deg: f64,
