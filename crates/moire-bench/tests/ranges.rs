@@ -8,6 +8,15 @@ use std::path::{Path, PathBuf};
 use moire_bench::ranges::{Criterion, EdgeStatus, RangeConfig, RangeSpec, merge, run};
 use moire_bench::report::parse;
 
+/// The files a range run writes besides `results.csv` (whose timing columns vary).
+const OUTPUTS: [&str; 5] = [
+    "ranges.csv",
+    "ranges.md",
+    "ranges.svg",
+    "ranges_calibration.svg",
+    "ranges.json",
+];
+
 fn spec() -> RangeSpec {
     RangeSpec {
         estimators: vec!["full".into()],
@@ -165,13 +174,7 @@ fn ranges_bracket_their_side_resume_and_merge_to_the_unsharded_bytes() {
     let o2 = run(&config(None), &again).expect("resume");
     assert_eq!(o2.resumed, keep - 1);
     assert_eq!(o2.rendered, o.photos - (keep - 1));
-    for f in [
-        "ranges.csv",
-        "ranges.md",
-        "ranges.svg",
-        "ranges_calibration.svg",
-        "ranges.json",
-    ] {
+    for f in OUTPUTS {
         assert!(read(&one, f) == read(&again, f), "{f} differs after resume");
     }
     assert_eq!(untimed(&one), untimed(&again));
@@ -185,13 +188,7 @@ fn ranges_bracket_their_side_resume_and_merge_to_the_unsharded_bytes() {
         "one shard of two"
     );
     merge(&merged, &[s1.clone(), s0.clone()]).expect("merge");
-    for f in [
-        "ranges.csv",
-        "ranges.md",
-        "ranges.svg",
-        "ranges_calibration.svg",
-        "ranges.json",
-    ] {
+    for f in OUTPUTS {
         assert!(read(&one, f) == read(&merged, f), "{f} differs after merge");
     }
     assert_eq!(untimed(&one), untimed(&merged));

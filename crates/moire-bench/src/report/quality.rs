@@ -15,7 +15,8 @@ use std::fmt::Write as _;
 
 use moire_model::Catalog;
 
-use super::{Rec, esc, fmt_tick, is_wrong_pose, svg_frame};
+use super::svg::legend_entry;
+use super::{Rec, fmt_tick, is_wrong_pose, svg_frame};
 use crate::score::median;
 
 /// Median of `|Z|` for a standard normal `Z` (`√2·erf⁻¹(1/2)`): the median of
@@ -448,16 +449,7 @@ pub fn calibration_svg(recs: &[Rec]) -> String {
         h - b
     );
     let legend = |s: &mut String, i: usize, colour: &str, dash: &str, text: &str| {
-        let ly = t + 16.0 * (i as f64 + 1.0);
-        let _ = writeln!(
-            s,
-            "<line x1=\"{}\" x2=\"{}\" y1=\"{ly}\" y2=\"{ly}\" stroke=\"{colour}\" stroke-width=\"2\"{dash}/><text x=\"{}\" y=\"{}\">{}</text>",
-            w - r + 8.0,
-            w - r + 28.0,
-            w - r + 32.0,
-            ly + 4.0,
-            esc(text)
-        );
+        legend_entry(s, w - r, t, i, colour, dash, text);
     };
     legend(
         &mut s,

@@ -96,16 +96,7 @@ pub fn svg_plot(
                 let _ = writeln!(s, "<circle cx=\"{a}\" cy=\"{bb}\" r=\"2\" fill=\"{c}\"/>");
             }
         }
-        let ly = t + 16.0 * (i as f64 + 1.0);
-        let _ = writeln!(
-            s,
-            "<line x1=\"{}\" x2=\"{}\" y1=\"{ly}\" y2=\"{ly}\" stroke=\"{c}\" stroke-width=\"2\"/><text x=\"{}\" y=\"{}\">{}</text>",
-            w - r + 8.0,
-            w - r + 28.0,
-            w - r + 32.0,
-            ly + 4.0,
-            esc(name)
-        );
+        legend_entry(&mut s, w - r, t, i, c, "", name);
     }
     s.push_str("</svg>\n");
     s
@@ -246,6 +237,30 @@ pub(crate) fn svg_frame(title: &str, size: (f64, f64), margins: (f64, f64, f64, 
         h - t - b
     );
     s
+}
+
+/// Legend entry `i` (from the top, 16 px apart below `top`) right of the plot area that ends at
+/// `x_right`: a 20 px line in `colour` (`dash`: extra SVG attributes, e.g. a dash array) and
+/// its text.
+pub(crate) fn legend_entry(
+    s: &mut String,
+    x_right: f64,
+    top: f64,
+    i: usize,
+    colour: &str,
+    dash: &str,
+    text: &str,
+) {
+    let ly = top + 16.0 * (i as f64 + 1.0);
+    let _ = writeln!(
+        s,
+        "<line x1=\"{}\" x2=\"{}\" y1=\"{ly}\" y2=\"{ly}\" stroke=\"{colour}\" stroke-width=\"2\"{dash}/><text x=\"{}\" y=\"{}\">{}</text>",
+        x_right + 8.0,
+        x_right + 28.0,
+        x_right + 32.0,
+        ly + 4.0,
+        esc(text)
+    );
 }
 
 pub(crate) fn fmt_tick(v: f64) -> String {
