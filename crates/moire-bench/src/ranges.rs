@@ -506,17 +506,89 @@ struct Ctx<'a> {
 
 struct Progress {
     start: Instant,
+    /// Photos rendered in this run.
     photos: usize,
     resumed: usize,
     units_done: usize,
-    units: usize,
     /// Photos of the finished units.
     unit_photos: usize,
     /// Photos per probe.
     poses: usize,
+    /// Per pair-side (by `Unit::id`).
+    units: BTreeMap<usize, UnitTally>,
+    /// Per camera id: seconds of photo work (render and estimators) measured in this run, and
+    /// photos. The cost per photo differs ~9× between cameras (C1 vs C6), so the ETA prices
+    /// each pair-side's remaining photos at its own camera's rate.
+    cost: BTreeMap<String, (f64, usize)>,
+}
+
+/// A pair-side's share of the progress line.
+struct UnitTally {
+    camera: String,
+    /// Sensor megapixels: the cost of a camera not yet measured scales with it.
+    mpx: f64,
+    /// Photos so far (rendered or resumed).
+    photos: usize,
+    done: bool,
 }
 
 impl Progress {
+    fn new(units: &[Unit], poses: usize) -> Self {
+        Self {
+            start: Instant::now(),
+            photos: 0,
+            resumed: 0,
+            units_done: 0,
+            unit_photos: 0,
+            poses,
+            units: units
+                .iter()
+                .map(|u| {
+                    let [w, h] = u.camera.resolution_px;
+                    let tally = UnitTally {
+                        camera: u.camera.id.clone(),
+                        mpx: f64::from(w) * f64::from(h) * 1e-6,
+                        photos: 0,
+                        done: false,
+                    };
+                    (u.id(), tally)
+                })
+                .collect(),
+            cost: BTreeMap::new(),
+        }
+    }
+
+    /// Seconds left: each unfinished pair-side's expected remaining photos at its camera's
+    /// measured seconds per photo, scaled by the run's parallelism (wall time over summed photo
+    /// time so far).
+    fn eta_s(&self, per_unit: f64) -> f64 {
+        let work_s: f64 = self.cost.values().map(|c| c.0).sum();
+        if work_s <= 0.0 {
+            return 0.0;
+        }
+        // A camera not measured yet: the measured ones' seconds per megapixel.
+        let (mut secs, mut mpx) = (0.0, 0.0);
+        for (cam, (s, n)) in &self.cost {
+            if let Some(t) = self.units.values().find(|t| &t.camera == cam) {
+                secs += s;
+                mpx += t.mpx * *n as f64;
+            }
+        }
+        let remaining_s: f64 = self
+            .units
+            .values()
+            .filter(|t| !t.done)
+            .map(|t| {
+                let per_photo = self
+                    .cost
+                    .get(&t.camera)
+                    .map_or(t.mpx * secs / mpx.max(1e-9), |c| c.0 / c.1 as f64);
+                (per_unit - t.photos as f64).max(0.0) * per_photo
+            })
+            .sum();
+        remaining_s * self.start.elapsed().as_secs_f64() / work_s
+    }
+
     fn draw(&self) {
         use std::io::Write as _;
         // Photos per pair-side: the finished ones' mean, else a typical search (two edges of
@@ -526,17 +598,14 @@ impl Progress {
         } else {
             14.0 * self.poses as f64
         };
-        let expected = (per_unit * self.units as f64).max((self.photos + self.resumed) as f64);
-        let rendered = self.photos.max(1) as f64;
-        let rate = self.start.elapsed().as_secs_f64() / rendered;
-        let left = (expected - (self.photos + self.resumed) as f64).max(0.0);
-        let eta = rate * left;
+        let rate = self.start.elapsed().as_secs_f64() / self.photos.max(1) as f64;
+        let eta = self.eta_s(per_unit);
         let mut err = std::io::stderr();
         let _ = write!(
             err,
             "\r{}/{} pair-sides, {} photos ({} resumed), {rate:.1} s/photo, ETA ~{}m{:02}s ",
             self.units_done,
-            self.units,
+            self.units.len(),
             self.photos + self.resumed,
             self.resumed,
             (eta / 60.0) as u64,
@@ -606,6 +675,14 @@ impl Prober<'_, '_> {
         }
         let missing: Vec<usize> = (0..n).filter(|k| rows[*k].is_none()).collect();
         self.resumed += n - missing.len();
+        if let Some(pr) = &self.ctx.progress
+            && let Ok(mut pr) = pr.lock()
+        {
+            pr.resumed += n - missing.len();
+            if let Some(t) = pr.units.get_mut(&self.unit.id()) {
+                t.photos += n - missing.len();
+            }
+        }
         if !missing.is_empty() && !self.ctx.render {
             return Err(BenchError::Spec(format!(
                 "results.csv lacks job {} ({}:{} {} side, probe {p} at {d:.1} mm): a shard is missing or incomplete",
@@ -618,7 +695,9 @@ impl Prober<'_, '_> {
         let fresh: Vec<(usize, Vec<Rec>)> = missing
             .par_iter()
             .map(|&k| -> Result<(usize, Vec<Rec>), BenchError> {
+                let t = Instant::now();
                 let out = runner::run_job(&jobs[k], self.ctx.how, &self.ctx.est)?;
+                let work_s = t.elapsed().as_secs_f64();
                 self.ctx
                     .file
                     .lock()
@@ -628,6 +707,12 @@ impl Prober<'_, '_> {
                     && let Ok(mut pr) = pr.lock()
                 {
                     pr.photos += 1;
+                    let c = pr.cost.entry(self.unit.camera.id.clone()).or_default();
+                    c.0 += work_s;
+                    c.1 += 1;
+                    if let Some(t) = pr.units.get_mut(&self.unit.id()) {
+                        t.photos += 1;
+                    }
                     pr.draw();
                 }
                 // Decide from the file's text, as a resumed run would.
@@ -865,17 +950,9 @@ pub fn run(config: &RangeConfig, out: &Path) -> Result<RangeOutcome, BenchError>
         render: config.render,
         old,
         file: Mutex::new(file),
-        progress: config.progress.then(|| {
-            Mutex::new(Progress {
-                start: Instant::now(),
-                photos: 0,
-                resumed: 0,
-                units_done: 0,
-                units: units.len(),
-                unit_photos: 0,
-                poses: spec.poses,
-            })
-        }),
+        progress: config
+            .progress
+            .then(|| Mutex::new(Progress::new(&units, spec.poses))),
     };
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(config.jobs.max(1))
@@ -913,7 +990,9 @@ pub fn run(config: &RangeConfig, out: &Path) -> Result<RangeOutcome, BenchError>
                     && let Ok(mut p) = p.lock()
                 {
                     p.units_done += 1;
-                    p.resumed += pr.resumed;
+                    if let Some(t) = p.units.get_mut(&u.id()) {
+                        t.done = true;
+                    }
                     p.unit_photos += pr.probes.len() * spec.poses;
                     p.draw();
                 }
