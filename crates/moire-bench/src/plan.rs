@@ -21,6 +21,9 @@ pub enum Sweep {
     Light,
     /// DC vs PWM dimming photographed by a rolling shutter at several shutter speeds (Fig. 19).
     Display,
+    /// The photo delivered as a JPEG, 4:2:0 at quality 92 (a phone camera's default) and 75 (a
+    /// video stream's), instead of the lossless PNG of every other sweep.
+    Jpeg,
 }
 
 impl Sweep {
@@ -33,6 +36,7 @@ impl Sweep {
             Sweep::Baseline => "baseline",
             Sweep::Light => "light",
             Sweep::Display => "display",
+            Sweep::Jpeg => "jpeg",
         }
     }
 }
@@ -107,7 +111,8 @@ pub struct PlanSpec {
     pub distances_per_side: usize,
     /// Photos (random poses) per distance.
     pub photos_per_distance: usize,
-    /// Photos per level in the factor sweeps (brightness, content), on S1:C1 if present.
+    /// Photos per level in the factor sweeps (brightness, content, light, display, baseline,
+    /// JPEG), on the first pair.
     pub photos_per_factor: usize,
     /// Largest tilt of the optical axis, degrees (paper: ±15°).
     pub max_tilt_deg: f64,
@@ -386,6 +391,26 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, moire_model::ModelError> {
                 seed: job_seed(spec.seed, idx),
                 ..out[k].clone()
             });
+        }
+        // Sweeps added later come last, so the jobs above keep their indices, poses and seeds
+        // (and a stored run's photos).
+        for _ in 0..spec.photos_per_factor {
+            push(&mut out, Sweep::Content, s, c, d, "game", 1.0);
+        }
+        for quality in ["92", "75"] {
+            let q = format!("isp.jpeg_quality={quality}");
+            for _ in 0..spec.photos_per_factor {
+                push_with(
+                    &mut out,
+                    Sweep::Jpeg,
+                    s,
+                    c,
+                    d,
+                    "white",
+                    1.0,
+                    &["isp.jpeg=true", "isp.chroma_subsampling=\"420\"", &q],
+                );
+            }
         }
     }
     Ok(out)

@@ -283,3 +283,47 @@ fn a_phone_plan_adds_the_realism_preset_to_every_job() {
         serde_json::from_value(serde_json::to_value(&phone).expect("json")).expect("plan");
     assert_eq!(back.realism, moire_model::Realism::Phone);
 }
+
+/// The JPEG sweep and the `game` content follow every other factor job (earlier jobs keep
+/// their indices, so their poses and seeds), at the factor sweeps' distance, and the JPEG jobs
+/// ask for a 4:2:0 JPEG at qualities 92 and 75.
+#[test]
+fn the_jpeg_and_game_levels_come_last_at_the_factor_distance() {
+    let plan = moire_bench::PlanSpec {
+        pairs: vec![("S1".into(), "C1".into())],
+        distances_per_side: 0,
+        photos_per_factor: 2,
+        ..moire_bench::PlanSpec::full()
+    };
+    let jobs = moire_bench::plan::jobs(&plan).expect("jobs");
+    let last_old = jobs
+        .iter()
+        .rposition(|j| j.sweep == moire_bench::plan::Sweep::Baseline)
+        .expect("baseline jobs");
+    let late: Vec<&moire_bench::plan::Job> = jobs[last_old + 1..].iter().collect();
+    assert_eq!(
+        late.len(),
+        2 + 2 * 2,
+        "game × 2, then JPEG q92 × 2 and q75 × 2"
+    );
+    assert!(late[..2].iter().all(|j| j.content == "game"));
+    let d = jobs[0].distance_mm;
+    for (j, q) in late[2..].iter().zip(["92", "92", "75", "75"]) {
+        assert_eq!(j.sweep, moire_bench::plan::Sweep::Jpeg);
+        assert_eq!(j.content, "white");
+        assert_eq!(j.distance_mm.to_bits(), d.to_bits());
+        assert_eq!(
+            j.overrides,
+            [
+                "isp.jpeg=true".to_string(),
+                "isp.chroma_subsampling=\"420\"".into(),
+                format!("isp.jpeg_quality={q}"),
+            ]
+        );
+    }
+    assert!(
+        jobs.iter()
+            .enumerate()
+            .all(|(i, j)| j.index == i && !(j.content == "game" && i <= last_old))
+    );
+}

@@ -258,6 +258,11 @@ pub fn write_report(
             "Display technology: DC vs PWM dimming × shutter speed (rolling shutter)",
             3,
         ),
+        (
+            "jpeg",
+            "Photo encoding: JPEG 4:2:0 (the other sweeps' photos are lossless PNG)",
+            3,
+        ),
     ] {
         let rs: Vec<&report::Rec> = recs.iter().filter(|r| r.sweep == sweep).collect();
         if rs.is_empty() {
@@ -276,6 +281,10 @@ pub fn write_report(
                 _ => r
                     .overrides
                     .replace("screen.pwm_frequency_hz=240.0", "240 Hz")
+                    .replace(
+                        "isp.jpeg=true;isp.chroma_subsampling=\"420\";isp.jpeg_quality=",
+                        "quality ",
+                    )
                     .replace(';', " "),
             };
             g.entry((level, r.estimator.clone())).or_default().push(r);
