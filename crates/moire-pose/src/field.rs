@@ -2,29 +2,23 @@
 //! both tilt signs screened on a coarse ROI grid, the finalists fitted on the full grid with
 //! sub-bin peaks, and the residual gate.
 
-use moire_model::{Camera, Pose};
+use moire_model::Pose;
 
 use crate::branch::{self, Branch, resolve_branch};
 use crate::colour_phase;
 use crate::diagnostics::{self, BranchReport, FullReport};
 use crate::errors::EstimateError;
-use crate::geometry::{self, Optics};
-use crate::image_ops::Channel;
-use crate::image_view::ImageView;
+use crate::geometry;
 use crate::options::EstimateOptions;
-use crate::spectrum::{self, Fft};
+use crate::poi::Ctx;
+use crate::spectrum;
 use crate::track::{full_track, refine_hypothesis};
 use crate::{full, lattice};
 
 /// What the field fit starts from: the photo, the devices, the centre's reading and its rivals.
 pub(crate) struct Inputs<'a> {
-    pub(crate) image: ImageView<'a>,
-    pub(crate) fft: &'a Fft,
-    pub(crate) camera: &'a Camera,
-    pub(crate) optics: &'a Optics,
-    pub(crate) options: &'a EstimateOptions,
-    pub(crate) channel: Channel,
-    pub(crate) principal: [f64; 2],
+    /// The photo, devices, options, channel and centre part of the run.
+    pub(crate) ctx: &'a Ctx<'a>,
     /// The chosen reading of the centre's peaks, refined.
     pub(crate) hyp: &'a lattice::Hypothesis,
     /// Every hypothesis of the lattice search, best first.
@@ -50,7 +44,7 @@ pub(crate) struct Inputs<'a> {
 pub(crate) fn fit_field(
     inputs: &Inputs<'_>,
 ) -> Result<(Pose, FullReport, Option<String>), EstimateError> {
-    let Inputs {
+    let &Ctx {
         image,
         fft,
         camera,
@@ -58,6 +52,9 @@ pub(crate) fn fit_field(
         options,
         channel,
         principal,
+        ..
+    } = inputs.ctx;
+    let Inputs {
         hyp,
         hyps,
         prior,

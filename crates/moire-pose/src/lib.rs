@@ -240,73 +240,34 @@ fn run(
             min_side_px: MIN_IMAGE_SIDE_PX,
         });
     }
-    let optics = Optics::new(camera, screen);
-    let fc = optics.cfa_frequency();
-    let pool = &fft.pool;
     let mut notes = Vec::new();
 
-    // 1. Centre part and channel (§5.1).
-    let centre = centre_part(w, h);
-    let principal = [(w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0];
-    let band = [
-        options.min_cycles / centre.width as f64,
-        options.max_thumbnail_frac * fc,
-    ];
-    let rgb = image.rgb_planes_in(centre, pool);
-    let mut prep_rgb = spectrum::prepare_in(&rgb, pool);
-    let choice = select_channel(
-        fft,
-        &prep_rgb,
-        options.channel,
-        band[0],
-        band[1],
-        &options.pair_rule,
-    );
-    let channel = choice.channel;
-    // The aliases of the chosen channel's samples lie on its own CFA sub-lattice's points.
-    let optics = optics.with_channel(channel);
-    let planes = analysis_planes(&rgb, channel, options.enhance, pool);
-    pool.give_planes(rgb);
-
-    // 2. Spectrum and peaks (§5.2, Eq. 5), the thumbnail path for peaks above the direct band
-    //    (§6.3). The enhancement changes the planes: their spectrum is not the selection's.
-    let known = choice.spectrum.filter(|_| !options.enhance);
-    let centre_meas = measure_centre(fft, &planes, known, options, band[0], fc, &mut notes)?;
-    pool.give_planes(planes);
-    let prep_rb = colour_phase_planes(&mut prep_rgb, pool);
-    let phases = spectrum::Memo::new(&prep_rb);
-    let centre_memo = spectrum::Memo::new(&centre_meas.prep);
+    // 1–2. Centre part and channel (§5.1); spectrum and peaks (§5.2, Eq. 5), with the
+    //      thumbnail path (§6.3).
+    let centre = analyse_centre(image, Optics::new(camera, screen), options, fft, &mut notes)?;
+    let optics = &centre.optics;
+    let phases = spectrum::Memo::new(&centre.prep_rb);
+    let centre_memo = spectrum::Memo::new(&centre.meas.prep);
 
     // 3. Lattice labelling: one projected raster explaining every peak.
-    let prior = lattice_prior(options, &optics, centre.width, centre_meas.band_used);
-    let hyps = lattice::search(&centre_meas.peaks, &prior);
+    let prior = lattice_prior(options, optics, centre.rect.width, centre.meas.band_used);
+    let hyps = lattice::search(&centre.meas.peaks, &prior);
     if hyps.is_empty() {
         return Err(EstimateError::NoRaster {
-            peaks: centre_meas.peaks.len(),
+            peaks: centre.meas.peaks.len(),
         });
     }
 
     // 4. Side and identity by the colour phase (the Eq. 14 ambiguity) and the branch rule.
     let layout = colour_phase::PhaseLayout::new(camera, screen);
     let expected = colour_phase::expected_phases_deg(camera, screen);
-    let mut branch = resolve_branch(&hyps, &prior, &phases, &layout, expected, &optics, options)?;
+    let mut branch = resolve_branch(&hyps, &prior, &phases, &layout, expected, optics, options)?;
     branch::check_reading(&branch, options)?;
     refine_hypothesis(&mut branch.hyp, &centre_memo, options.subbin);
 
     // 5. Distance (Eq. 9), POIs and multilateration (§6.2, Eq. 10), the centre pose (§7); the
     //    POIs' field check chooses among rival readings.
-    let ctx = Ctx {
-        image,
-        fft,
-        camera,
-        optics: &optics,
-        options,
-        channel,
-        centre,
-        principal,
-        prep: &centre_meas.prep,
-        rois: Default::default(),
-    };
+    let ctx = centre.context(image, fft, camera, options);
     let Reading {
         hyp,
         reading,
@@ -315,20 +276,12 @@ fn run(
     } = choose_reading(&ctx, branch, &centre_memo)?;
     notes.extend(reading.notes.iter().cloned());
     let mut diag = Diagnostics {
-        band_cyc_per_px: [
-            band[0],
-            if options.thumbnail {
-                band[1]
-            } else {
-                options.max_direct_frac * fc
-            },
-        ],
-        channel_scores: choice.scores,
-        centre_clusters: centre_meas.clusters.clone(),
-        thumbnail: centre_meas.thumbnail.clone(),
+        band_cyc_per_px: centre.reported_band,
+        channel_scores: centre.channel_scores.clone(),
+        centre_clusters: centre.meas.clusters.clone(),
+        thumbnail: centre.meas.thumbnail.clone(),
         ..centre_diagnostics(&ctx, &reading, &hyp, report, colour, notes)
     };
-
     // The reading's CFA-only colour phases, once the reading is final (the full mode checks
     // the explanation its field fit chooses).
     if options.mode == Mode::Paper {
@@ -337,16 +290,10 @@ fn run(
 
     // 6. The pose: the paper's centre pose, or the full model's field fit.
     let (pose, sigma_distance_mm) = match options.mode {
-        Mode::Paper => paper_pose(&reading, &optics, centre.width, options)?,
+        Mode::Paper => paper_pose(&reading, optics, centre.rect.width, options)?,
         Mode::Full => {
             let (pose, report, note) = field::fit_field(&field::Inputs {
-                image,
-                fft,
-                camera,
-                optics: &optics,
-                options,
-                channel,
-                principal,
+                ctx: &ctx,
                 hyp: &hyp,
                 hyps: &hyps,
                 prior: &prior,
@@ -371,8 +318,8 @@ fn run(
 
     // 7. Confidence and diagnostics.
     diag.confidence = confidence(&diag, options, pose.distance_mm);
-    pool.give_prepared(prep_rb);
-    pool.give_prepared(centre_meas.prep);
+    drop(ctx);
+    centre.give_back(&fft.pool);
     Ok(PoseEstimate {
         position_mm,
         axes: pose.axes(),
@@ -383,6 +330,112 @@ fn run(
         sigma_distance_mm,
         mode: options.mode,
         diagnostics: diag,
+    })
+}
+
+/// Stages 1–2 of [`run`]: the centre part, its analysis channel and the channel's optics,
+/// the spectrum's peaks, and the R and B planes the colour phase reads.
+struct CentreAnalysis {
+    /// The centre part (§5.1), image pixels.
+    rect: Rect,
+    /// The channel and the optics of its CFA sub-lattice.
+    channel: Channel,
+    optics: Optics,
+    /// Each candidate channel's score.
+    channel_scores: Vec<ChannelScore>,
+    /// The band searched for peaks, as reported: `[min_cycles / side, upper]` cycles/px, the
+    /// upper edge the thumbnail's where the thumbnail path is on, else the direct band's.
+    reported_band: [f64; 2],
+    /// Peaks, clusters, thumbnail and the analysis planes, prepared.
+    meas: centre::CentreMeasurement,
+    /// The R and B planes of the centre part, prepared as the channel selection prepared them.
+    prep_rb: spectrum::Prepared,
+}
+
+impl CentreAnalysis {
+    /// The context of the POI and field stages over this centre part of `image`.
+    fn context<'a>(
+        &'a self,
+        image: ImageView<'a>,
+        fft: &'a spectrum::Fft,
+        camera: &'a Camera,
+        options: &'a EstimateOptions,
+    ) -> Ctx<'a> {
+        let (w, h) = image.dimensions();
+        Ctx {
+            image,
+            fft,
+            camera,
+            optics: &self.optics,
+            options,
+            channel: self.channel,
+            centre: self.rect,
+            principal: [(w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0],
+            prep: &self.meas.prep,
+            rois: Default::default(),
+        }
+    }
+
+    /// Returns the prepared planes to the pool.
+    fn give_back(self, pool: &pool::Pool) {
+        pool.give_prepared(self.prep_rb);
+        pool.give_prepared(self.meas.prep);
+    }
+}
+
+/// The centre part of the photo, its channel (the candidate whose moiré clusters are
+/// strongest, or the requested one), and its spectrum's peaks.
+///
+/// # Errors
+/// The centre measurement's: no moiré, or a moiré outside the band.
+fn analyse_centre(
+    image: ImageView<'_>,
+    optics: Optics,
+    options: &EstimateOptions,
+    fft: &spectrum::Fft,
+    notes: &mut Vec<String>,
+) -> Result<CentreAnalysis, EstimateError> {
+    let (w, h) = image.dimensions();
+    let fc = optics.cfa_frequency();
+    let pool = &fft.pool;
+    let rect = centre_part(w, h);
+    let band = [
+        options.min_cycles / rect.width as f64,
+        options.max_thumbnail_frac * fc,
+    ];
+    let rgb = image.rgb_planes_in(rect, pool);
+    let mut prep_rgb = spectrum::prepare_in(&rgb, pool);
+    let choice = select_channel(
+        fft,
+        &prep_rgb,
+        options.channel,
+        band[0],
+        band[1],
+        &options.pair_rule,
+    );
+    let channel = choice.channel;
+    let planes = analysis_planes(&rgb, channel, options.enhance, pool);
+    pool.give_planes(rgb);
+    // The enhancement changes the planes: their spectrum is not the selection's.
+    let known = choice.spectrum.filter(|_| !options.enhance);
+    let meas = measure_centre(fft, &planes, known, options, band[0], fc, notes)?;
+    pool.give_planes(planes);
+    Ok(CentreAnalysis {
+        rect,
+        channel,
+        // The aliases of the chosen channel's samples lie on its own CFA sub-lattice's points.
+        optics: optics.with_channel(channel),
+        channel_scores: choice.scores,
+        reported_band: [
+            band[0],
+            if options.thumbnail {
+                band[1]
+            } else {
+                options.max_direct_frac * fc
+            },
+        ],
+        meas,
+        prep_rb: colour_phase_planes(&mut prep_rgb, pool),
     })
 }
 
