@@ -17,6 +17,7 @@ pub(crate) fn phase_error(
     h: &lattice::Hypothesis,
     phases: &spectrum::Memo<'_>,
     layout: &colour_phase::PhaseLayout,
+    side_min_sin: f64,
 ) -> (Option<f64>, Option<f64>) {
     let (mut se, mut sw, mut ie, mut iw) = (0.0, 0.0, 0.0, 0.0);
     for f in &h.features {
@@ -30,7 +31,7 @@ pub(crate) fn phase_error(
             ie += w * e;
             iw += w;
         }
-        if exp.to_radians().sin().abs() > 0.3 {
+        if exp.to_radians().sin().abs() > side_min_sin {
             se += w * e;
             sw += w;
         }
@@ -81,7 +82,7 @@ pub(crate) fn resolve_branch(
     }
     let mut cands = Vec::new();
     for h in &variants {
-        let (err, id_err) = phase_error(h, phases, layout);
+        let (err, id_err) = phase_error(h, phases, layout, options.side_phase_min_sin);
         let fx = h.best_pure(true).or_else(|| h.features.first().copied());
         let fy = h.best_pure(false);
         cands.push(BranchCandidate {
@@ -119,11 +120,12 @@ pub(crate) fn resolve_branch(
     let mut it = keep.iter();
     cands.retain(|_| *it.next().unwrap_or(&true));
     let hyp_of = variants;
-    // Colour phase among a pool: conclusive when the best candidate fits (< 60°) and every
-    // other one fits clearly worse (by > 35°).
-    let layout_tells_side = expected.0.to_radians().sin().abs() > 0.3;
-    // The pool's best colour-phase fit, and whether it is decisive: it fits (< 60°) and every
-    // other one fits worse by more than `margin`.
+    // Colour phase among a pool: conclusive when the best candidate fits
+    // (`side_phase_max_error_deg`) and every other one fits clearly worse
+    // (`side_phase_margin_deg`).
+    let layout_tells_side = expected.0.to_radians().sin().abs() > options.side_phase_min_sin;
+    // The pool's best colour-phase fit, and whether it is decisive: it fits and every other
+    // one fits worse by more than `margin`.
     let decide = |pool: &[usize], margin: f64| -> (Option<usize>, bool) {
         let mut v: Vec<usize> = pool
             .iter()
@@ -140,12 +142,12 @@ pub(crate) fn resolve_branch(
         };
         let e0 = cands[best].phase_error_deg;
         let ok = layout_tells_side
-            && e0 < 60.0
+            && e0 < options.side_phase_max_error_deg
             && v.get(1)
                 .is_none_or(|&j| cands[j].phase_error_deg - e0 > margin);
         (Some(best), ok)
     };
-    let by_phase = |pool: &[usize]| decide(pool, 35.0);
+    let by_phase = |pool: &[usize]| decide(pool, options.side_phase_margin_deg);
     let all: Vec<usize> = (0..cands.len()).collect();
     let (phase_pick, conclusive) = by_phase(&all);
     let indicated_side = if conclusive {
@@ -190,7 +192,7 @@ pub(crate) fn resolve_branch(
     let near_cell: Vec<usize> = pool
         .iter()
         .copied()
-        .filter(|&i| excess(&hyp_of[i]) < 0.06 * fc)
+        .filter(|&i| excess(&hyp_of[i]) < options.alias_cell_excess_frac * fc)
         .collect();
     if !near_cell.is_empty() {
         pool = near_cell;
@@ -201,7 +203,7 @@ pub(crate) fn resolve_branch(
         .filter(|&i| excess(&hyp_of[i]) == 0.0)
         .filter(|&i| options.branch == BranchRule::ColourPhase || allowed(&cands[i], rule))
         .collect();
-    let natural_pick = match decide(&natural_pool, 15.0) {
+    let natural_pick = match decide(&natural_pool, options.paper_model_phase_margin_deg) {
         (Some(a), true) => Some(a),
         _ => None,
     };

@@ -171,6 +171,25 @@ pub struct EstimateOptions {
     /// S1 × C1, the wrong readings of peaks beyond the band or of a −45° roll 95–144°, one of
     /// them decided by the colour phase at 132°).
     pub max_identity_error_deg: f64,
+    /// Side by the colour phase: a feature's expected blue-vs-red phase tells the side only
+    /// where its `|sin|` is above this (0.3: ≥ 17° from 0° and 180°; the side flips the
+    /// phase's sign, and a phase near 0° or 180° reads the same on both sides).
+    pub side_phase_min_sin: f64,
+    /// Side by the colour phase: the best reading's mean phase error must be below this,
+    /// degrees (60°: two thirds of the 90° a phase fits by chance on average).
+    pub side_phase_max_error_deg: f64,
+    /// Side by the colour phase: ... and every other reading's must be worse by more than
+    /// this, degrees (35°, set on S1 × C1 photos).
+    pub side_phase_margin_deg: f64,
+    /// The same margin among the readings of the paper's model only (each fundamental
+    /// against its own lattice point, `g_X` and `g_Y`), degrees (15°, set on S1 × C1 photos:
+    /// that pool holds only the side and the raster identity, not the lattice shifts across
+    /// the alias cell, so a smaller gap decides).
+    pub paper_model_phase_margin_deg: f64,
+    /// A reading whose fundamental lies outside its alias cell by less than this fraction
+    /// of `f_c` stays in the branch rule's pool (0.06: a roll of ≈ ±25° near `d_c` carries
+    /// the true X fundamental just across the cell's edge).
+    pub alias_cell_excess_frac: f64,
     /// Full mode: most alternative explanations of the centre's peaks screened.
     pub full_alternatives: usize,
     /// Full mode: an alternative is screened when its lattice-search score is at least this
@@ -232,6 +251,11 @@ impl Default for EstimateOptions {
             content_max_phase_deg: 7.0,
             content_max_ratio_dev: 0.05,
             max_identity_error_deg: 90.0,
+            side_phase_min_sin: 0.3,
+            side_phase_max_error_deg: 60.0,
+            side_phase_margin_deg: 35.0,
+            paper_model_phase_margin_deg: 15.0,
+            alias_cell_excess_frac: 0.06,
             full_alternatives: 3,
             full_alternative_score_frac: 0.35,
             full_rival_margin: 2.0,
@@ -373,6 +397,21 @@ impl EstimateOptions {
         }
         if self.max_identity_error_deg.is_nan() || self.max_identity_error_deg <= 0.0 {
             return bad("max_identity_error_deg", "must be > 0 degrees (180: off)");
+        }
+        if !(self.side_phase_min_sin >= 0.0 && self.side_phase_min_sin < 1.0) {
+            return bad("side_phase_min_sin", "must be in [0, 1)");
+        }
+        if !(self.side_phase_max_error_deg > 0.0
+            && self.side_phase_margin_deg >= 0.0
+            && self.paper_model_phase_margin_deg >= 0.0)
+        {
+            return bad(
+                "side_phase_max_error_deg",
+                "the side-phase limit must be > 0 and its margins ≥ 0 degrees",
+            );
+        }
+        if !(self.alias_cell_excess_frac >= 0.0 && self.alias_cell_excess_frac < 0.5) {
+            return bad("alias_cell_excess_frac", "must be in [0, 0.5)");
         }
         if !(self.full_alternative_score_frac > 0.0 && self.full_alternative_score_frac <= 1.0) {
             return bad("full_alternative_score_frac", "must be in (0, 1]");
