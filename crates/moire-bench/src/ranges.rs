@@ -561,7 +561,7 @@ impl Progress {
     /// Seconds left: each unfinished pair-side's expected remaining photos at its camera's
     /// measured seconds per photo, scaled by the run's parallelism (wall time over summed photo
     /// time so far).
-    fn eta_s(&self, per_unit: f64) -> f64 {
+    fn eta_s(&self, per_unit: f64, elapsed_s: f64) -> f64 {
         let work_s: f64 = self.cost.values().map(|c| c.0).sum();
         if work_s <= 0.0 {
             return 0.0;
@@ -586,7 +586,7 @@ impl Progress {
                 (per_unit - t.photos as f64).max(0.0) * per_photo
             })
             .sum();
-        remaining_s * self.start.elapsed().as_secs_f64() / work_s
+        remaining_s * elapsed_s / work_s
     }
 
     fn draw(&self) {
@@ -599,7 +599,7 @@ impl Progress {
             14.0 * self.poses as f64
         };
         let rate = self.start.elapsed().as_secs_f64() / self.photos.max(1) as f64;
-        let eta = self.eta_s(per_unit);
+        let eta = self.eta_s(per_unit, self.start.elapsed().as_secs_f64());
         let mut err = std::io::stderr();
         let _ = write!(
             err,
@@ -1122,6 +1122,38 @@ pub fn merge(out: &Path, shards: &[PathBuf]) -> Result<RangeOutcome, BenchError>
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The ETA prices each pair-side's remaining photos at its camera's measured rate, an
+    /// unmeasured camera at the measured seconds per megapixel, and scales by the parallelism.
+    #[test]
+    fn the_eta_prices_each_camera_at_its_own_rate() {
+        let cat = Catalog::builtin();
+        let unit = |pos, c: &str| Unit {
+            pos,
+            screen: cat.screen("S1").unwrap(),
+            camera: cat.camera(c).unwrap(),
+            sign: 1.0,
+        };
+        let units = [unit(0, "C1"), unit(1, "C6")];
+        let mpx = |u: &Unit| {
+            let [w, h] = u.camera.resolution_px;
+            f64::from(w) * f64::from(h) * 1e-6
+        };
+        let mut p = Progress::new(&units, 4);
+        assert_eq!(p.eta_s(60.0, 10.0), 0.0, "nothing measured yet");
+        // 10 C1 photos took 20 s of photo time in 10 s of wall time (two at a time).
+        p.cost.insert("C1".into(), (20.0, 10));
+        p.units.get_mut(&units[0].id()).unwrap().photos = 10;
+        let c6_per_photo = 2.0 * mpx(&units[1]) / mpx(&units[0]);
+        let want = (50.0 * 2.0 + 60.0 * c6_per_photo) * 10.0 / 20.0;
+        assert!((p.eta_s(60.0, 10.0) - want).abs() < 1e-9 * want);
+        // C6 measured at 10 s per photo; the C1 pair-side finished.
+        p.cost.insert("C6".into(), (30.0, 3));
+        p.units.get_mut(&units[1].id()).unwrap().photos = 3;
+        p.units.get_mut(&units[0].id()).unwrap().done = true;
+        let want = 57.0 * 10.0 * 10.0 / 50.0;
+        assert!((p.eta_s(60.0, 10.0) - want).abs() < 1e-9 * want);
+    }
 
     #[test]
     fn criteria_parse_and_round_trip() {
