@@ -57,9 +57,10 @@ pub enum BenchError {
         line: usize,
         /// Column of the error, from 1 (0: unknown).
         column: usize,
-        /// The parser's error.
+        /// The parser's error (boxed: it is larger than every other variant, and every
+        /// `Result` of the crate would carry its size).
         #[source]
-        source: toml::de::Error,
+        source: Box<toml::de::Error>,
     },
     /// The worker pool could not be built.
     #[error("worker threads: {0}")]

@@ -135,7 +135,7 @@ pub fn load(path: &Path) -> Result<Vec<External>, BenchError> {
             path: path.to_path_buf(),
             line,
             column,
-            source,
+            source: Box::new(source),
         }
     })?;
     for e in &f.estimator {
