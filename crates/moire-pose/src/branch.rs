@@ -327,6 +327,27 @@ pub(crate) fn check_reading(
     Ok(())
 }
 
+/// The colour phase needs the R and B planes to carry primaries of their own: on a red or a
+/// blue screen (the centre part's mean blue-to-red ratio `blue_red_ratio`, linear, beyond
+/// `single_primary_max_ratio` or below its inverse) one plane is the other's copy through
+/// crosstalk and the colour matrix, so their phase cannot tell the side or the rasters.
+///
+/// # Errors
+/// [`EstimateError::SinglePrimary`].
+pub(crate) fn check_primaries(
+    blue_red_ratio: f64,
+    options: &EstimateOptions,
+) -> Result<(), EstimateError> {
+    let max = options.single_primary_max_ratio;
+    if blue_red_ratio > max || blue_red_ratio * max < 1.0 {
+        return Err(EstimateError::SinglePrimary {
+            blue_red_ratio,
+            max_ratio: max,
+        });
+    }
+    Ok(())
+}
+
 /// [`identity_check`] of the reading a branch report settled on (after the paper mode's POI
 /// check, which may replace the branch rule's pick).
 ///
@@ -408,6 +429,26 @@ mod tests {
             },
             conclusive: decided_by.by_colour_phase(),
             variants: vec![hyp],
+        }
+    }
+
+    /// Red and blue screens are single-primary (the centre's mean blue-to-red ratio on the
+    /// seed-2028 factor photos: red 0.014–0.034, blue 19–46), white ones are not (0.85–1.00
+    /// over the 28 pairs), nor green ones (1.02: both planes are the green's leakage alike).
+    #[test]
+    fn red_and_blue_screens_are_single_primary() {
+        let options = EstimateOptions::default();
+        for ratio in [0.014, 0.034, 19.0, 46.0, f64::INFINITY] {
+            assert!(
+                matches!(
+                    check_primaries(ratio, &options),
+                    Err(EstimateError::SinglePrimary { .. })
+                ),
+                "{ratio}"
+            );
+        }
+        for ratio in [0.85, 1.0, 1.024] {
+            assert_eq!(check_primaries(ratio, &options), Ok(()), "{ratio}");
         }
     }
 

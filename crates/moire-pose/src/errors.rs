@@ -119,6 +119,20 @@ pub enum EstimateError {
         /// Phase a moiré alias of the Y reading would show, degrees.
         expected_y_deg: f64,
     },
+    /// One primary lights the screen (a red or a blue one): the centre part's mean
+    /// blue-to-red ratio is beyond `max_ratio` or below its inverse, so one of the R and B
+    /// planes is the other's copy through crosstalk and the colour matrix. Their relative
+    /// phase is then the same whatever the reading, and neither the side of `d_c` nor which
+    /// peak is which raster can be read from it. Show white (or any mix of the primaries).
+    #[error(
+        "one primary lights the screen: mean blue-to-red ratio {blue_red_ratio:.3} of the centre part, outside 1/{max_ratio} … {max_ratio}: the colour phase cannot tell the side or the rasters apart"
+    )]
+    SinglePrimary {
+        /// Mean blue-to-red ratio of the centre part (linear).
+        blue_red_ratio: f64,
+        /// The option `single_primary_max_ratio`.
+        max_ratio: f64,
+    },
     /// The chosen reading's CFA-only colour phases (features whose blue-vs-red phase is the
     /// CFA term alone, exact whatever the crosstalk, demosaic and colour matrix) fit worse
     /// than chance: its peaks are not this raster's aliases under this reading (typically a fundamental beyond the resolvable band,
@@ -196,6 +210,8 @@ pub enum Check {
     FieldMisfit,
     /// [`EstimateError::ScreenContent`].
     ScreenContent,
+    /// [`EstimateError::SinglePrimary`].
+    SinglePrimary,
     /// [`EstimateError::ColourIdentity`].
     ColourIdentity,
     /// [`EstimateError::RivalReadings`].
@@ -223,6 +239,7 @@ impl Check {
             Check::OutsideWorkingRange => "outside_working_range",
             Check::FieldMisfit => "field_misfit",
             Check::ScreenContent => "screen_content",
+            Check::SinglePrimary => "single_primary",
             Check::ColourIdentity => "colour_identity",
             Check::RivalReadings => "rival_readings",
             Check::NonFinite => "non_finite",
@@ -253,6 +270,7 @@ impl EstimateError {
             EstimateError::OutsideWorkingRange { .. } => Check::OutsideWorkingRange,
             EstimateError::FieldMisfit { .. } => Check::FieldMisfit,
             EstimateError::ScreenContent { .. } => Check::ScreenContent,
+            EstimateError::SinglePrimary { .. } => Check::SinglePrimary,
             EstimateError::ColourIdentity { .. } => Check::ColourIdentity,
             EstimateError::RivalReadings { .. } => Check::RivalReadings,
             EstimateError::NonFinite(_) => Check::NonFinite,

@@ -245,6 +245,7 @@ fn run(
     // 1–2. Centre part and channel (§5.1); spectrum and peaks (§5.2, Eq. 5), with the
     //      thumbnail path (§6.3).
     let centre = analyse_centre(image, Optics::new(camera, screen), options, fft, &mut notes)?;
+    branch::check_primaries(centre.blue_red_ratio, options)?;
     let optics = &centre.optics;
     let phases = spectrum::Memo::new(&centre.prep_rb);
     let centre_memo = spectrum::Memo::new(&centre.meas.prep);
@@ -343,6 +344,8 @@ struct CentreAnalysis {
     optics: Optics,
     /// Each candidate channel's score.
     channel_scores: Vec<ChannelScore>,
+    /// Mean blue-to-red ratio of the centre part, linear (which primaries light the screen).
+    blue_red_ratio: f64,
     /// The band searched for peaks, as reported: `[min_cycles / side, upper]` cycles/px, the
     /// upper edge the thumbnail's where the thumbnail path is on, else the direct band's.
     reported_band: [f64; 2],
@@ -404,6 +407,8 @@ fn analyse_centre(
         options.max_thumbnail_frac * fc,
     ];
     let rgb = image.rgb_planes_in(rect, pool);
+    let mean = |p: &image_ops::Plane| p.data.iter().sum::<f64>() / p.data.len().max(1) as f64;
+    let blue_red_ratio = mean(&rgb[2]) / mean(&rgb[0]);
     let mut prep_rgb = spectrum::prepare_in(&rgb, pool);
     let choice = select_channel(
         fft,
@@ -426,6 +431,7 @@ fn analyse_centre(
         // The aliases of the chosen channel's samples lie on its own CFA sub-lattice's points.
         optics: optics.with_channel(channel),
         channel_scores: choice.scores,
+        blue_red_ratio,
         reported_band: [
             band[0],
             if options.thumbnail {

@@ -165,6 +165,13 @@ pub struct EstimateOptions {
     /// through the colour correction and so also measure ≈ 0°, measured 14 for blue). The
     /// 5 % is assumed: room for a white balance a few per cent off the screen's white.
     pub content_max_ratio_dev: f64,
+    /// Largest mean blue-to-red ratio of the centre part (linear), and the inverse the
+    /// smallest, for the colour phase to be read ([`EstimateError::SinglePrimary`] beyond):
+    /// on a red or blue screen one plane is the other's copy, and the readings it let through
+    /// were 35–2458 mm off on the seed-2028 factor sweeps. White screens measured 0.85–1.00
+    /// (the 28 pairs of the quick plan, the S1 × C1 and S4 × C7 factor photos), green 1.02,
+    /// red 0.014–0.034, blue 19–46: 4 lies between with a margin of 3.4× or more each way.
+    pub single_primary_max_ratio: f64,
     /// Largest CFA-only colour-phase error ([`EstimateError::ColourIdentity`]) of the final
     /// reading, degrees (90°: the mean error of a phase that fits by chance; true readings
     /// fitted within 0–39° on 27 photos over six pairs and 24–64° near the colour Nyquist on
@@ -250,6 +257,7 @@ impl Default for EstimateOptions {
             identity_margin_deg: 15.0,
             content_max_phase_deg: 7.0,
             content_max_ratio_dev: 0.05,
+            single_primary_max_ratio: 4.0,
             max_identity_error_deg: 90.0,
             side_phase_min_sin: 0.3,
             side_phase_max_error_deg: 60.0,
@@ -394,6 +402,12 @@ impl EstimateOptions {
         }
         if !(self.content_max_ratio_dev >= 0.0 && self.content_max_ratio_dev < 1.0) {
             return bad("content_max_ratio_dev", "must be in [0, 1)");
+        }
+        if !(self.single_primary_max_ratio > 1.0) {
+            return bad(
+                "single_primary_max_ratio",
+                "must be a ratio > 1 (infinity: off)",
+            );
         }
         if self.max_identity_error_deg.is_nan() || self.max_identity_error_deg <= 0.0 {
             return bad("max_identity_error_deg", "must be > 0 degrees (180: off)");
