@@ -161,9 +161,15 @@ fn mean_drive(s: &ScreenRadiance) -> [f64; 3] {
 }
 
 /// Counter-based random numbers keyed by (seed, pixel, draw): the same on every backend and
-/// thread count (the project's one generator, [`moire_model::rng`]: uniform, and standard
-/// normal by the ziggurat method).
-pub use moire_model::rng::{normal, uniform};
+/// thread count (the project's one generator, [`moire_model::rng::uniform`]).
+pub use moire_model::rng::uniform;
+
+/// Standard normal draw (Box–Muller on two counter-based uniforms).
+pub fn normal(seed: u64, index: u64, draw: u64) -> f64 {
+    let u1 = uniform(seed, index, 2 * draw);
+    let u2 = uniform(seed, index, 2 * draw + 1);
+    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+}
 
 /// Poisson draw of mean `lambda`: exact inversion below 30, normal approximation above.
 pub fn poisson(lambda: f64, seed: u64, index: u64) -> f64 {
