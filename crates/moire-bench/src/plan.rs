@@ -284,10 +284,6 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, moire_model::ModelError> {
                 .collect(),
         });
     };
-    let push =
-        |out: &mut Vec<Job>, sweep, s: &str, c: &str, d: f64, content: &str, brightness: f64| {
-            push_with(out, sweep, s, c, d, content, brightness, &[])
-        };
     for (pair, (s, c)) in spec.pairs.iter().enumerate() {
         let screen = cat.screen(s)?;
         let camera = cat.camera(c)?;
@@ -308,7 +304,7 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, moire_model::ModelError> {
                     continue;
                 }
                 for _ in 0..spec.photos_per_distance {
-                    push(&mut out, Sweep::Range, s, c, d, "white", 1.0);
+                    push_with(&mut out, Sweep::Range, s, c, d, "white", 1.0, &[]);
                 }
             }
         }
@@ -323,10 +319,19 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, moire_model::ModelError> {
             0.08 * 2.0 / camera.cfa_period_px() as f64,
             1.0,
         );
-        for b in [1.0, 0.7, 0.4, 0.1] {
+        // One factor level: `photos_per_factor` photos of the first pair.
+        let level = |out: &mut Vec<Job>,
+                     sweep,
+                     d: f64,
+                     content: &str,
+                     brightness: f64,
+                     overrides: &[&str]| {
             for _ in 0..spec.photos_per_factor {
-                push(&mut out, Sweep::Brightness, s, c, d, "white", b);
+                push_with(out, sweep, s, c, d, content, brightness, overrides);
             }
+        };
+        for b in [1.0, 0.7, 0.4, 0.1] {
+            level(&mut out, Sweep::Brightness, d, "white", b, &[]);
         }
         for content in [
             "white",
@@ -338,15 +343,11 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, moire_model::ModelError> {
             "checkerboard:64",
             "gradient",
         ] {
-            for _ in 0..spec.photos_per_factor {
-                push(&mut out, Sweep::Content, s, c, d, content, 1.0);
-            }
+            level(&mut out, Sweep::Content, d, content, 1.0, &[]);
         }
         for lux in ["0", "20", "500"] {
             let key = format!("light.ambient_lux={lux}");
-            for _ in 0..spec.photos_per_factor {
-                push_with(&mut out, Sweep::Light, s, c, d, "white", 1.0, &[&key]);
-            }
+            level(&mut out, Sweep::Light, d, "white", 1.0, &[&key]);
         }
         // Fig. 19: a PWM-dimmed backlight (240 Hz, 40 % duty) against DC dimming at the same
         // brightness, at three shutter speeds.
@@ -354,18 +355,8 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, moire_model::ModelError> {
             let t = format!("sensor.exposure_ms={ms}");
             for dimming in ["\"dc\"", "\"pwm\""] {
                 let dim = format!("screen.dimming={dimming}");
-                for _ in 0..spec.photos_per_factor {
-                    push_with(
-                        &mut out,
-                        Sweep::Display,
-                        s,
-                        c,
-                        d,
-                        "white",
-                        0.4,
-                        &[&dim, "screen.pwm_frequency_hz=240.0", &t],
-                    );
-                }
+                let keys = [dim.as_str(), "screen.pwm_frequency_hz=240.0", &t];
+                level(&mut out, Sweep::Display, d, "white", 0.4, &keys);
             }
         }
         // The classical baselines, near and far of the critical distance: photos of a
@@ -379,9 +370,7 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, moire_model::ModelError> {
                 0.08 * 2.0 / camera.cfa_period_px() as f64,
                 side,
             );
-            for _ in 0..spec.photos_per_factor {
-                push(&mut out, Sweep::Baseline, s, c, d, "checkerboard:64", 1.0);
-            }
+            level(&mut out, Sweep::Baseline, d, "checkerboard:64", 1.0, &[]);
         }
         for k in first..out.len() {
             let idx = out.len();
@@ -394,23 +383,11 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, moire_model::ModelError> {
         }
         // Sweeps added later come last, so the jobs above keep their indices, poses and seeds
         // (and a stored run's photos).
-        for _ in 0..spec.photos_per_factor {
-            push(&mut out, Sweep::Content, s, c, d, "game", 1.0);
-        }
+        level(&mut out, Sweep::Content, d, "game", 1.0, &[]);
         for quality in ["92", "75"] {
             let q = format!("isp.jpeg_quality={quality}");
-            for _ in 0..spec.photos_per_factor {
-                push_with(
-                    &mut out,
-                    Sweep::Jpeg,
-                    s,
-                    c,
-                    d,
-                    "white",
-                    1.0,
-                    &["isp.jpeg=true", "isp.chroma_subsampling=\"420\"", &q],
-                );
-            }
+            let keys = ["isp.jpeg=true", "isp.chroma_subsampling=\"420\"", &q];
+            level(&mut out, Sweep::Jpeg, d, "white", 1.0, &keys);
         }
     }
     Ok(out)
