@@ -71,6 +71,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         {
             opt.max_residual_cyc_per_px = r;
         }
+        // REPLAY_NOCHECKS: the colour-side and σ checks off (to see the readings they refuse).
+        if std::env::var("REPLAY_NOCHECKS").is_ok() {
+            opt.max_side_error_deg = 180.0;
+            opt.side_mirror_margin_deg = 180.0;
+            opt.full_max_sigma_frac = f64::INFINITY;
+        }
         let t = std::time::Instant::now();
         let res = moire_pose::estimate(&photo.image, &sc.camera, &sc.screen, &opt);
         println!("{}: {:.0} ms", e.name, t.elapsed().as_secs_f64() * 1e3);
@@ -106,11 +112,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 }
                 for c in &d.branch.candidates {
                     println!(
-                        "    {:?} d {:.2} roll {:.2} phase err {:.1} identity {:.1} poi {:.1e}",
+                        "    {:?} d {:.2} roll {:.2} phase err {:.1} mirror {:.1} identity {:.1} poi {:.1e}",
                         c.side,
                         c.distance_mm,
                         c.roll_deg,
                         c.phase_error_deg,
+                        c.mirror_phase_error_deg,
                         c.identity_phase_error_deg,
                         c.poi_residual_cyc_per_px
                     );

@@ -10,34 +10,53 @@ use crate::options::{BranchRule, EstimateOptions};
 use crate::spectrum::{self};
 
 /// Colour-phase errors of hypothesis `h` (weighted by `ln SNR`): over the features whose
-/// expected phase tells the side (it differs from its mirror's), and over the features whose
-/// expected phase is the CFA term alone ([`colour_phase::cfa_only_phase`], which tell which peak is
-/// which raster). `None` where no feature of that kind exists.
+/// expected phase tells the side (it differs from its mirror's), against their expected
+/// phases and against the mirror side's (the negated ones); and over the features whose
+/// expected phase is the CFA term alone ([`colour_phase::cfa_only_phase`], which tell which
+/// peak is which raster). `NaN` where no feature of that kind exists.
 pub(crate) fn phase_error(
     h: &lattice::Hypothesis,
     phases: &spectrum::Memo<'_>,
     layout: &colour_phase::PhaseLayout,
     side_min_sin: f64,
-) -> (Option<f64>, Option<f64>) {
-    let (mut se, mut sw, mut ie, mut iw) = (0.0, 0.0, 0.0, 0.0);
+) -> PhaseErrors {
+    let (mut se, mut me, mut sw, mut ie, mut iw) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    let err = |meas: f64, exp: f64| {
+        geometry::wrap_pi((meas - exp).to_radians())
+            .to_degrees()
+            .abs()
+    };
     for f in &h.features {
         let exp = colour_phase::expected_phase_deg(layout, f.n, f.m, f.g);
         let (meas, _) = phases.relative_phase_deg(f.k);
-        let e = geometry::wrap_pi((meas - exp).to_radians())
-            .to_degrees()
-            .abs();
         let w = f.snr.max(1.0).ln();
         if colour_phase::cfa_only_phase(layout, f.n, f.m) {
-            ie += w * e;
+            ie += w * err(meas, exp);
             iw += w;
         }
         if exp.to_radians().sin().abs() > side_min_sin {
-            se += w * e;
+            se += w * err(meas, exp);
+            me += w * err(meas, -exp);
             sw += w;
         }
     }
-    let mean = |s: f64, w: f64| if w > 0.0 { Some(s / w) } else { None };
-    (mean(se, sw), mean(ie, iw))
+    let mean = |s: f64, w: f64| if w > 0.0 { s / w } else { f64::NAN };
+    PhaseErrors {
+        side_deg: mean(se, sw),
+        mirror_deg: mean(me, sw),
+        identity_deg: mean(ie, iw),
+    }
+}
+
+/// A reading's colour-phase errors ([`phase_error`]), degrees.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct PhaseErrors {
+    /// Over the side-telling features, against the reading's side.
+    pub(crate) side_deg: f64,
+    /// The same features against the mirror side.
+    pub(crate) mirror_deg: f64,
+    /// Over the CFA-only features.
+    pub(crate) identity_deg: f64,
 }
 
 /// Resolves the near/far ambiguity (Eq. 14): the best-scoring raster hypothesis and its mirror
@@ -82,7 +101,7 @@ pub(crate) fn resolve_branch(
     }
     let mut cands = Vec::new();
     for h in &variants {
-        let (err, id_err) = phase_error(h, phases, layout, options.side_phase_min_sin);
+        let errs = phase_error(h, phases, layout, options.side_phase_min_sin);
         let fx = h.best_pure(true).or_else(|| h.features.first().copied());
         let fy = h.best_pure(false);
         cands.push(BranchCandidate {
@@ -94,8 +113,9 @@ pub(crate) fn resolve_branch(
             side: side_of(h),
             roll_deg: h.polar_roll().to_degrees(),
             distance_mm: dist_of(h),
-            phase_error_deg: err.unwrap_or(f64::NAN),
-            identity_phase_error_deg: id_err.unwrap_or(f64::NAN),
+            phase_error_deg: errs.side_deg,
+            identity_phase_error_deg: errs.identity_deg,
+            mirror_phase_error_deg: errs.mirror_deg,
             poi_residual_cyc_per_px: f64::NAN,
         });
     }
@@ -299,7 +319,7 @@ pub(crate) struct Branch {
 /// The screen-content check of the chosen reading: its peaks must not be achromatic (both
 /// measured blue-vs-red phases at 0° and equal blue and red amplitudes, where a moiré alias
 /// would show another phase). The
-/// reading's CFA-only phases are checked once the reading is final ([`identity_check`]: the
+/// reading's CFA-only phases are checked once the reading is final ([`colour_check`]: the
 /// paper mode after its POI check, the full mode on the explanation its field fit chooses).
 ///
 /// # Errors
@@ -348,37 +368,51 @@ pub(crate) fn check_primaries(
     Ok(())
 }
 
-/// [`identity_check`] of the reading a branch report settled on (after the paper mode's POI
+/// [`colour_check`] of the reading a branch report settled on (after the paper mode's POI
 /// check, which may replace the branch rule's pick).
 ///
 /// # Errors
-/// [`EstimateError::ColourIdentity`].
-pub(crate) fn identity_check_report(
+/// [`EstimateError::ColourIdentity`], [`EstimateError::ColourSide`].
+pub(crate) fn colour_check_report(
     report: &BranchReport,
     options: &EstimateOptions,
 ) -> Result<(), EstimateError> {
-    identity_check(
-        report.candidates[report.chosen].identity_phase_error_deg,
-        options,
-    )
+    colour_check(&report.candidates[report.chosen], options)
 }
 
-/// A reading must fit its CFA-only phases (`identity_error_deg`; `NaN` where it has no such
-/// feature) within `max_identity_error_deg`, whatever decided its side (the side phases of
-/// readings that fitted their CFA-only phases worse than chance had "decided" wrongly too):
-/// the paper mode checks its centre reading, the full mode the explanation its field fit
-/// chose.
+/// The final reading `c` must fit its colour phases, whatever decided its side (the side
+/// phases of readings that fitted their CFA-only phases worse than chance had "decided"
+/// wrongly too; a working-range fallback or the POIs may pick a reading the phases
+/// contradict): its CFA-only phases within `max_identity_error_deg`; its side-telling phases
+/// within `max_side_error_deg`, and not fitted better by the mirror side's expected phases
+/// by more than `side_mirror_margin_deg` — the side test under [`BranchRule::ColourPhase`]
+/// only: a forced rule (near, far, a distance range) is the caller's assumption of the side,
+/// which the colour phase's indicated side in the diagnostics may contradict. An error that
+/// is `NaN` (the reading has no such feature) tests nothing. The paper mode checks its centre reading, the full mode the
+/// explanation its field fit chose.
 ///
 /// # Errors
-/// [`EstimateError::ColourIdentity`].
-pub(crate) fn identity_check(
-    identity_error_deg: f64,
+/// [`EstimateError::ColourIdentity`], [`EstimateError::ColourSide`].
+pub(crate) fn colour_check(
+    c: &BranchCandidate,
     options: &EstimateOptions,
 ) -> Result<(), EstimateError> {
-    if identity_error_deg > options.max_identity_error_deg {
+    if c.identity_phase_error_deg > options.max_identity_error_deg {
         return Err(EstimateError::ColourIdentity {
-            error_deg: identity_error_deg,
+            error_deg: c.identity_phase_error_deg,
             limit_deg: options.max_identity_error_deg,
+        });
+    }
+    let side_is_read = options.branch == BranchRule::ColourPhase;
+    if side_is_read
+        && (c.phase_error_deg > options.max_side_error_deg
+            || c.phase_error_deg - c.mirror_phase_error_deg > options.side_mirror_margin_deg)
+    {
+        return Err(EstimateError::ColourSide {
+            error_deg: c.phase_error_deg,
+            mirror_error_deg: c.mirror_phase_error_deg,
+            limit_deg: options.max_side_error_deg,
+            margin_deg: options.side_mirror_margin_deg,
         });
     }
     Ok(())
@@ -414,6 +448,7 @@ mod tests {
                     distance_mm: 317.0,
                     phase_error_deg: 59.0,
                     identity_phase_error_deg: identity_deg,
+                    mirror_phase_error_deg: 121.0,
                     poi_residual_cyc_per_px: f64::NAN,
                 }],
                 chosen: 0,
@@ -491,7 +526,7 @@ mod tests {
         let beyond = reading([-48.1, 24.2], 143.5, Decision::WorkingRangeMinRoll);
         assert_eq!(check_reading(&beyond, &paper), Ok(()), "not content");
         assert_eq!(
-            identity_check_report(&beyond.report, &paper),
+            colour_check_report(&beyond.report, &paper),
             Err(EstimateError::ColourIdentity {
                 error_deg: 143.5,
                 limit_deg: 90.0
@@ -500,9 +535,46 @@ mod tests {
         // The same where the colour phase "decided" the side (S2 × C6 at 103 mm, roll 25.4°,
         // beyond the Quad Bayer band: 132.5°, 44 mm off).
         let decided = reading([-48.1, 24.2], 132.5, Decision::ColourPhase);
-        assert!(identity_check_report(&decided.report, &paper).is_err());
+        assert!(colour_check_report(&decided.report, &paper).is_err());
         // Within the chance level: kept (true readings fitted within 39°).
         let fits = reading([46.0, 179.9], 39.4, Decision::WorkingRangeMinRoll);
-        assert_eq!(identity_check_report(&fits.report, &paper), Ok(()));
+        assert_eq!(colour_check_report(&fits.report, &paper), Ok(()));
+    }
+
+    /// The side test of [`colour_check`], on the final readings of 28-pair range-run photos
+    /// (side error, the same features against the mirror side, degrees).
+    #[test]
+    fn reading_the_colour_phase_puts_on_the_other_side_is_refused() {
+        let colour = EstimateOptions {
+            branch: BranchRule::ColourPhase,
+            ..Default::default()
+        };
+        let with = |side: f64, mirror: f64| {
+            let mut b = reading([0.0, 0.0], 0.5, Decision::WorkingRangeMinRoll);
+            b.report.candidates[0].phase_error_deg = side;
+            b.report.candidates[0].mirror_phase_error_deg = mirror;
+            b.report
+        };
+        let side_err = |side: f64, mirror: f64, o: &EstimateOptions| {
+            matches!(
+                colour_check_report(&with(side, mirror), o),
+                Err(EstimateError::ColourSide { .. })
+            )
+        };
+        // Wrong poses: S3 × C4 at 255 mm read at 274 mm (the mirror side leads by 65°);
+        // S2 × C3 at 98 mm read at 191 mm (by 50°); S1 × C1 at 387 mm read at 250 mm (by 14°);
+        // S4 × C1 at 2308 mm read at 6919 mm (worse than chance, 97°).
+        for (side, mirror) in [(125.5, 60.7), (85.2, 34.8), (66.9, 53.1), (97.0, 111.8)] {
+            assert!(side_err(side, mirror, &colour), "{side} / {mirror}");
+        }
+        // True readings: the largest side error (S2 × C7, 76°: its mirror fits worse), and a
+        // phase near 0° or 180° that tells neither side (S2 × C7 at 225 mm, 59.8 / 60.2).
+        for (side, mirror) in [(76.2, 87.5), (59.8, 60.2), (6.9, 96.9)] {
+            assert!(!side_err(side, mirror, &colour), "{side} / {mirror}");
+        }
+        // No side-telling feature: nothing to test.
+        assert!(!side_err(f64::NAN, f64::NAN, &colour));
+        // A forced side rule is the caller's assumption: not tested against the phase.
+        assert!(!side_err(125.5, 60.7, &EstimateOptions::default()));
     }
 }

@@ -63,6 +63,11 @@ pub struct BranchCandidate {
     /// stripe): evidence on which peak is which raster, insensitive to colour crosstalk and
     /// demosaicing, degrees (NaN when there is no such feature).
     pub identity_phase_error_deg: f64,
+    /// The same features as `phase_error_deg`, their error against the mirror side's expected
+    /// phases (the negated ones), degrees: where the two are alike the colour phase is blind
+    /// to the side (measured phases near 0° or 180°), where this one is smaller it points to
+    /// the other side (NaN when there is no such feature).
+    pub mirror_phase_error_deg: f64,
     /// RMS residual of one pose fitted to the centre and the four POIs under this reading, cycles/px
     /// (`NaN` where it was not evaluated: the POIs are consulted only for the chosen reading,
     /// and for the others where the colour phase did not decide or the chosen one misfits).

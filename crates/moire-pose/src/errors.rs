@@ -146,6 +146,39 @@ pub enum EstimateError {
         /// The accepted error (`max_identity_error_deg`), degrees.
         limit_deg: f64,
     },
+    /// The chosen reading's side-telling colour phases (features whose expected blue-vs-red
+    /// phase differs from its mirror's) fit it worse than chance, or fit the mirror side
+    /// better: the colour phase contradicts the side or the lattice shift the reading took
+    /// (typically a working-range fallback near the colour Nyquist, where the true reading
+    /// is missing from the candidates).
+    #[error(
+        "the colour phase contradicts the reading's side: side phase error {error_deg:.0}° (limit {limit_deg:.0}°), {mirror_error_deg:.0}° against the mirror side (at most {margin_deg:.0}° better allowed)"
+    )]
+    ColourSide {
+        /// The reading's `ln SNR`-weighted mean side-phase error, degrees.
+        error_deg: f64,
+        /// The same features' error against the mirror side's expected phases, degrees.
+        mirror_error_deg: f64,
+        /// The accepted error (`max_side_error_deg`), degrees.
+        limit_deg: f64,
+        /// The accepted lead of the mirror side (`side_mirror_margin_deg`), degrees.
+        margin_deg: f64,
+    },
+    /// Full mode: the field fit's distance σ is a larger fraction of the distance than the
+    /// mode can stand behind: the moiré field does not pin the pose (typically two
+    /// explanations fitting it alike near the band's edge).
+    #[error(
+        "the field fit does not pin the distance: σ {sigma_mm:.3} mm at {distance_mm:.1} mm, above {:.2} % of it",
+        100.0 * limit_frac
+    )]
+    Unpinned {
+        /// The fit's distance σ, mm.
+        sigma_mm: f64,
+        /// The fitted distance, mm.
+        distance_mm: f64,
+        /// The accepted σ as a fraction of the distance (`full_max_sigma_frac`).
+        limit_frac: f64,
+    },
     /// Full mode: the field fit prefers another explanation of the centre's peaks than the
     /// reading the colour phase confirmed, and the two give different distances: the moiré
     /// field is disturbed (screen content modulating the raster, typically), so neither is
@@ -214,6 +247,10 @@ pub enum Check {
     SinglePrimary,
     /// [`EstimateError::ColourIdentity`].
     ColourIdentity,
+    /// [`EstimateError::ColourSide`].
+    ColourSide,
+    /// [`EstimateError::Unpinned`].
+    Unpinned,
     /// [`EstimateError::RivalReadings`].
     RivalReadings,
     /// [`EstimateError::NonFinite`].
@@ -241,6 +278,8 @@ impl Check {
             Check::ScreenContent => "screen_content",
             Check::SinglePrimary => "single_primary",
             Check::ColourIdentity => "colour_identity",
+            Check::ColourSide => "colour_side",
+            Check::Unpinned => "unpinned",
             Check::RivalReadings => "rival_readings",
             Check::NonFinite => "non_finite",
             Check::Solver => "solver",
@@ -272,6 +311,8 @@ impl EstimateError {
             EstimateError::ScreenContent { .. } => Check::ScreenContent,
             EstimateError::SinglePrimary { .. } => Check::SinglePrimary,
             EstimateError::ColourIdentity { .. } => Check::ColourIdentity,
+            EstimateError::ColourSide { .. } => Check::ColourSide,
+            EstimateError::Unpinned { .. } => Check::Unpinned,
             EstimateError::RivalReadings { .. } => Check::RivalReadings,
             EstimateError::NonFinite(_) => Check::NonFinite,
             EstimateError::Solver { .. } => Check::Solver,

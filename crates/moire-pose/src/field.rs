@@ -73,11 +73,11 @@ pub(crate) fn fit_field(
     // resolution: the moiré field over the image tells them apart where the centre
     // cannot (a wrong raster implies a wrong tilt, hence a wrong perspective change).
     let mut explanations = vec![hyp.clone()];
-    // Each explanation's colour support: its CFA-only phase error (the final one must pass
-    // [`branch::identity_check`]) and whether the colour phase decided its reading.
+    // Each explanation's colour support: its reading's colour-phase errors (the final one
+    // must pass [`branch::colour_check`]) and whether the colour phase decided its reading.
     let support_of = |b: &BranchReport| {
         (
-            b.candidates[b.chosen].identity_phase_error_deg,
+            b.candidates[b.chosen],
             b.decided_by.by_colour_phase() && b.poi_override.is_none(),
         )
     };
@@ -182,8 +182,7 @@ pub(crate) fn fit_field(
     };
     let (pose, report) = if starts.len() <= 2 {
         // The centre's own explanation only.
-        let (id, _) = support[0];
-        branch::identity_check(id, options)?;
+        branch::colour_check(&support[0].0, options)?;
         let mut best: Option<full::Fitted> = None;
         let mut first_err = None;
         for st in starts {
@@ -295,8 +294,7 @@ pub(crate) fn fit_field(
         let Some((i, (pose, mut report))) = chosen else {
             return Err(last_err.unwrap_or_else(full::no_start));
         };
-        let (id, _) = support[i];
-        branch::identity_check(id, options)?;
+        branch::colour_check(&support[i].0, options)?;
         // A rival explanation may relabel the peaks of a reading the colour phase confirmed
         // (the same pose, better fitted), not move it: two explanations of one set of peaks
         // that both fit the field and give different poses leave the photo undecided.

@@ -191,6 +191,27 @@ fn nelder_mead<P: CostFunction<Param = Vec<f64>, Output = f64>>(
     Ok((m.param.to_vec(), m.iterations, problem))
 }
 
+/// The fitted pose must pin its distance: `sigma_mm` (the fit's distance σ, NaN where its
+/// covariance is singular) within `full_max_sigma_frac` of `distance_mm`.
+///
+/// # Errors
+/// [`EstimateError::Unpinned`].
+pub(crate) fn check_sigma(
+    sigma_mm: f64,
+    distance_mm: f64,
+    options: &EstimateOptions,
+) -> Result<(), EstimateError> {
+    let limit_frac = options.full_max_sigma_frac;
+    if sigma_mm.is_nan() || sigma_mm > limit_frac * distance_mm {
+        return Err(EstimateError::Unpinned {
+            sigma_mm,
+            distance_mm,
+            limit_frac,
+        });
+    }
+    Ok(())
+}
+
 /// No start was given to fit (an internal error: every caller passes at least one).
 pub(crate) fn no_start() -> EstimateError {
     EstimateError::Solver {
@@ -708,4 +729,25 @@ fn finite_pose(pose: &Pose, what: &'static str) -> Result<(), EstimateError> {
         crate::errors::finite(v, what)?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The σ gate at its default: the largest σ of an accurate full-mode answer on the
+    /// 28-pair range run (0.088 % of the distance) passes; wrong poses' 0.102 % and 0.39 % do
+    /// not, nor a fit whose covariance is singular.
+    #[test]
+    fn a_fit_that_does_not_pin_its_distance_is_refused() {
+        let options = EstimateOptions::default();
+        assert_eq!(check_sigma(0.000_88 * 300.0, 300.0, &options), Ok(()));
+        for frac in [0.001_02, 0.003_9] {
+            assert!(matches!(
+                check_sigma(frac * 300.0, 300.0, &options),
+                Err(EstimateError::Unpinned { .. })
+            ));
+        }
+        assert!(check_sigma(f64::NAN, 300.0, &options).is_err());
+    }
 }

@@ -283,10 +283,10 @@ fn run(
         thumbnail: centre.meas.thumbnail.clone(),
         ..centre_diagnostics(&ctx, &reading, &hyp, report, colour, notes)
     };
-    // The reading's CFA-only colour phases, once the reading is final (the full mode checks
-    // the explanation its field fit chooses).
+    // The reading's colour phases, once the reading is final (the full mode checks the
+    // explanation its field fit chooses).
     if options.mode == Mode::Paper {
-        branch::identity_check_report(&diag.branch, options)?;
+        branch::colour_check_report(&diag.branch, options)?;
     }
 
     // 6. The pose: the paper's centre pose, or the full model's field fit.
@@ -308,6 +308,7 @@ fn run(
             })?;
             diag.notes.extend(note);
             let sigma = report.sigma[0];
+            full::check_sigma(sigma, pose.distance_mm, options)?;
             diag.full = Some(report);
             (pose, sigma)
         }

@@ -178,6 +178,23 @@ pub struct EstimateOptions {
     /// S1 × C1, the wrong readings of peaks beyond the band or of a −45° roll 95–144°, one of
     /// them decided by the colour phase at 132°).
     pub max_identity_error_deg: f64,
+    /// Largest side-telling colour-phase error ([`EstimateError::ColourSide`]) of the final
+    /// reading, degrees (90°: the mean error of a phase that fits by chance; over 85 true
+    /// readings of the 28-pair range run, most near the colour Nyquist, 6–76°; wrong poses
+    /// picked by a working-range fallback fitted by up to 155°).
+    pub max_side_error_deg: f64,
+    /// Largest lead of the mirror side ([`EstimateError::ColourSide`]): the final reading's
+    /// side-telling features may fit the mirror side's expected phases better than its own by
+    /// at most this, degrees (5°: on the same 85 true readings the mirror never led, −0.4° at
+    /// most where the phases sit near 0° or 180° and tell neither side; 7 of 24 wrong poses
+    /// had it leading by 11–65°).
+    pub side_mirror_margin_deg: f64,
+    /// Full mode: largest distance σ of the field fit, as a fraction of the distance
+    /// ([`EstimateError::Unpinned`]; 10⁻³: the mode answers to 1 % and its σ is optimistic
+    /// by ≈ 2.7×, so a σ above 0.1 % leaves that 1 % under 4 calibrated σ; over the 28-pair
+    /// range run all 2940 accurate full-mode answers had σ ≤ 0.088 % of their distance, 99 %
+    /// ≤ 0.047 %, while 12 of its 41 wrong poses were above 0.1 %).
+    pub full_max_sigma_frac: f64,
     /// Side by the colour phase: a feature's expected blue-vs-red phase tells the side only
     /// where its `|sin|` is above this (0.3: ≥ 17° from 0° and 180°; the side flips the
     /// phase's sign, and a phase near 0° or 180° reads the same on both sides).
@@ -259,6 +276,9 @@ impl Default for EstimateOptions {
             content_max_ratio_dev: 0.05,
             single_primary_max_ratio: 4.0,
             max_identity_error_deg: 90.0,
+            max_side_error_deg: 90.0,
+            side_mirror_margin_deg: 5.0,
+            full_max_sigma_frac: 1e-3,
             side_phase_min_sin: 0.3,
             side_phase_max_error_deg: 60.0,
             side_phase_margin_deg: 35.0,
@@ -411,6 +431,18 @@ impl EstimateOptions {
         }
         if self.max_identity_error_deg.is_nan() || self.max_identity_error_deg <= 0.0 {
             return bad("max_identity_error_deg", "must be > 0 degrees (180: off)");
+        }
+        if self.max_side_error_deg.is_nan() || self.max_side_error_deg <= 0.0 {
+            return bad("max_side_error_deg", "must be > 0 degrees (180: off)");
+        }
+        if self.side_mirror_margin_deg.is_nan() {
+            return bad(
+                "side_mirror_margin_deg",
+                "must be a number of degrees (180: off)",
+            );
+        }
+        if self.full_max_sigma_frac.is_nan() || self.full_max_sigma_frac <= 0.0 {
+            return bad("full_max_sigma_frac", "must be > 0 (infinity: off)");
         }
         if !(self.side_phase_min_sin >= 0.0 && self.side_phase_min_sin < 1.0) {
             return bad("side_phase_min_sin", "must be in [0, 1)");
