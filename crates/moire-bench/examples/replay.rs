@@ -63,6 +63,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let moire_bench::runner::Method::Moire(opt) = &e.method else {
             continue;
         };
+        // REPLAY_ONLY=NAME: that estimator alone.
+        if std::env::var("REPLAY_ONLY").is_ok_and(|only| only != e.name) {
+            continue;
+        }
         // REPLAY_MAXRES: the full model's residual gate (to see a rejected fit).
         let mut opt = *opt;
         if let Some(r) = std::env::var("REPLAY_MAXRES")
@@ -75,6 +79,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         if std::env::var("REPLAY_NOCHECKS").is_ok() {
             opt.max_side_error_deg = 180.0;
             opt.side_mirror_margin_deg = 180.0;
+            opt.max_poi_posture_deg = 180.0;
             opt.full_max_sigma_frac = f64::INFINITY;
         }
         let t = std::time::Instant::now();
@@ -103,6 +108,30 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     p.sigma_distance_mm,
                     d.branch.decided_by,
                     d.branch.chosen
+                );
+                let axes_of = |yaw_deg: f64, pitch_deg: f64, roll_deg: f64| {
+                    moire_model::Pose {
+                        target_mm: [0.0, 0.0],
+                        distance_mm: 1.0,
+                        yaw_deg,
+                        pitch_deg,
+                        roll_deg,
+                    }
+                    .axes()
+                };
+                let (a, t) = (
+                    axes_of(p.yaw_deg, p.pitch_deg, p.roll_deg),
+                    axes_of(job.yaw_deg, job.pitch_deg, job.roll_deg),
+                );
+                let ang = |x: [f64; 3], y: [f64; 3]| {
+                    let dot: f64 = x.iter().zip(y).map(|(s, t)| s * t).sum();
+                    dot.clamp(-1.0, 1.0).acos().to_degrees()
+                };
+                println!(
+                    "  mae {:.2}° poi posture {:.2}° poi residual {:.1e}",
+                    (ang(a.u, t.u) + ang(a.v, t.v) + ang(a.w, t.w)) / 3.0,
+                    d.poi_posture_deg,
+                    d.poi_residual_cyc_per_px
                 );
                 for f in &d.raster.features {
                     println!(

@@ -275,6 +275,10 @@ pub struct Diagnostics {
     /// RMS residual of one pose fitted to the moiré at the centre part and the four POIs,
     /// cycles/px (`NaN` where the fit fails): the paper mode's consistency check.
     pub poi_residual_cyc_per_px: f64,
+    /// Mean angle between the camera axes of the centre pose and of that pose fitted to the
+    /// centre part and the four POIs, degrees (`NaN` where the fit fails): the paper mode's
+    /// posture check.
+    pub poi_posture_deg: f64,
     /// Distance `|P|` of the multilateration (Eq. 10), mm (the reported distance is the
     /// centre's, refined by the centre pose fit).
     pub multilateration_distance_mm: f64,

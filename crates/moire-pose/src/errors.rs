@@ -164,6 +164,20 @@ pub enum EstimateError {
         /// The accepted lead of the mirror side (`side_mirror_margin_deg`), degrees.
         margin_deg: f64,
     },
+    /// Paper mode: the centre pose's posture (the centre's tilt and roll, the
+    /// multilateration's tilt direction) and the pose one fit to the centre part's and the four
+    /// POIs' moiré turn the camera differently by more than the mode can stand behind: the
+    /// multilateration's tilt is off (its sign, or a magnitude the centre part alone does not
+    /// pin).
+    #[error(
+        "the centre pose's posture and the POIs' moiré disagree by {difference_deg:.1}° (mean over the camera axes), limit {limit_deg:.1}°"
+    )]
+    PoiPosture {
+        /// Mean angle between the two poses' camera axes, degrees.
+        difference_deg: f64,
+        /// The accepted difference (`max_poi_posture_deg`), degrees.
+        limit_deg: f64,
+    },
     /// Full mode: the field fit's distance σ is a larger fraction of the distance than the
     /// mode can stand behind: the moiré field does not pin the pose (typically two
     /// explanations fitting it alike near the band's edge).
@@ -251,6 +265,8 @@ pub enum Check {
     ColourSide,
     /// [`EstimateError::Unpinned`].
     Unpinned,
+    /// [`EstimateError::PoiPosture`].
+    PoiPosture,
     /// [`EstimateError::RivalReadings`].
     RivalReadings,
     /// [`EstimateError::NonFinite`].
@@ -280,6 +296,7 @@ impl Check {
             Check::ColourIdentity => "colour_identity",
             Check::ColourSide => "colour_side",
             Check::Unpinned => "unpinned",
+            Check::PoiPosture => "poi_posture",
             Check::RivalReadings => "rival_readings",
             Check::NonFinite => "non_finite",
             Check::Solver => "solver",
@@ -313,6 +330,7 @@ impl EstimateError {
             EstimateError::ColourIdentity { .. } => Check::ColourIdentity,
             EstimateError::ColourSide { .. } => Check::ColourSide,
             EstimateError::Unpinned { .. } => Check::Unpinned,
+            EstimateError::PoiPosture { .. } => Check::PoiPosture,
             EstimateError::RivalReadings { .. } => Check::RivalReadings,
             EstimateError::NonFinite(_) => Check::NonFinite,
             EstimateError::Solver { .. } => Check::Solver,

@@ -560,10 +560,10 @@ fn fit_measured(
     Ok((pose, report))
 }
 
-/// RMS residual (cycles/px) of the full model fitted from `init` to features measured at a few
-/// image pixels (the paper mode's POIs) and the centre part's `track`: a consistency check of
-/// a reading, without the full mode's ROI grid. `NaN` where the fit fails.
-pub fn refit_rms(
+/// The full model fitted from `init` to features measured at a few image pixels (the paper
+/// mode's POIs) and the centre part's `track`, and its RMS residual (cycles/px): a consistency
+/// check of a reading, without the full mode's ROI grid. `None` where the fit fails.
+pub fn refit(
     camera: &Camera,
     optics: &Optics,
     options: &EstimateOptions,
@@ -571,7 +571,7 @@ pub fn refit_rms(
     init: Pose,
     track: &[Feature],
     measured: &[([f64; 2], Vec<Feature>)],
-) -> f64 {
+) -> Option<(Pose, f64)> {
     let problem0 = FitProblem::new(camera, optics, options, size, init);
     let mut rois: Vec<RoiMeas> = measured
         .iter()
@@ -583,7 +583,9 @@ pub fn refit_rms(
         })
         .collect();
     rois.push(centre_meas(problem0.principal_px, track));
-    fit_measured(rois, problem0, init, options).map_or(f64::NAN, |f| f.1.residual_rms_cyc_per_px)
+    fit_measured(rois, problem0, init, options)
+        .ok()
+        .map(|f| (f.0, f.1.residual_rms_cyc_per_px))
 }
 
 /// Standard errors of `[distance (mm), yaw, pitch, roll (degrees)]` at the optimum `p` of

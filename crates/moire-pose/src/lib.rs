@@ -510,6 +510,12 @@ fn paper_pose(
             limit_cyc_per_px: options.max_residual_cyc_per_px,
         });
     }
+    if reading.poi_posture_deg > options.max_poi_posture_deg {
+        return Err(EstimateError::PoiPosture {
+            difference_deg: reading.poi_posture_deg,
+            limit_deg: options.max_poi_posture_deg,
+        });
+    }
     let pose = reading.centre_pose;
     let perspective = perspective_sigma_mm(
         pose.distance_mm,
@@ -574,6 +580,7 @@ fn centre_diagnostics(
         pois: r.pois.clone(),
         multilateration_residual_mm: r.ml_residual,
         poi_residual_cyc_per_px: r.poi_residual,
+        poi_posture_deg: r.poi_posture_deg,
         multilateration_distance_mm: r.dist_ml,
         roll_eq12_deg: r.roll_eq12,
         roll_vectors_deg: [r.roll_x.to_degrees(), r.roll_y.to_degrees()],

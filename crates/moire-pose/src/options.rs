@@ -195,6 +195,13 @@ pub struct EstimateOptions {
     /// range run all 2940 accurate full-mode answers had σ ≤ 0.088 % of their distance, 99 %
     /// ≤ 0.047 %, while 12 of its 41 wrong poses were above 0.1 %).
     pub full_max_sigma_frac: f64,
+    /// Paper mode: largest mean angle between the camera axes of the centre pose and of the
+    /// pose fitted to the centre part's and the four POIs' moiré ([`EstimateError::PoiPosture`]),
+    /// degrees (3°: the posture bound of a wrong pose. On the range-run photos whose centre
+    /// pose was off by more than 3° with the distance right, the difference matched that
+    /// posture error to 0.3° on 15 of 16 (1.5° on the 16th), so it measures the error; on 70
+    /// right answers of the same replays it was 0.0–2.9°).
+    pub max_poi_posture_deg: f64,
     /// Side by the colour phase: a feature's expected blue-vs-red phase tells the side only
     /// where its `|sin|` is above this (0.3: ≥ 17° from 0° and 180°; the side flips the
     /// phase's sign, and a phase near 0° or 180° reads the same on both sides).
@@ -278,6 +285,7 @@ impl Default for EstimateOptions {
             max_identity_error_deg: 90.0,
             max_side_error_deg: 90.0,
             side_mirror_margin_deg: 5.0,
+            max_poi_posture_deg: 3.0,
             full_max_sigma_frac: 1e-3,
             side_phase_min_sin: 0.3,
             side_phase_max_error_deg: 60.0,
@@ -434,6 +442,9 @@ impl EstimateOptions {
         }
         if self.max_side_error_deg.is_nan() || self.max_side_error_deg <= 0.0 {
             return bad("max_side_error_deg", "must be > 0 degrees (180: off)");
+        }
+        if self.max_poi_posture_deg.is_nan() || self.max_poi_posture_deg <= 0.0 {
+            return bad("max_poi_posture_deg", "must be > 0 degrees (180: off)");
         }
         if self.side_mirror_margin_deg.is_nan() {
             return bad(

@@ -97,5 +97,10 @@ def test_linear_uint16_images_are_read_as_linear(photo):
     b = moire.estimate(lin16, "C1", "S1")
     assert abs(a["distance_mm"] - b["distance_mm"]) < 0.05
     assert abs(a["roll_deg"] - b["roll_deg"]) < 0.01
-    # Read as sRGB code values instead, the same numbers are another (darker, distorted) image.
-    assert moire.estimate(photo.photo.astype(np.uint16) * 257, "C1", "S1") != b
+    # Read as sRGB code values instead, the same numbers are another (darker, distorted) image:
+    # another estimate, or a refusal (its colour phases no longer fit a reading).
+    try:
+        other = moire.estimate(photo.photo.astype(np.uint16) * 257, "C1", "S1")
+    except moire.EstimateError:
+        other = None
+    assert other != b
