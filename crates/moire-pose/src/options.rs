@@ -103,8 +103,11 @@ pub struct EstimateOptions {
     /// Largest accepted RMS residual of the pose fitted to the moiré field, cycles/px: the
     /// full mode's ROI grid, the paper mode's centre + four POIs. A larger misfit means the
     /// peaks are not one raster under one pose (typically a fundamental beyond the band,
-    /// leaving only harmonics): an [`EstimateError::FieldMisfit`] instead of a pose. Good
-    /// fits on simulator photos stay below 10⁻³; misread ones are above 10⁻². The paper mode
+    /// leaving only harmonics): an [`EstimateError::FieldMisfit`] instead of a pose. On the
+    /// 28-pair range run the accurate full-mode fits had a median of 3.5·10⁻⁵, 99 % below
+    /// 2.0·10⁻³ and all below 2.9·10⁻³, while readings of harmonics misfit by 10⁻²; the wrong
+    /// poses that passed fitted at 3·10⁻⁵–3·10⁻³ like right ones, which is why the colour
+    /// and σ checks stand beside this gate. The paper mode
     /// also consults its POIs on the rival readings of the centre where the chosen one fits
     /// worse than this.
     pub max_residual_cyc_per_px: f64,
