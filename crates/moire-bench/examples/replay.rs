@@ -77,7 +77,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         // REPLAY_NOCHECKS: the colour-side and σ checks off (to see the readings they refuse).
         if std::env::var("REPLAY_NOCHECKS").is_ok() {
-            opt.max_side_error_deg = 180.0;
             opt.side_mirror_margin_deg = 180.0;
             opt.max_poi_posture_deg = 180.0;
             opt.full_max_sigma_frac = f64::INFINITY;

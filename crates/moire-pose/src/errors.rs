@@ -147,20 +147,20 @@ pub enum EstimateError {
         limit_deg: f64,
     },
     /// The chosen reading's side-telling colour phases (features whose expected blue-vs-red
-    /// phase differs from its mirror's) fit it worse than chance, or fit the mirror side
-    /// better: the colour phase contradicts the side or the lattice shift the reading took
-    /// (typically a working-range fallback near the colour Nyquist, where the true reading
-    /// is missing from the candidates).
+    /// phase differs from its mirror's) fit the mirror side, and better than the reading's own:
+    /// the colour phase contradicts the side or the lattice shift the reading took (typically
+    /// a working-range fallback near the colour Nyquist, where the true reading is missing
+    /// from the candidates).
     #[error(
-        "the colour phase contradicts the reading's side: side phase error {error_deg:.0}° (limit {limit_deg:.0}°), {mirror_error_deg:.0}° against the mirror side (at most {margin_deg:.0}° better allowed)"
+        "the colour phase contradicts the reading's side: its side phases fit the mirror side by {mirror_error_deg:.0}° (a fit: below {fit_limit_deg:.0}°) and its own by {error_deg:.0}° (at most {margin_deg:.0}° worse allowed)"
     )]
     ColourSide {
         /// The reading's `ln SNR`-weighted mean side-phase error, degrees.
         error_deg: f64,
         /// The same features' error against the mirror side's expected phases, degrees.
         mirror_error_deg: f64,
-        /// The accepted error (`max_side_error_deg`), degrees.
-        limit_deg: f64,
+        /// Below this the mirror side fits (`side_phase_max_error_deg`), degrees.
+        fit_limit_deg: f64,
         /// The accepted lead of the mirror side (`side_mirror_margin_deg`), degrees.
         margin_deg: f64,
     },

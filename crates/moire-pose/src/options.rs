@@ -181,16 +181,13 @@ pub struct EstimateOptions {
     /// S1 × C1, the wrong readings of peaks beyond the band or of a −45° roll 95–144°, one of
     /// them decided by the colour phase at 132°).
     pub max_identity_error_deg: f64,
-    /// Largest side-telling colour-phase error ([`EstimateError::ColourSide`]) of the final
-    /// reading, degrees (90°: the mean error of a phase that fits by chance; over 85 true
-    /// readings of the 28-pair range run, most near the colour Nyquist, 6–76°; wrong poses
-    /// picked by a working-range fallback fitted by up to 155°).
-    pub max_side_error_deg: f64,
-    /// Largest lead of the mirror side ([`EstimateError::ColourSide`]): the final reading's
-    /// side-telling features may fit the mirror side's expected phases better than its own by
-    /// at most this, degrees (5°: on the same 85 true readings the mirror never led, −0.4° at
-    /// most where the phases sit near 0° or 180° and tell neither side; 7 of 24 wrong poses
-    /// had it leading by 11–65°).
+    /// Largest lead of the mirror side ([`EstimateError::ColourSide`]): where the final
+    /// reading's side-telling features fit the mirror side's expected phases (within
+    /// `side_phase_max_error_deg`), they may fit them better than the reading's own by at most
+    /// this, degrees (5°: on 85 true readings of the 28-pair range run, most near the colour
+    /// Nyquist, the mirror never led by more than 0.4°, where the phases sit near 0° or 180°
+    /// and tell neither side, and 5.4° under JPEG 4:2:0 at quality 75 (S4 × C7, refused); wrong
+    /// poses had it fitting by 33–56° and leading by 8–54°).
     pub side_mirror_margin_deg: f64,
     /// Full mode: largest distance σ of the field fit, as a fraction of the distance
     /// ([`EstimateError::Unpinned`]; 10⁻³: the mode answers to 1 % and its σ is optimistic
@@ -286,7 +283,6 @@ impl Default for EstimateOptions {
             content_max_ratio_dev: 0.05,
             single_primary_max_ratio: 4.0,
             max_identity_error_deg: 90.0,
-            max_side_error_deg: 90.0,
             side_mirror_margin_deg: 5.0,
             max_poi_posture_deg: 3.0,
             full_max_sigma_frac: 1e-3,
@@ -442,9 +438,6 @@ impl EstimateOptions {
         }
         if self.max_identity_error_deg.is_nan() || self.max_identity_error_deg <= 0.0 {
             return bad("max_identity_error_deg", "must be > 0 degrees (180: off)");
-        }
-        if self.max_side_error_deg.is_nan() || self.max_side_error_deg <= 0.0 {
-            return bad("max_side_error_deg", "must be > 0 degrees (180: off)");
         }
         if self.max_poi_posture_deg.is_nan() || self.max_poi_posture_deg <= 0.0 {
             return bad("max_poi_posture_deg", "must be > 0 degrees (180: off)");
