@@ -75,7 +75,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         {
             opt.max_residual_cyc_per_px = r;
         }
-        // REPLAY_NOCHECKS: the colour-side and σ checks off (to see the readings they refuse).
+        // REPLAY_NOCHECKS: the colour-side, σ and POI-posture checks off (to see the readings
+        // they refuse).
         if std::env::var("REPLAY_NOCHECKS").is_ok() {
             opt.side_mirror_margin_deg = 180.0;
             opt.max_poi_posture_deg = 180.0;
@@ -108,27 +109,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     d.branch.decided_by,
                     d.branch.chosen
                 );
-                let axes_of = |yaw_deg: f64, pitch_deg: f64, roll_deg: f64| {
-                    moire_model::Pose {
-                        target_mm: [0.0, 0.0],
-                        distance_mm: 1.0,
-                        yaw_deg,
-                        pitch_deg,
-                        roll_deg,
-                    }
-                    .axes()
-                };
-                let (a, t) = (
-                    axes_of(p.yaw_deg, p.pitch_deg, p.roll_deg),
-                    axes_of(job.yaw_deg, job.pitch_deg, job.roll_deg),
-                );
-                let ang = |x: [f64; 3], y: [f64; 3]| {
-                    let dot: f64 = x.iter().zip(y).map(|(s, t)| s * t).sum();
-                    dot.clamp(-1.0, 1.0).acos().to_degrees()
-                };
                 println!(
                     "  mae {:.2}° poi posture {:.2}° poi residual {:.1e}",
-                    (ang(a.u, t.u) + ang(a.v, t.v) + ang(a.w, t.w)) / 3.0,
+                    p.axes.mean_angle_deg(&photo.truth.axes),
                     d.poi_posture_deg,
                     d.poi_residual_cyc_per_px
                 );

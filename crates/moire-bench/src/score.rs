@@ -21,23 +21,6 @@ pub struct Errors {
     pub roll_deg: f64,
 }
 
-fn angle_deg(a: [f64; 3], b: [f64; 3]) -> f64 {
-    let dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
-    let na = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
-    let nb = (b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt();
-    // atan2 of |a×b| and a·b keeps precision for tiny angles (acos does not).
-    let c = [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ];
-    let cross = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
-    if na == 0.0 || nb == 0.0 {
-        return f64::NAN;
-    }
-    cross.atan2(dot).to_degrees()
-}
-
 /// Scores an estimated position (relative to the virtual origin, screen axes) and axes.
 pub fn score(position_mm: [f64; 3], axes: &Axes, distance_mm: f64, truth: &Truth) -> Errors {
     let t = truth.camera_position_mm;
@@ -46,11 +29,7 @@ pub fn score(position_mm: [f64; 3], axes: &Axes, distance_mm: f64, truth: &Truth
         position_mm[1] - t[1],
         position_mm[2] - t[2],
     ];
-    let axis_deg = [
-        angle_deg(axes.u, truth.axes.u),
-        angle_deg(axes.v, truth.axes.v),
-        angle_deg(axes.w, truth.axes.w),
-    ];
+    let axis_deg = axes.angles_deg(&truth.axes);
     Errors {
         position_mm: (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt(),
         position_xyz_mm: d,
@@ -73,18 +52,5 @@ pub fn median(v: &[f64]) -> f64 {
         s[n / 2]
     } else {
         (s[n / 2 - 1] + s[n / 2]) / 2.0
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn angles_are_accurate_for_tiny_and_large_errors() {
-        assert!((angle_deg([1.0, 0.0, 0.0], [0.0, 1.0, 0.0]) - 90.0).abs() < 1e-12);
-        let e = 1e-7f64;
-        assert!((angle_deg([1.0, 0.0, 0.0], [1.0, e, 0.0]) - e.to_degrees()).abs() < 1e-15);
-        assert!((angle_deg([1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]) - 180.0).abs() < 1e-12);
     }
 }

@@ -46,6 +46,22 @@ pub struct Axes {
 }
 
 impl Axes {
+    /// Angles between these axes and `other`'s, `[u, v, w]` pairwise, degrees in [0, 180].
+    pub fn angles_deg(&self, other: &Axes) -> [f64; 3] {
+        [
+            angle_deg(self.u, other.u),
+            angle_deg(self.v, other.v),
+            angle_deg(self.w, other.w),
+        ]
+    }
+
+    /// Mean of [`Axes::angles_deg`] (the paper's posture MAE between two orientations),
+    /// degrees.
+    pub fn mean_angle_deg(&self, other: &Axes) -> f64 {
+        let a = self.angles_deg(other);
+        (a[0] + a[1] + a[2]) / 3.0
+    }
+
     /// The roll of these axes in the [`Pose`] convention (`R = R_y(yaw)·R_x(−pitch)·R_z(roll)`),
     /// degrees in (−180, 180]: the angle from the roll-free right axis `R_y·R_x·X` to `u`
     /// about `w`.
@@ -57,6 +73,26 @@ impl Axes {
         let u = Vector3::from(self.u);
         u.dot(&a_y).atan2(u.dot(&a_x)).to_degrees()
     }
+}
+
+/// Angle between vectors `a` and `b`, degrees (`NaN` when one is zero): atan2 of `|a×b|` and
+/// `a·b` keeps precision for tiny angles, which acos does not.
+fn angle_deg(a: [f64; 3], b: [f64; 3]) -> f64 {
+    let dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let na = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
+    let nb = (b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt();
+    if na == 0.0 || nb == 0.0 {
+        return f64::NAN;
+    }
+    let c = [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ];
+    (c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
+        .sqrt()
+        .atan2(dot)
+        .to_degrees()
 }
 
 impl Pose {
@@ -111,6 +147,36 @@ impl Pose {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn angles_are_accurate_for_tiny_and_large_errors() {
+        assert!((angle_deg([1.0, 0.0, 0.0], [0.0, 1.0, 0.0]) - 90.0).abs() < 1e-12);
+        let e = 1e-7f64;
+        assert!((angle_deg([1.0, 0.0, 0.0], [1.0, e, 0.0]) - e.to_degrees()).abs() < 1e-15);
+        assert!((angle_deg([1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]) - 180.0).abs() < 1e-12);
+        assert!(angle_deg([0.0; 3], [1.0, 0.0, 0.0]).is_nan());
+    }
+
+    /// The mean axis angle: a yaw of 6° turns `u` and `w` by 6° and leaves `v`, so 4°; the
+    /// distance and the virtual origin do not enter the axes.
+    #[test]
+    fn mean_angle_is_the_posture_mae() {
+        let pose = |yaw_deg: f64, target_mm: [f64; 2], distance_mm: f64| Pose {
+            target_mm,
+            distance_mm,
+            yaw_deg,
+            pitch_deg: 0.0,
+            roll_deg: 0.0,
+        };
+        let a = pose(0.0, [0.0, 0.0], 300.0).axes();
+        assert!(
+            a.mean_angle_deg(&pose(0.0, [5.0, -3.0], 320.0).axes())
+                .abs()
+                < 1e-9
+        );
+        let d = a.mean_angle_deg(&pose(6.0, [0.0, 0.0], 300.0).axes());
+        assert!((d - 4.0).abs() < 1e-9, "{d}");
+    }
 
     #[test]
     fn roll_is_recovered_from_the_axes() {

@@ -259,7 +259,8 @@ pub(crate) fn read_centre(
     let poi_residual = poi_fit.map_or(f64::NAN, |f| f.1);
     // How far the POIs' own pose turns the camera from the centre pose: the posture the
     // paper's multilateration gives must agree with the moiré it was measured from.
-    let poi_posture_deg = poi_fit.map_or(f64::NAN, |f| posture_difference_deg(&centre_pose, &f.0));
+    let poi_posture_deg =
+        poi_fit.map_or(f64::NAN, |f| centre_pose.axes().mean_angle_deg(&f.0.axes()));
     let theta_m = (-k_x[1]).atan2(k_x[0]);
     let roll_eq12 = if fx.n == 1 && fx.m == 0 {
         geometry::roll_from_eq12(theta_m, optics.projected_frequency(d0, v), fc)
@@ -292,17 +293,6 @@ pub(crate) fn read_centre(
         roll_eq12,
         notes,
     })
-}
-
-/// Mean angle between the camera axes `u`, `v`, `w` of poses `a` and `b`, degrees (the bench's
-/// posture MAE between two poses).
-pub(crate) fn posture_difference_deg(a: &moire_model::Pose, b: &moire_model::Pose) -> f64 {
-    let (x, y) = (a.axes(), b.axes());
-    let angle = |p: [f64; 3], q: [f64; 3]| {
-        let dot: f64 = p.iter().zip(q).map(|(s, t)| s * t).sum();
-        dot.clamp(-1.0, 1.0).acos().to_degrees()
-    };
-    (angle(x.u, y.u) + angle(x.v, y.v) + angle(x.w, y.w)) / 3.0
 }
 
 /// The reading of the centre the pipeline goes on with, and the decision behind it.
@@ -389,45 +379,4 @@ pub(crate) fn choose_reading(
         report: branch,
         colour,
     })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// The posture difference is the bench's MAE between two poses: a yaw of 6° turns `u` and
-    /// `w` by 6° and leaves `v`, so 4°; the distance and the virtual origin do not enter.
-    #[test]
-    fn posture_difference_is_the_mean_axis_angle() {
-        let a = moire_model::Pose {
-            target_mm: [0.0, 0.0],
-            distance_mm: 300.0,
-            yaw_deg: 3.0,
-            pitch_deg: -2.0,
-            roll_deg: 25.0,
-        };
-        assert!(posture_difference_deg(&a, &a).abs() < 1e-6);
-        let moved = moire_model::Pose {
-            target_mm: [5.0, -3.0],
-            distance_mm: 320.0,
-            ..a
-        };
-        assert!(posture_difference_deg(&a, &moved).abs() < 1e-6);
-        let (fronto, turned) = (
-            moire_model::Pose {
-                yaw_deg: 0.0,
-                pitch_deg: 0.0,
-                roll_deg: 0.0,
-                ..a
-            },
-            moire_model::Pose {
-                yaw_deg: 6.0,
-                pitch_deg: 0.0,
-                roll_deg: 0.0,
-                ..a
-            },
-        );
-        let d = posture_difference_deg(&fronto, &turned);
-        assert!((d - 4.0).abs() < 1e-9, "{d}");
-    }
 }
