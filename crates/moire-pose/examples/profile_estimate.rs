@@ -5,7 +5,8 @@
 //! `bench_estimate` keeps them under `MOIRE_BENCH_PHOTOS` (devices from the built-in catalog by
 //! the truth's ids). Prints the distance error (mm) and
 //! the angle between the estimated and true optical axes (degrees) of the last estimate, and
-//! with `PROFILE_ESTIMATE_JSON` set the whole estimate as JSON.
+//! with `PROFILE_ESTIMATE_JSON` set the whole estimate as JSON; on stderr the smallest and the
+//! median wall time of the estimates after the first.
 use std::error::Error;
 
 /// `full_extent_frac` of the bench's options (`moire_bench::runner::FULL_EXTENT_FRAC`; the
@@ -37,8 +38,20 @@ fn main() -> Result<(), Box<dyn Error>> {
     let est = moire_pose::Estimator::new(&camera, &screen, &options)?;
     let view = moire_pose::ImageView::from_rgb8(&image);
     let mut last = None;
+    let mut times_ms = Vec::with_capacity(n);
     for _ in 0..n {
+        let t = std::time::Instant::now();
         last = Some(est.estimate(&view)?);
+        times_ms.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    // Wall time per estimate after the first (which fills the pool and plans the FFTs).
+    let mut warm = times_ms.get(1..).unwrap_or_default().to_vec();
+    warm.sort_by(f64::total_cmp);
+    if let (Some(min), Some(median)) = (warm.first(), warm.get(warm.len() / 2)) {
+        eprintln!(
+            "warm estimate wall time: min {min:.1} ms, median {median:.1} ms over {}",
+            warm.len()
+        );
     }
     if let Some(p) = last {
         if std::env::var_os("PROFILE_ESTIMATE_JSON").is_some() {

@@ -2,6 +2,7 @@
 //! moiré best.
 
 use crate::image_ops::{self, Channel, Plane};
+use rustfft::num_complex::Complex64;
 use serde::Serialize;
 
 use crate::spectrum::{self, Cluster};
@@ -33,8 +34,8 @@ pub struct ChannelChoice {
 /// Chooses the analysis channel: for [`Channel::Auto`] the candidate whose two moiré clusters
 /// (strongest and its ≈ 90° partner) have the highest smaller peak-to-background ratio (the
 /// first in [`Channel::CANDIDATES`] order among equals). The candidates are linear combinations
-/// of R, G and B, so R, G and B are transformed once (R and G together as one complex
-/// transform) and each candidate's spectrum is combined from them.
+/// of R, G and B, so R, G and B are transformed once and each candidate's spectrum is
+/// combined from them.
 ///
 /// The cluster search (§6.2.2) is the costly part, and [`pair_snr_bound`] bounds the
 /// score from above without it: the candidates are searched in the order of that bound, and
@@ -58,25 +59,27 @@ pub fn select_channel(
         };
     }
     let (nx, ny) = (prep.width, prep.height);
-    let (fr, fg) = fft.fft2_pair(&prep.planes[0], &prep.planes[1], nx, ny);
-    let ffts = [fr, fg, fft.fft2(&prep.planes[2], nx, ny)];
+    let ffts = [0, 1, 2].map(|i| fft.fft2_half(&prep.planes[i], nx, ny));
+    let half = ffts[0].half;
     // The noise floor of one plane of this region (`noise_floor_power` sums over planes).
     let floor_per_plane = prep.noise_floor_power() / prep.planes.len().max(1) as f64;
-    // A candidate's power in one bin (the bound reads only the band and the neighbours of
-    // its strong bins), and its power spectrum in a buffer refilled per searched candidate
-    // (the leader's is kept).
-    let power_at = |weights: &[[f64; 3]], b: usize| {
-        weights
-            .iter()
-            .map(|wt| (ffts[0][b] * wt[0] + ffts[1][b] * wt[1] + ffts[2][b] * wt[2]).norm_sqr())
-            .fold(0.0, |a, p| a + p)
+    // A candidate's power at index `h` of the half spectra, and at grid bin `b` (its mirror's
+    // where it is not in the half: with real weights the candidates' powers are exactly
+    // symmetric). The bound reads only the band and the neighbours of its strong bins; the
+    // whole grid of a searched candidate goes in a buffer refilled per candidate (the
+    // leader's is kept).
+    let power_half = |ch: Channel, h: usize| {
+        candidate_power(ch, [ffts[0].data[h], ffts[1].data[h], ffts[2].data[h]])
     };
+    let power_at = |ch: Channel, b: usize| power_half(ch, ffts[0].index(b % nx, b / nx).0);
     let mut spare: Vec<f64> = fft.pool.real(nx * ny);
     let grid_of = |ch: Channel, spare: &mut Vec<f64>| {
         let weights = ch.weights();
         let mut power = std::mem::take(spare);
-        power.clear();
-        power.extend((0..nx * ny).map(|b| power_at(&weights, b)));
+        let mut half_power = fft.pool.real(half * ny);
+        half_power.extend((0..half * ny).map(|h| power_half(ch, h)));
+        spectrum::to_grid(&mut power, nx, ny, half, &half_power);
+        fft.pool.give_real(half_power);
         spectrum::PowerGrid {
             nx,
             ny,
@@ -87,22 +90,24 @@ pub fn select_channel(
     let band = band_bins(nx, ny, band_lo, band_hi);
     // Every candidate's band powers in one pass over the three transforms (they are each
     // larger than the cache; a pass per candidate reads them nine times).
-    let weights: Vec<Vec<[f64; 3]>> = Channel::CANDIDATES.iter().map(|ch| ch.weights()).collect();
-    let mut band_powers: Vec<Vec<f64>> =
-        weights.iter().map(|_| fft.pool.real(band.len())).collect();
+    let mut band_powers: Vec<Vec<f64>> = Channel::CANDIDATES
+        .iter()
+        .map(|_| fft.pool.real(band.len()))
+        .collect();
     for &b in &band {
-        for (powers, wts) in band_powers.iter_mut().zip(&weights) {
-            powers.push(power_at(wts, b));
+        // Band bins lie in the canonical half: `b = j·nx + i` with `i < half`.
+        let h = ffts[0].index(b % nx, b / nx).0;
+        for (powers, &ch) in band_powers.iter_mut().zip(&Channel::CANDIDATES) {
+            powers.push(power_half(ch, h));
         }
     }
     let mut scores: Vec<ChannelScore> = Channel::CANDIDATES
         .iter()
-        .zip(&weights)
         .zip(band_powers)
-        .map(|((&ch, weights), powers)| {
-            let floor = floor_per_plane * weights.len() as f64;
+        .map(|(&ch, powers)| {
+            let floor = floor_per_plane * ch.weights().len() as f64;
             let bound = pair_snr_bound(
-                |b| power_at(weights, b),
+                |b| power_at(ch, b),
                 (nx, ny),
                 floor,
                 &band,
@@ -145,7 +150,7 @@ pub fn select_channel(
     }
     fft.pool.give_real(spare);
     for f in ffts {
-        fft.pool.give_complex(f);
+        fft.pool.give_complex(f.data);
     }
     match best {
         Some((i, _, grid, search)) => ChannelChoice {
@@ -159,6 +164,33 @@ pub fn select_channel(
             spectrum: None,
         },
     }
+}
+
+/// The power of candidate `ch` in one bin from the R, G and B transforms `f` there: `Σ |w·f|²`
+/// over its weight vectors `w` ([`Channel::weights`]). The channels of unit weights are
+/// spelled out (the same bits as the weighted sums: ±1 and 0 weights round nothing), so that
+/// the selection's nine candidates over the band cost a few operations each.
+pub(crate) fn candidate_power(ch: Channel, f: [Complex64; 3]) -> f64 {
+    let [r, g, b] = f;
+    match ch {
+        Channel::ChromaPair | Channel::Auto => (r - g).norm_sqr() + (b - g).norm_sqr(),
+        Channel::Red => r.norm_sqr(),
+        Channel::Green => g.norm_sqr(),
+        Channel::Blue => b.norm_sqr(),
+        Channel::RedMinusBlue => (r - b).norm_sqr(),
+        Channel::RedMinusGreen => (r - g).norm_sqr(),
+        Channel::BlueMinusGreen => (b - g).norm_sqr(),
+        Channel::RedPlusBlue => (r + b).norm_sqr(),
+        Channel::Luma => weighted_power(&ch.weights(), f),
+    }
+}
+
+/// `Σ |w·f|²` over the weight vectors `weights`.
+fn weighted_power(weights: &[[f64; 3]], f: [Complex64; 3]) -> f64 {
+    weights
+        .iter()
+        .map(|wt| (f[0] * wt[0] + f[1] * wt[1] + f[2] * wt[2]).norm_sqr())
+        .fold(0.0, |a, p| a + p)
 }
 
 /// Score of a cluster list for channel selection: the smaller SNR of the strongest cluster and
@@ -248,7 +280,16 @@ pub(crate) fn line_angle_deg(a: [f64; 2], b: [f64; 2]) -> f64 {
 }
 
 /// The grid indices of the bins of an `nx × ny` FFT grid whose frequency magnitude lies in
-/// `[band_lo, band_hi]` cycles/px, by the membership test of [`spectrum::find_clusters`].
+/// `[band_lo, band_hi]` cycles/px (by the membership test of [`spectrum::find_clusters`]), in
+/// the canonical half-plane (`k_col > 0`, or `k_col = 0` and `k_row > 0`), column by column
+/// (the order of [`spectrum::HalfSpectrum`]'s data).
+///
+/// The spectra of real planes are Hermitian, and the channel selection's powers are exactly
+/// symmetric (`|F(−k)|² = |F(k)|²` to the bit: the transforms' mirror bins are exact
+/// conjugates), so the other half repeats each power once: the half band has the whole band's
+/// upper median, and its peaks are the whole band's canonical ones. Where a bin that is its
+/// own mirror lies in the band (the Nyquist bins, only with `band_hi ≥ 0.5`) the whole band is
+/// returned.
 pub(crate) fn band_bins(nx: usize, ny: usize, band_lo: f64, band_hi: f64) -> Vec<usize> {
     // Rows and columns beyond `band_hi` hold no band bin.
     let near = |n: usize| -> Vec<(usize, f64)> {
@@ -258,22 +299,41 @@ pub(crate) fn band_bins(nx: usize, ny: usize, band_lo: f64, band_hi: f64) -> Vec
             .collect()
     };
     let (rows, cols) = (near(ny), near(nx));
-    let mut out = Vec::new();
-    for &(j, fy) in &rows {
-        for &(i, kx) in &cols {
+    let mut half = Vec::new();
+    let mut own_mirror = false;
+    for &(i, kx) in &cols {
+        for &(j, fy) in &rows {
             let m = (kx * kx + fy * fy).sqrt();
             if m >= band_lo && m <= band_hi {
-                out.push(j * nx + i);
+                own_mirror |= (i == 0 || 2 * i == nx) && (j == 0 || 2 * j == ny);
+                if kx > 0.0 || (kx == 0.0 && fy > 0.0) {
+                    half.push(j * nx + i);
+                }
             }
         }
     }
-    out
+    if !own_mirror {
+        return half;
+    }
+    let mut whole = Vec::new();
+    for &(i, kx) in &cols {
+        for &(j, fy) in &rows {
+            let m = (kx * kx + fy * fy).sqrt();
+            if m >= band_lo && m <= band_hi {
+                whole.push(j * nx + i);
+            }
+        }
+    }
+    whole
 }
+
+/// Candidate peaks [`pair_snr_bound`] orders at a time.
+const CANDIDATE_BLOCK: usize = 256;
 
 /// An upper bound of [`pair_score`] of the clusters [`spectrum::find_clusters`] finds under
 /// `rule` in a power spectrum (`power` of each bin of the `nx × ny` grid, its background at
-/// least `noise_floor`), without its blur and flood fill; `band` holds the band's bins
-/// ([`band_bins`]).
+/// least `noise_floor`), without its blur and flood fill; `band` holds the band's bins of the
+/// canonical half-plane ([`band_bins`]; the powers must be symmetric, `power(−k) = power(k)`).
 ///
 /// A cluster's peak is a foreground bin (above `rule.min_bin_snr` × the band's median) that no
 /// 8-neighbour exceeds; the candidates are every such bin, with margins for the rounding of the
@@ -337,13 +397,28 @@ pub fn pair_snr_bound(
         .filter(|&(_, &p)| p > gate)
         .map(|(&b, &p)| (p, b))
         .collect();
-    cand.sort_by(|a, b| b.0.total_cmp(&a.0));
-    let mut cand = cand.into_iter();
+    // The search reads the list from the top and rarely far: it is ordered a block at a time
+    // (the bound is the same for any order of equal powers).
+    let strongest_first = |a: &(f64, usize), b: &(f64, usize)| b.0.total_cmp(&a.0);
+    let (mut next, mut ordered) = (0usize, 0usize);
     let mut peaks: Vec<((isize, isize), f64)> = Vec::new();
     let mut seen = std::collections::HashSet::new();
     let mut peak = |i: usize, peaks: &mut Vec<((isize, isize), f64)>| {
         while peaks.len() <= i {
-            let (p, b) = cand.next()?;
+            if next == ordered {
+                let rest = &mut cand[ordered..];
+                let k = CANDIDATE_BLOCK.min(rest.len());
+                if k == 0 {
+                    return None;
+                }
+                if k < rest.len() {
+                    rest.select_nth_unstable_by(k - 1, strongest_first);
+                }
+                rest[..k].sort_unstable_by(strongest_first);
+                ordered += k;
+            }
+            let (p, b) = cand[next];
+            next += 1;
             if let Some(key) = classify(b, p)
                 && seen.insert(key)
             {
@@ -381,6 +456,26 @@ pub fn pair_snr_bound(
 mod tests {
     use super::*;
     use std::f64::consts::PI;
+
+    #[test]
+    fn spelled_out_candidate_powers_are_the_weighted_sums() {
+        let mut rng = crate::testutil::XorShift(0x9e37_79b9_7f4a_7c15);
+        let mut next = || (rng.uniform() - 0.5) * 10f64.powi((rng.next_u64() % 9) as i32 - 4);
+        for i in 0..2000 {
+            let mut f = [0; 3].map(|_| Complex64::new(next(), next()));
+            // Equal transforms too (differences of exactly zero).
+            if i % 5 == 0 {
+                f[1] = f[0];
+            }
+            for ch in Channel::CANDIDATES {
+                assert_eq!(
+                    candidate_power(ch, f).to_bits(),
+                    weighted_power(&ch.weights(), f).to_bits(),
+                    "{ch:?} {f:?}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn bounds_skip_only_candidates_that_cannot_win() {

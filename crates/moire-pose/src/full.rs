@@ -105,21 +105,20 @@ impl<'a> FitProblem<'a> {
             .map(|r| {
                 let (fx, fy) =
                     m.raster_frequencies_in(&frame, r.pixel, self.optics.screen_pitch_mm)?;
-                Some(
-                    r.features
-                        .iter()
-                        .map(|f| {
-                            let p = f.predict(fx, fy);
-                            (
-                                [p[0] - f.k[0], p[1] - f.k[1]],
-                                r.weight * f.snr.max(1.0).ln(),
-                            )
-                        })
-                        .collect(),
-                )
+                Some(r.features.iter().map(|f| residual(r, f, fx, fy)).collect())
             })
             .collect()
     }
+}
+
+/// Feature `f` of ROI `r`: its residual (model − measured signed alias) under the local
+/// raster `(fx, fy)`, and its weight `ln SNR` (times the ROI's).
+fn residual(r: &RoiMeas, f: &Feature, fx: [f64; 2], fy: [f64; 2]) -> ([f64; 2], f64) {
+    let p = f.predict(fx, fy);
+    (
+        [p[0] - f.k[0], p[1] - f.k[1]],
+        r.weight * f.snr.max(1.0).ln(),
+    )
 }
 
 impl CostFunction for FitProblem<'_> {
@@ -129,14 +128,23 @@ impl CostFunction for FitProblem<'_> {
         if !FitProblem::in_bounds(p) {
             return Ok(1e30);
         }
-        let Some(res) = self.residuals(self.pose(p)) else {
-            return Ok(1e30);
-        };
-        let s: f64 = res
-            .iter()
-            .flatten()
-            .map(|(a, w)| w * (a[0] * a[0] + a[1] * a[1]))
-            .sum();
+        // `residuals` summed as it goes (the simplex evaluates this thousands of times per
+        // fit; the same terms in the same order as summing its vectors, from `Iterator::sum`'s
+        // −0).
+        let m = self.model(self.pose(p));
+        let frame = m.frame();
+        let mut s = -0.0f64;
+        for r in self.rois {
+            let Some((fx, fy)) =
+                m.raster_frequencies_in(&frame, r.pixel, self.optics.screen_pitch_mm)
+            else {
+                return Ok(1e30);
+            };
+            for f in &r.features {
+                let (a, w) = residual(r, f, fx, fy);
+                s += w * (a[0] * a[0] + a[1] * a[1]);
+            }
+        }
         Ok(if s.is_finite() {
             s / (SIGMA_K * SIGMA_K)
         } else {

@@ -188,6 +188,21 @@ pub fn dist2(a: [f64; 2], b: [f64; 2]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
 }
 
+/// Whether `|a − b| < r` (as `hypot` decides it): the squared distance settles all but the
+/// near-ties, which take the exact distance (the lattice search and the cluster pairing compare thousands of candidates).
+pub(crate) fn nearer_than(a: [f64; 2], b: [f64; 2], r: f64) -> bool {
+    let (dx, dy) = (a[0] - b[0], a[1] - b[1]);
+    let q = dx * dx + dy * dy;
+    let r2 = r * r;
+    if q > r2 * (1.0 + 1e-9) {
+        false
+    } else if q < r2 * (1.0 - 1e-9) {
+        true
+    } else {
+        dx.hypot(dy) < r
+    }
+}
+
 /// Wraps an angle in radians to (−π, π].
 pub fn wrap_pi(a: f64) -> f64 {
     let mut a = a % (2.0 * std::f64::consts::PI);

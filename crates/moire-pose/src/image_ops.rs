@@ -253,9 +253,13 @@ impl Channel {
             .into_iter()
             .map(|wt| {
                 let mut data = pool.real(w * h);
-                data.extend((0..w * h).map(|i| {
-                    wt[0] * rgb[0].data[i] + wt[1] * rgb[1].data[i] + wt[2] * rgb[2].data[i]
-                }));
+                let [r, g, b] = rgb.each_ref().map(|p| &p.data[..w * h]);
+                data.extend(
+                    r.iter()
+                        .zip(g)
+                        .zip(b)
+                        .map(|((r, g), b)| wt[0] * r + wt[1] * g + wt[2] * b),
+                );
                 Plane {
                     width: w,
                     height: h,

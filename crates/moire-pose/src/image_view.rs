@@ -136,26 +136,23 @@ impl<'a> ImageView<'a> {
         let mut data = [pool.real(w * h), pool.real(w * h), pool.real(w * h)];
         let x0 = 3 * rect.x0 as usize;
         let rows = (0..h).map(|y| (rect.y0 as usize + y) * self.stride + x0);
-        let [r, g, b] = &mut data;
+        // Each plane's row from the row's samples in one pass (the row is in cache; the planes
+        // are written once, with no per-sample push).
         match self.samples {
             Samples::Srgb8(samples) => {
                 let lut = srgb_lut();
                 for start in rows {
                     let src = &samples[start..start + 3 * w];
-                    for px in src.chunks_exact(3) {
-                        r.push(lut[px[0] as usize]);
-                        g.push(lut[px[1] as usize]);
-                        b.push(lut[px[2] as usize]);
+                    for (c, plane) in data.iter_mut().enumerate() {
+                        plane.extend(src.chunks_exact(3).map(|px| lut[px[c] as usize]));
                     }
                 }
             }
             Samples::Linear16(samples) => {
                 for start in rows {
                     let src = &samples[start..start + 3 * w];
-                    for px in src.chunks_exact(3) {
-                        r.push(px[0] as f64 / 65535.0);
-                        g.push(px[1] as f64 / 65535.0);
-                        b.push(px[2] as f64 / 65535.0);
+                    for (c, plane) in data.iter_mut().enumerate() {
+                        plane.extend(src.chunks_exact(3).map(|px| px[c] as f64 / 65535.0));
                     }
                 }
             }

@@ -27,6 +27,7 @@ use nalgebra::{Matrix4, Vector4};
 use serde::Serialize;
 
 pub use crate::geometry::CfaLattice;
+use crate::geometry::nearer_than;
 
 /// One labelled spectral feature: the alias of raster harmonic `(n, m)`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -227,17 +228,27 @@ pub struct Peak {
     pub snr: f64,
 }
 
-/// Labels used to predict aliases: `|n|, |m| ≤ 3`, one of each `±` pair.
-fn labels() -> Vec<(i32, i32)> {
-    let mut v = Vec::new();
+/// Number of [`labels`].
+const N_LABELS: usize = 24;
+
+/// Highest order `|n| + |m|` of the [`labels`].
+const MAX_LABEL_ORDER: i32 = 6;
+
+/// Labels used to predict aliases: `|n|, |m| ≤ 3`, one of each `±` pair ([`N_LABELS`] of
+/// them, lowest order first).
+fn labels() -> [(i32, i32); N_LABELS] {
+    let mut v = [(0, 0); N_LABELS];
+    let mut i = 0;
     for n in 0..=3i32 {
         for m in -3..=3i32 {
             if n == 0 && m <= 0 {
                 continue;
             }
-            v.push((n, m));
+            v[i] = (n, m);
+            i += 1;
         }
     }
+    // Stable: equal orders keep the loop's order.
     v.sort_by_key(|&(n, m)| n.abs() + m.abs());
     v
 }
@@ -274,18 +285,18 @@ fn explain(
     // The search calls this for thousands of hypotheses: the labels are built once per thread,
     // each order's tolerance once per call.
     thread_local! {
-        static LABELS: Vec<(i32, i32)> = labels();
+        static LABELS: [(i32, i32); N_LABELS] = labels();
     }
     LABELS.with(|labs| {
-        let preds: Vec<Prediction> = labs
-            .iter()
-            .map(|&(n, m)| {
-                let (g, k) = alias(fpx, fpy, n, m, fc, lattice);
-                (n, m, n.abs() + m.abs(), g, k)
-            })
-            .collect();
-        let max_order = preds.iter().map(|p| p.2).max().unwrap_or(0);
-        let tols: Vec<f64> = (0..=max_order).map(tol_of).collect();
+        let mut preds: [Prediction; N_LABELS] = [(0, 0, 0, [0.0; 2], [0.0; 2]); N_LABELS];
+        for (p, &(n, m)) in preds.iter_mut().zip(labs) {
+            let (g, k) = alias(fpx, fpy, n, m, fc, lattice);
+            *p = (n, m, n.abs() + m.abs(), g, k);
+        }
+        let mut tols = [0.0; MAX_LABEL_ORDER as usize + 1];
+        for (o, t) in tols.iter_mut().enumerate() {
+            *t = tol_of(o as i32);
+        }
         let mut feats = Vec::new();
         let mut idx = Vec::new();
         for (ci, p) in peaks.iter().enumerate() {
@@ -449,18 +460,55 @@ fn score(fpx: [f64; 2], fpy: [f64; 2], feats: &[Feature], peaks: &[Peak], prior:
     s
 }
 
-/// Whether `|a − b| < r` (as `hypot` decides it): the squared distance settles all but the
-/// near-ties, which take the exact distance (the search compares thousands of candidates).
-fn nearer_than(a: [f64; 2], b: [f64; 2], r: f64) -> bool {
-    let (dx, dy) = (a[0] - b[0], a[1] - b[1]);
-    let q = dx * dx + dy * dy;
-    let r2 = r * r;
-    if q > r2 * (1.0 + 1e-9) {
-        false
-    } else if q < r2 * (1.0 - 1e-9) {
-        true
-    } else {
-        dx.hypot(dy) < r
+/// A projected raster `(f_pX, f_pY)`, cycles/px.
+type RasterPair = ([f64; 2], [f64; 2]);
+
+/// The raster pairs `(f_pX, f_pY)` a search has kept, for its test "is one already within `r`"
+/// ([`nearer_than`]): bucketed by `f_pX` on a grid of cells `2r` wide, so that a test reads
+/// the nine cells around its point (any point within `r` lies there) instead of every kept
+/// pair, with the answer of the scan over all of them.
+struct NearSet {
+    r: f64,
+    cells: std::collections::HashMap<(i64, i64), Vec<RasterPair>>,
+}
+
+impl NearSet {
+    fn new(r: f64) -> NearSet {
+        NearSet {
+            r,
+            cells: Default::default(),
+        }
+    }
+
+    fn key(&self, a: [f64; 2]) -> (i64, i64) {
+        let cell = 2.0 * self.r;
+        // `as` saturates (and maps NaN to 0); such points match nothing anyway.
+        ((a[0] / cell).floor() as i64, (a[1] / cell).floor() as i64)
+    }
+
+    /// Whether a kept pair has `f_pX` within `r` of `fpx` and, if `fpy` is given, `f_pY`
+    /// within `r` of it.
+    fn any_near(&self, fpx: [f64; 2], fpy: Option<[f64; 2]>) -> bool {
+        let (kx, ky) = self.key(fpx);
+        (-1i64..=1).any(|dy| {
+            (-1i64..=1).any(|dx| {
+                self.cells
+                    .get(&(kx.saturating_add(dx), ky.saturating_add(dy)))
+                    .is_some_and(|v| {
+                        v.iter().any(|&(a, b)| {
+                            nearer_than(a, fpx, self.r)
+                                && fpy.is_none_or(|y| nearer_than(b, y, self.r))
+                        })
+                    })
+            })
+        })
+    }
+
+    fn insert(&mut self, fpx: [f64; 2], fpy: [f64; 2]) {
+        self.cells
+            .entry(self.key(fpx))
+            .or_default()
+            .push((fpx, fpy));
     }
 }
 
@@ -480,6 +528,8 @@ pub fn search(peaks: &[Peak], prior: &Prior) -> Vec<Hypothesis> {
     ];
     let n_seed = peaks.len().min(6);
     let mut seeds: Vec<(f64, [f64; 2], [f64; 2])> = Vec::new();
+    let near = 0.3 * prior.tol;
+    let mut seen_seeds = NearSet::new(near);
     let loose = |ord: i32| prior.tol + 0.04 * prior.fp_range[1].min(1.0) * ord as f64 * 0.5;
     for p in &peaks[..n_seed] {
         for &(n, m) in &seeds_labels {
@@ -501,9 +551,10 @@ pub fn search(peaks: &[Peak], prior: &Prior) -> Vec<Hypothesis> {
                         if !plausible(fpx, fpy, prior) {
                             continue;
                         }
-                        if seeds.iter().any(|q| nearer_than(q.1, fpx, 0.3 * prior.tol)) {
+                        if seen_seeds.any_near(fpx, None) {
                             continue;
                         }
+                        seen_seeds.insert(fpx, fpy);
                         let (feats, _) = explain(fpx, fpy, peaks, fc, prior.lattice, &loose);
                         let sc = score(fpx, fpy, &feats, peaks, prior);
                         seeds.push((sc, fpx, fpy));
@@ -517,8 +568,10 @@ pub fn search(peaks: &[Peak], prior: &Prior) -> Vec<Hypothesis> {
     // Starting points: each seed (fronto-parallel Y), and the exact solutions of every pair
     // of independent features it explains loosely (no fronto assumption: tilt-proof).
     let mut starts: Vec<([f64; 2], [f64; 2], bool)> = Vec::new();
+    let mut seen_starts = NearSet::new(near);
     for &(_, fpx0, fpy0) in seeds.iter().take(40) {
         starts.push((fpx0, fpy0, true));
+        seen_starts.insert(fpx0, fpy0);
         let (feats, _) = explain(fpx0, fpy0, peaks, fc, prior.lattice, &loose);
         for a in 0..feats.len() {
             for b in a + 1..feats.len() {
@@ -540,12 +593,11 @@ pub fn search(peaks: &[Peak], prior: &Prior) -> Vec<Hypothesis> {
                 if !plausible(fpx, fpy, prior) {
                     continue;
                 }
-                if starts.iter().any(|s| {
-                    nearer_than(s.0, fpx, 0.3 * prior.tol) && nearer_than(s.1, fpy, 0.3 * prior.tol)
-                }) {
+                if seen_starts.any_near(fpx, Some(fpy)) {
                     continue;
                 }
                 starts.push((fpx, fpy, false));
+                seen_starts.insert(fpx, fpy);
             }
         }
     }
@@ -558,10 +610,14 @@ pub fn search(peaks: &[Peak], prior: &Prior) -> Vec<Hypothesis> {
         both.iter()
             .map(move |&loose_first| (fpx0, fpy0, loose_first))
     });
+    let mut seen_out = NearSet::new(near);
     for (fpx0, fpy0, loose_first) in runs {
         let (mut fpx, mut fpy) = (fpx0, fpy0);
         let mut feats = Vec::new();
         let mut idx = Vec::new();
+        // Whether `feats` is the tight explanation of the current `(fpx, fpy)`.
+        let mut current = false;
+        let mut last_loose = None;
         for it in 0..4 {
             let use_loose = loose_first && it < 2;
             let (f, i) = if use_loose {
@@ -569,9 +625,21 @@ pub fn search(peaks: &[Peak], prior: &Prior) -> Vec<Hypothesis> {
             } else {
                 explain(fpx, fpy, peaks, fc, prior.lattice, &tight)
             };
+            // The same explanation under the same tolerance as the last pass: the solve would
+            // return the `(fpx, fpy)` it returned then, so the passes under this tolerance
+            // repeat from here on.
+            let repeat = last_loose == Some(use_loose) && f == feats && i == idx;
             feats = f;
             idx = i;
             if feats.is_empty() {
+                break;
+            }
+            last_loose = Some(use_loose);
+            if repeat {
+                if use_loose {
+                    continue;
+                }
+                current = true;
                 break;
             }
             let Some((x, y)) = solve_features(&feats, 1e-3) else {
@@ -580,20 +648,21 @@ pub fn search(peaks: &[Peak], prior: &Prior) -> Vec<Hypothesis> {
             fpx = x;
             fpy = y;
         }
-        let (f, i) = explain(fpx, fpy, peaks, fc, prior.lattice, &tight);
-        if !f.is_empty() {
-            feats = f;
-            idx = i;
+        if !current {
+            let (f, i) = explain(fpx, fpy, peaks, fc, prior.lattice, &tight);
+            if !f.is_empty() {
+                feats = f;
+                idx = i;
+            }
         }
         if feats.is_empty() || !plausible(fpx, fpy, prior) {
             continue;
         }
         let sc = score(fpx, fpy, &feats, peaks, prior);
-        if out.iter().any(|h| {
-            nearer_than(h.fpx, fpx, 0.3 * prior.tol) && nearer_than(h.fpy, fpy, 0.3 * prior.tol)
-        }) {
+        if seen_out.any_near(fpx, Some(fpy)) {
             continue;
         }
+        seen_out.insert(fpx, fpy);
         out.push(Hypothesis {
             fpx,
             fpy,

@@ -62,6 +62,7 @@ pub mod options;
 mod poi;
 pub mod pool;
 mod roi;
+mod simd;
 pub mod simplex;
 pub mod spectrum;
 pub mod thumbnail;

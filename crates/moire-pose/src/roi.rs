@@ -52,6 +52,9 @@ pub(crate) struct RoiSpectrum {
     grid: spectrum::PowerGrid,
     /// Median power over the band above 2 cycles per ROI.
     bg: f64,
+    /// Sub-bin refinements by start bin: the fits from rival readings search the same ROIs
+    /// and mostly land on the same bins (each refinement is several passes over the ROI).
+    refined: std::cell::RefCell<Vec<([f64; 2], spectrum::RefinedPeak)>>,
 }
 
 impl RoiSpectrum {
@@ -89,7 +92,27 @@ impl RoiSpectrum {
             spectrum::median_of(&mut band)
         };
         let bg = median.max(grid.noise_floor).max(1e-300);
-        RoiSpectrum { prep, grid, bg }
+        RoiSpectrum {
+            prep,
+            grid,
+            bg,
+            refined: Default::default(),
+        }
+    }
+
+    /// [`spectrum::refine_peak`] from `k0`, memoised.
+    fn refine(&self, k0: [f64; 2]) -> spectrum::RefinedPeak {
+        let known = self
+            .refined
+            .borrow()
+            .iter()
+            .find(|(k, _)| *k == k0)
+            .map(|e| e.1);
+        known.unwrap_or_else(|| {
+            let r = spectrum::refine_peak(&self.prep, k0);
+            self.refined.borrow_mut().push((k0, r));
+            r
+        })
     }
 
     /// The labelled features `labels`, predicted from the local projected raster
@@ -175,12 +198,14 @@ impl RoiSpectrum {
                     best = (p, k);
                 }
             }
-            let k = if options.subbin {
-                spectrum::refine_peak(prep, best.1).k
+            // The refinement's last evaluation is the power at its `k`.
+            let (k, power) = if options.subbin {
+                let r = self.refine(best.1);
+                (r.k, r.power)
             } else {
-                best.1
+                (best.1, spectrum::power_at(prep, best.1))
             };
-            let snr = spectrum::power_at(prep, k) / bg;
+            let snr = power / bg;
             // The best SNR over every label, accepted or not: the error below reports it.
             if snr > best_snr {
                 best_snr = snr;

@@ -38,6 +38,9 @@ fn hann(n: usize) -> Vec<f64> {
         .collect()
 }
 
+/// Independent partial sums per row of [`prepare_in`]'s window-weighted mean.
+const MEAN_LANES: usize = 8;
+
 /// Applies a 2-D Hann window to each plane after removing its window-weighted mean (so the DC
 /// impulse and its leakage vanish).
 pub fn prepare(planes: &[Plane]) -> Prepared {
@@ -51,23 +54,34 @@ pub fn prepare_in(planes: &[Plane], pool: &Pool) -> Prepared {
         .map(|p| (p.width, p.height))
         .unwrap_or((0, 0));
     let (hx, hy) = (hann(w), hann(h));
-    let mut window_sum = 0.0;
-    let mut window_sq_sum = 0.0;
-    for wy in &hy {
-        for wx in &hx {
-            let v = wx * wy;
-            window_sum += v;
-            window_sq_sum += v * v;
-        }
-    }
+    // The 2-D window is the product of the 1-D ones, and so are its sums.
+    let sum = |v: &[f64]| v.iter().sum::<f64>();
+    let sum_sq = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>();
+    let window_sum = sum(&hx) * sum(&hy);
+    let window_sq_sum = sum_sq(&hx) * sum_sq(&hy);
     let planes = planes
         .iter()
         .map(|p| {
+            // Σ_y w_y·Σ_x w_x·v, each row's sum in independent lanes (one running sum over a
+            // megasample would wait on the adder's latency at every sample).
             let mut acc = 0.0;
             for (row, wy) in p.data.chunks_exact(w.max(1)).zip(&hy) {
-                for (v, wx) in row.iter().zip(&hx) {
-                    acc += wx * wy * v;
+                let mut lanes = [0.0f64; MEAN_LANES];
+                let (chunks, weights) = (
+                    row.as_chunks::<MEAN_LANES>().0,
+                    hx.as_chunks::<MEAN_LANES>().0,
+                );
+                for (v, wx) in chunks.iter().zip(weights) {
+                    for l in 0..MEAN_LANES {
+                        lanes[l] += wx[l] * v[l];
+                    }
                 }
+                let mut r = lanes.iter().sum::<f64>();
+                let done = chunks.len() * MEAN_LANES;
+                for (v, wx) in row[done..].iter().zip(&hx[done..]) {
+                    r += wx * v;
+                }
+                acc += wy * r;
             }
             let mean = if window_sum > 0.0 {
                 acc / window_sum
@@ -135,9 +149,6 @@ pub struct Fft {
     pub pool: Pool,
     planner: std::cell::RefCell<FftPlanner<f64>>,
     scratch: std::cell::RefCell<Vec<Complex64>>,
-    /// The transposed array of [`Fft::fft2_in_place`] (a fresh one per call is page-faulted
-    /// in each time).
-    transposed: std::cell::RefCell<Vec<Complex64>>,
 }
 
 impl Default for Fft {
@@ -146,7 +157,6 @@ impl Default for Fft {
             pool: Pool::default(),
             planner: std::cell::RefCell::new(FftPlanner::new()),
             scratch: Default::default(),
-            transposed: Default::default(),
         }
     }
 }
@@ -157,19 +167,71 @@ impl std::fmt::Debug for Fft {
     }
 }
 
-/// Side of the square tiles [`transpose`] moves (8 × 16 bytes = two cache lines per tile row).
+/// A 1-D transform of one length.
+type Plan = std::sync::Arc<dyn rustfft::Fft<f64>>;
+
+/// Rows per block of [`Fft::fft2_half`]'s row pass (an even number: the rows go in pairs).
+const HALF_ROW_BLOCK: usize = 8;
+
+/// The half of a real `nx × ny` array's 2-D spectrum that determines the rest: the columns
+/// `0..half` (`half = nx/2 + 1`) of the FFT grid, column by column; a spectrum of real
+/// samples is Hermitian, `F(−k) = F̄(k)`, so the other columns are the conjugates of their
+/// mirrors.
+#[derive(Debug)]
+pub struct HalfSpectrum {
+    /// Columns of the whole grid.
+    pub nx: usize,
+    /// Rows of the grid.
+    pub ny: usize,
+    /// Columns kept, `nx/2 + 1`.
+    pub half: usize,
+    /// `F` of bins `(i, j)`, `i < half`, column-major (`i·ny + j`): the column transforms'
+    /// own layout, so no transpose back is made.
+    pub data: Vec<Complex64>,
+}
+
+impl HalfSpectrum {
+    /// Index into [`HalfSpectrum::data`] of grid bin `(i, j)` or of its mirror, and whether
+    /// it is the mirror (whose `F` is the conjugate).
+    #[inline]
+    pub fn index(&self, i: usize, j: usize) -> (usize, bool) {
+        if i < self.half {
+            (i * self.ny + j, false)
+        } else {
+            let jm = if j == 0 { 0 } else { self.ny - j };
+            ((self.nx - i) * self.ny + jm, true)
+        }
+    }
+}
+
+/// Side of the square tiles [`to_grid`] transposes (8 × 8 bytes = one cache line per tile
+/// row).
 const TRANSPOSE_TILE: usize = 8;
 
-/// `out[x·ny + y] = data[y·nx + x]`: the `nx × ny` row-major array transposed, tile by tile so
-/// that both sides are read and written a cache line at a time.
-fn transpose(data: &[Complex64], out: &mut [Complex64], nx: usize, ny: usize) {
-    for y0 in (0..ny).step_by(TRANSPOSE_TILE) {
-        for x0 in (0..nx).step_by(TRANSPOSE_TILE) {
-            for y in y0..(y0 + TRANSPOSE_TILE).min(ny) {
-                for x in x0..(x0 + TRANSPOSE_TILE).min(nx) {
-                    out[x * ny + y] = data[y * nx + x];
+/// The whole row-major `nx × ny` grid (`out[j·nx + i]`, resized to fit) of a quantity that is
+/// symmetric under `k → −k`, from its values `half_vals` on the columns `i < half` in
+/// column-major order (`i·ny + j`, as [`HalfSpectrum::data`]); every other column is its
+/// mirror's.
+pub fn to_grid(out: &mut Vec<f64>, nx: usize, ny: usize, half: usize, half_vals: &[f64]) {
+    out.clear();
+    out.resize(nx * ny, 0.0);
+    let half = half.min(nx);
+    // Tile by tile, so that both sides are read and written a cache line at a time.
+    for j0 in (0..ny).step_by(TRANSPOSE_TILE) {
+        let j1 = (j0 + TRANSPOSE_TILE).min(ny);
+        for i0 in (0..half).step_by(TRANSPOSE_TILE) {
+            for i in i0..(i0 + TRANSPOSE_TILE).min(half) {
+                let col = &half_vals[i * ny + j0..i * ny + j1];
+                for (j, &v) in (j0..j1).zip(col) {
+                    out[j * nx + i] = v;
                 }
             }
+        }
+    }
+    for j in 0..ny {
+        let jm = if j == 0 { 0 } else { ny - j };
+        for i in half..nx {
+            out[j * nx + i] = out[jm * nx + nx - i];
         }
     }
 }
@@ -184,21 +246,77 @@ impl Pool {
 }
 
 impl Fft {
-    /// 2-D FFT of a real row-major `nx × ny` array: every row, then every column (the columns
-    /// transformed as rows of the transposed array, which keeps the passes sequential in
-    /// memory; each 1-D transform is the same as on a gathered column).
-    pub fn fft2(&self, data: &[f64], nx: usize, ny: usize) -> Vec<Complex64> {
-        let mut buf = self.pool.complex(data.len());
-        buf.extend(data.iter().map(|&v| Complex64::new(v, 0.0)));
-        self.fft2_in_place(&mut buf, nx, ny);
-        buf
+    /// The 2-D FFT of a real row-major `nx × ny` array as its [`HalfSpectrum`] (the buffer
+    /// from the pool: give it back when done).
+    ///
+    /// Half of the transform is done: the rows two at a time as one complex transform `Z` of
+    /// `a + i·b` (then `A(k) = (Z(k) + Z̄(−k))/2`, `B(k) = (Z(k) − Z̄(−k))/(2i)`), and the
+    /// columns `0..half` of that half-spectrum only (as rows of its transpose), about half the
+    /// work of the complex transform of the same array; the same spectrum to round-off.
+    pub fn fft2_half(&self, data: &[f64], nx: usize, ny: usize) -> HalfSpectrum {
+        let zero = Complex64::new(0.0, 0.0);
+        let half = nx / 2 + 1;
+        let mut cols = self.pool.complex(half * ny);
+        if nx == 0 || ny == 0 {
+            return HalfSpectrum {
+                nx,
+                ny,
+                half,
+                data: cols,
+            };
+        }
+        // Every element is overwritten by the row pass.
+        cols.resize(half * ny, zero);
+        let (row_fft, col_fft, mut scratch) = self.plans(nx, ny);
+        // A block of rows at a time, so that the transposed writes fill whole cache lines.
+        let mut block = self.pool.complex(HALF_ROW_BLOCK * nx);
+        block.resize(HALF_ROW_BLOCK * nx, zero);
+        for y0 in (0..ny).step_by(HALF_ROW_BLOCK) {
+            let rows = HALF_ROW_BLOCK.min(ny - y0);
+            for r in (0..rows).step_by(2) {
+                let (y, pair) = (y0 + r, r + 1 < rows);
+                let (z, rest) = block[r * nx..].split_at_mut(nx);
+                let a = &data[y * nx..(y + 1) * nx];
+                if pair {
+                    let b = &data[(y + 1) * nx..(y + 2) * nx];
+                    for ((z, &re), &im) in z.iter_mut().zip(a).zip(b) {
+                        *z = Complex64::new(re, im);
+                    }
+                } else {
+                    for (z, &re) in z.iter_mut().zip(a) {
+                        *z = Complex64::new(re, 0.0);
+                    }
+                }
+                row_fft.process_with_scratch(z, &mut scratch);
+                // Bins `0..half` of both rows: bin k's mirror `nx − k` lies at or above
+                // `half` (or is k itself), so `z` is read there before it is overwritten.
+                for k in 0..half {
+                    let (zk, zm) = (z[k], z[if k == 0 { 0 } else { nx - k }].conj());
+                    z[k] = (zk + zm) * 0.5;
+                    if pair {
+                        rest[k] = (zk - zm) * Complex64::new(0.0, -0.5);
+                    }
+                }
+            }
+            for (k, col) in cols.chunks_exact_mut(ny).enumerate() {
+                for (r, c) in col[y0..y0 + rows].iter_mut().enumerate() {
+                    *c = block[r * nx + k];
+                }
+            }
+        }
+        self.pool.give_complex(block);
+        col_fft.process_with_scratch(&mut cols, &mut scratch);
+        HalfSpectrum {
+            nx,
+            ny,
+            half,
+            data: cols,
+        }
     }
 
-    /// 2-D FFT of a complex row-major `nx × ny` array, in place.
-    pub fn fft2_in_place(&self, buf: &mut [Complex64], nx: usize, ny: usize) {
-        if nx == 0 || ny == 0 {
-            return;
-        }
+    /// The row and column plans for an `nx × ny` array and a scratch buffer long enough for
+    /// both.
+    fn plans(&self, nx: usize, ny: usize) -> (Plan, Plan, std::cell::RefMut<'_, Vec<Complex64>>) {
         let (row_fft, col_fft) = {
             let mut planner = self.planner.borrow_mut();
             (planner.plan_fft_forward(nx), planner.plan_fft_forward(ny))
@@ -207,71 +325,30 @@ impl Fft {
         let need = row_fft
             .get_inplace_scratch_len()
             .max(col_fft.get_inplace_scratch_len());
-        if scratch.len() < need {
-            scratch.resize(need, Complex64::new(0.0, 0.0));
-        }
-        row_fft.process_with_scratch(buf, &mut scratch[..need]);
-        let mut cols = self.transposed.borrow_mut();
-        // Every element is overwritten by the transpose.
-        cols.resize(nx * ny, Complex64::new(0.0, 0.0));
-        transpose(buf, &mut cols, nx, ny);
-        col_fft.process_with_scratch(&mut cols, &mut scratch[..need]);
-        transpose(&cols, buf, ny, nx);
+        scratch.resize(need, Complex64::new(0.0, 0.0));
+        (row_fft, col_fft, scratch)
     }
 
-    /// The 2-D FFTs of two real `nx × ny` arrays from one complex transform of `a + i·b`: with
-    /// `Z` its transform, `A(k) = (Z(k) + Z̄(−k))/2` and `B(k) = (Z(k) − Z̄(−k))/(2i)`.
-    pub fn fft2_pair(
-        &self,
-        a: &[f64],
-        b: &[f64],
-        nx: usize,
-        ny: usize,
-    ) -> (Vec<Complex64>, Vec<Complex64>) {
-        let mut buf = self.pool.complex(a.len());
-        buf.extend(a.iter().zip(b).map(|(&re, &im)| Complex64::new(re, im)));
-        self.fft2_in_place(&mut buf, nx, ny);
-        // `A` replaces `Z` in place: each bin and its mirror are read before either is written.
-        let mut fb = self.pool.complex(nx * ny);
-        fb.resize(nx * ny, Complex64::new(0.0, 0.0));
-        for y in 0..ny {
-            let ym = (ny - y) % ny;
-            for x in 0..nx {
-                let xm = (nx - x) % nx;
-                let (b, bm) = (y * nx + x, ym * nx + xm);
-                if bm < b {
-                    continue;
-                }
-                let (z, zm) = (buf[b], buf[bm]);
-                let split = |z: Complex64, zm: Complex64| {
-                    let zm = zm.conj();
-                    ((z + zm) * 0.5, (z - zm) * Complex64::new(0.0, -0.5))
-                };
-                let (a, bb) = split(z, zm);
-                let (am, bbm) = split(zm, z);
-                buf[b] = a;
-                fb[b] = bb;
-                buf[bm] = am;
-                fb[bm] = bbm;
-            }
-        }
-        (buf, fb)
-    }
-
-    /// Power spectrum of prepared planes (sum of `|F|²` over planes).
+    /// Power spectrum of prepared planes (sum of `|F|²` over planes) on the whole grid, from
+    /// their [`HalfSpectrum`]s (the other half mirrored: exactly symmetric).
     pub fn power_grid(&self, prep: &Prepared) -> PowerGrid {
-        let mut power = self.pool.real(prep.width * prep.height);
-        power.resize(prep.width * prep.height, 0.0);
-        for p in &prep.planes {
-            let f = self.fft2(p, prep.width, prep.height);
-            for (a, c) in power.iter_mut().zip(&f) {
+        let (nx, ny) = (prep.width, prep.height);
+        let half = nx / 2 + 1;
+        let mut sum = self.pool.real(half * ny);
+        sum.resize(half * ny, 0.0);
+        for p in prep.planes.iter().filter(|_| nx > 0 && ny > 0) {
+            let f = self.fft2_half(p, nx, ny);
+            for (a, c) in sum.iter_mut().zip(&f.data) {
                 *a += c.norm_sqr();
             }
-            self.pool.give_complex(f);
+            self.pool.give_complex(f.data);
         }
+        let mut power = self.pool.real(nx * ny);
+        to_grid(&mut power, nx, ny, half, &sum);
+        self.pool.give_real(sum);
         PowerGrid {
-            nx: prep.width,
-            ny: prep.height,
+            nx,
+            ny,
             power,
             noise_floor: prep.noise_floor_power(),
         }
@@ -385,15 +462,17 @@ pub fn find_clusters(
     let mut band_powers = Vec::new();
     // Each axis' frequencies once (the same values `freq` gives per bin).
     let fx: Vec<f64> = (i0..i1).map(|i| bin_frequency(sx(i), nx)).collect();
+    // The grid column of each window column (a modulo per bin costs as much as its log).
+    let src: Vec<usize> = (i0..i1).map(sx).collect();
     for j in j0..j1 {
         let fy = bin_frequency(sy(j), ny);
         let row = &grid.power[sy(j) * nx..(sy(j) + 1) * nx];
         for i in i0..i1 {
             let kx = fx[i - i0];
             let m = (kx * kx + fy * fy).sqrt();
-            let p = row[sx(i)];
+            let p = row[src[i - i0]];
             let b = (j - j0) * rw + (i - i0);
-            logp[b] = (p + 1e-300).ln();
+            logp[b] = p + 1e-300;
             if m >= band_lo && m <= band_hi {
                 in_band[b] = true;
                 band_powers.push(p);
@@ -409,8 +488,10 @@ pub fn find_clusters(
     let median = median_of(&mut band_powers)
         .max(grid.noise_floor)
         .max(1e-300);
+    // The logs four at a time (`simd::ln`: the same bits on every CPU).
+    crate::simd::ln_in_place(logp);
     gaussian_blur_into(logp, rw, rh, sigma, local);
-    let gate = (median * min_bin_snr).ln();
+    let gate = crate::simd::ln(median * min_bin_snr);
     fg.clear();
     fg.extend((0..rw * rh).map(|b| in_band[b] && logp[b] > local[b] + 4f64.ln() && logp[b] > gate));
     // From here on, (nx, ny) are the window's and `freq` takes window indices.
@@ -509,7 +590,7 @@ pub fn find_clusters(
         }
         if let Some(o) = out
             .iter_mut()
-            .find(|o| (o.k[0] - c.k[0]).hypot(o.k[1] - c.k[1]) < bin)
+            .find(|o| crate::geometry::nearer_than(o.k, c.k, bin))
         {
             o.n_bins += c.n_bins;
         } else {
@@ -538,8 +619,7 @@ thread_local! {
     static CLUSTER_SCRATCH: std::cell::Cell<ClusterScratch> = Default::default();
 }
 
-/// Independent partial sums per accumulated moment in the DTFT loops.
-const LANES: usize = 4;
+use crate::simd::LANES;
 
 /// The DTFT of prepared plane `plane` at continuous frequency `k` and its first and second
 /// derivatives with respect to `k`: `(F, [∂F/∂k_col, ∂F/∂k_row], [∂²/∂col², ∂²/∂col∂row,
@@ -567,23 +647,7 @@ pub fn dtft_derivs(
         let row = &data[y * w..(y + 1) * w];
         // LANES independent partial sums per moment: the adds of one sum form a dependency
         // chain, so one sum per moment would run at the adder's latency, not its throughput.
-        let mut lanes = [[0.0f64; LANES]; 6];
-        let chunks = row
-            .chunks_exact(LANES)
-            .zip(xs.chunks_exact(LANES))
-            .zip(er.chunks_exact(LANES).zip(ei.chunks_exact(LANES)));
-        for ((v, xp), (c, sn)) in chunks {
-            for l in 0..LANES {
-                let (a, b) = (v[l] * c[l], v[l] * sn[l]);
-                let x2 = xp[l] * xp[l];
-                lanes[0][l] += a;
-                lanes[1][l] += b;
-                lanes[2][l] += a * xp[l];
-                lanes[3][l] += b * xp[l];
-                lanes[4][l] += a * x2;
-                lanes[5][l] += b * x2;
-            }
-        }
+        let lanes = crate::simd::row_moments(row, &xs, &er, &ei);
         let mut acc = lanes.map(|l| l.iter().sum::<f64>());
         let tail = w - w % LANES;
         for x in tail..w {
@@ -625,40 +689,60 @@ pub fn dtft(prep: &Prepared, plane: usize, k: [f64; 2]) -> Complex64 {
 pub fn dtft_many(prep: &Prepared, plane: usize, ks: &[[f64; 2]]) -> Vec<Complex64> {
     let (w, h) = (prep.width, prep.height);
     let (xc, yc) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
-    let tables: Vec<(Vec<f64>, Vec<f64>)> = ks
+    // Frequencies with the same `k_col` share their row sums, and those with the same `k_row`
+    // their row phases: each distinct value is computed once (the same values as for each
+    // frequency on its own; the thumbnail's alias orders come three to a component).
+    let distinct = |axis: usize| {
+        let mut values: Vec<f64> = Vec::new();
+        let of: Vec<usize> = ks
+            .iter()
+            .map(|k| {
+                let v = k[axis];
+                values
+                    .iter()
+                    .position(|u| u.to_bits() == v.to_bits())
+                    .unwrap_or_else(|| {
+                        values.push(v);
+                        values.len() - 1
+                    })
+            })
+            .collect();
+        (values, of)
+    };
+    let ((cols, col_of), (rows, row_of)) = (distinct(0), distinct(1));
+    let tables: Vec<(Vec<f64>, Vec<f64>)> = cols
         .iter()
-        .map(|k| {
+        .map(|&kx| {
             (0..w)
                 .map(|x| {
-                    let (s, c) = (-2.0 * PI * k[0] * (x as f64 - xc)).sin_cos();
+                    let (s, c) = (-2.0 * PI * kx * (x as f64 - xc)).sin_cos();
                     (c, s)
                 })
                 .unzip()
         })
         .collect();
     let data = &prep.planes[plane];
-    let mut out = vec![Complex64::new(0.0, 0.0); ks.len()];
+    let zero = Complex64::new(0.0, 0.0);
+    let mut out = vec![zero; ks.len()];
+    let mut sums = vec![zero; cols.len()];
+    let mut phases = vec![zero; rows.len()];
     for y in 0..h {
         let row = &data[y * w..(y + 1) * w];
-        for ((f, k), (er, ei)) in out.iter_mut().zip(ks).zip(&tables) {
+        for (sum, (er, ei)) in sums.iter_mut().zip(&tables) {
             // Independent partial sums, as in `dtft_derivs`.
-            let (mut la, mut lb) = ([0.0f64; LANES], [0.0f64; LANES]);
-            let chunks = row
-                .chunks_exact(LANES)
-                .zip(er.chunks_exact(LANES).zip(ei.chunks_exact(LANES)));
-            for (v, (c, sn)) in chunks {
-                for l in 0..LANES {
-                    la[l] += v[l] * c[l];
-                    lb[l] += v[l] * sn[l];
-                }
-            }
+            let [la, lb] = crate::simd::row_dtft(row, er, ei);
             let (mut a, mut b) = (la.iter().sum::<f64>(), lb.iter().sum::<f64>());
             for x in w - w % LANES..w {
                 a += row[x] * er[x];
                 b += row[x] * ei[x];
             }
-            let ey = Complex64::from_polar(1.0, -2.0 * PI * k[1] * (y as f64 - yc));
-            *f += ey * Complex64::new(a, b);
+            *sum = Complex64::new(a, b);
+        }
+        for (e, &ky) in phases.iter_mut().zip(&rows) {
+            *e = Complex64::from_polar(1.0, -2.0 * PI * ky * (y as f64 - yc));
+        }
+        for (f, (&c, &r)) in out.iter_mut().zip(col_of.iter().zip(&row_of)) {
+            *f += phases[r] * sums[c];
         }
     }
     out
@@ -704,7 +788,10 @@ impl<'a> Memo<'a> {
                     p0,
                 )
             },
-            || (refine_peak(self.prep, k), power_at(self.prep, k)),
+            || {
+                let r = refine_peak(self.prep, k);
+                (r, r.start_power)
+            },
         )
     }
 
@@ -789,6 +876,9 @@ pub struct RefinedPeak {
     pub k: [f64; 2],
     /// Summed DTFT power there.
     pub power: f64,
+    /// Summed DTFT power at the start frequency (the iteration's first evaluation: the
+    /// value [`power_at`] gives there).
+    pub start_power: f64,
     /// Newton iterations used.
     pub iterations: usize,
     /// Whether the step size fell below the tolerance.
@@ -813,6 +903,7 @@ pub fn refine_peak(prep: &Prepared, k0: [f64; 2]) -> RefinedPeak {
     let mut cap = max_step;
     let mut k = k0;
     let (mut p, mut g, mut hm) = power_derivs(prep, k);
+    let start_power = p;
     let mut iterations = 0;
     let mut converged = false;
     while iterations < 30 {
@@ -879,6 +970,7 @@ pub fn refine_peak(prep: &Prepared, k0: [f64; 2]) -> RefinedPeak {
     RefinedPeak {
         k,
         power: p,
+        start_power,
         iterations,
         converged,
     }
