@@ -302,6 +302,10 @@ fn explain(
         for (ci, p) in peaks.iter().enumerate() {
             let mut best: Option<(i32, f64, Feature)> = None;
             for &(n, m, ord, g, k) in &preds {
+                // The labels come lowest order first, and a match of lower order always wins.
+                if best.is_some_and(|b| ord > b.0) {
+                    break;
+                }
                 let tol = tols[ord as usize];
                 for s in [1.0, -1.0] {
                     let kk = [s * p.k[0], s * p.k[1]];

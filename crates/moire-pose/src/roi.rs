@@ -81,7 +81,8 @@ impl RoiSpectrum {
                     spectrum::bin_frequency(i, nx),
                     spectrum::bin_frequency(j, ny),
                 ];
-                if k[0].hypot(k[1]) >= lo {
+                // `|k| ≥ lo`, as `hypot` decides it.
+                if !geometry::nearer_than(k, [0.0, 0.0], lo) {
                     band.push(grid.power[j * nx + i]);
                 }
             }

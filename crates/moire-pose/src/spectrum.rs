@@ -455,11 +455,12 @@ pub fn find_clusters(
         in_band,
         fg,
         label,
+        band_powers,
     } = &mut scratch;
     in_band.clear();
     in_band.resize(rw * rh, false);
     logp.resize(rw * rh, 0.0);
-    let mut band_powers = Vec::new();
+    band_powers.clear();
     // Each axis' frequencies once (the same values `freq` gives per bin).
     let fx: Vec<f64> = (i0..i1).map(|i| bin_frequency(sx(i), nx)).collect();
     // The grid column of each window column (a modulo per bin costs as much as its log).
@@ -480,14 +481,13 @@ pub fn find_clusters(
         }
     }
     if band_powers.is_empty() {
+        CLUSTER_SCRATCH.with(|c| c.set(scratch));
         return ClusterSearch {
             clusters: Vec::new(),
             background_power: 0.0,
         };
     }
-    let median = median_of(&mut band_powers)
-        .max(grid.noise_floor)
-        .max(1e-300);
+    let median = median_of(band_powers).max(grid.noise_floor).max(1e-300);
     // The logs four at a time (`simd::ln`: the same bits on every CPU).
     crate::simd::ln_in_place(logp);
     gaussian_blur_into(logp, rw, rh, sigma, local);
@@ -613,6 +613,7 @@ struct ClusterScratch {
     in_band: Vec<bool>,
     fg: Vec<bool>,
     label: Vec<usize>,
+    band_powers: Vec<f64>,
 }
 
 thread_local! {

@@ -14,7 +14,7 @@
 use serde::Serialize;
 
 use crate::image_ops::Plane;
-use crate::spectrum::{Fft, Prepared, find_clusters, power_at_many, prepare};
+use crate::spectrum::{Fft, Prepared, find_clusters, power_at_many, prepare_in};
 
 /// Thumbnail of ratio `delta` (0 < δ ≤ 1) by bilinear point sampling every `1/δ` pixels.
 /// Bilinear (not area) sampling keeps the aliasing that the method relies on while making the
@@ -324,11 +324,26 @@ pub fn recover_peaks(
     band_hi: f64,
     max_peaks: usize,
 ) -> Vec<ThumbnailPeak> {
-    let thumbs: Vec<Plane> = planes.iter().map(|p| thumbnail(p, ratio.delta)).collect();
-    let prep = prepare(&thumbs);
+    // In the estimator's pooled buffers (fresh megasample arrays are page-faulted in).
+    let thumbs: Vec<Plane> = planes
+        .iter()
+        .map(|p| {
+            let mut t = Plane {
+                width: 0,
+                height: 0,
+                data: fft.pool.real(0),
+            };
+            thumbnail_into(p, ratio.delta, &mut t);
+            t
+        })
+        .collect();
+    let prep = prepare_in(&thumbs, &fft.pool);
+    fft.pool.give_planes(thumbs);
     let grid = fft.power_grid(&prep);
+    fft.pool.give_prepared(prep);
     // Thumbnail band in cycles per thumbnail pixel: exclude DC and the content near it.
     let search = find_clusters(&grid, (band_lo / ratio.delta).min(0.05), 0.5, 4.0);
+    fft.pool.give_real(grid.power);
     // Each cluster's in-band alias orders, their full-resolution powers in one pass.
     let mut cands: Vec<(usize, [i32; 2], [f64; 2])> = Vec::new();
     for (ci, c) in search.clusters.iter().take(max_peaks).enumerate() {
@@ -377,7 +392,7 @@ pub fn recover_peaks(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::spectrum::refine_peak;
+    use crate::spectrum::{prepare, refine_peak};
     use std::f64::consts::PI;
 
     #[test]
