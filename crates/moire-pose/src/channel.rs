@@ -2,7 +2,6 @@
 //! moiré best.
 
 use crate::image_ops::{self, Channel, Plane};
-use rustfft::num_complex::Complex64;
 use serde::Serialize;
 
 use crate::spectrum::{self, Cluster};
@@ -68,16 +67,21 @@ pub fn select_channel(
     // symmetric). The bound reads only the band and the neighbours of its strong bins; the
     // whole grid of a searched candidate goes in a buffer refilled per candidate (the
     // leader's is kept).
-    let power_half = |ch: Channel, h: usize| {
-        candidate_power(ch, [ffts[0].data[h], ffts[1].data[h], ffts[2].data[h]])
+    let power_half = |weights: &[[f64; 3]], h: usize| {
+        let f = [ffts[0].data[h], ffts[1].data[h], ffts[2].data[h]];
+        weights
+            .iter()
+            .map(|wt| (f[0] * wt[0] + f[1] * wt[1] + f[2] * wt[2]).norm_sqr())
+            .fold(0.0, |a, p| a + p)
     };
-    let power_at = |ch: Channel, b: usize| power_half(ch, ffts[0].index(b % nx, b / nx).0);
+    let power_at =
+        |weights: &[[f64; 3]], b: usize| power_half(weights, ffts[0].index(b % nx, b / nx));
     let mut spare: Vec<f64> = fft.pool.real(nx * ny);
     let grid_of = |ch: Channel, spare: &mut Vec<f64>| {
         let weights = ch.weights();
         let mut power = std::mem::take(spare);
         let mut half_power = fft.pool.real(half * ny);
-        half_power.extend((0..half * ny).map(|h| power_half(ch, h)));
+        half_power.extend((0..half * ny).map(|h| power_half(&weights, h)));
         spectrum::to_grid(&mut power, nx, ny, half, &half_power);
         fft.pool.give_real(half_power);
         spectrum::PowerGrid {
@@ -90,24 +94,24 @@ pub fn select_channel(
     let band = band_bins(nx, ny, band_lo, band_hi);
     // Every candidate's band powers in one pass over the three transforms (they are each
     // larger than the cache; a pass per candidate reads them nine times).
-    let mut band_powers: Vec<Vec<f64>> = Channel::CANDIDATES
-        .iter()
-        .map(|_| fft.pool.real(band.len()))
-        .collect();
+    let weights: Vec<Vec<[f64; 3]>> = Channel::CANDIDATES.iter().map(|ch| ch.weights()).collect();
+    let mut band_powers: Vec<Vec<f64>> =
+        weights.iter().map(|_| fft.pool.real(band.len())).collect();
     for &b in &band {
         // Band bins lie in the canonical half: `b = j·nx + i` with `i < half`.
-        let h = ffts[0].index(b % nx, b / nx).0;
-        for (powers, &ch) in band_powers.iter_mut().zip(&Channel::CANDIDATES) {
-            powers.push(power_half(ch, h));
+        let h = ffts[0].index(b % nx, b / nx);
+        for (powers, wts) in band_powers.iter_mut().zip(&weights) {
+            powers.push(power_half(wts, h));
         }
     }
     let mut scores: Vec<ChannelScore> = Channel::CANDIDATES
         .iter()
+        .zip(&weights)
         .zip(band_powers)
-        .map(|(&ch, powers)| {
-            let floor = floor_per_plane * ch.weights().len() as f64;
+        .map(|((&ch, weights), powers)| {
+            let floor = floor_per_plane * weights.len() as f64;
             let bound = pair_snr_bound(
-                |b| power_at(ch, b),
+                |b| power_at(weights, b),
                 (nx, ny),
                 floor,
                 &band,
@@ -164,33 +168,6 @@ pub fn select_channel(
             spectrum: None,
         },
     }
-}
-
-/// The power of candidate `ch` in one bin from the R, G and B transforms `f` there: `Σ |w·f|²`
-/// over its weight vectors `w` ([`Channel::weights`]). The channels of unit weights are
-/// spelled out (the same bits as the weighted sums: ±1 and 0 weights round nothing), so that
-/// the selection's nine candidates over the band cost a few operations each.
-pub(crate) fn candidate_power(ch: Channel, f: [Complex64; 3]) -> f64 {
-    let [r, g, b] = f;
-    match ch {
-        Channel::ChromaPair | Channel::Auto => (r - g).norm_sqr() + (b - g).norm_sqr(),
-        Channel::Red => r.norm_sqr(),
-        Channel::Green => g.norm_sqr(),
-        Channel::Blue => b.norm_sqr(),
-        Channel::RedMinusBlue => (r - b).norm_sqr(),
-        Channel::RedMinusGreen => (r - g).norm_sqr(),
-        Channel::BlueMinusGreen => (b - g).norm_sqr(),
-        Channel::RedPlusBlue => (r + b).norm_sqr(),
-        Channel::Luma => weighted_power(&ch.weights(), f),
-    }
-}
-
-/// `Σ |w·f|²` over the weight vectors `weights`.
-fn weighted_power(weights: &[[f64; 3]], f: [Complex64; 3]) -> f64 {
-    weights
-        .iter()
-        .map(|wt| (f[0] * wt[0] + f[1] * wt[1] + f[2] * wt[2]).norm_sqr())
-        .fold(0.0, |a, p| a + p)
 }
 
 /// Score of a cluster list for channel selection: the smaller SNR of the strongest cluster and
@@ -299,32 +276,21 @@ pub(crate) fn band_bins(nx: usize, ny: usize, band_lo: f64, band_hi: f64) -> Vec
             .collect()
     };
     let (rows, cols) = (near(ny), near(nx));
-    let mut half = Vec::new();
+    let mut bins = Vec::new();
     let mut own_mirror = false;
     for &(i, kx) in &cols {
         for &(j, fy) in &rows {
             let m = (kx * kx + fy * fy).sqrt();
             if m >= band_lo && m <= band_hi {
                 own_mirror |= (i == 0 || 2 * i == nx) && (j == 0 || 2 * j == ny);
-                if kx > 0.0 || (kx == 0.0 && fy > 0.0) {
-                    half.push(j * nx + i);
-                }
+                bins.push((j * nx + i, kx > 0.0 || (kx == 0.0 && fy > 0.0)));
             }
         }
     }
-    if !own_mirror {
-        return half;
-    }
-    let mut whole = Vec::new();
-    for &(i, kx) in &cols {
-        for &(j, fy) in &rows {
-            let m = (kx * kx + fy * fy).sqrt();
-            if m >= band_lo && m <= band_hi {
-                whole.push(j * nx + i);
-            }
-        }
-    }
-    whole
+    bins.into_iter()
+        .filter(|&(_, canonical)| canonical || own_mirror)
+        .map(|(b, _)| b)
+        .collect()
 }
 
 /// Candidate peaks [`pair_snr_bound`] orders at a time.
@@ -456,26 +422,6 @@ pub fn pair_snr_bound(
 mod tests {
     use super::*;
     use std::f64::consts::PI;
-
-    #[test]
-    fn spelled_out_candidate_powers_are_the_weighted_sums() {
-        let mut rng = crate::testutil::XorShift(0x9e37_79b9_7f4a_7c15);
-        let mut next = || (rng.uniform() - 0.5) * 10f64.powi((rng.next_u64() % 9) as i32 - 4);
-        for i in 0..2000 {
-            let mut f = [0; 3].map(|_| Complex64::new(next(), next()));
-            // Equal transforms too (differences of exactly zero).
-            if i % 5 == 0 {
-                f[1] = f[0];
-            }
-            for ch in Channel::CANDIDATES {
-                assert_eq!(
-                    candidate_power(ch, f).to_bits(),
-                    weighted_power(&ch.weights(), f).to_bits(),
-                    "{ch:?} {f:?}"
-                );
-            }
-        }
-    }
 
     #[test]
     fn bounds_skip_only_candidates_that_cannot_win() {

@@ -54,7 +54,7 @@ pub(crate) struct RoiSpectrum {
     bg: f64,
     /// Sub-bin refinements by start bin: the fits from rival readings search the same ROIs
     /// and mostly land on the same bins (each refinement is several passes over the ROI).
-    refined: std::cell::RefCell<Vec<([f64; 2], spectrum::RefinedPeak)>>,
+    refined: spectrum::Refinements,
 }
 
 impl RoiSpectrum {
@@ -99,21 +99,6 @@ impl RoiSpectrum {
             bg,
             refined: Default::default(),
         }
-    }
-
-    /// [`spectrum::refine_peak`] from `k0`, memoised.
-    fn refine(&self, k0: [f64; 2]) -> spectrum::RefinedPeak {
-        let known = self
-            .refined
-            .borrow()
-            .iter()
-            .find(|(k, _)| *k == k0)
-            .map(|e| e.1);
-        known.unwrap_or_else(|| {
-            let r = spectrum::refine_peak(&self.prep, k0);
-            self.refined.borrow_mut().push((k0, r));
-            r
-        })
     }
 
     /// The labelled features `labels`, predicted from the local projected raster
@@ -201,7 +186,7 @@ impl RoiSpectrum {
             }
             // The refinement's last evaluation is the power at its `k`.
             let (k, power) = if options.subbin {
-                let r = self.refine(best.1);
+                let r = self.refined.refine(prep, best.1);
                 (r.k, r.power)
             } else {
                 (best.1, spectrum::power_at(prep, best.1))

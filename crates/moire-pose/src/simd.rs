@@ -1,5 +1,5 @@
 //! The inner loops of the DTFT passes over a region, in [`LANES`] independent partial sums,
-//! and their AVX2 copies.
+//! and the cluster search's logarithm, with their AVX2 copies.
 //!
 //! A DTFT evaluation is a pass over the centre part (a megasample per plane), and the
 //! sub-bin refinement and the thumbnail's alias orders make dozens of them per photo. The
@@ -10,7 +10,7 @@
 //! CPU; `avx2_copies_give_the_baseline_bits` checks it.
 
 /// Independent partial sums per accumulated moment in the DTFT loops.
-pub(crate) const LANES: usize = 4;
+const LANES: usize = 4;
 
 /// Whether this CPU has AVX2 (the standard library caches the test).
 fn has_avx2() -> bool {
@@ -24,29 +24,58 @@ fn has_avx2() -> bool {
     }
 }
 
-/// The six moments of one row against the kernel `er + i·ei` at offsets `xs`, per lane over
-/// the row's whole [`LANES`]-chunks (the tail is the caller's): `Σ v·er`, `Σ v·ei`,
-/// `Σ v·er·x`, `Σ v·ei·x`, `Σ v·er·x²`, `Σ v·ei·x²`, lane `l` summing the samples `l mod
-/// LANES`.
-pub(crate) fn row_moments(row: &[f64], xs: &[f64], er: &[f64], ei: &[f64]) -> [[f64; LANES]; 6] {
+/// The six moments of one row against the kernel `er + i·ei` at offsets `xs`: `Σ v·er`,
+/// `Σ v·ei`, `Σ v·er·x`, `Σ v·ei·x`, `Σ v·er·x²`, `Σ v·ei·x²`, each summed in [`LANES`] lanes
+/// over the row's whole chunks (lane `l` takes the samples `l mod LANES`), the lanes added in
+/// order, then the tail sample by sample.
+pub(crate) fn row_moments(row: &[f64], xs: &[f64], er: &[f64], ei: &[f64]) -> [f64; 6] {
     #[cfg(target_arch = "x86_64")]
-    if has_avx2() {
+    let lanes = if has_avx2() {
         #[allow(unsafe_code)]
         // SAFETY: this CPU has AVX2 (checked just above).
-        return unsafe { avx2::row_moments(row, xs, er, ei) };
+        unsafe {
+            avx2::row_moments(row, xs, er, ei)
+        }
+    } else {
+        row_moments_lanes(row, xs, er, ei)
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let lanes = row_moments_lanes(row, xs, er, ei);
+    let mut acc = lanes.map(|l| l.iter().sum::<f64>());
+    let n = whole_chunks(&[row.len(), xs.len(), er.len(), ei.len()]);
+    for (((&v, &xp), &c), &sn) in row[n..].iter().zip(&xs[n..]).zip(&er[n..]).zip(&ei[n..]) {
+        let (a, b) = (v * c, v * sn);
+        acc[0] += a;
+        acc[1] += b;
+        acc[2] += a * xp;
+        acc[3] += b * xp;
+        acc[4] += a * (xp * xp);
+        acc[5] += b * (xp * xp);
     }
-    row_moments_lanes(row, xs, er, ei)
+    acc
 }
 
-/// The two sums `Σ v·er`, `Σ v·ei` of one row per lane, as [`row_moments`].
-pub(crate) fn row_dtft(row: &[f64], er: &[f64], ei: &[f64]) -> [[f64; LANES]; 2] {
+/// The two sums `Σ v·er`, `Σ v·ei` of one row, summed as [`row_moments`] sums its moments.
+pub(crate) fn row_dtft(row: &[f64], er: &[f64], ei: &[f64]) -> [f64; 2] {
     #[cfg(target_arch = "x86_64")]
-    if has_avx2() {
+    let lanes = if has_avx2() {
         #[allow(unsafe_code)]
         // SAFETY: this CPU has AVX2 (checked just above).
-        return unsafe { avx2::row_dtft(row, er, ei) };
+        unsafe {
+            avx2::row_dtft(row, er, ei)
+        }
+    } else {
+        row_dtft_lanes(row, er, ei)
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let lanes = row_dtft_lanes(row, er, ei);
+    let mut acc = lanes.map(|l| l.iter().sum::<f64>());
+    let n = whole_chunks(&[row.len(), er.len(), ei.len()]);
+    for ((&v, &c), &sn) in row[n..].iter().zip(&er[n..]).zip(&ei[n..]) {
+        acc[0] += v * c;
+        acc[1] += v * sn;
     }
-    row_dtft_lanes(row, er, ei)
+    acc
 }
 
 /// Whole [`LANES`]-chunks of the shortest of `n` slices, in samples.
@@ -363,7 +392,7 @@ mod tests {
             eprintln!("skipped: this CPU has no AVX2");
             return;
         }
-        // Odd lengths (a tail the callers sum), values of every magnitude and sign.
+        // Odd lengths (a tail summed after the lanes), values of every magnitude and sign.
         for w in [1usize, 4, 7, 37, 1008] {
             let noise = |seed: u64| -> Vec<f64> {
                 let mut rng = crate::testutil::XorShift(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15));

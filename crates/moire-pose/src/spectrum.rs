@@ -191,15 +191,15 @@ pub struct HalfSpectrum {
 }
 
 impl HalfSpectrum {
-    /// Index into [`HalfSpectrum::data`] of grid bin `(i, j)` or of its mirror, and whether
-    /// it is the mirror (whose `F` is the conjugate).
+    /// Index into [`HalfSpectrum::data`] of grid bin `(i, j)`, or of its mirror where
+    /// `i ≥ half` (whose `F` is the conjugate of the bin's: the same power).
     #[inline]
-    pub fn index(&self, i: usize, j: usize) -> (usize, bool) {
+    pub fn index(&self, i: usize, j: usize) -> usize {
         if i < self.half {
-            (i * self.ny + j, false)
+            i * self.ny + j
         } else {
             let jm = if j == 0 { 0 } else { self.ny - j };
-            ((self.nx - i) * self.ny + jm, true)
+            (self.nx - i) * self.ny + jm
         }
     }
 }
@@ -620,8 +620,6 @@ thread_local! {
     static CLUSTER_SCRATCH: std::cell::Cell<ClusterScratch> = Default::default();
 }
 
-use crate::simd::LANES;
-
 /// The DTFT of prepared plane `plane` at continuous frequency `k` and its first and second
 /// derivatives with respect to `k`: `(F, [∂F/∂k_col, ∂F/∂k_row], [∂²/∂col², ∂²/∂col∂row,
 /// ∂²/∂row²])`. Phases refer to the region's centre.
@@ -646,21 +644,9 @@ pub fn dtft_derivs(
     let (mut f, mut fx, mut fy, mut fxx, mut fxy, mut fyy) = (zero, zero, zero, zero, zero, zero);
     for y in 0..h {
         let row = &data[y * w..(y + 1) * w];
-        // LANES independent partial sums per moment: the adds of one sum form a dependency
+        // Each moment in independent lanes (`simd`): the adds of one sum form a dependency
         // chain, so one sum per moment would run at the adder's latency, not its throughput.
-        let lanes = crate::simd::row_moments(row, &xs, &er, &ei);
-        let mut acc = lanes.map(|l| l.iter().sum::<f64>());
-        let tail = w - w % LANES;
-        for x in tail..w {
-            let (v, xp) = (row[x], xs[x]);
-            let (a, b) = (v * er[x], v * ei[x]);
-            acc[0] += a;
-            acc[1] += b;
-            acc[2] += a * xp;
-            acc[3] += b * xp;
-            acc[4] += a * (xp * xp);
-            acc[5] += b * (xp * xp);
-        }
+        let acc = crate::simd::row_moments(row, &xs, &er, &ei);
         let (s0, s1, s2) = (
             Complex64::new(acc[0], acc[1]),
             Complex64::new(acc[2], acc[3]),
@@ -730,13 +716,8 @@ pub fn dtft_many(prep: &Prepared, plane: usize, ks: &[[f64; 2]]) -> Vec<Complex6
     for y in 0..h {
         let row = &data[y * w..(y + 1) * w];
         for (sum, (er, ei)) in sums.iter_mut().zip(&tables) {
-            // Independent partial sums, as in `dtft_derivs`.
-            let [la, lb] = crate::simd::row_dtft(row, er, ei);
-            let (mut a, mut b) = (la.iter().sum::<f64>(), lb.iter().sum::<f64>());
-            for x in w - w % LANES..w {
-                a += row[x] * er[x];
-                b += row[x] * ei[x];
-            }
+            // In lanes, as in `dtft_derivs`.
+            let [a, b] = crate::simd::row_dtft(row, er, ei);
             *sum = Complex64::new(a, b);
         }
         for (e, &ky) in phases.iter_mut().zip(&rows) {
@@ -752,8 +733,27 @@ pub fn dtft_many(prep: &Prepared, plane: usize, ks: &[[f64; 2]]) -> Vec<Complex6
 /// A memoised colour phase: frequency, (phase in degrees, amplitude ratio).
 type PhaseEntry = ([f64; 2], (f64, f64));
 
-/// A memoised refinement: start frequency, (refined peak, power at the start).
-type RefineEntry = ([f64; 2], (RefinedPeak, f64));
+/// Sub-bin refinements ([`refine_peak`]) of one prepared region by start frequency: the raster
+/// hypotheses of a photo, or the rival readings' fits in an ROI, share their peaks, and each
+/// refinement is several passes over the region. A start at `−k` is served from `k`'s entry,
+/// mirrored (the planes are real).
+#[derive(Default)]
+pub(crate) struct Refinements(std::cell::RefCell<Vec<([f64; 2], RefinedPeak)>>);
+
+impl Refinements {
+    /// [`refine_peak`] of `prep` from `k`, memoised (`prep` is the same region at every call).
+    pub(crate) fn refine(&self, prep: &Prepared, k: [f64; 2]) -> RefinedPeak {
+        memo_at(
+            &self.0,
+            k,
+            |r| RefinedPeak {
+                k: [-r.k[0], -r.k[1]],
+                ..r
+            },
+            || refine_peak(prep, k),
+        )
+    }
+}
 
 /// A prepared region with its sub-bin refinements and colour phases memoised by frequency:
 /// the raster hypotheses of one photo share their peaks, and each evaluation is a pass over
@@ -761,7 +761,7 @@ type RefineEntry = ([f64; 2], (RefinedPeak, f64));
 pub struct Memo<'a> {
     /// The region.
     pub prep: &'a Prepared,
-    refined: std::cell::RefCell<Vec<RefineEntry>>,
+    refined: Refinements,
     phases: std::cell::RefCell<Vec<PhaseEntry>>,
 }
 
@@ -775,25 +775,9 @@ impl<'a> Memo<'a> {
         }
     }
 
-    /// [`refine_peak`] from `k` and [`power_at`] `k`.
-    pub fn refine(&self, k: [f64; 2]) -> (RefinedPeak, f64) {
-        memo_at(
-            &self.refined,
-            k,
-            |(r, p0)| {
-                (
-                    RefinedPeak {
-                        k: [-r.k[0], -r.k[1]],
-                        ..r
-                    },
-                    p0,
-                )
-            },
-            || {
-                let r = refine_peak(self.prep, k);
-                (r, r.start_power)
-            },
-        )
+    /// [`refine_peak`] from `k`.
+    pub fn refine(&self, k: [f64; 2]) -> RefinedPeak {
+        self.refined.refine(self.prep, k)
     }
 
     /// [`relative_phase_deg`] at `k` (the prepared region holds the R and B planes).

@@ -38,11 +38,17 @@ fn taps(len: usize, step: f64, out_len: usize) -> Vec<(usize, usize, f64)> {
         .collect()
 }
 
-/// [`thumbnail`] into `out`, reusing its allocation.
-fn thumbnail_into(p: &Plane, delta: f64, out: &mut Plane) {
+/// The sample step (px) and the width and height of the thumbnail of `p` at ratio `delta`.
+fn thumbnail_size(p: &Plane, delta: f64) -> (f64, usize, usize) {
     let step = 1.0 / delta;
     let w = ((p.width as f64 - 1.0) / step).floor() as usize + 1;
     let h = ((p.height as f64 - 1.0) / step).floor() as usize + 1;
+    (step, w, h)
+}
+
+/// [`thumbnail`] into `out`, reusing its allocation.
+fn thumbnail_into(p: &Plane, delta: f64, out: &mut Plane) {
+    let (step, w, h) = thumbnail_size(p, delta);
     out.width = w;
     out.height = h;
     out.data.clear();
@@ -112,9 +118,7 @@ pub fn brenner(p: &Plane) -> f64 {
 /// the thumbnail: its rows are made one at a time into a ring of three (the gradient pairs
 /// each row with the next but one), so the ratio search's dozens of thumbnails stay in cache.
 fn thumbnail_brenner(p: &Plane, delta: f64, bufs: &mut ThumbnailBuffers) -> f64 {
-    let step = 1.0 / delta;
-    let w = ((p.width as f64 - 1.0) / step).floor() as usize + 1;
-    let h = ((p.height as f64 - 1.0) / step).floor() as usize + 1;
+    let (step, w, h) = thumbnail_size(p, delta);
     let (tx, ty) = (taps(p.width, step, w), taps(p.height, step, h));
     let ThumbnailBuffers { ring, rows } = bufs;
     // Source rows interpolated along x, the last two kept: consecutive thumbnail rows share a
@@ -178,9 +182,7 @@ const SAMPLED_ROWS: usize = 64;
 /// whole region, so a few dozen rows rank them as the whole thumbnail does at a fraction of the
 /// interpolation.
 fn sampled_brenner(p: &Plane, delta: f64, bufs: &mut ThumbnailBuffers) -> f64 {
-    let step = 1.0 / delta;
-    let w = ((p.width as f64 - 1.0) / step).floor() as usize + 1;
-    let h = ((p.height as f64 - 1.0) / step).floor() as usize + 1;
+    let (step, w, h) = thumbnail_size(p, delta);
     let (tx, ty) = (taps(p.width, step, w), taps(p.height, step, h));
     let stride = (h / SAMPLED_ROWS).max(1);
     // Thumbnail row `y`, as `thumbnail_into` makes it.
@@ -328,10 +330,11 @@ pub fn recover_peaks(
     let thumbs: Vec<Plane> = planes
         .iter()
         .map(|p| {
+            let (_, w, h) = thumbnail_size(p, ratio.delta);
             let mut t = Plane {
-                width: 0,
-                height: 0,
-                data: fft.pool.real(0),
+                width: w,
+                height: h,
+                data: fft.pool.real(w * h),
             };
             thumbnail_into(p, ratio.delta, &mut t);
             t

@@ -29,10 +29,10 @@ pub(crate) fn refine_features(
         if !subbin {
             continue;
         }
-        let (r, p0) = memo.refine(f.k);
+        let r = memo.refine(f.k);
         if geometry::dist2(r.k, f.k) < 2.0 / prep.width.min(prep.height).max(1) as f64 {
-            if p0 > 0.0 {
-                f.snr *= r.power / p0;
+            if r.start_power > 0.0 {
+                f.snr *= r.power / r.start_power;
             }
             f.k = r.k;
         }
