@@ -19,6 +19,7 @@ pub mod catalog;
 pub mod device;
 pub mod errors;
 pub mod files;
+pub mod math;
 pub mod motion;
 pub mod pose;
 pub mod rng;

@@ -1,6 +1,10 @@
 //! The counter-based random numbers of the project: sensor noise in the renderer, poses and
 //! parameters in the bench and the dataset. A draw depends on `(seed, index, draw)` only, so it
-//! is the same on every backend, thread count, shard and resume.
+//! is the same on every backend, thread count, shard and resume, and on every CPU: the
+//! normals' logarithm and cosine are the project's own ([`crate::math`]), and
+//! [`fill_normals`]' four-lane copy gives the bits of [`normal`].
+
+use crate::math;
 
 /// Uniform draw in (0, 1) keyed by `(seed, index, draw)` (a splitmix64-style hash; `index` is
 /// a pixel, photo or job, `draw` the quantity drawn).
@@ -14,6 +18,114 @@ pub fn uniform(seed: u64, index: u64, draw: u64) -> f64 {
         z ^= z >> 31;
     }
     ((z >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+}
+
+/// Standard normal draw keyed by `(seed, index, draw)`: Box–Muller,
+/// `√(−2 ln u₁) · cos 2πu₂`, on the uniforms of draws `2·draw` and `2·draw + 1`.
+pub fn normal(seed: u64, index: u64, draw: u64) -> f64 {
+    let u1 = uniform(seed, index, 2 * draw);
+    let u2 = uniform(seed, index, 2 * draw + 1);
+    (-2.0 * math::ln(u1)).sqrt() * math::cos_turns(u2)
+}
+
+/// `out[i] = normal(seed, first_index + i, draw)`: four at a time where the CPU has AVX2 (the
+/// same bits), one by one otherwise. A row of pixels in one call.
+pub fn fill_normals(seed: u64, first_index: u64, draw: u64, out: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if math::has_avx2() {
+        #[allow(unsafe_code)]
+        // SAFETY: this CPU has AVX2 (checked just above).
+        unsafe {
+            avx2::fill_normals(seed, first_index, draw, out)
+        };
+        return;
+    }
+    for (i, z) in out.iter_mut().enumerate() {
+        *z = normal(seed, first_index + i as u64, draw);
+    }
+}
+
+/// The lanes of [`fill_normals`]: the hash in 64-bit integer lanes (the products from 32-bit
+/// halves, exact), the conversion to `f64` from the two halves (exact below 2⁵³), then the
+/// scalar's floating-point operations.
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod avx2 {
+    use crate::math::avx2::{cos_turns, ln_normal};
+    use std::arch::x86_64::{
+        __m256d, __m256i, _mm256_add_epi64, _mm256_add_pd, _mm256_and_si256, _mm256_castsi256_pd,
+        _mm256_mul_epu32, _mm256_mul_pd, _mm256_or_si256, _mm256_set_epi64x, _mm256_set1_epi64x,
+        _mm256_set1_pd, _mm256_slli_epi64, _mm256_sqrt_pd, _mm256_srli_epi64, _mm256_storeu_pd,
+        _mm256_sub_pd, _mm256_xor_si256,
+    };
+
+    /// The low 64 bits of `a · b` per lane.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn mul64(a: __m256i, b: __m256i) -> __m256i {
+        let lo = _mm256_mul_epu32(a, b);
+        let cross = _mm256_add_epi64(
+            _mm256_mul_epu32(_mm256_srli_epi64::<32>(a), b),
+            _mm256_mul_epu32(a, _mm256_srli_epi64::<32>(b)),
+        );
+        _mm256_add_epi64(lo, _mm256_slli_epi64::<32>(cross))
+    }
+
+    /// [`super::uniform`] of four indices.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn uniform(seed: u64, index: __m256i, draw: u64) -> __m256d {
+        let k = |v: u64| _mm256_set1_epi64x(v as i64);
+        let xor = _mm256_xor_si256;
+        let mut z = xor(
+            k(seed ^ draw.wrapping_mul(0xD1B5_4A32_D192_ED03)),
+            mul64(index, k(0x9E37_79B9_7F4A_7C15)),
+        );
+        for _ in 0..2 {
+            z = _mm256_add_epi64(z, k(0x9E37_79B9_7F4A_7C15));
+            z = mul64(xor(z, _mm256_srli_epi64::<30>(z)), k(0xBF58_476D_1CE4_E5B9));
+            z = mul64(xor(z, _mm256_srli_epi64::<27>(z)), k(0x94D0_49BB_1331_11EB));
+            z = xor(z, _mm256_srli_epi64::<31>(z));
+        }
+        let x = _mm256_srli_epi64::<11>(z);
+        // x < 2⁵³ as f64: each 32-bit half through the 2⁵² bias, then hi·2³² + lo (exact).
+        let bias = _mm256_set1_pd(4_503_599_627_370_496.0);
+        let half = |h: __m256i| {
+            _mm256_sub_pd(
+                _mm256_castsi256_pd(_mm256_or_si256(h, k(0x4330_0000_0000_0000))),
+                bias,
+            )
+        };
+        let hi = half(_mm256_srli_epi64::<32>(x));
+        let lo = half(_mm256_and_si256(x, k(0xFFFF_FFFF)));
+        let f = _mm256_add_pd(_mm256_mul_pd(hi, _mm256_set1_pd(4_294_967_296.0)), lo);
+        _mm256_mul_pd(
+            _mm256_add_pd(f, _mm256_set1_pd(0.5)),
+            _mm256_set1_pd(1.0 / (1u64 << 53) as f64),
+        )
+    }
+
+    /// [`super::fill_normals`].
+    ///
+    /// # Safety
+    /// The CPU has AVX2.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn fill_normals(seed: u64, first_index: u64, draw: u64, out: &mut [f64]) {
+        let n = out.len() - out.len() % 4;
+        for i in (0..n).step_by(4) {
+            let b = first_index.wrapping_add(i as u64) as i64;
+            let index = _mm256_set_epi64x(b + 3, b + 2, b + 1, b);
+            let u1 = uniform(seed, index, 2 * draw);
+            let u2 = uniform(seed, index, 2 * draw + 1);
+            let r = _mm256_sqrt_pd(_mm256_mul_pd(_mm256_set1_pd(-2.0), ln_normal(u1)));
+            let z = _mm256_mul_pd(r, cos_turns(u2));
+            // SAFETY: `i + 4 <= n <= out.len()`.
+            unsafe { _mm256_storeu_pd(out.as_mut_ptr().add(i), z) };
+        }
+        for (i, z) in out.iter_mut().enumerate().skip(n) {
+            *z = super::normal(seed, first_index + i as u64, draw);
+        }
+    }
 }
 
 #[cfg(test)]
@@ -32,5 +144,49 @@ mod tests {
         assert_eq!(uniform(3, 7, 1), uniform(3, 7, 1));
         assert_ne!(uniform(3, 7, 1), uniform(3, 7, 2));
         assert_ne!(uniform(3, 7, 1), uniform(4, 7, 1));
+    }
+
+    #[test]
+    fn row_normals_give_the_bits_of_single_draws() {
+        // Lengths with and without a tail past the four-lane chunks; an index range that
+        // crosses 2³² (the lanes' 64-bit products are built from 32-bit halves).
+        for (first, len) in [
+            (0u64, 1usize),
+            (5, 7),
+            (1 << 32 | 3, 37),
+            (u64::MAX - 20, 16),
+        ] {
+            let mut row = vec![0.0; len];
+            fill_normals(0xDEAD_BEEF, first, 3, &mut row);
+            for (i, z) in row.iter().enumerate() {
+                let one = normal(0xDEAD_BEEF, first.wrapping_add(i as u64), 3);
+                assert_eq!(z.to_bits(), one.to_bits(), "index {first} + {i}");
+            }
+        }
+    }
+
+    #[test]
+    fn normals_are_the_libm_box_muller_to_round_off() {
+        // The same draws as Box–Muller with the C library's ln and cos, to round-off: a
+        // photo's DN, rounded from them, come out the same unless a value lies within
+        // ~1e-14 of a rounding boundary. The C library's cosine takes 2πu rounded, an
+        // absolute error of up to 4.4e-16 + 2.4e-16·u in the angle, which the radius r
+        // scales.
+        let mut worst: f64 = 0.0;
+        let (mut s, mut s2) = (0.0, 0.0);
+        let n = 200_000u64;
+        for i in 0..n {
+            let (u1, u2) = (uniform(1, i, 8), uniform(1, i, 9));
+            let libm = (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos();
+            let z = normal(1, i, 4);
+            let r = (-2.0 * u1.ln()).sqrt();
+            let tol = r * (4.5e-16 + 2.5e-16 * u2) + 4.0 * f64::EPSILON * libm.abs();
+            worst = worst.max((z - libm).abs() / tol);
+            s += z;
+            s2 += z * z;
+        }
+        assert!(worst <= 1.0, "worst difference {worst} of the tolerance");
+        let (m, v) = (s / n as f64, s2 / n as f64 - (s / n as f64).powi(2));
+        assert!(m.abs() < 0.01 && (v - 1.0).abs() < 0.01, "mean {m} var {v}");
     }
 }

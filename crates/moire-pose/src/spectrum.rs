@@ -488,10 +488,10 @@ pub fn find_clusters(
         };
     }
     let median = median_of(band_powers).max(grid.noise_floor).max(1e-300);
-    // The logs four at a time (`simd::ln`: the same bits on every CPU).
-    crate::simd::ln_in_place(logp);
+    // The logs four at a time (`math::ln`: the same bits on every CPU).
+    moire_model::math::ln_in_place(logp);
     gaussian_blur_into(logp, rw, rh, sigma, local);
-    let gate = crate::simd::ln(median * min_bin_snr);
+    let gate = moire_model::math::ln(median * min_bin_snr);
     fg.clear();
     fg.extend((0..rw * rh).map(|b| in_band[b] && logp[b] > local[b] + 4f64.ln() && logp[b] > gate));
     // From here on, (nx, ny) are the window's and `freq` takes window indices.

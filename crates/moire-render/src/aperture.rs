@@ -26,6 +26,7 @@ use moire_model::SubpixelRect;
 use rayon::prelude::*;
 
 use crate::errors::RenderError;
+use crate::screen::ScreenRadiance;
 use crate::sensor::Setup;
 use nalgebra::DMatrix;
 
@@ -148,14 +149,14 @@ impl Setup {
             range[ax] = [c0, c1];
             inside[ax] = c0 >= 0 && c1 < res[ax];
         }
-        let drive = match &self.screen.drive {
+        let drive = match self.screen.drive() {
             None => Some(self.screen.uniform[p]),
-            Some(v) if inside[0] && inside[1] => local_drive(v, res[0] as usize, range, p),
+            Some(_) if inside[0] && inside[1] => self.screen.uniform_over(range, p),
             Some(_) => None,
         };
         let Some(d) = drive else {
-            let profile = match &self.screen.drive {
-                Some(v) => DriveProfile::of(v, res, range, p),
+            let profile = match self.screen.drive() {
+                Some(v) => DriveProfile::of(&self.screen, v, range, p),
                 None => None,
             };
             return match profile {
@@ -274,14 +275,34 @@ impl Setup {
         } else {
             None
         };
+        // The profile's own axis, for the fast erf with every cell it reaches on the screen:
+        // the profile is its most common value `base` over every cell (that axis's Fourier
+        // series) plus the differences from it, so the erf steps run over the cells that
+        // differ only (near a content edge, the cells on its far side).
+        let base_terms = if E::USES_PERIODIC && inside[va] {
+            fourier_terms(s[va])
+        } else {
+            None
+        };
+        let ph = if terms.is_some() || base_terms.is_some() {
+            Some(&*phases.get_or_insert_with(|| self.node_phases(q0, jq)))
+        } else {
+            None
+        };
         let mut coef = [0.0f64; FOURIER_K_MAX + 1];
         let mut zv = [[0.0f64; 2]; MAX_NODES];
-        let ph = terms.map(|k| {
+        if let (Some(k), Some(ph)) = (terms, ph) {
             damped_amplitudes(&h.amp[p][ot], s[ot], k, &mut coef);
-            let ph = &*phases.get_or_insert_with(|| self.node_phases(q0, jq));
             zv = ph.row_factors(h, p, ot, self.nodes.len());
-            ph
-        });
+        }
+        let mut coef_va = [0.0f64; FOURIER_K_MAX + 1];
+        let mut zv_va = [[0.0f64; 2]; MAX_NODES];
+        let mut base = None;
+        if let (Some(k), Some(ph)) = (base_terms, ph) {
+            damped_amplitudes(&h.amp[p][va], s[va], k, &mut coef_va);
+            zv_va = ph.row_factors(h, p, va, self.nodes.len());
+            base = Some(pr.mode());
+        }
         // Nodes in blocks of BLOCK, row-major (u fastest), as in `psf_aperture`.
         let n = self.nodes.len();
         let nn = n * n;
@@ -292,13 +313,13 @@ impl Setup {
             let mut t = [[0.0f64; BLOCK]; 2];
             let mut x = [0.0f64; BLOCK];
             let mut wm = [0.0f64; BLOCK];
-            for l in 0..len {
-                let (u, v) = ((m0 + l) % n, (m0 + l) / n);
+            let uv = block_nodes(n, m0, len);
+            for (l, &(u, v)) in uv.iter().enumerate().take(len) {
                 let (du, dv) = (a * self.nodes[u].0, a * self.nodes[v].0);
                 for (ax, ta) in t.iter_mut().enumerate() {
                     ta[l] = q0[ax] + jq[ax][0] * du + jq[ax][1] * dv;
                 }
-                if let Some(ph) = ph {
+                if let (Some(_), Some(ph)) = (terms, ph) {
                     let (zb, za) = (zv[v], ph.a[ot][u]);
                     x[l] = zb[0] * za[0] - zb[1] * za[1];
                 }
@@ -306,7 +327,7 @@ impl Setup {
             }
             let mut other = [0.0f64; BLOCK];
             match terms {
-                Some(k) if ph.is_some() => {
+                Some(k) => {
                     clenshaw_block(&coef, k, h.width[p][ot], &x, &mut other);
                 }
                 _ => {
@@ -315,7 +336,22 @@ impl Setup {
                 }
             }
             let mut along = [0.0f64; BLOCK];
-            E::profile_sum_block(&t[va], len, s[va], lo[va], hi[va], pr, &mut along);
+            match (base_terms, ph, base) {
+                (Some(k), Some(ph), Some(base)) => {
+                    let mut xv = [0.0f64; BLOCK];
+                    for (xl, &(u, v)) in xv.iter_mut().zip(&uv).take(len) {
+                        let (zb, za) = (zv_va[v], ph.a[va][u]);
+                        *xl = zb[0] * za[0] - zb[1] * za[1];
+                    }
+                    let mut per = [0.0f64; BLOCK];
+                    clenshaw_block(&coef_va, k, h.width[p][va], &xv, &mut per);
+                    E::profile_sum_block(&t[va], len, s[va], lo[va], hi[va], pr, base, &mut along);
+                    for (al, pl) in along.iter_mut().zip(per) {
+                        *al += base * pl;
+                    }
+                }
+                _ => E::profile_sum_block(&t[va], len, s[va], lo[va], hi[va], pr, 0.0, &mut along),
+            }
             for l in 0..len {
                 acc += wm[l] * along[l] * other[l];
             }
@@ -349,7 +385,8 @@ impl Setup {
     }
 
     /// The aperture rule over the erf-blurred raster, node by node (the original method; any
-    /// content).
+    /// content). With patterned content, an [`Erf`] with a block form of the double sum
+    /// ([`Erf::raster_sum_block`]) takes the nodes [`BLOCK`] at a time.
     fn general_aperture<E: Erf>(
         &self,
         q0: [f64; 2],
@@ -360,6 +397,35 @@ impl Setup {
     ) -> f64 {
         let rect = self.screen.rects[p];
         let a = self.aperture_px;
+        let n = self.nodes.len();
+        if let Some(drive) = self.screen.drive() {
+            let res = self.screen.resolution_px.map(i64::from);
+            let (lo, hi) = ([rect.x0, rect.y0], [rect.x1, rect.y1]);
+            let (nn, mut m0, mut acc) = (n * n, 0, 0.0);
+            while m0 < nn {
+                let len = (nn - m0).min(BLOCK);
+                let mut t = [[0.0f64; BLOCK]; 2];
+                let mut wm = [0.0f64; BLOCK];
+                for (l, &(u, v)) in block_nodes(n, m0, len).iter().enumerate().take(len) {
+                    let (du, dv) = (a * self.nodes[u].0, a * self.nodes[v].0);
+                    for (ax, ta) in t.iter_mut().enumerate() {
+                        ta[l] = q0[ax] + jq[ax][0] * du + jq[ax][1] * dv;
+                    }
+                    wm[l] = self.nodes[u].1 * self.nodes[v].1;
+                }
+                let mut vals = [0.0f64; BLOCK];
+                if !E::raster_sum_block(&t, len, [sx, sy], lo, hi, drive, res, p, &mut vals) {
+                    for l in 0..len {
+                        vals[l] = self.blurred_raster::<E>([t[0][l], t[1][l]], sx, sy, rect, p);
+                    }
+                }
+                for l in 0..len {
+                    acc += wm[l] * vals[l];
+                }
+                m0 += len;
+            }
+            return acc;
+        }
         let mut acc = 0.0;
         for &(v, wv) in &self.nodes {
             for &(u, wu) in &self.nodes {
@@ -385,7 +451,7 @@ impl Setup {
         p: usize,
     ) -> f64 {
         let [w, h] = self.screen.resolution_px.map(i64::from);
-        let Some(drive) = &self.screen.drive else {
+        let Some(drive) = self.screen.drive() else {
             // Uniform drive: the double sum separates, except at the screen's border.
             return self.screen.uniform[p] as f64
                 * clamped_step_sum::<E>(q[0], sx, rect.x0, rect.x1, w)
@@ -626,6 +692,22 @@ impl NodePhases {
     }
 }
 
+/// The node indices `(u, v)` of the `n × n` rule's nodes `m0 .. m0 + len` in row-major order
+/// (`u` fastest; `m0 = v·n + u`), one division per block instead of two per node.
+#[inline]
+fn block_nodes(n: usize, m0: usize, len: usize) -> [(usize, usize); BLOCK] {
+    let mut uv = [(0usize, 0usize); BLOCK];
+    let (mut u, mut v) = (m0 % n, m0 / n);
+    for e in uv.iter_mut().take(len) {
+        *e = (u, v);
+        u += 1;
+        if u == n {
+            (u, v) = (0, v + 1);
+        }
+    }
+    uv
+}
+
 /// `e^{2πi x}` as `[cos, sin]`, reduced to one turn first (by the nearest integer, ties away
 /// from zero; without the libm call `f64::round` is on baseline x86-64).
 #[inline]
@@ -727,6 +809,29 @@ pub(crate) trait Erf {
         }
     }
 
+    /// The patterned content's erf double sum of [`Setup::blurred_raster`] at the first `len`
+    /// points `t` (cell coordinates per axis; the rest of `out` is unspecified): `false` when
+    /// this implementation has no block form, and the caller sums point by point.
+    #[inline]
+    #[allow(clippy::too_many_arguments)]
+    fn raster_sum_block(
+        t: &[[f64; BLOCK]; 2],
+        len: usize,
+        s: [f64; 2],
+        lo: [f64; 2],
+        hi: [f64; 2],
+        drive: &[[f32; 3]],
+        res: [i64; 2],
+        p: usize,
+        out: &mut [f64; BLOCK],
+    ) -> bool
+    where
+        Self: Sized,
+    {
+        let _ = (t, len, s, lo, hi, drive, res, p, out);
+        false
+    }
+
     /// `Σ_c d_c · step(c + lo, c + hi; t, s)` over the cells of the drive profile `pr` within
     /// reach of each of the first `len` points `t` (the rest of `out` is unspecified).
     #[inline]
@@ -737,6 +842,7 @@ pub(crate) trait Erf {
         lo: f64,
         hi: f64,
         pr: &DriveProfile,
+        base: f64,
         out: &mut [f64; BLOCK],
     ) where
         Self: Sized,
@@ -747,7 +853,7 @@ pub(crate) trait Erf {
             let c1 = floor_i64(tt + reach - lo).min(pr.first + pr.len as i64 - 1);
             let mut along = 0.0;
             for c in c0..=c1 {
-                let dv = pr.values[(c - pr.first) as usize];
+                let dv = pr.values[(c - pr.first) as usize] - base;
                 if dv != 0.0 {
                     along += dv * step::<Self>(c as f64 + lo, c as f64 + hi, tt, s);
                 }
@@ -808,6 +914,29 @@ impl Erf for FastErf {
         step_sum_lanes(t, len, s, lo, hi, n, periodic, out);
     }
 
+    /// The double sum lane by lane over the block ([`raster_sum_lanes`], 4 lanes wide with
+    /// AVX2, same results), for reaches of up to [`RASTER_CELLS`] cells per axis.
+    #[inline]
+    fn raster_sum_block(
+        t: &[[f64; BLOCK]; 2],
+        len: usize,
+        s: [f64; 2],
+        lo: [f64; 2],
+        hi: [f64; 2],
+        drive: &[[f32; 3]],
+        res: [i64; 2],
+        p: usize,
+        out: &mut [f64; BLOCK],
+    ) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        if crate::has_avx2() {
+            #[allow(unsafe_code)]
+            // SAFETY: the CPU has AVX2 (checked above).
+            return unsafe { raster_sum_lanes_avx2(t, len, s, lo, hi, drive, res, p, out) };
+        }
+        raster_sum_lanes(t, len, s, lo, hi, drive, res, p, out)
+    }
+
     /// The same cells and formula per point as the scalar profile sum, lane by lane over the
     /// block ([`profile_sum_lanes`], 4 lanes wide with AVX2, same results).
     #[inline]
@@ -818,6 +947,7 @@ impl Erf for FastErf {
         lo: f64,
         hi: f64,
         pr: &DriveProfile,
+        base: f64,
         out: &mut [f64; BLOCK],
     ) {
         #[cfg(target_arch = "x86_64")]
@@ -825,16 +955,124 @@ impl Erf for FastErf {
             #[allow(unsafe_code)]
             // SAFETY: the CPU has AVX2 (checked above).
             unsafe {
-                profile_sum_lanes_avx2(t, len, s, lo, hi, pr, out)
+                profile_sum_lanes_avx2(t, len, s, lo, hi, pr, base, out)
             };
             return;
         }
-        profile_sum_lanes(t, len, s, lo, hi, pr, out);
+        profile_sum_lanes(t, len, s, lo, hi, pr, base, out);
     }
+}
+
+/// Longest reach per axis (cells) of [`raster_sum_lanes`]; longer ones are summed point by
+/// point.
+const RASTER_CELLS: usize = 32;
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+fn raster_sum_lanes_avx2(
+    t: &[[f64; BLOCK]; 2],
+    len: usize,
+    s: [f64; 2],
+    lo: [f64; 2],
+    hi: [f64; 2],
+    drive: &[[f32; 3]],
+    res: [i64; 2],
+    p: usize,
+    out: &mut [f64; BLOCK],
+) -> bool {
+    raster_sum_lanes(t, len, s, lo, hi, drive, res, p, out)
+}
+
+/// [`FastErf`]'s [`Erf::raster_sum_block`]: per lane `Σ_j sy_j Σ_i d_ij sx_i` over the on-screen
+/// cells within reach of the lane's point (the steps `sx`, `sy` of the A&S erf; zero outside
+/// the lane's own reach), the loops over the union of the lanes' reaches. A row of the same
+/// drive as the row before reuses its inner sums: near a content corner the rows come in two
+/// kinds.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn raster_sum_lanes(
+    t: &[[f64; BLOCK]; 2],
+    len: usize,
+    s: [f64; 2],
+    lo: [f64; 2],
+    hi: [f64; 2],
+    drive: &[[f32; 3]],
+    res: [i64; 2],
+    p: usize,
+    out: &mut [f64; BLOCK],
+) -> bool {
+    // Per axis: the lanes' steps at the cells of the union of their reaches.
+    let mut steps = [[[0.0f64; BLOCK]; RASTER_CELLS]; 2];
+    let mut first = [0i64; 2];
+    let mut count = [0usize; 2];
+    for ax in 0..2 {
+        let reach = REACH_SIGMAS * s[ax];
+        let k = std::f64::consts::FRAC_1_SQRT_2 / s[ax];
+        // Padding lanes repeat the first point, so they widen no range.
+        let mut tl = [t[ax][0]; BLOCK];
+        tl[..len].copy_from_slice(&t[ax][..len]);
+        let (mut from, mut to) = ([0.0f64; BLOCK], [0.0f64; BLOCK]);
+        let (mut u0, mut u1) = (f64::INFINITY, f64::NEG_INFINITY);
+        for l in 0..BLOCK {
+            from[l] = floor_i64(tl[l] - reach - hi[ax]).max(0) as f64;
+            to[l] = floor_i64(tl[l] + reach - lo[ax]).min(res[ax] - 1) as f64;
+            if from[l] <= to[l] {
+                u0 = u0.min(from[l]);
+                u1 = u1.max(to[l]);
+            }
+        }
+        if u0 > u1 {
+            *out = [0.0; BLOCK];
+            return true;
+        }
+        let n = (u1 - u0) as usize + 1;
+        if n > RASTER_CELLS {
+            return false;
+        }
+        (first[ax], count[ax]) = (u0 as i64, n);
+        for (ci, row) in steps[ax].iter_mut().take(n).enumerate() {
+            let c = u0 + ci as f64;
+            for l in 0..BLOCK {
+                let a = (c + hi[ax] - tl[l]) * k;
+                let b = (c + lo[ax] - tl[l]) * k;
+                let w = if c >= from[l] && c <= to[l] { 0.5 } else { 0.0 };
+                row[l] = w * (erf_lane(a) - erf_lane(b));
+            }
+        }
+    }
+    let ([i0, j0], [nx, ny]) = (first, count);
+    let w = res[0];
+    let mut acc = [0.0f64; BLOCK];
+    let mut inner = [0.0f64; BLOCK];
+    let mut previous: Option<&[[f32; 3]]> = None;
+    for (jj, sy) in steps[1].iter().take(ny).enumerate() {
+        let at = ((j0 + jj as i64) * w + i0) as usize;
+        let row = &drive[at..at + nx];
+        let same = previous.is_some_and(|r| r.iter().zip(row).all(|(a, b)| a[p] == b[p]));
+        if !same {
+            inner = [0.0; BLOCK];
+            for (d, sx) in row.iter().zip(&steps[0]) {
+                let d = d[p] as f64;
+                if d != 0.0 {
+                    for l in 0..BLOCK {
+                        inner[l] += d * sx[l];
+                    }
+                }
+            }
+            previous = Some(row);
+        }
+        for l in 0..BLOCK {
+            acc[l] += sy[l] * inner[l];
+        }
+    }
+    *out = acc;
+    true
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
 fn profile_sum_lanes_avx2(
     t: &[f64; BLOCK],
     len: usize,
@@ -842,14 +1080,16 @@ fn profile_sum_lanes_avx2(
     lo: f64,
     hi: f64,
     pr: &DriveProfile,
+    base: f64,
     out: &mut [f64; BLOCK],
 ) {
-    profile_sum_lanes(t, len, s, lo, hi, pr, out);
+    profile_sum_lanes(t, len, s, lo, hi, pr, base, out);
 }
 
 /// [`FastErf`]'s [`Erf::profile_sum_block`]: as [`step_sum_lanes`], with the profile's drive
 /// of each cell as its weight.
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 fn profile_sum_lanes(
     t: &[f64; BLOCK],
     len: usize,
@@ -857,6 +1097,7 @@ fn profile_sum_lanes(
     lo: f64,
     hi: f64,
     pr: &DriveProfile,
+    base: f64,
     out: &mut [f64; BLOCK],
 ) {
     let reach = REACH_SIGMAS * s;
@@ -870,7 +1111,7 @@ fn profile_sum_lanes(
         to[l] = floor_i64(tl[l] + reach - lo).min(p1) as f64;
     }
     let mut acc = [0.0f64; BLOCK];
-    let drive = |c: i64| pr.values[(c - p0) as usize];
+    let drive = |c: i64| pr.values[(c - p0) as usize] - base;
     masked_steps(&tl, k, lo, hi, &from, &to, &[0.5; BLOCK], drive, &mut acc);
     *out = acc;
 }
@@ -1043,18 +1284,6 @@ fn clamped_step_sum<E: Erf>(t: f64, s: f64, lo: f64, hi: f64, n: i64) -> f64 {
         .sum()
 }
 
-/// The drive of primary `p` when it is the same over every cell of `range` (all on screen).
-fn local_drive(drive: &[[f32; 3]], w: usize, range: [[i64; 2]; 2], p: usize) -> Option<f32> {
-    let [[i0, i1], [j0, j1]] = range.map(|r| r.map(|c| c as usize));
-    let d = drive[j0 * w + i0][p];
-    for j in j0..=j1 {
-        if drive[j * w + i0..=j * w + i1].iter().any(|c| c[p] != d) {
-            return None;
-        }
-    }
-    Some(d)
-}
-
 /// The drive of one primary over a pixel's reach when it depends on one cell index only: the
 /// axis it varies along (0: columns, 1: rows), the first cell (on the screen) and the values
 /// (cells off the screen have zero drive and are left out).
@@ -1069,56 +1298,60 @@ impl DriveProfile {
     /// Longest profile kept (cells): longer reaches take the double sum.
     const MAX: usize = 64;
 
+    /// The more common of the profile's two end values: the base its sums are taken
+    /// relative to, so that they skip every cell of that value.
+    fn mode(&self) -> f64 {
+        let v = &self.values[..self.len];
+        let (a, b) = (v[0], v[v.len() - 1]);
+        let count = |x: f64| v.iter().filter(|&&y| y == x).count();
+        if count(b) > count(a) { b } else { a }
+    }
+
     /// The profile of `range` (clipped to the screen), when every column (or else every row)
-    /// of it holds one drive value.
-    fn of(drive: &[[f32; 3]], res: [i64; 2], range: [[i64; 2]; 2], p: usize) -> Option<Self> {
+    /// of it holds one drive value ([`ScreenRadiance::constant_along`]). Inlined, so that the
+    /// profile is built in its caller's frame instead of copied out.
+    #[inline(always)]
+    fn of(
+        screen: &ScreenRadiance,
+        drive: &[[f32; 3]],
+        range: [[i64; 2]; 2],
+        p: usize,
+    ) -> Option<Self> {
+        let res = screen.resolution_px.map(i64::from);
         let [[i0, i1], [j0, j1]] = range;
         let (i0, i1, j0, j1) = (i0.max(0), i1.min(res[0] - 1), j0.max(0), j1.min(res[1] - 1));
         if i1 < i0 || j1 < j0 {
             return None;
         }
+        let clipped = [[i0, i1], [j0, j1]];
         let w = res[0];
-        // Row-major scans of contiguous rows: a whole-row match (every primary) settles a
-        // row at once, as it does for content whose primaries share one drive.
-        let row = |j: i64| &drive[(j * w + i0) as usize..=(j * w + i1) as usize];
         let mut values = [0.0f64; Self::MAX];
-        // Axis 0: every row equals the first (the drive depends on the column only).
+        // Axis 0: every column is one value (the drive depends on the column only).
         let len = (i1 - i0 + 1) as usize;
-        if len <= Self::MAX {
-            let first = row(j0);
-            let uniform = (j0 + 1..=j1).all(|j| {
-                let r = row(j);
-                r == first || r.iter().zip(first).all(|(a, b)| a[p] == b[p])
-            });
-            if uniform {
-                for (v, c) in values.iter_mut().zip(first) {
-                    *v = c[p] as f64;
-                }
-                return Some(DriveProfile {
-                    axis: 0,
-                    first: i0,
-                    len,
-                    values,
-                });
+        if len <= Self::MAX && screen.constant_along(clipped, 1, p) {
+            let first = &drive[(j0 * w + i0) as usize..=(j0 * w + i1) as usize];
+            for (v, c) in values.iter_mut().zip(first) {
+                *v = c[p] as f64;
             }
+            return Some(DriveProfile {
+                axis: 0,
+                first: i0,
+                len,
+                values,
+            });
         }
         // Axis 1: every row is one value (the drive depends on the row only).
         let len = (j1 - j0 + 1) as usize;
-        if len <= Self::MAX {
-            let uniform = (j0..=j1).all(|j| {
-                let r = row(j);
-                let v = r[0][p];
-                values[(j - j0) as usize] = v as f64;
-                r.iter().all(|c| c[p] == v)
-            });
-            if uniform {
-                return Some(DriveProfile {
-                    axis: 1,
-                    first: j0,
-                    len,
-                    values,
-                });
+        if len <= Self::MAX && screen.constant_along(clipped, 0, p) {
+            for (v, j) in values.iter_mut().zip(j0..=j1) {
+                *v = drive[(j * w + i0) as usize][p] as f64;
             }
+            return Some(DriveProfile {
+                axis: 1,
+                first: j0,
+                len,
+                values,
+            });
         }
         None
     }
@@ -1247,9 +1480,9 @@ mod tests {
                     assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits), "{s} {start}");
                 }
                 let (mut a, mut b) = ([0.0; BLOCK], [0.0; BLOCK]);
-                profile_sum_lanes(&t, BLOCK, s, 0.2, 0.5, &pr, &mut a);
+                profile_sum_lanes(&t, BLOCK, s, 0.2, 0.5, &pr, 0.0, &mut a);
                 // SAFETY: as above.
-                unsafe { profile_sum_lanes_avx2(&t, BLOCK, s, 0.2, 0.5, &pr, &mut b) };
+                unsafe { profile_sum_lanes_avx2(&t, BLOCK, s, 0.2, 0.5, &pr, 0.0, &mut b) };
                 assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits), "{s} {start}");
             }
         }
@@ -1280,8 +1513,8 @@ mod tests {
                     let t: [f64; BLOCK] = std::array::from_fn(|l| start + 0.113 * l as f64);
                     let mut fast = [f64::NAN; BLOCK];
                     let mut exact = [f64::NAN; BLOCK];
-                    FastErf::profile_sum_block(&t, len, s, lo, hi, &pr, &mut fast);
-                    ExactErf::profile_sum_block(&t, len, s, lo, hi, &pr, &mut exact);
+                    FastErf::profile_sum_block(&t, len, s, lo, hi, &pr, 0.0, &mut fast);
+                    ExactErf::profile_sum_block(&t, len, s, lo, hi, &pr, 0.0, &mut exact);
                     let cells = (2.0 * REACH_SIGMAS * s + 2.0).ceil();
                     for l in 0..len {
                         assert!(

@@ -370,7 +370,7 @@ impl GpuContext {
         let tiles_x = w.div_ceil(TILE);
         let t_up = Instant::now();
         // Drive: per cell r, g, b, or a dummy entry for uniform content.
-        let drive_words: Vec<f32> = match &setup.screen.drive {
+        let drive_words: Vec<f32> = match setup.screen.drive() {
             None => vec![0.0; 4],
             Some(v) => v.iter().flat_map(|d| *d).collect(),
         };
@@ -451,7 +451,7 @@ impl GpuContext {
         });
         tm.upload_s += t_up.elapsed().as_secs_f64();
 
-        let uniform = setup.screen.drive.is_none();
+        let uniform = setup.screen.drive().is_none();
         let nodes = setup.nodes.len().clamp(1, 16) as u32;
         let motion = setup.motion.is_some();
         let mut out = vec![0.0f32; w as usize * h as usize];
@@ -656,7 +656,7 @@ fn params(setup: &Setup, row0: u32, rows: u32, tiles_x: u32) -> Params {
         screen: [
             s.resolution_px[0] as i32,
             s.resolution_px[1] as i32,
-            i32::from(s.drive.is_none()),
+            i32::from(s.drive().is_none()),
             nodes.len().min(16) as i32,
         ],
         cfa: [0, 1, 2, 3].map(|k: u32| setup.cfa.color_at(k & 1, k >> 1) as u32),
@@ -835,7 +835,7 @@ impl<'a> Classifier<'a> {
             rects: [0, 1, 2].map(|p| [[r[p].x0, r[p].x1], [r[p].y0, r[p].y1]]),
             tm: setup.aperture_px * setup.nodes.first().map_or(0.0, |n| n.0.abs()),
             half: setup.aperture_px / 2.0,
-            drive: setup.screen.drive.as_deref(),
+            drive: setup.screen.drive(),
             s_min: (crate::aperture::FOURIER_CUT / (2.0 * std::f64::consts::PI.powi(2))).sqrt()
                 / FOURIER_K_MAX as f64,
             motion_px: setup.motion_reach_px(),

@@ -50,19 +50,10 @@ pub mod sensor;
 pub mod spectral;
 pub mod timings;
 
-/// Whether this CPU has AVX2 (checked once, then cached by the standard library): the one test
-/// behind every AVX2 copy of a kernel (the SIMD integral's lanes, the border pixels' erf lanes,
-/// the ISP's finishing pass), each of which gives the baseline build's bits.
-pub(crate) fn has_avx2() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx2")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
+/// The CPU probe behind every AVX2 copy of a kernel (the SIMD integral's lanes, the border
+/// pixels' erf lanes, the ISP's finishing pass, the noise draws), each of which gives the
+/// baseline build's bits.
+pub(crate) use moire_model::math::has_avx2;
 
 /// Test helpers shared by the modules' unit tests.
 #[cfg(test)]

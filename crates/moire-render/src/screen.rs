@@ -27,10 +27,12 @@ pub struct ScreenRadiance {
     /// The emitting rectangle of each primary (index = primary), cell units.
     pub rects: [SubpixelRect; 3],
     /// Per-pixel linear drive `[r, g, b]`, row-major from the top-left; `None` = uniform
-    /// `uniform`.
-    pub drive: Option<Vec<[f32; 3]>>,
+    /// `uniform` ([`ScreenRadiance::drive`]).
+    drive: Option<Vec<[f32; 3]>>,
     /// Linear drive of every pixel when `drive` is `None`.
     pub uniform: [f32; 3],
+    /// Where `drive` changes between neighbouring cells (built with it).
+    changes: Option<DriveChanges>,
 }
 
 impl ScreenRadiance {
@@ -101,13 +103,73 @@ impl ScreenRadiance {
         } else {
             (drive, uniform)
         };
+        let changes = drive
+            .as_ref()
+            .map(|d| DriveChanges::new(d, w as usize, h as usize));
         Ok(ScreenRadiance {
             resolution_px: s.resolution_px,
             pitch_mm: s.pitch_um * 1e-3,
             rects: s.subpixel_rects(),
             drive,
             uniform,
+            changes,
         })
+    }
+
+    /// Per-pixel linear drive `[r, g, b]`, row-major from the top-left (`W × H`); `None` for
+    /// uniform content (every pixel `uniform`).
+    pub fn drive(&self) -> Option<&[[f32; 3]]> {
+        self.drive.as_deref()
+    }
+
+    /// Replaces the per-pixel drive (`W × H` values, row-major; `None`: uniform content), with
+    /// the tables of where it changes that the border pixels consult.
+    ///
+    /// # Panics
+    /// When `drive` does not hold `W × H` values.
+    pub fn set_drive(&mut self, drive: Option<Vec<[f32; 3]>>) {
+        let [w, h] = self.resolution_px.map(|v| v as usize);
+        if let Some(d) = &drive {
+            assert_eq!(d.len(), w * h, "one drive value per screen pixel");
+        }
+        self.changes = drive.as_ref().map(|d| DriveChanges::new(d, w, h));
+        self.drive = drive;
+    }
+
+    /// Whether primary `p`'s drive over the cells `[i0, i1] × [j0, j1]` (on the screen, not
+    /// empty) stays the same along axis `ax`: along each row (0: every row is one value) or down
+    /// each column (1: every column is one value). True for uniform content.
+    pub(crate) fn constant_along(&self, range: [[i64; 2]; 2], ax: usize, p: usize) -> bool {
+        let (Some(d), Some(c)) = (&self.drive, &self.changes) else {
+            return true;
+        };
+        let [[i0, i1], [j0, j1]] = range.map(|r| r.map(|v| v as usize));
+        if c.count(ax, [i0, i1], [j0, j1]) == 0 {
+            return true;
+        }
+        if c.together {
+            return false;
+        }
+        // Some change leaves some primary unchanged: look at primary p itself.
+        let w = self.resolution_px[0] as usize;
+        let row = |j: usize| &d[j * w + i0..=j * w + i1];
+        match ax {
+            0 => (j0..=j1).all(|j| {
+                let r = row(j);
+                r.iter().all(|v| v[p] == r[0][p])
+            }),
+            _ => {
+                let first = row(j0);
+                (j0 + 1..=j1).all(|j| row(j).iter().zip(first).all(|(a, b)| a[p] == b[p]))
+            }
+        }
+    }
+
+    /// Primary `p`'s drive over the cells `[i0, i1] × [j0, j1]` (on the screen, not empty) when
+    /// it is one value there.
+    pub(crate) fn uniform_over(&self, range: [[i64; 2]; 2], p: usize) -> Option<f32> {
+        (self.constant_along(range, 0, p) && self.constant_along(range, 1, p))
+            .then(|| self.drive_at(range[0][0], range[1][0])[p])
     }
 
     /// Linear drive of cell `(i, j)`; zero outside the active area (the bezel is black).
@@ -263,4 +325,157 @@ fn load_image(
         }
     }
     Ok(v)
+}
+/// Where a patterned drive changes between neighbouring cells: summed-area tables of the
+/// changes along the rows and down the columns (in any primary), so that whether a rectangle of
+/// cells is one value, one value per row or one value per column costs four lookups instead of
+/// a scan of the rectangle. The border pixels of the SIMD backend ask that per pixel and
+/// primary over their reach.
+#[derive(Debug, Clone)]
+struct DriveChanges {
+    /// Table row length, `W + 1`.
+    stride: usize,
+    /// Per axis, `[(j + 1)·stride + i + 1]`: the changes at the cells `(i', j')` with `i' ≤ i`,
+    /// `j' ≤ j`; a change along the rows at `(i', j')` is `d(i', j') ≠ d(i' − 1, j')`, down the
+    /// columns `d(i', j') ≠ d(i', j' − 1)`.
+    sums: [Vec<u32>; 2],
+    /// Every change changes all three primaries (as in content whose primaries share one
+    /// drive), so a change in the tables is a change in each primary.
+    together: bool,
+}
+
+impl DriveChanges {
+    fn new(drive: &[[f32; 3]], w: usize, h: usize) -> DriveChanges {
+        use rayon::prelude::*;
+        let stride = w + 1;
+        // Whether two cells differ, and whether in some primaries only.
+        let change = |a: &[f32; 3], b: &[f32; 3]| -> (u32, bool) {
+            let n = (a[0] != b[0]) as u32 + (a[1] != b[1]) as u32 + (a[2] != b[2]) as u32;
+            (u32::from(n > 0), n == 1 || n == 2)
+        };
+        // Each row's running counts (rows in parallel), then the sums down the columns.
+        let mut sums = [vec![0u32; stride * (h + 1)], vec![0u32; stride * (h + 1)]];
+        let [along, down] = &mut sums;
+        let partial = along[stride..]
+            .par_chunks_mut(stride)
+            .zip(down[stride..].par_chunks_mut(stride))
+            .enumerate()
+            .map(|(j, (ra, rd))| {
+                let row = &drive[j * w..(j + 1) * w];
+                let above = (j > 0).then(|| &drive[(j - 1) * w..j * w]);
+                let (mut na, mut nd, mut partial) = (0u32, 0u32, false);
+                for i in 0..w {
+                    if i > 0 {
+                        let (c, part) = change(&row[i], &row[i - 1]);
+                        na += c;
+                        partial |= part;
+                    }
+                    if let Some(up) = above {
+                        let (c, part) = change(&row[i], &up[i]);
+                        nd += c;
+                        partial |= part;
+                    }
+                    ra[i + 1] = na;
+                    rd[i + 1] = nd;
+                }
+                partial
+            })
+            .reduce(|| false, |a, b| a || b);
+        for t in &mut sums {
+            for j in 1..=h {
+                let (done, rest) = t.split_at_mut(j * stride);
+                let prev = &done[(j - 1) * stride..];
+                for (v, &u) in rest[..stride].iter_mut().zip(prev) {
+                    *v += u;
+                }
+            }
+        }
+        DriveChanges {
+            stride,
+            sums,
+            together: !partial,
+        }
+    }
+
+    /// The changes along axis `ax` inside `[i0, i1] × [j0, j1]`: between the cells of each
+    /// row (ax 0) or of each column (ax 1).
+    fn count(&self, ax: usize, [i0, i1]: [usize; 2], [j0, j1]: [usize; 2]) -> u32 {
+        // The changes counted at a cell are with its left (upper) neighbour, so the first
+        // column (row) of the rectangle holds none of its own.
+        let (i0, j0) = if ax == 0 { (i0 + 1, j0) } else { (i0, j0 + 1) };
+        if i0 > i1 || j0 > j1 {
+            return 0;
+        }
+        let t = &self.sums[ax];
+        let at = |i: usize, j: usize| t[j * self.stride + i];
+        at(i1 + 1, j1 + 1)
+            .wrapping_add(at(i0, j0))
+            .wrapping_sub(at(i0, j1 + 1))
+            .wrapping_sub(at(i1 + 1, j0))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The tables answer as a scan of the rectangle does, for every primary and axis: content
+    /// whose primaries change together, and content where a change may leave a primary as it
+    /// was (then the tables only settle the rectangles without any change).
+    #[test]
+    fn change_tables_answer_as_a_scan() {
+        let scene = crate::testutil::default_scene(&["screen.content=\"checkerboard:4\""]);
+        let mut screen = ScreenRadiance::new(&scene).expect("screen");
+        let [w, h] = screen.resolution_px.map(|v| v as usize);
+        let rnd = |i: u64, d: u64| moire_model::rng::uniform(17, i, d);
+        // Blocks of a few cells, so that most small rectangles are uniform or nearly so.
+        let level = |i: usize, j: usize, d: u64| {
+            (rnd(((j / 3) * w + i / 5) as u64, d) * 3.0).floor() as f32 / 2.0
+        };
+        let together: Vec<[f32; 3]> = (0..w * h).map(|n| [level(n % w, n / w, 0); 3]).collect();
+        let apart: Vec<[f32; 3]> = (0..w * h)
+            .map(|n| [0, 1, 2].map(|p| level(n % w, n / w, p)))
+            .collect();
+        for (name, drive) in [("together", together), ("apart", apart)] {
+            screen.set_drive(Some(drive.clone()));
+            assert_eq!(
+                screen.changes.as_ref().map(|c| c.together),
+                Some(name == "together")
+            );
+            let (mut yes, mut no) = (0, 0);
+            for k in 0..4000u64 {
+                let i0 = (rnd(k, 10) * (w - 12) as f64) as i64;
+                let j0 = (rnd(k, 11) * (h - 12) as f64) as i64;
+                let (i1, j1) = (
+                    i0 + (rnd(k, 12) * 11.0) as i64,
+                    j0 + (rnd(k, 13) * 11.0) as i64,
+                );
+                let range = [[i0, i1], [j0, j1]];
+                for p in 0..3 {
+                    let at = |i: i64, j: i64| drive[j as usize * w + i as usize][p];
+                    let rows = (j0..=j1).all(|j| (i0..=i1).all(|i| at(i, j) == at(i0, j)));
+                    let cols = (i0..=i1).all(|i| (j0..=j1).all(|j| at(i, j) == at(i, j0)));
+                    assert_eq!(
+                        screen.constant_along(range, 0, p),
+                        rows,
+                        "{name} {range:?} {p}"
+                    );
+                    assert_eq!(
+                        screen.constant_along(range, 1, p),
+                        cols,
+                        "{name} {range:?} {p}"
+                    );
+                    let one = (rows && cols).then(|| at(i0, j0));
+                    assert_eq!(screen.uniform_over(range, p), one, "{name} {range:?} {p}");
+                    if rows && cols {
+                        yes += 1;
+                    } else {
+                        no += 1;
+                    }
+                }
+            }
+            // Both answers occur often enough to be tested.
+            assert!(yes > 1000 && no > 1000, "{name}: {yes} uniform, {no} not");
+        }
+    }
 }

@@ -146,7 +146,7 @@ impl Setup {
 
 /// Mean linear drive per primary over the screen.
 fn mean_drive(s: &ScreenRadiance) -> [f64; 3] {
-    match &s.drive {
+    match s.drive() {
         None => s.uniform.map(f64::from),
         Some(v) => {
             let mut m = [0.0; 3];
@@ -160,19 +160,19 @@ fn mean_drive(s: &ScreenRadiance) -> [f64; 3] {
     }
 }
 
-/// Counter-based random numbers keyed by (seed, pixel, draw): the same on every backend and
-/// thread count (the project's one generator, [`moire_model::rng::uniform`]).
-pub use moire_model::rng::uniform;
-
-/// Standard normal draw (Box–Muller on two counter-based uniforms).
-pub fn normal(seed: u64, index: u64, draw: u64) -> f64 {
-    let u1 = uniform(seed, index, 2 * draw);
-    let u2 = uniform(seed, index, 2 * draw + 1);
-    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
-}
+/// Counter-based random numbers keyed by (seed, pixel, draw): the same on every backend,
+/// thread count and CPU (the project's one generator, [`moire_model::rng`]).
+pub use moire_model::rng::{fill_normals, normal, uniform};
 
 /// Poisson draw of mean `lambda`: exact inversion below 30, normal approximation above.
 pub fn poisson(lambda: f64, seed: u64, index: u64) -> f64 {
+    poisson_with(lambda, seed, index, || normal(seed, index, draw::SHOT))
+}
+
+/// [`poisson`] with the approximation's standard normal from `shot` (called only above 30;
+/// it returns `normal(seed, index, draw::SHOT)`, drawn by the caller with its row).
+#[inline]
+fn poisson_with(lambda: f64, seed: u64, index: u64, shot: impl FnOnce() -> f64) -> f64 {
     if lambda <= 0.0 {
         return 0.0;
     }
@@ -187,15 +187,16 @@ pub fn poisson(lambda: f64, seed: u64, index: u64) -> f64 {
         }
         k
     } else {
-        (lambda + lambda.sqrt() * normal(seed, index, 7) + 0.5)
-            .floor()
-            .max(0.0)
+        // `floor(x).max(0)` by truncation of `x.max(0)` (no libm call): the same integer.
+        (((lambda + lambda.sqrt() * shot() + 0.5).max(0.0)) as i64) as f64
     }
 }
 
 /// Draw numbers of the counter-based generator (per pixel); the temporal draws are keyed by
 /// the scene seed, the fixed-pattern draws by the camera's `fpn_seed`.
 mod draw {
+    /// Shot noise's normal approximation (normal).
+    pub const SHOT: u64 = 7;
     /// Read noise (normal).
     pub const READ: u64 = 3;
     /// PRNU (normal, fixed pattern).
@@ -266,59 +267,150 @@ impl Adc {
 
     /// Expected signal electrons → DN mosaic. `window` places the values in the full image of
     /// width `image_width`; the noise is keyed by the full-image pixel index, so a window draws
-    /// what the full image draws there.
+    /// what the full image draws there. Row by row: each row's normals are drawn together
+    /// ([`fill_normals`], four lanes at a time), with the bits [`Adc::pixel`] draws one by one.
     pub fn convert(&self, electrons: &[f32], window: [u32; 4], image_width: u32) -> Vec<u16> {
         let [x0, y0, w, _] = window;
-        let index = |i: usize| {
-            let (x, y) = (
-                x0 as u64 + (i as u64 % w as u64),
-                y0 as u64 + (i as u64 / w as u64),
-            );
-            y * image_width as u64 + x
-        };
+        let w = (w as usize).max(1);
+        let first = |row: usize| (y0 as u64 + row as u64) * image_width as u64 + x0 as u64;
         let fixed = if self.noise {
-            FixedPattern::for_window(self.fpn_seed, window, image_width, electrons.len(), &index)
+            FixedPattern::for_window(self.fpn_seed, window, image_width, electrons.len())
         } else {
             None
         };
-        electrons
-            .par_iter()
+        let mut out = vec![0u16; electrons.len()];
+        out.par_chunks_mut(w)
+            .zip(electrons.par_chunks(w))
             .enumerate()
-            .map(|(i, &e)| {
-                let fp = fixed.as_ref().map(|t| (t.prnu[i], t.dsnu[i]));
-                self.pixel_with(e as f64, index(i), fp)
-            })
-            .collect()
+            .for_each_init(RowDraws::default, |draws, (row, (dn, e))| {
+                let index0 = first(row);
+                if !self.noise {
+                    for (i, (d, &v)) in dn.iter_mut().zip(e).enumerate() {
+                        *d = self.pixel_with(v as f64, index0 + i as u64, &Draws::default());
+                    }
+                    return;
+                }
+                let kept = fixed.as_ref().map(|t| {
+                    let at = row * w;
+                    (&t.prnu[at..at + e.len()], &t.dsnu[at..at + e.len()])
+                });
+                draws.fill(self, index0, e.len(), kept);
+                for (i, (d, &v)) in dn.iter_mut().zip(e).enumerate() {
+                    *d = self.pixel_with(v as f64, index0 + i as u64, &draws.at(i, kept));
+                }
+            });
+        out
     }
 
     /// One pixel: expected signal electrons `e` at full-image index `index` → DN.
     #[inline]
     pub fn pixel(&self, e: f64, index: u64) -> u16 {
-        self.pixel_with(e, index, None)
+        let draws = if self.noise {
+            Draws {
+                prnu: normal(self.fpn_seed, index, draw::PRNU),
+                shot: Some(normal(self.seed, index, draw::SHOT)),
+                dsnu: normal(self.fpn_seed, index, draw::DSNU),
+                read: normal(self.seed, index, draw::READ),
+            }
+        } else {
+            Draws::default()
+        };
+        self.pixel_with(e, index, &draws)
     }
 
-    /// [`Adc::pixel`], with the pixel's fixed-pattern normals (PRNU, DSNU) when already drawn.
+    /// [`Adc::pixel`] with the pixel's standard normals already drawn (`draws`: unused without
+    /// noise; `shot` only above the Poisson inversion's limit).
     #[inline]
-    fn pixel_with(&self, e: f64, index: u64, fixed: Option<(f64, f64)>) -> u16 {
+    fn pixel_with(&self, e: f64, index: u64, draws: &Draws) -> u16 {
         let mut e = e.max(0.0);
         if self.noise {
             if self.prnu_frac > 0.0 {
-                let z = fixed.map_or_else(|| normal(self.fpn_seed, index, draw::PRNU), |f| f.0);
-                e *= (1.0 + self.prnu_frac * z).max(0.0);
+                e *= (1.0 + self.prnu_frac * draws.prnu).max(0.0);
             }
-            e = poisson(e + self.dark_e, self.seed, index);
+            e = poisson_with(e + self.dark_e, self.seed, index, || {
+                draws
+                    .shot
+                    .unwrap_or_else(|| normal(self.seed, index, draw::SHOT))
+            });
             if self.dsnu_e > 0.0 {
-                let z = fixed.map_or_else(|| normal(self.fpn_seed, index, draw::DSNU), |f| f.1);
-                e += self.dsnu_e * z;
+                e += self.dsnu_e * draws.dsnu;
             }
         }
         e = e.min(self.full_well_e);
         if self.noise {
-            e += self.read_noise_e * normal(self.seed, index, draw::READ);
+            e += self.read_noise_e * draws.read;
         }
-        (self.black_level_dn + e * self.gain_dn_per_e)
-            .round()
-            .clamp(0.0, self.max_dn) as u16
+        round_half_away(self.black_level_dn + e * self.gain_dn_per_e).clamp(0.0, self.max_dn) as u16
+    }
+}
+
+/// `x.round()` (half away from zero) for `|x| < 2⁶³`, the values the ADC rounds, without the
+/// libm call `round` is on baseline x86-64 and without a branch (noise makes it
+/// unpredictable): the truncation, then one step where the dropped fraction (exact) reaches
+/// one half.
+#[inline(always)]
+fn round_half_away(x: f64) -> f64 {
+    let t = (x as i64) as f64;
+    let f = x - t;
+    t + (i64::from(f >= 0.5) - i64::from(f <= -0.5)) as f64
+}
+
+/// One pixel's standard normals: PRNU and DSNU (fixed pattern), shot noise's normal
+/// approximation and read noise.
+#[derive(Debug, Default, Clone, Copy)]
+struct Draws {
+    prnu: f64,
+    shot: Option<f64>,
+    dsnu: f64,
+    read: f64,
+}
+
+/// One row's normals, drawn together; a thread's buffers, reused from row to row.
+#[derive(Default)]
+struct RowDraws {
+    prnu: Vec<f64>,
+    dsnu: Vec<f64>,
+    shot: Vec<f64>,
+    read: Vec<f64>,
+}
+
+impl RowDraws {
+    /// The normals of `len` pixels from full-image index `index0` (the fixed pattern's only
+    /// when not `kept`, and only the ones the camera has).
+    fn fill(&mut self, adc: &Adc, index0: u64, len: usize, kept: Option<(&[f64], &[f64])>) {
+        let draw = |buf: &mut Vec<f64>, seed: u64, d: u64, needed: bool| {
+            buf.resize(len, 0.0);
+            if needed {
+                fill_normals(seed, index0, d, buf);
+            }
+        };
+        let fixed = kept.is_none();
+        draw(
+            &mut self.prnu,
+            adc.fpn_seed,
+            draw::PRNU,
+            fixed && adc.prnu_frac > 0.0,
+        );
+        draw(
+            &mut self.dsnu,
+            adc.fpn_seed,
+            draw::DSNU,
+            fixed && adc.dsnu_e > 0.0,
+        );
+        draw(&mut self.shot, adc.seed, draw::SHOT, true);
+        draw(&mut self.read, adc.seed, draw::READ, true);
+    }
+
+    /// Pixel `i`'s draws.
+    #[inline]
+    fn at(&self, i: usize, kept: Option<(&[f64], &[f64])>) -> Draws {
+        let (prnu, dsnu) = kept.map_or((self.prnu[i], self.dsnu[i]), |(p, d)| (p[i], d[i]));
+        Draws {
+            prnu,
+            shot: Some(self.shot[i]),
+            dsnu,
+            read: self.read[i],
+        }
     }
 }
 
@@ -357,13 +449,12 @@ impl FixedPattern {
     const MAX_PIXELS: usize = 1 << 25;
 
     /// The kept draws of this window when it was rendered before in this process; `None` the
-    /// first time (the draws are then made inline, pixel by pixel).
+    /// first time (the draws are then made with the rows).
     fn for_window(
         fpn_seed: u64,
         window: [u32; 4],
         image_width: u32,
         pixels: usize,
-        index: &(dyn Fn(usize) -> u64 + Sync),
     ) -> Option<std::sync::Arc<FixedPattern>> {
         if pixels > Self::MAX_PIXELS {
             return None;
@@ -384,11 +475,15 @@ impl FixedPattern {
                 }
             }
         }
+        let [x0, y0, w, _] = window;
+        let w = (w as usize).max(1);
         let draws = |d: u64| -> Vec<f64> {
-            (0..pixels)
-                .into_par_iter()
-                .map(|i| normal(fpn_seed, index(i), d))
-                .collect()
+            let mut v = vec![0.0; pixels];
+            v.par_chunks_mut(w).enumerate().for_each(|(row, z)| {
+                let index0 = (y0 as u64 + row as u64) * image_width as u64 + x0 as u64;
+                fill_normals(fpn_seed, index0, d, z);
+            });
+            v
         };
         let t = std::sync::Arc::new(FixedPattern {
             key,
@@ -431,7 +526,7 @@ mod tests {
         let mut kept = None;
         for _ in 0..20 {
             assert_eq!(adc.convert(&electrons, window, width), inline);
-            kept = FixedPattern::for_window(adc.fpn_seed, window, width, electrons.len(), &index);
+            kept = FixedPattern::for_window(adc.fpn_seed, window, width, electrons.len());
             if kept.is_some() {
                 break;
             }
@@ -442,6 +537,26 @@ mod tests {
             assert_eq!(kept.dsnu[i], normal(adc.fpn_seed, index(i), draw::DSNU));
         }
         assert_eq!(adc.convert(&electrons, window, width), inline);
+    }
+
+    #[test]
+    fn adc_rounding_is_half_away_from_zero() {
+        let mut v = vec![
+            0.5,
+            -0.5,
+            1.5,
+            2.5,
+            -2.5,
+            0.49999999999999994,
+            1023.5,
+            -0.0,
+            4.0,
+        ];
+        v.extend((0..10_000u64).map(|i| (uniform(3, i, 0) - 0.3) * 3000.0));
+        v.extend((0..2000).map(|i| i as f64 * 0.25 - 250.0));
+        for x in v {
+            assert_eq!(round_half_away(x), x.round(), "{x}");
+        }
     }
 
     #[test]

@@ -695,7 +695,7 @@ impl<'a> Frame<'a> {
     /// range's ends through its centre, the offset centred between the extreme residuals).
     fn affine_fit(&self, nodes: &[[f64; 10]; 9]) -> Option<Affine> {
         let s = self.setup;
-        let d = s.screen.drive.as_ref()?;
+        let d = s.screen.drive()?;
         let [w, h] = s.screen.resolution_px.map(i64::from);
         // The aperture's and the exposure's time nodes' reach from the mid-exposure point.
         let tm = s.aperture_px * s.nodes.first().map_or(0.0, |n| n.0.abs()) + s.motion_reach_px();
@@ -759,7 +759,7 @@ impl<'a> Frame<'a> {
     /// The drive (per primary) of the cells under two footprint nodes: one value when uniform.
     fn same_drive(&self, a: &[f64; 10], b: &[f64; 10]) -> bool {
         let s = &self.setup.screen;
-        s.drive.is_none()
+        s.drive().is_none()
             || s.drive_at(floor_i64(a[0]), floor_i64(a[1]))
                 == s.drive_at(floor_i64(b[0]), floor_i64(b[1]))
     }
@@ -800,7 +800,7 @@ impl<'a> Frame<'a> {
         let Some(k) = harmonic_counts(c) else {
             return false;
         };
-        let drive = [0, 1, 2].map(|p| match &s.screen.drive {
+        let drive = [0, 1, 2].map(|p| match s.screen.drive() {
             None => s.screen.uniform[p] as f64,
             // Flat over the tile's reach (the classifier checked): the centre cell's value.
             Some(_) => s.screen.drive_at(oi as i64, oj as i64)[p] as f64,
@@ -1218,18 +1218,9 @@ impl<'a> Frame<'a> {
             let value = if i1 < i0 || j1 < j0 {
                 Some(0.0)
             } else {
-                match &s.screen.drive {
+                match s.screen.drive() {
                     None => Some(s.screen.uniform[p]),
-                    Some(d) => {
-                        let v = d[(j0 * w + i0) as usize][p];
-                        (j0..=j1)
-                            .all(|j| {
-                                d[(j * w + i0) as usize..=(j * w + i1) as usize]
-                                    .iter()
-                                    .all(|c| c[p] == v)
-                            })
-                            .then_some(v)
-                    }
+                    Some(_) => s.screen.uniform_over(range, p),
                 }
             };
             harmonics &= p_inside && value == Some(drive[p]);
@@ -1655,7 +1646,7 @@ mod tests {
                 .map(|v| v as f32)
             })
             .collect();
-        s.screen.drive = Some(drive);
+        s.screen.set_drive(Some(drive));
         s
     }
 
