@@ -1,8 +1,9 @@
 //! # moire-model
 //!
 //! Devices (screens, cameras), scenes, poses, frames and units, and ground-truth types shared by
-//! the moiré simulator (`moire-render`), the estimator (`moire-pose`) and the bench. No
-//! rendering and no estimation happen here.
+//! the moiré simulator (`moire-render`), the estimator (`moire-pose`) and the bench, with the
+//! counter-based random numbers ([`rng`]) and the CPU-independent elementary functions
+//! ([`math`]) both use. No rendering and no estimation happen here.
 //!
 //! Frames and units are documented in `docs/conventions.md`; every length carries its unit in
 //! its name.

@@ -400,7 +400,7 @@ mod tests {
                 0.0, 0.125, 0.25, 0.375, 0.5, 0.625, 0.75, 0.875, 1.0, 1e-300,
             ]);
             v.extend([-0.3, 7.75, 1e6 + 0.1, 2f64.powi(-60)]);
-            while v.len() % 4 != 0 {
+            while !v.len().is_multiple_of(4) {
                 v.push(0.5);
             }
             for chunk in v.chunks(4) {

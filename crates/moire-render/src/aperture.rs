@@ -279,12 +279,12 @@ impl Setup {
         // the profile is its most common value `base` over every cell (that axis's Fourier
         // series) plus the differences from it, so the erf steps run over the cells that
         // differ only (near a content edge, the cells on its far side).
-        let base_terms = if E::USES_PERIODIC && inside[va] {
-            fourier_terms(s[va])
+        let base = if E::USES_PERIODIC && inside[va] {
+            fourier_terms(s[va]).zip(pr.mode())
         } else {
             None
         };
-        let ph = if terms.is_some() || base_terms.is_some() {
+        let ph = if terms.is_some() || base.is_some() {
             Some(&*phases.get_or_insert_with(|| self.node_phases(q0, jq)))
         } else {
             None
@@ -297,11 +297,9 @@ impl Setup {
         }
         let mut coef_va = [0.0f64; FOURIER_K_MAX + 1];
         let mut zv_va = [[0.0f64; 2]; MAX_NODES];
-        let mut base = None;
-        if let (Some(k), Some(ph)) = (base_terms, ph) {
+        if let (Some((k, _)), Some(ph)) = (base, ph) {
             damped_amplitudes(&h.amp[p][va], s[va], k, &mut coef_va);
             zv_va = ph.row_factors(h, p, va, self.nodes.len());
-            base = Some(pr.mode());
         }
         // Nodes in blocks of BLOCK, row-major (u fastest), as in `psf_aperture`.
         let n = self.nodes.len();
@@ -336,8 +334,8 @@ impl Setup {
                 }
             }
             let mut along = [0.0f64; BLOCK];
-            match (base_terms, ph, base) {
-                (Some(k), Some(ph), Some(base)) => {
+            match (base, ph) {
+                (Some((k, base)), Some(ph)) => {
                     let mut xv = [0.0f64; BLOCK];
                     for (xl, &(u, v)) in xv.iter_mut().zip(&uv).take(len) {
                         let (zb, za) = (zv_va[v], ph.a[va][u]);
@@ -835,6 +833,7 @@ pub(crate) trait Erf {
     /// `Σ_c d_c · step(c + lo, c + hi; t, s)` over the cells of the drive profile `pr` within
     /// reach of each of the first `len` points `t` (the rest of `out` is unspecified).
     #[inline]
+    #[allow(clippy::too_many_arguments)]
     fn profile_sum_block(
         t: &[f64; BLOCK],
         len: usize,
@@ -940,6 +939,7 @@ impl Erf for FastErf {
     /// The same cells and formula per point as the scalar profile sum, lane by lane over the
     /// block ([`profile_sum_lanes`], 4 lanes wide with AVX2, same results).
     #[inline]
+    #[allow(clippy::too_many_arguments)]
     fn profile_sum_block(
         t: &[f64; BLOCK],
         len: usize,
@@ -1298,13 +1298,16 @@ impl DriveProfile {
     /// Longest profile kept (cells): longer reaches take the double sum.
     const MAX: usize = 64;
 
-    /// The more common of the profile's two end values: the base its sums are taken
-    /// relative to, so that they skip every cell of that value.
-    fn mode(&self) -> f64 {
+    /// The more common of the profile's two end values, when it covers at least two cells:
+    /// the base its sums are taken relative to, so that they skip every cell of that value
+    /// (for a ramp, whose cells all differ, the base would save no erf step).
+    fn mode(&self) -> Option<f64> {
         let v = &self.values[..self.len];
         let (a, b) = (v[0], v[v.len() - 1]);
         let count = |x: f64| v.iter().filter(|&&y| y == x).count();
-        if count(b) > count(a) { b } else { a }
+        let (na, nb) = (count(a), count(b));
+        let (base, n) = if nb > na { (b, nb) } else { (a, na) };
+        (n >= 2).then_some(base)
     }
 
     /// The profile of `range` (clipped to the screen), when every column (or else every row)
@@ -1522,6 +1525,115 @@ mod tests {
                             "{s} {start} {l}: {} vs {}",
                             fast[l],
                             exact[l]
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// A profile's sums relative to a base value are the plain sums less the base times the
+    /// sums of a profile of ones (to round-off), and skip the base's cells.
+    #[test]
+    fn profile_sums_relative_to_a_base() {
+        let mut values = [0.0; DriveProfile::MAX];
+        for (i, v) in values.iter_mut().enumerate().take(12) {
+            *v = if i < 7 { 0.8 } else { 0.1 };
+        }
+        let pr = DriveProfile {
+            axis: 0,
+            first: 5,
+            len: 12,
+            values,
+        };
+        assert_eq!(pr.mode(), Some(0.8));
+        let ones = DriveProfile {
+            values: [1.0; DriveProfile::MAX],
+            ..pr
+        };
+        let (lo, hi) = (0.6, 0.93);
+        for s in [0.05, 0.2, 0.7] {
+            for start in [4.6, 9.95, 12.1, 16.2] {
+                let t: [f64; BLOCK] = std::array::from_fn(|l| start + 0.113 * l as f64);
+                let (mut plain, mut rel, mut one) = ([0.0; BLOCK], [0.0; BLOCK], [0.0; BLOCK]);
+                FastErf::profile_sum_block(&t, BLOCK, s, lo, hi, &pr, 0.0, &mut plain);
+                FastErf::profile_sum_block(&t, BLOCK, s, lo, hi, &pr, 0.8, &mut rel);
+                FastErf::profile_sum_block(&t, BLOCK, s, lo, hi, &ones, 0.0, &mut one);
+                for l in 0..BLOCK {
+                    let got = rel[l] + 0.8 * one[l];
+                    assert!(
+                        (got - plain[l]).abs() < 1e-14,
+                        "{s} {start} {l}: {got} vs {}",
+                        plain[l]
+                    );
+                }
+            }
+        }
+        // A ramp has no value on two cells: no base.
+        let mut ramp = pr;
+        for (i, v) in ramp.values.iter_mut().enumerate() {
+            *v = i as f64 * 0.01;
+        }
+        assert_eq!(ramp.mode(), None);
+    }
+
+    /// The fast erf's block of the double sum over a patterned drive (a corner, a ramp in both
+    /// directions, the screen's edge) equals the point-by-point sum with libm's erf to the A&S
+    /// formula's 3e-7 per erf, and the AVX2 copy gives the baseline's bits.
+    #[test]
+    fn raster_sum_block_matches_the_point_sums() {
+        let res = [30i64, 20i64];
+        let (w, h) = (res[0] as usize, res[1] as usize);
+        let drive: Vec<[f32; 3]> = (0..w * h)
+            .map(|n| {
+                let (i, j) = (n % w, n / w);
+                let corner = if (i < 12) ^ (j < 9) { 1.0 } else { 0.2 };
+                [corner, 0.03 * i as f32 + 0.02 * j as f32, 0.5]
+            })
+            .collect();
+        let (lo, hi) = ([0.1, 0.05], [0.43, 0.9]);
+        for s in [[0.05, 0.07], [0.2, 0.3], [0.7, 0.5]] {
+            for start in [[11.7, 8.6], [0.2, 0.1], [29.4, 19.5], [5.0, 14.2]] {
+                for p in 0..3 {
+                    let t: [[f64; BLOCK]; 2] = std::array::from_fn(|ax| {
+                        std::array::from_fn(|l| start[ax] + 0.071 * l as f64 * (ax as f64 + 0.5))
+                    });
+                    let mut fast = [f64::NAN; BLOCK];
+                    assert!(FastErf::raster_sum_block(
+                        &t, BLOCK, s, lo, hi, &drive, res, p, &mut fast
+                    ));
+                    let mut base = [f64::NAN; BLOCK];
+                    assert!(raster_sum_lanes(
+                        &t, BLOCK, s, lo, hi, &drive, res, p, &mut base
+                    ));
+                    assert_eq!(fast.map(f64::to_bits), base.map(f64::to_bits));
+                    for l in 0..BLOCK {
+                        let mut exact = 0.0;
+                        let mut cells = 0.0;
+                        let range = |ax: usize| {
+                            let reach = REACH_SIGMAS * s[ax];
+                            let c0 = floor_i64(t[ax][l] - reach - hi[ax]).max(0);
+                            let c1 = floor_i64(t[ax][l] + reach - lo[ax]).min(res[ax] - 1);
+                            c0..=c1
+                        };
+                        for j in range(1) {
+                            let sy =
+                                step::<ExactErf>(j as f64 + lo[1], j as f64 + hi[1], t[1][l], s[1]);
+                            for i in range(0) {
+                                let sx = step::<ExactErf>(
+                                    i as f64 + lo[0],
+                                    i as f64 + hi[0],
+                                    t[0][l],
+                                    s[0],
+                                );
+                                exact += drive[j as usize * w + i as usize][p] as f64 * sx * sy;
+                                cells += 1.0;
+                            }
+                        }
+                        assert!(
+                            (fast[l] - exact).abs() <= 3e-7 * (cells + 2.0),
+                            "{s:?} {start:?} {p} {l}: {} vs {exact}",
+                            fast[l]
                         );
                     }
                 }

@@ -451,6 +451,7 @@ mod tests {
                     j0 + (rnd(k, 13) * 11.0) as i64,
                 );
                 let range = [[i0, i1], [j0, j1]];
+                #[allow(clippy::needless_range_loop)]
                 for p in 0..3 {
                     let at = |i: i64, j: i64| drive[j as usize * w + i as usize][p];
                     let rows = (j0..=j1).all(|j| (i0..=i1).all(|i| at(i, j) == at(i0, j)));

@@ -166,30 +166,30 @@ pub use moire_model::rng::{fill_normals, normal, uniform};
 
 /// Poisson draw of mean `lambda`: exact inversion below 30, normal approximation above.
 pub fn poisson(lambda: f64, seed: u64, index: u64) -> f64 {
-    poisson_with(lambda, seed, index, || normal(seed, index, draw::SHOT))
+    if lambda < 30.0 {
+        poisson_small(lambda, seed, index)
+    } else {
+        let x = lambda + lambda.sqrt() * normal(seed, index, draw::SHOT) + 0.5;
+        (x.max(0.0) as i64) as f64
+    }
 }
 
-/// [`poisson`] with the approximation's standard normal from `shot` (called only above 30;
-/// it returns `normal(seed, index, draw::SHOT)`, drawn by the caller with its row).
+/// [`poisson`] for `lambda < 30`: inversion of the cumulative distribution on one uniform
+/// (0 for `lambda ≤ 0`).
 #[inline]
-fn poisson_with(lambda: f64, seed: u64, index: u64, shot: impl FnOnce() -> f64) -> f64 {
+fn poisson_small(lambda: f64, seed: u64, index: u64) -> f64 {
     if lambda <= 0.0 {
         return 0.0;
     }
-    if lambda < 30.0 {
-        let u = uniform(seed, index, 1000);
-        let (mut k, mut p) = (0.0, (-lambda).exp());
-        let mut cdf = p;
-        while u > cdf && k < 200.0 {
-            k += 1.0;
-            p *= lambda / k;
-            cdf += p;
-        }
-        k
-    } else {
-        // `floor(x).max(0)` by truncation of `x.max(0)` (no libm call): the same integer.
-        (((lambda + lambda.sqrt() * shot() + 0.5).max(0.0)) as i64) as f64
+    let u = uniform(seed, index, 1000);
+    let (mut k, mut p) = (0.0, (-lambda).exp());
+    let mut cdf = p;
+    while u > cdf && k < 200.0 {
+        k += 1.0;
+        p *= lambda / k;
+        cdf += p;
     }
+    k
 }
 
 /// Draw numbers of the counter-based generator (per pixel); the temporal draws are keyed by
@@ -267,8 +267,8 @@ impl Adc {
 
     /// Expected signal electrons → DN mosaic. `window` places the values in the full image of
     /// width `image_width`; the noise is keyed by the full-image pixel index, so a window draws
-    /// what the full image draws there. Row by row: each row's normals are drawn together
-    /// ([`fill_normals`], four lanes at a time), with the bits [`Adc::pixel`] draws one by one.
+    /// what the full image draws there. Row by row ([`Adc::convert_row`]), the rows in
+    /// parallel.
     pub fn convert(&self, electrons: &[f32], window: [u32; 4], image_width: u32) -> Vec<u16> {
         let [x0, y0, w, _] = window;
         let w = (w as usize).max(1);
@@ -282,65 +282,84 @@ impl Adc {
         out.par_chunks_mut(w)
             .zip(electrons.par_chunks(w))
             .enumerate()
-            .for_each_init(RowDraws::default, |draws, (row, (dn, e))| {
-                let index0 = first(row);
-                if !self.noise {
-                    for (i, (d, &v)) in dn.iter_mut().zip(e).enumerate() {
-                        *d = self.pixel_with(v as f64, index0 + i as u64, &Draws::default());
-                    }
-                    return;
-                }
+            .for_each_init(Row::default, |scratch, (row, (dn, e))| {
                 let kept = fixed.as_ref().map(|t| {
                     let at = row * w;
                     (&t.prnu[at..at + e.len()], &t.dsnu[at..at + e.len()])
                 });
-                draws.fill(self, index0, e.len(), kept);
-                for (i, (d, &v)) in dn.iter_mut().zip(e).enumerate() {
-                    *d = self.pixel_with(v as f64, index0 + i as u64, &draws.at(i, kept));
-                }
+                self.convert_row(e, first(row), kept, scratch, dn);
             });
         out
     }
 
-    /// One pixel: expected signal electrons `e` at full-image index `index` → DN.
-    #[inline]
+    /// One pixel: expected signal electrons `e` at full-image index `index` → DN (a row of
+    /// one, [`Adc::convert_row`]).
     pub fn pixel(&self, e: f64, index: u64) -> u16 {
-        let draws = if self.noise {
-            Draws {
-                prnu: normal(self.fpn_seed, index, draw::PRNU),
-                shot: Some(normal(self.seed, index, draw::SHOT)),
-                dsnu: normal(self.fpn_seed, index, draw::DSNU),
-                read: normal(self.seed, index, draw::READ),
-            }
-        } else {
-            Draws::default()
-        };
-        self.pixel_with(e, index, &draws)
+        let mut dn = [0u16];
+        self.convert_row(&[e as f32], index, None, &mut Row::default(), &mut dn);
+        dn[0]
     }
 
-    /// [`Adc::pixel`] with the pixel's standard normals already drawn (`draws`: unused without
-    /// noise; `shot` only above the Poisson inversion's limit).
-    #[inline]
-    fn pixel_with(&self, e: f64, index: u64, draws: &Draws) -> u16 {
-        let mut e = e.max(0.0);
-        if self.noise {
-            if self.prnu_frac > 0.0 {
-                e *= (1.0 + self.prnu_frac * draws.prnu).max(0.0);
+    /// The read-out chain of one row of pixels from full-image index `index0`: the row's
+    /// standard normals drawn together ([`fill_normals`], four lanes at a time; the fixed
+    /// pattern's from `kept` when given), then each step over the whole row, so that the
+    /// common path has no branch per pixel and the Poisson inversion (means below 30) runs
+    /// only for the pixels that need it.
+    fn convert_row(
+        &self,
+        e: &[f32],
+        index0: u64,
+        kept: Option<(&[f64], &[f64])>,
+        row: &mut Row,
+        dn: &mut [u16],
+    ) {
+        let n = e.len();
+        let to_dn = |v: f64| -> u16 {
+            round_half_away(self.black_level_dn + v * self.gain_dn_per_e).clamp(0.0, self.max_dn)
+                as u16
+        };
+        if !self.noise {
+            for (d, &v) in dn.iter_mut().zip(e) {
+                *d = to_dn((v as f64).max(0.0).min(self.full_well_e));
             }
-            e = poisson_with(e + self.dark_e, self.seed, index, || {
-                draws
-                    .shot
-                    .unwrap_or_else(|| normal(self.seed, index, draw::SHOT))
-            });
-            if self.dsnu_e > 0.0 {
-                e += self.dsnu_e * draws.dsnu;
+            return;
+        }
+        row.draw(self, index0, n, kept);
+        let (prnu, dsnu) = kept.unwrap_or((&row.prnu, &row.dsnu));
+        // PRNU gain and dark signal: the Poisson mean.
+        let lam = &mut row.lam;
+        lam.clear();
+        lam.extend(e.iter().map(|&v| (v as f64).max(0.0)));
+        if self.prnu_frac > 0.0 {
+            for (l, &z) in lam.iter_mut().zip(&prnu[..n]) {
+                *l *= (1.0 + self.prnu_frac * z).max(0.0);
             }
         }
-        e = e.min(self.full_well_e);
-        if self.noise {
-            e += self.read_noise_e * draws.read;
+        for l in lam.iter_mut() {
+            *l += self.dark_e;
         }
-        round_half_away(self.black_level_dn + e * self.gain_dn_per_e).clamp(0.0, self.max_dn) as u16
+        // Shot noise: the normal approximation, `floor(x).max(0)` by truncation of
+        // `x.max(0)` (no libm call), then the inversion where the mean is below 30.
+        let k = &mut row.k;
+        k.clear();
+        k.extend(lam.iter().zip(&row.shot).map(|(&l, &z)| {
+            let x = l + l.sqrt() * z + 0.5;
+            (x.max(0.0) as i64) as f64
+        }));
+        for (i, (kv, &l)) in k.iter_mut().zip(lam.iter()).enumerate() {
+            if l < 30.0 {
+                *kv = poisson_small(l, self.seed, index0 + i as u64);
+            }
+        }
+        // DSNU, full-well clipping, read noise, conversion.
+        if self.dsnu_e > 0.0 {
+            for (kv, &z) in k.iter_mut().zip(&dsnu[..n]) {
+                *kv += self.dsnu_e * z;
+            }
+        }
+        for ((d, &kv), &z) in dn.iter_mut().zip(k.iter()).zip(&row.read) {
+            *d = to_dn(kv.min(self.full_well_e) + self.read_noise_e * z);
+        }
     }
 }
 
@@ -355,29 +374,23 @@ fn round_half_away(x: f64) -> f64 {
     t + (i64::from(f >= 0.5) - i64::from(f <= -0.5)) as f64
 }
 
-/// One pixel's standard normals: PRNU and DSNU (fixed pattern), shot noise's normal
-/// approximation and read noise.
-#[derive(Debug, Default, Clone, Copy)]
-struct Draws {
-    prnu: f64,
-    shot: Option<f64>,
-    dsnu: f64,
-    read: f64,
-}
-
-/// One row's normals, drawn together; a thread's buffers, reused from row to row.
+/// A thread's buffers for [`Adc::convert_row`], reused from row to row: the row's standard
+/// normals (PRNU and DSNU when not kept, shot noise's normal approximation, read noise), the
+/// Poisson means and the electron counts.
 #[derive(Default)]
-struct RowDraws {
+struct Row {
     prnu: Vec<f64>,
     dsnu: Vec<f64>,
     shot: Vec<f64>,
     read: Vec<f64>,
+    lam: Vec<f64>,
+    k: Vec<f64>,
 }
 
-impl RowDraws {
+impl Row {
     /// The normals of `len` pixels from full-image index `index0` (the fixed pattern's only
     /// when not `kept`, and only the ones the camera has).
-    fn fill(&mut self, adc: &Adc, index0: u64, len: usize, kept: Option<(&[f64], &[f64])>) {
+    fn draw(&mut self, adc: &Adc, index0: u64, len: usize, kept: Option<(&[f64], &[f64])>) {
         let draw = |buf: &mut Vec<f64>, seed: u64, d: u64, needed: bool| {
             buf.resize(len, 0.0);
             if needed {
@@ -399,18 +412,6 @@ impl RowDraws {
         );
         draw(&mut self.shot, adc.seed, draw::SHOT, true);
         draw(&mut self.read, adc.seed, draw::READ, true);
-    }
-
-    /// Pixel `i`'s draws.
-    #[inline]
-    fn at(&self, i: usize, kept: Option<(&[f64], &[f64])>) -> Draws {
-        let (prnu, dsnu) = kept.map_or((self.prnu[i], self.dsnu[i]), |(p, d)| (p[i], d[i]));
-        Draws {
-            prnu,
-            shot: Some(self.shot[i]),
-            dsnu,
-            read: self.read[i],
-        }
     }
 }
 
