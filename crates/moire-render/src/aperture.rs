@@ -695,7 +695,8 @@ impl NodePhases {
 #[inline]
 fn block_nodes(n: usize, m0: usize, len: usize) -> [(usize, usize); BLOCK] {
     let mut uv = [(0usize, 0usize); BLOCK];
-    let (mut u, mut v) = (m0 % n, m0 / n);
+    // The first block (the only one up to 4 × 4 nodes) needs no division at all.
+    let (mut u, mut v) = if m0 == 0 { (0, 0) } else { (m0 % n, m0 / n) };
     for e in uv.iter_mut().take(len) {
         *e = (u, v);
         u += 1;
