@@ -293,7 +293,7 @@ impl Adc {
     }
 
     /// One pixel: expected signal electrons `e` at full-image index `index` → DN (a row of
-    /// one, [`Adc::convert_row`]).
+    /// one, [`Adc::convert_row`]; `e` is taken in f32, as the electron mosaic holds it).
     pub fn pixel(&self, e: f64, index: u64) -> u16 {
         let mut dn = [0u16];
         self.convert_row(&[e as f32], index, None, &mut Row::default(), &mut dn);
