@@ -9,7 +9,9 @@ use moire_pose::EstimateOptions;
 /// Runs the estimator on `photo` and prints the pose (JSON with `--json`). A refusal is an
 /// error (exit status 1); with `--json` it is also printed as `{"status": "refused", "check":
 /// …, "error": …}` on stdout, `check` naming the estimator's check that refused
-/// ([`moire_pose::Check`]).
+/// ([`moire_pose::Check`]). `full_extent_frac` replaces the full mode's ROI extent
+/// ([`EstimateOptions::full_extent_frac`]).
+#[allow(clippy::too_many_arguments)]
 pub fn run(
     photo: &Path,
     camera: &str,
@@ -17,6 +19,7 @@ pub fn run(
     mode: &str,
     branch: &str,
     literal: bool,
+    full_extent_frac: Option<f64>,
     json: bool,
 ) -> anyhow::Result<()> {
     let camera = device_from_spec::<Camera>(camera).context("--camera")?;
@@ -24,7 +27,10 @@ pub fn run(
     let bytes =
         std::fs::read(photo).with_context(|| format!("{}: cannot read", photo.display()))?;
     let image = moire_pose::decode_photo(&bytes).with_context(|| format!("{}", photo.display()))?;
-    let options = EstimateOptions::from_names(mode, branch, literal)?;
+    let mut options = EstimateOptions::from_names(mode, branch, literal)?;
+    if let Some(f) = full_extent_frac {
+        options.full_extent_frac = f;
+    }
     let est = match moire_pose::estimate(&image, &camera, &screen, &options) {
         Ok(est) => est,
         Err(err) => {

@@ -61,6 +61,11 @@ enum Command {
         /// The paper as printed: pinhole focal length, depth as distance, no sub-bin peaks.
         #[arg(long)]
         literal: bool,
+        /// Full mode: the side of the central square its ROI grid covers, as a fraction of the
+        /// photo's short side (0 < F ≤ 1; default 0.6). Smaller for a photo whose screen fills
+        /// only its centre (the bench's windows in a black frame use 0.45).
+        #[arg(long, value_name = "F")]
+        full_extent_frac: Option<f64>,
         /// Print the estimate and its diagnostics as JSON.
         #[arg(long)]
         json: bool,
@@ -274,8 +279,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             mode,
             branch,
             literal,
+            full_extent_frac,
             json,
-        } => estimate::run(&photo, &camera, &screen, &mode, &branch, literal, json),
+        } => estimate::run(
+            &photo,
+            &camera,
+            &screen,
+            &mode,
+            &branch,
+            literal,
+            full_extent_frac,
+            json,
+        ),
         Command::Bench {
             out,
             quick,

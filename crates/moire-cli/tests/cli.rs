@@ -311,6 +311,20 @@ fn estimate_reads_a_rendered_photo_and_rejects_bad_input() {
             ],
             "C9",
         ),
+        (
+            vec![
+                out.join("photo.png").display().to_string(),
+                "--camera".into(),
+                cam.display().to_string(),
+                "--screen".into(),
+                "S1".into(),
+                "--mode".into(),
+                "full".into(),
+                "--full-extent-frac".into(),
+                "1.5".into(),
+            ],
+            "full_extent_frac",
+        ),
     ] {
         let o = moire()
             .arg("estimate")

@@ -378,11 +378,11 @@ impl EstimateOptions {
                 "need 0 < max_direct_frac ≤ max_thumbnail_frac < 0.5",
             );
         }
-        if self.full_grid < 2 || !(self.full_extent_frac > 0.0 && self.full_extent_frac <= 1.0) {
-            return bad(
-                "full_grid",
-                "need full_grid ≥ 2 and 0 < full_extent_frac ≤ 1",
-            );
+        if self.full_grid < 2 {
+            return bad("full_grid", "must be ≥ 2");
+        }
+        if !(self.full_extent_frac > 0.0 && self.full_extent_frac <= 1.0) {
+            return bad("full_extent_frac", "need 0 < full_extent_frac ≤ 1");
         }
         if self.max_residual_cyc_per_px.is_nan() || self.max_residual_cyc_per_px <= 0.0 {
             return bad("max_residual_cyc_per_px", "must be > 0");
