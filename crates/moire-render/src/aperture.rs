@@ -155,11 +155,7 @@ impl Setup {
             Some(_) => None,
         };
         let Some(d) = drive else {
-            let profile = match self.screen.drive() {
-                Some(v) => DriveProfile::of(&self.screen, v, range, p),
-                None => None,
-            };
-            return match profile {
+            return match DriveProfile::of(&self.screen, range, p) {
                 Some(pr) => self.psf_aperture_profile::<E>(h, phases, q0, jq, s, p, &pr, inside),
                 None => self.general_aperture::<E>(q0, jq, s[0], s[1], p),
             };
@@ -197,20 +193,10 @@ impl Setup {
         // Nodes in blocks of BLOCK, row-major (u fastest).
         let nn = n * n;
         let mut acc = 0.0;
-        let (mut m0, mut u0, mut v0) = (0, 0, 0);
+        let mut m0 = 0;
         while m0 < nn {
             let len = (nn - m0).min(BLOCK);
-            // Padding entries: node (0, 0) with weight 0.
-            let mut uv = [(0usize, 0usize); BLOCK];
-            let mut wm = [0.0f64; BLOCK];
-            for (e, wl) in uv.iter_mut().zip(wm.iter_mut()).take(len) {
-                *e = (u0, v0);
-                *wl = self.nodes[u0].1 * self.nodes[v0].1;
-                u0 += 1;
-                if u0 == n {
-                    (u0, v0) = (0, v0 + 1);
-                }
-            }
+            let NodeBlock { uv, t, wm } = self.node_block(q0, jq, m0, len);
             let mut vals = [[0.0f64; BLOCK]; 2];
             for ax in 0..2 {
                 // The axis's unclamped sum from its series (on the screen: the value itself).
@@ -229,13 +215,17 @@ impl Setup {
                     }
                     periodic = Some(per);
                 }
-                let mut t = [0.0f64; BLOCK];
-                for (tl, &(u, v)) in t.iter_mut().zip(&uv).take(len) {
-                    let (du, dv) = (a * self.nodes[u].0, a * self.nodes[v].0);
-                    *tl = q0[ax] + jq[ax][0] * du + jq[ax][1] * dv;
-                }
                 let (sa, la, ha, na) = (s[ax], lo[ax], hi[ax], res[ax]);
-                E::step_sum_block(&t, len, sa, la, ha, na, periodic.as_ref(), &mut vals[ax]);
+                E::step_sum_block(
+                    &t[ax],
+                    len,
+                    sa,
+                    la,
+                    ha,
+                    na,
+                    periodic.as_ref(),
+                    &mut vals[ax],
+                );
             }
             for l in 0..BLOCK {
                 acc += wm[l] * vals[0][l] * vals[1][l];
@@ -267,7 +257,6 @@ impl Setup {
         let lo = [rect.x0, rect.y0];
         let hi = [rect.x1, rect.y1];
         let res = self.screen.resolution_px.map(i64::from);
-        let a = self.aperture_px;
         let (va, ot) = (pr.axis, 1 - pr.axis);
         // The other axis: its harmonics when every cell it reaches is on the screen.
         let terms = if inside[ot] {
@@ -308,20 +297,13 @@ impl Setup {
         let mut m0 = 0;
         while m0 < nn {
             let len = (nn - m0).min(BLOCK);
-            let mut t = [[0.0f64; BLOCK]; 2];
+            let NodeBlock { uv, t, wm } = self.node_block(q0, jq, m0, len);
             let mut x = [0.0f64; BLOCK];
-            let mut wm = [0.0f64; BLOCK];
-            let uv = block_nodes(n, m0, len);
-            for (l, &(u, v)) in uv.iter().enumerate().take(len) {
-                let (du, dv) = (a * self.nodes[u].0, a * self.nodes[v].0);
-                for (ax, ta) in t.iter_mut().enumerate() {
-                    ta[l] = q0[ax] + jq[ax][0] * du + jq[ax][1] * dv;
-                }
-                if let (Some(_), Some(ph)) = (terms, ph) {
+            if let (Some(_), Some(ph)) = (terms, ph) {
+                for (xl, &(u, v)) in x.iter_mut().zip(&uv).take(len) {
                     let (zb, za) = (zv[v], ph.a[ot][u]);
-                    x[l] = zb[0] * za[0] - zb[1] * za[1];
+                    *xl = zb[0] * za[0] - zb[1] * za[1];
                 }
-                wm[l] = self.nodes[u].1 * self.nodes[v].1;
             }
             let mut other = [0.0f64; BLOCK];
             match terms {
@@ -402,15 +384,7 @@ impl Setup {
             let (nn, mut m0, mut acc) = (n * n, 0, 0.0);
             while m0 < nn {
                 let len = (nn - m0).min(BLOCK);
-                let mut t = [[0.0f64; BLOCK]; 2];
-                let mut wm = [0.0f64; BLOCK];
-                for (l, &(u, v)) in block_nodes(n, m0, len).iter().enumerate().take(len) {
-                    let (du, dv) = (a * self.nodes[u].0, a * self.nodes[v].0);
-                    for (ax, ta) in t.iter_mut().enumerate() {
-                        ta[l] = q0[ax] + jq[ax][0] * du + jq[ax][1] * dv;
-                    }
-                    wm[l] = self.nodes[u].1 * self.nodes[v].1;
-                }
+                let NodeBlock { t, wm, .. } = self.node_block(q0, jq, m0, len);
                 let mut vals = [0.0f64; BLOCK];
                 if !E::raster_sum_block(&t, len, [sx, sy], lo, hi, drive, res, p, &mut vals) {
                     for l in 0..len {
@@ -690,21 +664,42 @@ impl NodePhases {
     }
 }
 
-/// The node indices `(u, v)` of the `n × n` rule's nodes `m0 .. m0 + len` in row-major order
-/// (`u` fastest; `m0 = v·n + u`), one division per block instead of two per node.
-#[inline]
-fn block_nodes(n: usize, m0: usize, len: usize) -> [(usize, usize); BLOCK] {
-    let mut uv = [(0usize, 0usize); BLOCK];
-    // The first block (the only one up to 4 × 4 nodes) needs no division at all.
-    let (mut u, mut v) = if m0 == 0 { (0, 0) } else { (m0 % n, m0 / n) };
-    for e in uv.iter_mut().take(len) {
-        *e = (u, v);
-        u += 1;
-        if u == n {
-            (u, v) = (0, v + 1);
+/// One block of the `n × n` aperture rule's nodes `m0 .. m0 + len` in row-major order (`u`
+/// fastest): their indices `(u, v)`, their cell coordinates per axis
+/// `q0 + J·a·(t_u, t_v)`, and their weights `w_u·w_v`. Padding entries are node (0, 0) at
+/// weight 0 and coordinate 0.
+struct NodeBlock {
+    uv: [(usize, usize); BLOCK],
+    t: [[f64; BLOCK]; 2],
+    wm: [f64; BLOCK],
+}
+
+impl Setup {
+    /// The [`NodeBlock`] from node `m0`, one integer division per block (none for the first,
+    /// the only block up to 4 × 4 nodes) instead of two per node.
+    #[inline]
+    fn node_block(&self, q0: [f64; 2], jq: [[f64; 2]; 2], m0: usize, len: usize) -> NodeBlock {
+        let (n, a) = (self.nodes.len(), self.aperture_px);
+        let mut b = NodeBlock {
+            uv: [(0, 0); BLOCK],
+            t: [[0.0; BLOCK]; 2],
+            wm: [0.0; BLOCK],
+        };
+        let (mut u, mut v) = if m0 == 0 { (0, 0) } else { (m0 % n, m0 / n) };
+        for l in 0..len {
+            b.uv[l] = (u, v);
+            let (du, dv) = (a * self.nodes[u].0, a * self.nodes[v].0);
+            for (ax, ta) in b.t.iter_mut().enumerate() {
+                ta[l] = q0[ax] + jq[ax][0] * du + jq[ax][1] * dv;
+            }
+            b.wm[l] = self.nodes[u].1 * self.nodes[v].1;
+            u += 1;
+            if u == n {
+                (u, v) = (0, v + 1);
+            }
         }
+        b
     }
-    uv
 }
 
 /// `e^{2πi x}` as `[cos, sin]`, reduced to one turn first (by the nearest integer, ties away
@@ -1311,16 +1306,13 @@ impl DriveProfile {
         (n >= 2).then_some(base)
     }
 
-    /// The profile of `range` (clipped to the screen), when every column (or else every row)
-    /// of it holds one drive value ([`ScreenRadiance::constant_along`]). Inlined, so that the
+    /// The profile of `range` (clipped to the screen), when the content is patterned and every
+    /// column (or else every row) of it holds one drive value
+    /// ([`ScreenRadiance::constant_along`]). Inlined, so that the
     /// profile is built in its caller's frame instead of copied out.
     #[inline(always)]
-    fn of(
-        screen: &ScreenRadiance,
-        drive: &[[f32; 3]],
-        range: [[i64; 2]; 2],
-        p: usize,
-    ) -> Option<Self> {
+    fn of(screen: &ScreenRadiance, range: [[i64; 2]; 2], p: usize) -> Option<Self> {
+        let drive = screen.drive()?;
         let res = screen.resolution_px.map(i64::from);
         let [[i0, i1], [j0, j1]] = range;
         let (i0, i1, j0, j1) = (i0.max(0), i1.min(res[0] - 1), j0.max(0), j1.min(res[1] - 1));

@@ -103,17 +103,16 @@ impl ScreenRadiance {
         } else {
             (drive, uniform)
         };
-        let changes = drive
-            .as_ref()
-            .map(|d| DriveChanges::new(d, w as usize, h as usize));
-        Ok(ScreenRadiance {
+        let mut radiance = ScreenRadiance {
             resolution_px: s.resolution_px,
             pitch_mm: s.pitch_um * 1e-3,
             rects: s.subpixel_rects(),
-            drive,
+            drive: None,
             uniform,
-            changes,
-        })
+            changes: None,
+        };
+        radiance.set_drive(drive);
+        Ok(radiance)
     }
 
     /// Per-pixel linear drive `[r, g, b]`, row-major from the top-left (`W × H`); `None` for
@@ -166,7 +165,7 @@ impl ScreenRadiance {
     }
 
     /// Primary `p`'s drive over the cells `[i0, i1] × [j0, j1]` (on the screen, not empty) when
-    /// it is one value there.
+    /// it is one value there (always, for uniform content: `uniform`).
     pub(crate) fn uniform_over(&self, range: [[i64; 2]; 2], p: usize) -> Option<f32> {
         (self.constant_along(range, 0, p) && self.constant_along(range, 1, p))
             .then(|| self.drive_at(range[0][0], range[1][0])[p])
@@ -326,6 +325,7 @@ fn load_image(
     }
     Ok(v)
 }
+
 /// Where a patterned drive changes between neighbouring cells: summed-area tables of the
 /// changes along the rows and down the columns (in any primary), so that whether a rectangle of
 /// cells is one value, one value per row or one value per column costs four lookups instead of

@@ -169,9 +169,17 @@ pub fn poisson(lambda: f64, seed: u64, index: u64) -> f64 {
     if lambda < 30.0 {
         poisson_small(lambda, seed, index)
     } else {
-        let x = lambda + lambda.sqrt() * normal(seed, index, draw::SHOT) + 0.5;
-        (x.max(0.0) as i64) as f64
+        poisson_normal(lambda, normal(seed, index, draw::SHOT))
     }
+}
+
+/// [`poisson`]'s normal approximation (means of 30 and above) on the standard normal `z`:
+/// `floor(λ + √λ·z + ½)`, at least 0, by truncation of the value's positive part (the same
+/// integer, without the libm call `floor` is on baseline x86-64).
+#[inline]
+fn poisson_normal(lambda: f64, z: f64) -> f64 {
+    let x = lambda + lambda.sqrt() * z + 0.5;
+    (x.max(0.0) as i64) as f64
 }
 
 /// [`poisson`] for `lambda < 30`: inversion of the cumulative distribution on one uniform
@@ -338,14 +346,15 @@ impl Adc {
         for l in lam.iter_mut() {
             *l += self.dark_e;
         }
-        // Shot noise: the normal approximation, `floor(x).max(0)` by truncation of
-        // `x.max(0)` (no libm call), then the inversion where the mean is below 30.
+        // Shot noise: the normal approximation over the row, then the inversion where the
+        // mean is below 30.
         let k = &mut row.k;
         k.clear();
-        k.extend(lam.iter().zip(&row.shot).map(|(&l, &z)| {
-            let x = l + l.sqrt() * z + 0.5;
-            (x.max(0.0) as i64) as f64
-        }));
+        k.extend(
+            lam.iter()
+                .zip(&row.shot)
+                .map(|(&l, &z)| poisson_normal(l, z)),
+        );
         for (i, (kv, &l)) in k.iter_mut().zip(lam.iter()).enumerate() {
             if l < 30.0 {
                 *kv = poisson_small(l, self.seed, index0 + i as u64);

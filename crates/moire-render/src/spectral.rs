@@ -1218,10 +1218,7 @@ impl<'a> Frame<'a> {
             let value = if i1 < i0 || j1 < j0 {
                 Some(0.0)
             } else {
-                match s.screen.drive() {
-                    None => Some(s.screen.uniform[p]),
-                    Some(_) => s.screen.uniform_over(range, p),
-                }
+                s.screen.uniform_over(range, p)
             };
             harmonics &= p_inside && value == Some(drive[p]);
             zero &= f[6 + p] > 0.0 && value == Some(0.0);
