@@ -1,12 +1,14 @@
 //! Elementary functions whose bits do not depend on the CPU or the C library: fdlibm's natural
-//! logarithm and a cosine of turns, each with an AVX2 copy that runs four values at once with
-//! the same operations in the same order per lane (no fused multiply–add), and the one CPU
-//! probe that chooses those copies.
+//! logarithm and the cosine and sine of turns, each with an AVX2 copy that runs four values at
+//! once with the same operations in the same order per lane (no fused multiply–add), and the
+//! one CPU probe that chooses those copies.
 //!
 //! The renderer's noise draws ([`crate::rng::normal`]) take a logarithm and a cosine per draw,
-//! tens of millions per photo, and the estimator's cluster search a logarithm per spectrum
-//! bin. The C library's functions are scalar, and their last bit is the library's choice; these
-//! are within about an ulp of them (tested), four times wider, and the same everywhere.
+//! tens of millions per photo; its pixel aperture rule near content edges takes ten phase
+//! factors per pixel ([`sin_cos_turns_in_place`]); the estimator's cluster search takes a
+//! logarithm per spectrum bin. The C library's functions are scalar, and their last bit is the
+//! library's choice; these are within about an ulp of them (tested), four times wider, and the
+//! same everywhere.
 
 /// Whether this CPU has AVX2 (the standard library caches the test): the one test behind
 /// every AVX2 copy of a kernel in the project, each of which gives the baseline build's bits.
@@ -70,12 +72,54 @@ pub fn ln_in_place(v: &mut [f64]) {
 /// than it for large `u` (no rounding of `2π·u`). The lanes of [`crate::rng::fill_normals`]
 /// run the same operations.
 pub fn cos_turns(u: f64) -> f64 {
+    let (n, s, c) = quarter_kernels(u);
+    quarter(n, s, c)
+}
+
+/// `(sin 2πu, cos 2πu)` by the reduction and kernels of [`cos_turns`] (the cosine is its
+/// bits), the sine combined by the quarter as `sin(nπ/2 + θ)`. [`sin_cos_turns_in_place`]
+/// computes the same values four at a time.
+pub fn sin_cos_turns(u: f64) -> (f64, f64) {
+    let (n, s, c) = quarter_kernels(u);
+    (quarter_sin(n, s, c), quarter(n, s, c))
+}
+
+/// [`sin_cos_turns`] of every `u[i]` into `sin[i]`, `cos[i]` (the shortest of the three
+/// lengths), four at a time where the CPU has AVX2 (the same bits).
+pub fn sin_cos_turns_in_place(u: &[f64], sin: &mut [f64], cos: &mut [f64]) {
+    let len = u.len().min(sin.len()).min(cos.len());
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2() {
+        #[allow(unsafe_code)]
+        // SAFETY: this CPU has AVX2 (checked just above); the three slices hold `len` values.
+        unsafe {
+            done = avx2::sin_cos_turns_in_place(&u[..len], &mut sin[..len], &mut cos[..len])
+        };
+    }
+    for i in done..len {
+        (sin[i], cos[i]) = sin_cos_turns(u[i]);
+    }
+}
+
+/// The reduction of [`cos_turns`]: `u` less its nearest integer, times 4, split into the
+/// nearest quarter turn `n` and the rest, and the sine and cosine kernels at `θ = rest·π/2`.
+#[inline(always)]
+fn quarter_kernels(u: f64) -> (f64, f64, f64) {
     let x = u - u.round_ties_even();
     let y = 4.0 * x;
     let n = y.round_ties_even();
     let theta = (y - n) * FRAC_PI_2;
-    let (s, c) = (kernel_sin(theta), kernel_cos(theta));
-    quarter(n, s, c)
+    (n, kernel_sin(theta), kernel_cos(theta))
+}
+
+/// `sin(nπ/2 + θ)` from `s = sin θ`, `c = cos θ`, `n ∈ {−2, …, 2}`: `a·s + b·c` with
+/// `a = 1 − |n|` and `b = n·(1 − |a|)`, exact as in [`quarter`].
+#[inline(always)]
+fn quarter_sin(n: f64, s: f64, c: f64) -> f64 {
+    let a = 1.0 - n.abs();
+    let b = n * (1.0 - a.abs());
+    a * s + b * c
 }
 
 /// `cos(nπ/2 + θ)` from `s = sin θ`, `c = cos θ`, `n ∈ {−2, …, 2}`: `a·c + b·s` with
@@ -249,6 +293,51 @@ pub(crate) mod avx2 {
     #[inline]
     #[target_feature(enable = "avx2")]
     pub(crate) fn cos_turns(u: __m256d) -> __m256d {
+        let (n, sn, cs) = quarter_kernels(u);
+        let (a, b) = quarter_factors(n);
+        _mm256_add_pd(
+            _mm256_mul_pd(a, cs),
+            _mm256_mul_pd(_mm256_xor_pd(b, _mm256_set1_pd(-0.0)), sn),
+        )
+    }
+
+    /// [`super::sin_cos_turns`] of four values.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn sin_cos_turns(u: __m256d) -> (__m256d, __m256d) {
+        let (add, mul) = (_mm256_add_pd, _mm256_mul_pd);
+        let (n, sn, cs) = quarter_kernels(u);
+        let (a, b) = quarter_factors(n);
+        let neg_b = _mm256_xor_pd(b, _mm256_set1_pd(-0.0));
+        (add(mul(a, sn), mul(b, cs)), add(mul(a, cs), mul(neg_b, sn)))
+    }
+
+    /// [`super::sin_cos_turns_in_place`] over whole groups of four; returns how many it did.
+    ///
+    /// # Safety
+    /// The CPU has AVX2; the three slices have the same length.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn sin_cos_turns_in_place(
+        u: &[f64],
+        sin: &mut [f64],
+        cos: &mut [f64],
+    ) -> usize {
+        let n4 = u.len() - u.len() % LANES;
+        for i in (0..n4).step_by(LANES) {
+            // SAFETY: `i + LANES <= n4 <= u.len()`, and the outputs are as long.
+            unsafe {
+                let (sv, cv) = sin_cos_turns(_mm256_loadu_pd(u.as_ptr().add(i)));
+                _mm256_storeu_pd(sin.as_mut_ptr().add(i), sv);
+                _mm256_storeu_pd(cos.as_mut_ptr().add(i), cv);
+            }
+        }
+        n4
+    }
+
+    /// [`super::quarter_kernels`] per lane: the quarter `n` and the two kernels.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn quarter_kernels(u: __m256d) -> (__m256d, __m256d, __m256d) {
         let c = _mm256_set1_pd;
         let (add, mul, sub) = (_mm256_add_pd, _mm256_mul_pd, _mm256_sub_pd);
         const NEAREST: i32 = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
@@ -266,13 +355,18 @@ pub(crate) mod avx2 {
         let hz = mul(c(0.5), z);
         let w = sub(c(1.0), hz);
         let cs = add(w, add(sub(sub(c(1.0), w), hz), mul(z, r)));
-        // quarter
-        let a = sub(c(1.0), _mm256_andnot_pd(c(-0.0), n));
-        let b = mul(
-            _mm256_xor_pd(n, c(-0.0)),
-            sub(c(1.0), _mm256_andnot_pd(c(-0.0), a)),
-        );
-        add(mul(a, cs), mul(b, sn))
+        (n, sn, cs)
+    }
+
+    /// The quarter's factors `a = 1 − |n|` and `b = n·(1 − |a|)` per lane (the cosine takes
+    /// `−b`, the sine `b`; see [`super::quarter`], [`super::quarter_sin`]).
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn quarter_factors(n: __m256d) -> (__m256d, __m256d) {
+        let c = _mm256_set1_pd;
+        let a = _mm256_sub_pd(c(1.0), _mm256_andnot_pd(c(-0.0), n));
+        let b = _mm256_mul_pd(n, _mm256_sub_pd(c(1.0), _mm256_andnot_pd(c(-0.0), a)));
+        (a, b)
     }
 
     /// [`super::horner`] per lane.
@@ -415,6 +509,59 @@ mod tests {
                     assert_eq!(o.to_bits(), cos_turns(u).to_bits(), "cos_turns({u:e})");
                 }
             }
+        }
+    }
+
+    #[test]
+    fn sin_cos_turns_is_the_sine_and_cosine_of_whole_turns_on_both_paths() {
+        // Exact at the quarter turns, odd and even, the cosine that of `cos_turns`.
+        for (u, sn, cs) in [
+            (0.0f64, 0.0, 1.0),
+            (0.25, 1.0, 0.0),
+            (0.5, 0.0, -1.0),
+            (0.75, -1.0, 0.0),
+            (-0.25, -1.0, 0.0),
+        ] {
+            let (a, b) = sin_cos_turns(u);
+            assert!(a == sn && b == cs, "sin_cos_turns({u}) = ({a}, {b})");
+        }
+        let mut u: Vec<f64> = (0..40_000u64)
+            .map(|i| 8.0 * uniform(12, i, 0) - 4.0)
+            .collect();
+        u.extend([
+            0.125,
+            0.375,
+            0.625,
+            0.875,
+            1e-300,
+            -0.3,
+            7.75,
+            1e6 + 0.1,
+            2f64.powi(-60),
+        ]);
+        let (mut sin, mut cos) = (vec![0.0; u.len()], vec![0.0; u.len()]);
+        sin_cos_turns_in_place(&u, &mut sin, &mut cos);
+        for ((&x, &a), &b) in u.iter().zip(&sin).zip(&cos) {
+            let (sa, ca) = sin_cos_turns(x);
+            assert_eq!(
+                (a.to_bits(), b.to_bits()),
+                (sa.to_bits(), ca.to_bits()),
+                "{x:e}"
+            );
+            assert_eq!(ca.to_bits(), cos_turns(x).to_bits(), "{x:e}");
+            assert_eq!(
+                sa.to_bits(),
+                (-sin_cos_turns(-x).0).to_bits(),
+                "odd at {x:e}"
+            );
+            // Against libm in radians, as for the cosine: the rounding of its argument 2πu
+            // (half an ulp of the product, and 2π's own rounding times u) moves both.
+            let arg = std::f64::consts::TAU * x;
+            let (rs, rc) = arg.sin_cos();
+            let half_ulp = 0.5 * (f64::from_bits(arg.abs().to_bits() + 1) - arg.abs());
+            let tol = half_ulp + 2.5e-16 * x.abs() + 2.0 * f64::EPSILON;
+            assert!((a - rs).abs() <= tol, "sin({x:e}) {a:e} vs {rs:e}");
+            assert!((b - rc).abs() <= tol, "cos({x:e}) {b:e} vs {rc:e}");
         }
     }
 }

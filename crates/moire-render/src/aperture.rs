@@ -81,21 +81,28 @@ impl Setup {
         y: f64,
         erf_only: bool,
     ) -> Option<([f64; 3], f64)> {
-        let fp = self.proj.footprint(x, y)?;
-        let t = self.screen.pitch_mm;
-        let jm = fp.jacobian_mm_per_px;
+        let f = footprint_values(self, x, y)?;
+        Some(self.primaries_of::<E>(h, &f, erf_only))
+    }
+
+    /// The aperture rule of each primary at a pixel whose footprint is `f`
+    /// ([`footprint_values`]: cell coordinates, Jacobian in cells/px, σ per primary in px,
+    /// relative illumination), and the relative illumination.
+    pub(crate) fn primaries_of<E: Erf>(
+        &self,
+        h: &Harmonics,
+        f: &[f64; 10],
+        erf_only: bool,
+    ) -> ([f64; 3], f64) {
         // Cell coordinates run along +X and −Y.
-        let jq = [
-            [jm[(0, 0)] / t, jm[(0, 1)] / t],
-            [-jm[(1, 0)] / t, -jm[(1, 1)] / t],
-        ];
-        let q0 = self.screen.to_cell(fp.point_mm[0], fp.point_mm[1]);
+        let jq = [[f[2], f[3]], [f[4], f[5]]];
+        let q0 = [f[0], f[1]];
         let a = self.aperture_px;
         let mut phases = None;
         let mut out = [0.0; 3];
         for (p, value) in out.iter_mut().enumerate() {
             let rect = self.screen.rects[p];
-            let sigma = self.optics.sigma_px(p, fp.depth_mm, [x as f64, y as f64]);
+            let sigma = f[6 + p];
             let acc = if sigma > 0.0 {
                 // PSF covariance pulled back to the screen: σ² J Jᵀ (cells²); its diagonal.
                 let sx = sigma * blur_norm(jq[0][0], jq[0][1]);
@@ -111,7 +118,7 @@ impl Setup {
             };
             *value = acc / rect.area();
         }
-        Some((out, self.optics.relative_illumination(fp.cos_field)))
+        (out, f[9])
     }
 
     /// `Σ_nodes w_u w_v · (blurred raster of primary p)(q(u, v))`, the aperture rule with a PSF.
@@ -268,8 +275,10 @@ impl Setup {
         // the profile is its most common value `base` over every cell (that axis's Fourier
         // series) plus the differences from it, so the erf steps run over the cells that
         // differ only (near a content edge, the cells on its far side).
+        // A base of 0 (the dark side of an edge) needs no series: the plain sum skips the
+        // cells of value 0 itself.
         let base = if E::USES_PERIODIC && inside[va] {
-            fourier_terms(s[va]).zip(pr.mode())
+            fourier_terms(s[va]).zip(pr.mode().filter(|&b| b != 0.0))
         } else {
             None
         };
@@ -340,21 +349,37 @@ impl Setup {
         acc
     }
 
-    /// The per-pixel phase factors shared by every primary of the Fourier path.
+    /// The per-pixel phase factors shared by every primary of the Fourier path: the 2 + 4·⌈n/2⌉
+    /// angles (turns) in one call of the lanes' sine and cosine.
     fn node_phases(&self, q0: [f64; 2], jq: [[f64; 2]; 2]) -> NodePhases {
         let n = self.nodes.len();
+        let half = n.div_ceil(2);
         let a = self.aperture_px;
+        let mut turns = [0.0f64; 2 + 4 * MAX_NODES.div_ceil(2)];
+        turns[..2].copy_from_slice(&q0);
+        for u in 0..half {
+            let t = a * self.nodes[u].0;
+            for (ax, row) in jq.iter().enumerate() {
+                turns[2 + 4 * u + 2 * ax] = row[0] * t;
+                turns[3 + 4 * u + 2 * ax] = row[1] * t;
+            }
+        }
+        let m = 2 + 4 * half;
+        let (mut sin, mut cos) = (
+            [0.0f64; 2 + 4 * MAX_NODES.div_ceil(2)],
+            [0.0f64; 2 + 4 * MAX_NODES.div_ceil(2)],
+        );
+        moire_model::math::sin_cos_turns_in_place(&turns[..m], &mut sin[..m], &mut cos[..m]);
+        let cis = |i: usize| [cos[i], sin[i]];
         let mut ph = NodePhases {
-            z: [cis_turns(q0[0]), cis_turns(q0[1])],
+            z: [cis(0), cis(1)],
             a: [[[0.0; 2]; MAX_NODES]; 2],
             b: [[[0.0; 2]; MAX_NODES]; 2],
         };
         // The nodes are symmetric about 0: the mirrored node's factor is the conjugate.
-        for u in 0..n.div_ceil(2) {
-            let t = a * self.nodes[u].0;
-            for (ax, row) in jq.iter().enumerate() {
-                let fa = cis_turns(row[0] * t);
-                let fb = cis_turns(row[1] * t);
+        for u in 0..half {
+            for ax in 0..2 {
+                let (fa, fb) = (cis(2 + 4 * u + 2 * ax), cis(3 + 4 * u + 2 * ax));
                 ph.a[ax][u] = fa;
                 ph.b[ax][u] = fb;
                 ph.a[ax][n - 1 - u] = [fa[0], -fa[1]];
@@ -553,10 +578,52 @@ impl Setup {
         time_nodes: Option<&[(f64, f64)]>,
     ) -> Option<f32> {
         let (prim, ri) = self.primaries_with::<E>(harmonics, x, y, false, time_nodes)?;
+        Some(self.electrons_of(x, y, prim, ri))
+    }
+
+    /// [`Setup::pixel_electrons_with`] of a still camera from the pixel's footprint `f`
+    /// ([`footprint_values`]), e.g. a tile's interpolated one.
+    pub(crate) fn pixel_electrons_of<E: Erf>(
+        &self,
+        harmonics: &Harmonics,
+        x: u32,
+        y: u32,
+        f: &[f64; 10],
+    ) -> f32 {
+        let (prim, ri) = self.primaries_of::<E>(harmonics, f, false);
+        self.electrons_of(x, y, prim, ri)
+    }
+
+    /// The photo-electrons of pixel `(x, y)` from its primaries' filtered radiance and its
+    /// relative illumination: through its filter's crosstalk row.
+    fn electrons_of(&self, x: u32, y: u32, prim: [f64; 3], ri: f64) -> f32 {
         let m = self.crosstalk[self.color_at(x, y)];
         let s = m[0] * prim[0] + m[1] * prim[1] + m[2] * prim[2];
-        Some((self.electrons_per_unit * ri * s) as f32)
+        (self.electrons_per_unit * ri * s) as f32
     }
+}
+
+/// Footprint data of full-image pixel position `(x, y)` (may be fractional): cell coordinates
+/// q, Jacobian `[j00, j01, j10, j11]` (cells/px), σ per primary (px), relative illumination —
+/// the inputs of [`Setup::primaries_at`]'s aperture rule. Every backend and the tile
+/// classifier take them from here.
+pub fn footprint_values(setup: &Setup, x: f64, y: f64) -> Option<[f64; 10]> {
+    let fp = setup.proj.footprint(x, y)?;
+    let t = setup.screen.pitch_mm;
+    let jm = fp.jacobian_mm_per_px;
+    let q = setup.screen.to_cell(fp.point_mm[0], fp.point_mm[1]);
+    Some([
+        q[0],
+        q[1],
+        jm[(0, 0)] / t,
+        jm[(0, 1)] / t,
+        -jm[(1, 0)] / t,
+        -jm[(1, 1)] / t,
+        setup.optics.sigma_px(0, fp.depth_mm, [x, y]),
+        setup.optics.sigma_px(1, fp.depth_mm, [x, y]),
+        setup.optics.sigma_px(2, fp.depth_mm, [x, y]),
+        setup.optics.relative_illumination(fp.cos_field),
+    ])
 }
 
 /// Gauss–Legendre nodes and weights on `[−½, ½]`, weights summing to 1 (Golub–Welsch).
@@ -702,12 +769,11 @@ impl Setup {
     }
 }
 
-/// `e^{2πi x}` as `[cos, sin]`, reduced to one turn first (by the nearest integer, ties away
-/// from zero; without the libm call `f64::round` is on baseline x86-64).
+/// `e^{2πi x}` as `[cos, sin]` ([`moire_model::math::sin_cos_turns`]: reduced in turns, exactly,
+/// the same bits on every CPU as the lanes of [`Setup::node_phases`]).
 #[inline]
 pub(crate) fn cis_turns(x: f64) -> [f64; 2] {
-    let n = (floor_i64(x.abs() + 0.5) as f64).copysign(x);
-    let (s, c) = (std::f64::consts::TAU * (x - n)).sin_cos();
+    let (s, c) = moire_model::math::sin_cos_turns(x);
     [c, s]
 }
 
@@ -868,9 +934,9 @@ impl Erf for ExactErf {
     }
 }
 
-/// Abramowitz & Stegun 7.1.28 (|error| ≤ 3·10⁻⁷, [`erf_lane`]): several times cheaper than
-/// libm's and free of an exponential, for the fast backend's screen-border pixels (the GPU
-/// kernel, in f32, takes 7.1.26).
+/// Abramowitz & Stegun 7.1.28 in `f32` (|error| ≤ 4·10⁻⁷, [`erf_lane`]): several times
+/// cheaper than libm's and free of an exponential, for the fast backend's screen-border and
+/// content-edge pixels (the GPU kernel, in f32, takes 7.1.26).
 pub(crate) struct FastErf;
 
 impl Erf for FastErf {
@@ -1029,11 +1095,15 @@ fn raster_sum_lanes(
         (first[ax], count[ax]) = (u0 as i64, n);
         for (ci, row) in steps[ax].iter_mut().take(n).enumerate() {
             let c = u0 + ci as f64;
+            let (mut a, mut b) = ([0.0f64; BLOCK], [0.0f64; BLOCK]);
             for l in 0..BLOCK {
-                let a = (c + hi[ax] - tl[l]) * k;
-                let b = (c + lo[ax] - tl[l]) * k;
+                a[l] = (c + hi[ax] - tl[l]) * k;
+                b[l] = (c + lo[ax] - tl[l]) * k;
+            }
+            let e = erf_diff_block(&a, &b);
+            for l in 0..BLOCK {
                 let w = if c >= from[l] && c <= to[l] { 0.5 } else { 0.0 };
-                row[l] = w * (erf_lane(a) - erf_lane(b));
+                row[l] = w * e[l];
             }
         }
     }
@@ -1217,15 +1287,19 @@ fn masked_steps(
     while c <= last {
         let d = cell(c as i64);
         if d != 0.0 {
+            let (mut a, mut b) = ([0.0f64; BLOCK], [0.0f64; BLOCK]);
             for l in 0..BLOCK {
-                let a = (c + hi - tl[l]) * k;
-                let b = (c + lo - tl[l]) * k;
+                a[l] = (c + hi - tl[l]) * k;
+                b[l] = (c + lo - tl[l]) * k;
+            }
+            let e = erf_diff_block(&a, &b);
+            for l in 0..BLOCK {
                 let w = if c >= from[l] && c <= to[l] {
                     weight[l] * d
                 } else {
                     0.0
                 };
-                acc[l] += w * (erf_lane(a) - erf_lane(b));
+                acc[l] += w * e[l];
             }
         }
         c += 1.0;
@@ -1233,20 +1307,49 @@ fn masked_steps(
 }
 
 /// [`FastErf::erf`] without branches: Abramowitz & Stegun 7.1.28,
-/// `1 − (1 + a₁z + … + a₆z⁶)^−16` (|error| ≤ 3·10⁻⁷), odd by `copysign`: a polynomial, a
-/// division and four squarings, with no exponential, so a loop over lanes vectorises.
+/// `1 − (1 + a₁z + … + a₆z⁶)^−16` (|error| ≤ 3·10⁻⁷; ≤ 4·10⁻⁷ with the rounding of `f32`,
+/// tested), odd by `copysign`: a polynomial, four steps and a division, with no exponential,
+/// so a loop over lanes vectorises. The argument is taken in `f64` (a cell's distance to the
+/// point keeps its precision) and the formula runs in `f32`, whose lanes are twice as many.
+/// With `p = 1 + ε` the 16th power's excess `u = p¹⁶ − 1` comes from four steps
+/// `u ← u(2 + u)` and `erf = u / (1 + u)`: in `1 − 1/p¹⁶` the rounding of `p` would be
+/// multiplied by 16 (≈ 2·10⁻⁶ near 0 in `f32`). `|x|` is clamped to 6, where `erf` is 1 in
+/// `f32` and `p¹⁶` is far below overflow.
 #[inline(always)]
 fn erf_lane(x: f64) -> f64 {
+    erf_f32(x as f32) as f64
+}
+
+/// The `f32` formula of [`erf_lane`].
+#[inline(always)]
+fn erf_f32(x: f32) -> f32 {
     let z = x.abs();
-    let p = 1.0
-        + z * (0.070_523_078_4
-            + z * (0.042_282_012_3
-                + z * (0.009_270_527_2
+    let z = if z < 6.0 { z } else { 6.0 };
+    let mut u = z
+        * (0.070_523_08
+            + z * (0.042_282_01
+                + z * (0.009_270_527
                     + z * (0.000_152_014_3 + z * (0.000_276_567_2 + z * 0.000_043_063_8)))));
-    let p2 = p * p;
-    let p4 = p2 * p2;
-    let p8 = p4 * p4;
-    (1.0 - 1.0 / (p8 * p8)).copysign(x)
+    for _ in 0..4 {
+        u *= 2.0 + u;
+    }
+    (u / (1.0 + u)).copysign(x)
+}
+
+/// `erf_lane(a[l]) − erf_lane(b[l])` of a block's lanes, the erfs as one loop of `2·BLOCK`
+/// `f32` values, which the compiler vectorises 8 wide (a loop that converts lane by lane
+/// stays 4 wide).
+#[inline(always)]
+fn erf_diff_block(a: &[f64; BLOCK], b: &[f64; BLOCK]) -> [f64; BLOCK] {
+    let mut x = [0.0f32; 2 * BLOCK];
+    for l in 0..BLOCK {
+        x[l] = a[l] as f32;
+        x[BLOCK + l] = b[l] as f32;
+    }
+    for v in x.iter_mut() {
+        *v = erf_f32(*v);
+    }
+    std::array::from_fn(|l| x[l] as f64 - x[BLOCK + l] as f64)
 }
 
 /// `x.floor() as i64` (saturating, NaN → 0, as the cast), without the libm call `floor` is on
@@ -1411,8 +1514,9 @@ pub fn clip_area(quad: &[[f64; 2]; 4], x0: f64, y0: f64, x1: f64, y1: f64) -> f6
 mod tests {
     use super::*;
 
-    /// The fast erf is within A&S 7.1.28's 3e-7 of libm's over and beyond the erf steps'
-    /// range (and odd, and ±1 far out), and `floor_i64` is `floor`.
+    /// The fast erf is within 4e-7 of libm's (A&S 7.1.28's 3e-7 and the rounding of its `f32`
+    /// evaluation) over and beyond the erf steps' range (and odd, and ±1 far out), and
+    /// `floor_i64` is `floor`.
     #[test]
     fn fast_erf_and_floor_match_libm() {
         let mut worst: f64 = 0.0;
@@ -1421,7 +1525,7 @@ mod tests {
             worst = worst.max((FastErf::erf(x) - libm::erf(x)).abs());
             assert_eq!(FastErf::erf(-x), -FastErf::erf(x), "{x}");
         }
-        assert!(worst <= 3e-7, "{worst:.2e}");
+        assert!(worst <= 4e-7, "{worst:.2e}");
         for x in [30.0, 1e3, 1e200, f64::INFINITY] {
             assert_eq!(FastErf::erf(x), 1.0, "{x}");
         }

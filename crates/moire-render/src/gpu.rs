@@ -32,7 +32,7 @@ use std::collections::HashMap;
 use std::sync::Mutex;
 use std::time::Instant;
 
-use crate::aperture::{FOURIER_K_MAX, Harmonics};
+use crate::aperture::{FOURIER_K_MAX, Harmonics, footprint_values};
 use crate::errors::RenderError;
 use crate::sensor::Setup;
 
@@ -717,28 +717,6 @@ fn params(setup: &Setup, row0: u32, rows: u32, tiles_x: u32) -> Params {
         .rot
         .map(|r| [f(r[0][0]), f(r[0][1]), f(r[1][0]), f(r[1][1])]);
     p
-}
-
-/// Footprint data of full-image pixel position `(x, y)` (may be fractional): cell coordinates
-/// q, Jacobian `[j00, j01, j10, j11]` (cells/px), σ per primary (px), relative illumination —
-/// exactly as [`Setup::primaries_at`] computes them.
-pub fn footprint_values(setup: &Setup, x: f64, y: f64) -> Option<[f64; 10]> {
-    let fp = setup.proj.footprint(x, y)?;
-    let t = setup.screen.pitch_mm;
-    let jm = fp.jacobian_mm_per_px;
-    let q = setup.screen.to_cell(fp.point_mm[0], fp.point_mm[1]);
-    Some([
-        q[0],
-        q[1],
-        jm[(0, 0)] / t,
-        jm[(0, 1)] / t,
-        -jm[(1, 0)] / t,
-        -jm[(1, 1)] / t,
-        setup.optics.sigma_px(0, fp.depth_mm, [x, y]),
-        setup.optics.sigma_px(1, fp.depth_mm, [x, y]),
-        setup.optics.sigma_px(2, fp.depth_mm, [x, y]),
-        setup.optics.relative_illumination(fp.cos_field),
-    ])
 }
 
 /// Node spacing of a tile `n` pixels wide: nodes at 0, m, 2m (pixel offsets in the tile).

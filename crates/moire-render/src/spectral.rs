@@ -252,7 +252,7 @@ impl Model {
         }
     }
 
-    /// Sets the model from a node's footprint values ([`crate::gpu::footprint_values`]) with
+    /// Sets the model from a node's footprint values ([`crate::aperture::footprint_values`]) with
     /// `k[p][ax]` harmonics.
     fn set(&mut self, frame: &Frame<'_>, node: &[f64; 10], k: &[[usize; 2]; 3], affine: bool) {
         let s = frame.setup;
@@ -675,7 +675,7 @@ impl<'a> Frame<'a> {
             (y0 + row0) as f64 + (nh as f64 - 1.0) / 2.0,
         );
         let [mx, my] = s.mid_exposure_px(cx, cy);
-        let Some(f) = crate::gpu::footprint_values(s, mx, my) else {
+        let Some(f) = crate::aperture::footprint_values(s, mx, my) else {
             return false;
         };
         let res = s.screen.resolution_px.map(f64::from);
@@ -1136,6 +1136,14 @@ impl<'a> Frame<'a> {
                     }
                     match self.pixel_path(&f, &sc.drive) {
                         PixelPath::Harmonics => count[0] += 1,
+                        PixelPath::Reference if s.motion.is_none() => {
+                            // The interpolated footprint the harmonic pixels take as well.
+                            count[1] += 1;
+                            let (gx, gy) = (x0 + px + u, y0 + row0 + v);
+                            rows[(v * w + px + u) as usize] =
+                                s.pixel_electrons_of::<FastErf>(&self.harmonics, gx, gy, &f);
+                            continue;
+                        }
                         PixelPath::Reference => {
                             count[1] += 1;
                             self.reference_pixel(px + u, row0 + v, rows)?;

@@ -165,9 +165,12 @@ fn raster_contrast_falls_by_the_motion_otf() {
     ];
     let (still_setup, still) = electrons(&scene(&text, &base));
     let [x0, y0, w, h] = still_setup.window_px;
-    let centre =
-        moire_render::gpu::footprint_values(&still_setup, (x0 + w / 2) as f64, (y0 + h / 2) as f64)
-            .expect("centre sees the screen");
+    let centre = moire_render::aperture::footprint_values(
+        &still_setup,
+        (x0 + w / 2) as f64,
+        (y0 + h / 2) as f64,
+    )
+    .expect("centre sees the screen");
     // The fundamental along the cell X axis: d(q_x)/d(x, y), cycles/px.
     let f = [centre[2], centre[3]];
     eprintln!(
