@@ -109,7 +109,9 @@ pub struct PoseEstimate {
     /// Pitch of the optical axis (moire_model::Pose convention), degrees.
     pub pitch_deg: f64,
     /// Standard error of `distance_mm`, mm. Full mode: the least-squares error of the fit
-    /// (residual scatter through the Jacobian). Paper mode: the centre's Cramér–Rao-style
+    /// (residual scatter through the Jacobian; [`diagnostics::FullReport::sigma`]) times
+    /// [`EstimateOptions::full_sigma_scale`], the factor measured across the 28 pairs for the
+    /// ROI features' correlated errors. Paper mode: the centre's Cramér–Rao-style
     /// floor combined with the perspective error of the centre part on a tilted screen,
     /// `d·(tan θ·tan φ)²` (θ the centre's tilt, φ the centre part's half-angle).
     pub sigma_distance_mm: f64,
@@ -311,7 +313,7 @@ fn run(
             let sigma = report.sigma[0];
             full::check_sigma(sigma, pose.distance_mm, options)?;
             diag.full = Some(report);
-            (pose, sigma)
+            (pose, options.full_sigma_scale * sigma)
         }
     };
     let position_mm: [f64; 3] = pose.camera_position_rel_mm().into();

@@ -190,11 +190,23 @@ pub struct EstimateOptions {
     /// poses had it fitting by 33–56° and leading by 8–54°).
     pub side_mirror_margin_deg: f64,
     /// Full mode: largest distance σ of the field fit, as a fraction of the distance
-    /// ([`EstimateError::Unpinned`]; 10⁻³: the mode answers to 1 % and its σ is optimistic
-    /// by ≈ 2.7×, so a σ above 0.1 % leaves that 1 % under 4 calibrated σ; over the 28-pair
+    /// ([`EstimateError::Unpinned`]; 10⁻³ of the fit's least-squares σ, before
+    /// [`Self::full_sigma_scale`]: the mode answers to 1 %, and a σ above 0.1 % leaves that
+    /// 1 % under 7 calibrated σ; over the 28-pair
     /// range run all 2940 accurate full-mode answers had σ ≤ 0.088 % of their distance, 99 %
     /// ≤ 0.047 %, while 12 of its 41 wrong poses were above 0.1 %).
     pub full_max_sigma_frac: f64,
+    /// Full mode: the factor from the field fit's least-squares distance σ to the reported
+    /// [`crate::PoseEstimate::sigma_distance_mm`] (1.5). The least-squares σ treats every ROI
+    /// feature as an independent measurement, but what the fit leaves is mostly model misfit
+    /// that varies smoothly across the ROI grid, so its errors are correlated and the σ is too
+    /// small: the median of |distance error| / σ was 1.07 over the 2 900 accurate in-band
+    /// answers of the 28-pair range run and 1.00 over 167 of a fresh 28-pair bench run
+    /// (seed 6161), where an honest σ of a normal error gives 0.67. ×1.5 brings both to
+    /// 0.67–0.71 and every screen of the bench run into 0.56–0.72; on a seed it was not chosen
+    /// on (7272, 151 answers) the scaled σ gives 0.61, every screen 0.58–0.65.
+    /// [`Self::full_max_sigma_frac`] applies to the unscaled σ.
+    pub full_sigma_scale: f64,
     /// Paper mode: largest mean angle between the camera axes of the centre pose and of the
     /// pose fitted to the centre part's and the four POIs' moiré ([`EstimateError::PoiPosture`]),
     /// degrees (3°: the posture bound of a wrong pose. On the range-run photos whose centre
@@ -286,6 +298,7 @@ impl Default for EstimateOptions {
             side_mirror_margin_deg: 5.0,
             max_poi_posture_deg: 3.0,
             full_max_sigma_frac: 1e-3,
+            full_sigma_scale: 1.5,
             side_phase_min_sin: 0.3,
             side_phase_max_error_deg: 60.0,
             side_phase_margin_deg: 35.0,
@@ -451,6 +464,9 @@ impl EstimateOptions {
         if self.full_max_sigma_frac.is_nan() || self.full_max_sigma_frac <= 0.0 {
             return bad("full_max_sigma_frac", "must be > 0 (infinity: off)");
         }
+        if !(self.full_sigma_scale.is_finite() && self.full_sigma_scale > 0.0) {
+            return bad("full_sigma_scale", "must be a finite number > 0");
+        }
         if !(self.side_phase_min_sin >= 0.0 && self.side_phase_min_sin < 1.0) {
             return bad("side_phase_min_sin", "must be in [0, 1)");
         }
@@ -524,5 +540,22 @@ mod tests {
             }
         );
         assert!(EstimateOptions::from_names("paper", "middle", false).is_err());
+    }
+
+    #[test]
+    fn a_sigma_scale_must_be_a_positive_number() {
+        for bad in [0.0, -1.5, f64::NAN, f64::INFINITY] {
+            let o = EstimateOptions {
+                full_sigma_scale: bad,
+                ..Default::default()
+            };
+            match o.validate() {
+                Err(EstimateError::InvalidOption { option, .. }) => {
+                    assert_eq!(option, "full_sigma_scale", "{bad}")
+                }
+                other => panic!("{bad}: {other:?}"),
+            }
+        }
+        assert!(EstimateOptions::default().validate().is_ok());
     }
 }

@@ -177,6 +177,9 @@ fn full_mode_recovers_tilts() {
         + (est.position_mm[2] - tp.z).powi(2))
     .sqrt();
     assert!(e < 4.0, "position error {e}");
+    // The reported σ is the fit's least-squares σ times the calibration factor.
+    assert_eq!(est.sigma_distance_mm, opts.full_sigma_scale * f.sigma[0]);
+    assert!(est.sigma_distance_mm > f.sigma[0]);
     // Serialises.
     assert!(serde_json::to_string(&est).is_ok());
 }
