@@ -113,23 +113,28 @@ fn quarter_kernels(u: f64) -> (f64, f64, f64) {
     (n, kernel_sin(theta), kernel_cos(theta))
 }
 
-/// `sin(nπ/2 + θ)` from `s = sin θ`, `c = cos θ`, `n ∈ {−2, …, 2}`: `a·s + b·c` with
-/// `a = 1 − |n|` and `b = n·(1 − |a|)`, exact as in [`quarter`].
+/// The quarter turn's factors for `n ∈ {−2, …, 2}`: `a = 1 − |n|` and `b = n·(1 − |a|)`, one of
+/// them 0 and the other ±1, so that [`quarter`] and [`quarter_sin`] are exact and need no
+/// branch.
+#[inline(always)]
+fn quarter_factors(n: f64) -> (f64, f64) {
+    let a = 1.0 - n.abs();
+    (a, n * (1.0 - a.abs()))
+}
+
+/// `sin(nπ/2 + θ)` from `s = sin θ`, `c = cos θ`: `a·s + b·c` ([`quarter_factors`]).
 #[inline(always)]
 fn quarter_sin(n: f64, s: f64, c: f64) -> f64 {
-    let a = 1.0 - n.abs();
-    let b = n * (1.0 - a.abs());
+    let (a, b) = quarter_factors(n);
     a * s + b * c
 }
 
-/// `cos(nπ/2 + θ)` from `s = sin θ`, `c = cos θ`, `n ∈ {−2, …, 2}`: `a·c + b·s` with
-/// `a = 1 − |n|` and `b = −n·(1 − |a|)`, one of the two products exactly zero and the other
-/// `±c` or `±s`, so the sum is exact and needs no branch.
+/// `cos(nπ/2 + θ)` from `s = sin θ`, `c = cos θ`: `a·c − b·s` ([`quarter_factors`]), one of
+/// the two products exactly zero and the other `±c` or `±s`, so the sum is exact.
 #[inline(always)]
 fn quarter(n: f64, s: f64, c: f64) -> f64 {
-    let a = 1.0 - n.abs();
-    let b = -n * (1.0 - a.abs());
-    a * c + b * s
+    let (a, b) = quarter_factors(n);
+    a * c + (-b) * s
 }
 
 /// `c₀ + z·(c₁ + z·(c₂ + …))`.
@@ -295,21 +300,25 @@ pub(crate) mod avx2 {
     pub(crate) fn cos_turns(u: __m256d) -> __m256d {
         let (n, sn, cs) = quarter_kernels(u);
         let (a, b) = quarter_factors(n);
-        _mm256_add_pd(
-            _mm256_mul_pd(a, cs),
-            _mm256_mul_pd(_mm256_xor_pd(b, _mm256_set1_pd(-0.0)), sn),
-        )
+        quarter(a, b, sn, cs)
     }
 
     /// [`super::sin_cos_turns`] of four values.
     #[inline]
     #[target_feature(enable = "avx2")]
     fn sin_cos_turns(u: __m256d) -> (__m256d, __m256d) {
-        let (add, mul) = (_mm256_add_pd, _mm256_mul_pd);
         let (n, sn, cs) = quarter_kernels(u);
         let (a, b) = quarter_factors(n);
+        let sin = _mm256_add_pd(_mm256_mul_pd(a, sn), _mm256_mul_pd(b, cs));
+        (sin, quarter(a, b, sn, cs))
+    }
+
+    /// [`super::quarter`] per lane from the factors `a`, `b`: `a·c + (−b)·s`.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn quarter(a: __m256d, b: __m256d, sn: __m256d, cs: __m256d) -> __m256d {
         let neg_b = _mm256_xor_pd(b, _mm256_set1_pd(-0.0));
-        (add(mul(a, sn), mul(b, cs)), add(mul(a, cs), mul(neg_b, sn)))
+        _mm256_add_pd(_mm256_mul_pd(a, cs), _mm256_mul_pd(neg_b, sn))
     }
 
     /// [`super::sin_cos_turns_in_place`] over whole groups of four; returns how many it did.
@@ -358,8 +367,7 @@ pub(crate) mod avx2 {
         (n, sn, cs)
     }
 
-    /// The quarter's factors `a = 1 − |n|` and `b = n·(1 − |a|)` per lane (the cosine takes
-    /// `−b`, the sine `b`; see [`super::quarter`], [`super::quarter_sin`]).
+    /// [`super::quarter_factors`] per lane.
     #[inline]
     #[target_feature(enable = "avx2")]
     fn quarter_factors(n: __m256d) -> (__m256d, __m256d) {

@@ -170,33 +170,22 @@ impl Setup {
         if d == 0.0 {
             return 0.0;
         }
-        // Per axis: the Gaussian-damped harmonic amplitudes, or None for the erf steps.
-        // (An axis clamped to the screen gets its series too when the erf sums can use the
-        // unclamped sum: `Erf::USES_PERIODIC`.)
-        let mut coef = [[0.0f64; FOURIER_K_MAX + 1]; 2];
-        let mut terms = [None; 2];
-        for ax in 0..2 {
+        // Per axis: its Fourier series, or None for the erf steps. (An axis clamped to the
+        // screen gets its series too when the erf sums can use the unclamped sum:
+        // `Erf::USES_PERIODIC`.)
+        let terms = [0, 1].map(|ax| {
             if inside[ax] || E::USES_PERIODIC {
-                terms[ax] = fourier_terms(s[ax]);
-                if let Some(k) = terms[ax] {
-                    damped_amplitudes(&h.amp[p][ax], s[ax], k, &mut coef[ax]);
-                }
+                fourier_terms(s[ax])
+            } else {
+                None
             }
-        }
+        });
         let ph = if terms.iter().any(Option::is_some) {
             Some(&*phases.get_or_insert_with(|| self.node_phases(q0, jq)))
         } else {
             None
         };
-        // Node-row phase factors of the Fourier axes, e^{2πi (q0 − c)} · e^{2πi jq[ax][1] a t_v}.
-        let mut zv = [[[0.0f64; 2]; MAX_NODES]; 2];
-        if let Some(ph) = ph {
-            for ax in 0..2 {
-                if terms[ax].is_some() {
-                    zv[ax] = ph.row_factors(h, p, ax, n);
-                }
-            }
-        }
+        let series = [0, 1].map(|ax| Some(AxisSeries::new(h, ph?, p, ax, s[ax], terms[ax]?, n)));
         // Nodes in blocks of BLOCK, row-major (u fastest).
         let nn = n * n;
         let mut acc = 0.0;
@@ -208,14 +197,8 @@ impl Setup {
             for ax in 0..2 {
                 // The axis's unclamped sum from its series (on the screen: the value itself).
                 let mut periodic = None;
-                if let (Some(k), Some(ph)) = (terms[ax], ph) {
-                    let mut x = [0.0f64; BLOCK];
-                    for (xl, &(u, v)) in x.iter_mut().zip(&uv) {
-                        let (zb, za) = (zv[ax][v], ph.a[ax][u]);
-                        *xl = zb[0] * za[0] - zb[1] * za[1];
-                    }
-                    let mut per = [0.0f64; BLOCK];
-                    clenshaw_block(&coef[ax], k, h.width[p][ax], &x, &mut per);
+                if let Some(sr) = &series[ax] {
+                    let per = sr.at(&uv, len);
                     if inside[ax] {
                         vals[ax] = per;
                         continue;
@@ -287,59 +270,41 @@ impl Setup {
         } else {
             None
         };
-        let mut coef = [0.0f64; FOURIER_K_MAX + 1];
-        let mut zv = [[0.0f64; 2]; MAX_NODES];
-        if let (Some(k), Some(ph)) = (terms, ph) {
-            damped_amplitudes(&h.amp[p][ot], s[ot], k, &mut coef);
-            zv = ph.row_factors(h, p, ot, self.nodes.len());
-        }
-        let mut coef_va = [0.0f64; FOURIER_K_MAX + 1];
-        let mut zv_va = [[0.0f64; 2]; MAX_NODES];
-        if let (Some((k, _)), Some(ph)) = (base, ph) {
-            damped_amplitudes(&h.amp[p][va], s[va], k, &mut coef_va);
-            zv_va = ph.row_factors(h, p, va, self.nodes.len());
-        }
-        // Nodes in blocks of BLOCK, row-major (u fastest), as in `psf_aperture`.
         let n = self.nodes.len();
+        let other_series = ph
+            .zip(terms)
+            .map(|(ph, k)| AxisSeries::new(h, ph, p, ot, s[ot], k, n));
+        let base_series = ph
+            .zip(base)
+            .map(|(ph, (k, b))| (AxisSeries::new(h, ph, p, va, s[va], k, n), b));
+        // Nodes in blocks of BLOCK, row-major (u fastest), as in `psf_aperture`.
         let nn = n * n;
         let mut acc = 0.0;
         let mut m0 = 0;
         while m0 < nn {
             let len = (nn - m0).min(BLOCK);
             let NodeBlock { uv, t, wm } = self.node_block(q0, jq, m0, len);
-            let mut x = [0.0f64; BLOCK];
-            if let (Some(_), Some(ph)) = (terms, ph) {
-                for (xl, &(u, v)) in x.iter_mut().zip(&uv).take(len) {
-                    let (zb, za) = (zv[v], ph.a[ot][u]);
-                    *xl = zb[0] * za[0] - zb[1] * za[1];
-                }
-            }
-            let mut other = [0.0f64; BLOCK];
-            match terms {
-                Some(k) => {
-                    clenshaw_block(&coef, k, h.width[p][ot], &x, &mut other);
-                }
-                _ => {
+            let other = match &other_series {
+                Some(sr) => sr.at(&uv, len),
+                None => {
+                    let mut other = [0.0f64; BLOCK];
                     let (so, lo_o, hi_o, no) = (s[ot], lo[ot], hi[ot], res[ot]);
                     E::step_sum_block(&t[ot], len, so, lo_o, hi_o, no, None, &mut other);
+                    other
                 }
-            }
+            };
             let mut along = [0.0f64; BLOCK];
-            match (base, ph) {
-                (Some((k, base)), Some(ph)) => {
-                    let mut xv = [0.0f64; BLOCK];
-                    for (xl, &(u, v)) in xv.iter_mut().zip(&uv).take(len) {
-                        let (zb, za) = (zv_va[v], ph.a[va][u]);
-                        *xl = zb[0] * za[0] - zb[1] * za[1];
-                    }
-                    let mut per = [0.0f64; BLOCK];
-                    clenshaw_block(&coef_va, k, h.width[p][va], &xv, &mut per);
-                    E::profile_sum_block(&t[va], len, s[va], lo[va], hi[va], pr, base, &mut along);
+            match &base_series {
+                Some((sr, base)) => {
+                    let per = sr.at(&uv, len);
+                    E::profile_sum_block(&t[va], len, s[va], lo[va], hi[va], pr, *base, &mut along);
                     for (al, pl) in along.iter_mut().zip(per) {
                         *al += base * pl;
                     }
                 }
-                _ => E::profile_sum_block(&t[va], len, s[va], lo[va], hi[va], pr, 0.0, &mut along),
+                None => {
+                    E::profile_sum_block(&t[va], len, s[va], lo[va], hi[va], pr, 0.0, &mut along)
+                }
             }
             for l in 0..len {
                 acc += wm[l] * along[l] * other[l];
@@ -355,7 +320,9 @@ impl Setup {
         let n = self.nodes.len();
         let half = n.div_ceil(2);
         let a = self.aperture_px;
-        let mut turns = [0.0f64; 2 + 4 * MAX_NODES.div_ceil(2)];
+        // Two for q0, then per node offset u ≤ n/2 two per axis.
+        const TURNS: usize = 2 + 4 * MAX_NODES.div_ceil(2);
+        let mut turns = [0.0f64; TURNS];
         turns[..2].copy_from_slice(&q0);
         for u in 0..half {
             let t = a * self.nodes[u].0;
@@ -365,10 +332,7 @@ impl Setup {
             }
         }
         let m = 2 + 4 * half;
-        let (mut sin, mut cos) = (
-            [0.0f64; 2 + 4 * MAX_NODES.div_ceil(2)],
-            [0.0f64; 2 + 4 * MAX_NODES.div_ceil(2)],
-        );
+        let (mut sin, mut cos) = ([0.0f64; TURNS], [0.0f64; TURNS]);
         moire_model::math::sin_cos_turns_in_place(&turns[..m], &mut sin[..m], &mut cos[..m]);
         let cis = |i: usize| [cos[i], sin[i]];
         let mut ph = NodePhases {
@@ -728,6 +692,57 @@ impl NodePhases {
             *zb = cmul(z0, b);
         }
         zv
+    }
+}
+
+/// One axis's blurred raster from its Fourier series at the aperture nodes: the Gaussian-damped
+/// amplitudes of primary `p` and the node-row phase factors
+/// `e^{2πi (q0 − c)} · e^{2πi jq[ax][1] a t_v}` ([`NodePhases::row_factors`]).
+struct AxisSeries<'a> {
+    ph: &'a NodePhases,
+    ax: usize,
+    terms: usize,
+    width: f64,
+    coef: [f64; FOURIER_K_MAX + 1],
+    zv: [[f64; 2]; MAX_NODES],
+}
+
+impl<'a> AxisSeries<'a> {
+    /// The series of primary `p` along `ax` for a blur of `s` cells with `terms` harmonics
+    /// ([`fourier_terms`]) and `n` nodes per axis.
+    fn new(
+        h: &Harmonics,
+        ph: &'a NodePhases,
+        p: usize,
+        ax: usize,
+        s: f64,
+        terms: usize,
+        n: usize,
+    ) -> Self {
+        let mut coef = [0.0f64; FOURIER_K_MAX + 1];
+        damped_amplitudes(&h.amp[p][ax], s, terms, &mut coef);
+        AxisSeries {
+            ph,
+            ax,
+            terms,
+            width: h.width[p][ax],
+            coef,
+            zv: ph.row_factors(h, p, ax, n),
+        }
+    }
+
+    /// The series at the first `len` nodes `uv` of a block (Clenshaw on the cosine of each
+    /// node's phase `zv[v] · a[u]`; the padding lanes at phase cosine 0).
+    #[inline]
+    fn at(&self, uv: &[(usize, usize); BLOCK], len: usize) -> [f64; BLOCK] {
+        let mut x = [0.0f64; BLOCK];
+        for (xl, &(u, v)) in x.iter_mut().zip(uv).take(len) {
+            let (zb, za) = (self.zv[v], self.ph.a[self.ax][u]);
+            *xl = zb[0] * za[0] - zb[1] * za[1];
+        }
+        let mut out = [0.0f64; BLOCK];
+        clenshaw_block(&self.coef, self.terms, self.width, &x, &mut out);
+        out
     }
 }
 
@@ -1095,12 +1110,7 @@ fn raster_sum_lanes(
         (first[ax], count[ax]) = (u0 as i64, n);
         for (ci, row) in steps[ax].iter_mut().take(n).enumerate() {
             let c = u0 + ci as f64;
-            let (mut a, mut b) = ([0.0f64; BLOCK], [0.0f64; BLOCK]);
-            for l in 0..BLOCK {
-                a[l] = (c + hi[ax] - tl[l]) * k;
-                b[l] = (c + lo[ax] - tl[l]) * k;
-            }
-            let e = erf_diff_block(&a, &b);
+            let e = cell_erf_diffs(c, &tl, k, lo[ax], hi[ax]);
             for l in 0..BLOCK {
                 let w = if c >= from[l] && c <= to[l] { 0.5 } else { 0.0 };
                 row[l] = w * e[l];
@@ -1287,12 +1297,7 @@ fn masked_steps(
     while c <= last {
         let d = cell(c as i64);
         if d != 0.0 {
-            let (mut a, mut b) = ([0.0f64; BLOCK], [0.0f64; BLOCK]);
-            for l in 0..BLOCK {
-                a[l] = (c + hi - tl[l]) * k;
-                b[l] = (c + lo - tl[l]) * k;
-            }
-            let e = erf_diff_block(&a, &b);
+            let e = cell_erf_diffs(c, tl, k, lo, hi);
             for l in 0..BLOCK {
                 let w = if c >= from[l] && c <= to[l] {
                     weight[l] * d
@@ -1336,15 +1341,16 @@ fn erf_f32(x: f32) -> f32 {
     (u / (1.0 + u)).copysign(x)
 }
 
-/// `erf_lane(a[l]) − erf_lane(b[l])` of a block's lanes, the erfs as one loop of `2·BLOCK`
-/// `f32` values, which the compiler vectorises 8 wide (a loop that converts lane by lane
-/// stays 4 wide).
+/// Cell `c`'s erf step at each lane's point of a block before its ½:
+/// `erf((c + hi − t_l)k) − erf((c + lo − t_l)k)` by the [`erf_lane`] formula, the erfs as one
+/// loop of `2·BLOCK` `f32` values, which the compiler vectorises 8 wide (a loop that converts
+/// lane by lane stays 4 wide).
 #[inline(always)]
-fn erf_diff_block(a: &[f64; BLOCK], b: &[f64; BLOCK]) -> [f64; BLOCK] {
+fn cell_erf_diffs(c: f64, tl: &[f64; BLOCK], k: f64, lo: f64, hi: f64) -> [f64; BLOCK] {
     let mut x = [0.0f32; 2 * BLOCK];
     for l in 0..BLOCK {
-        x[l] = a[l] as f32;
-        x[BLOCK + l] = b[l] as f32;
+        x[l] = ((c + hi - tl[l]) * k) as f32;
+        x[BLOCK + l] = ((c + lo - tl[l]) * k) as f32;
     }
     for v in x.iter_mut() {
         *v = erf_f32(*v);
