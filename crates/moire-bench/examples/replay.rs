@@ -75,9 +75,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         {
             opt.max_residual_cyc_per_px = r;
         }
-        // REPLAY_NOCHECKS: the colour-side, σ and POI-posture checks off (to see the readings
-        // they refuse).
+        // REPLAY_NOCHECKS: the colour-identity, colour-side, σ and POI-posture checks off (to
+        // see the readings they refuse).
         if std::env::var("REPLAY_NOCHECKS").is_ok() {
+            opt.max_identity_error_deg = 180.0;
             opt.side_mirror_margin_deg = 180.0;
             opt.max_poi_posture_deg = 180.0;
             opt.full_max_sigma_frac = f64::INFINITY;

@@ -204,7 +204,8 @@ pub struct Baseline {
 }
 
 /// Compares fresh summaries with a baseline; returns one line per metric that got worse beyond
-/// its tolerance (empty: pass).
+/// its tolerance (empty: pass). Wrong poses have no tolerance: one more than the baseline's
+/// fails.
 pub fn check(base: &Baseline, now: &BTreeMap<String, Summary>) -> Vec<String> {
     let mut bad = Vec::new();
     for (e, b) in &base.metrics {
@@ -216,6 +217,12 @@ pub fn check(base: &Baseline, now: &BTreeMap<String, Summary>) -> Vec<String> {
             bad.push(format!(
                 "{e}: success rate {:.3} < baseline {:.3} − {}",
                 n.success_rate, b.success_rate, base.tolerance_success_rate
+            ));
+        }
+        if n.wrong_poses > b.wrong_poses {
+            bad.push(format!(
+                "{e}: {} wrong pose(s) > baseline {}",
+                n.wrong_poses, b.wrong_poses
             ));
         }
         let worse = |now: f64, was: f64, abs: f64| {

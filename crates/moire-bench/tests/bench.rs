@@ -122,6 +122,7 @@ fn check_flags_each_worse_metric() {
     let s = |rate: f64, pe: f64, mae: f64| Summary {
         n: 10,
         success_rate: rate,
+        wrong_poses: 0,
         median_position_error_mm: pe,
         p90_position_error_mm: pe,
         median_mae_deg: mae,
@@ -152,6 +153,14 @@ fn check_flags_each_worse_metric() {
     );
     assert_eq!(bad.len(), 3, "{bad:?}");
     assert_eq!(check(&base, &BTreeMap::new()).len(), 1);
+    // One wrong pose more than the baseline fails on its own, whatever the medians.
+    let wrong = Summary {
+        wrong_poses: 1,
+        ..s(1.0, 1.0, 0.1)
+    };
+    let bad = check(&base, &BTreeMap::from([("paper".to_string(), wrong)]));
+    assert_eq!(bad.len(), 1, "{bad:?}");
+    assert!(bad[0].contains("wrong pose"), "{bad:?}");
 }
 
 #[test]

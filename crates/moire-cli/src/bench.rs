@@ -138,8 +138,9 @@ pub fn run(a: Args<'_>) -> anyhow::Result<()> {
     );
     for (e, s) in &outcome.summaries {
         println!(
-            "  {e:<20} success {:>5.1} %  median position error {:.3} mm  median MAE {:.3}°",
+            "  {e:<20} success {:>5.1} % ({} wrong)  median position error {:.3} mm  median MAE {:.3}°",
             100.0 * s.success_rate,
+            s.wrong_poses,
             s.median_position_error_mm,
             s.median_mae_deg
         );

@@ -9,6 +9,9 @@ use crate::lattice;
 use crate::options::{BranchRule, EstimateOptions};
 use crate::spectrum::{self};
 
+/// The mean error of a phase that fits by chance (uniform on ±180°), degrees.
+const CHANCE_PHASE_ERROR_DEG: f64 = 90.0;
+
 /// Colour-phase errors of hypothesis `h` (weighted by `ln SNR`): over the features whose
 /// expected phase tells the side (it differs from its mirror's), against their expected
 /// phases and against the mirror side's (the negated ones); and over the features whose
@@ -142,34 +145,37 @@ pub(crate) fn resolve_branch(
     let hyp_of = variants;
     // Colour phase among a pool: conclusive when the best candidate fits
     // (`side_phase_max_error_deg`) and every other one fits clearly worse
-    // (`side_phase_margin_deg`).
+    // (`side_phase_margin_deg`), or when it fits better than chance (90°) and every other one
+    // fits worse by the wider `side_phase_wide_margin_deg`.
     let layout_tells_side = expected.0.to_radians().sin().abs() > options.side_phase_min_sin;
-    // The pool's best colour-phase fit, and whether it is decisive: it fits and every other
-    // one fits worse by more than `margin`.
-    let decide = |pool: &[usize], margin: f64| -> (Option<usize>, bool) {
-        let mut v: Vec<usize> = pool
-            .iter()
-            .copied()
-            .filter(|&i| cands[i].phase_error_deg.is_finite())
-            .collect();
-        v.sort_by(|&i, &j| {
-            cands[i]
-                .phase_error_deg
-                .total_cmp(&cands[j].phase_error_deg)
-        });
-        let Some(&best) = v.first() else {
-            return (None, false);
+    let errors: Vec<f64> = cands.iter().map(|c| c.phase_error_deg).collect();
+    let decide = |pool: &[usize], margin: f64, wide: Option<f64>| {
+        let (best, lead) = colour_decision(
+            &errors,
+            pool,
+            options.side_phase_max_error_deg,
+            margin,
+            wide,
+        );
+        let lead = if layout_tells_side {
+            lead
+        } else {
+            Lead::Undecided
         };
-        let e0 = cands[best].phase_error_deg;
-        let ok = layout_tells_side
-            && e0 < options.side_phase_max_error_deg
-            && v.get(1)
-                .is_none_or(|&j| cands[j].phase_error_deg - e0 > margin);
-        (Some(best), ok)
+        (best, lead)
     };
-    let by_phase = |pool: &[usize]| decide(pool, options.side_phase_margin_deg);
     let all: Vec<usize> = (0..cands.len()).collect();
-    let (phase_pick, conclusive) = by_phase(&all);
+    let (phase_pick, global_lead) = decide(
+        &all,
+        options.side_phase_margin_deg,
+        Some(options.side_phase_wide_margin_deg),
+    );
+    // Within the pool a rule admits, a wide lead counts only where it led every reading: one
+    // far ahead of the other near-side readings may trail a far-side one (S1 × C4 at 190 mm:
+    // 64° against the near side's 133°, but the far side's 67°; taken, 74 mm off).
+    let conclusive = global_lead != Lead::Undecided;
+    let pool_wide = conclusive.then_some(options.side_phase_wide_margin_deg);
+    let by_phase = |pool: &[usize]| decide(pool, options.side_phase_margin_deg, pool_wide);
     let indicated_side = if conclusive {
         phase_pick.map(|i| cands[i].side)
     } else {
@@ -223,8 +229,8 @@ pub(crate) fn resolve_branch(
         .filter(|&i| excess(&hyp_of[i]) == 0.0)
         .filter(|&i| options.branch == BranchRule::ColourPhase || allowed(&cands[i], rule))
         .collect();
-    let natural_pick = match decide(&natural_pool, options.paper_model_phase_margin_deg) {
-        (Some(a), true) => Some(a),
+    let natural_pick = match decide(&natural_pool, options.paper_model_phase_margin_deg, None) {
+        (Some(a), Lead::Fit) => Some(a),
         _ => None,
     };
     let chosen = match by_phase(&pool) {
@@ -240,11 +246,16 @@ pub(crate) fn resolve_branch(
             };
             natural_pick
         }
-        (Some(i), true)
-            if options.colour_identification || options.branch == BranchRule::ColourPhase =>
+        (Some(i), lead)
+            if lead != Lead::Undecided
+                && (options.colour_identification || options.branch == BranchRule::ColourPhase) =>
         {
             if options.branch == BranchRule::ColourPhase {
-                decided_by = Decision::ColourPhase;
+                decided_by = if lead == Lead::Wide {
+                    Decision::ColourPhaseWide
+                } else {
+                    Decision::ColourPhase
+                };
             }
             Some(i)
         }
@@ -300,6 +311,50 @@ pub(crate) fn resolve_branch(
         conclusive: decided_by.by_colour_phase(),
         variants: hyp_of,
     })
+}
+
+/// How the colour phase's best reading leads the others ([`colour_decision`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Lead {
+    /// It does not decide.
+    Undecided,
+    /// It fits, and every other reading fits worse by the margin.
+    Fit,
+    /// It fits better than chance only, and every other reading fits worse by the wide margin.
+    Wide,
+}
+
+/// The best colour-phase fit among the candidates `pool` (indices into `errors`, their mean
+/// side-phase errors in degrees; `NaN` ones are skipped) and how it leads: [`Lead::Fit`] when
+/// it fits (below `max_error_deg`) and every other one fits worse by more than `margin_deg`;
+/// else, where `wide_margin_deg` is given, [`Lead::Wide`] when it fits better than chance
+/// (below 90°) and every other one fits worse by more than that.
+fn colour_decision(
+    errors: &[f64],
+    pool: &[usize],
+    max_error_deg: f64,
+    margin_deg: f64,
+    wide_margin_deg: Option<f64>,
+) -> (Option<usize>, Lead) {
+    let mut v: Vec<usize> = pool
+        .iter()
+        .copied()
+        .filter(|&i| errors[i].is_finite())
+        .collect();
+    v.sort_by(|&i, &j| errors[i].total_cmp(&errors[j]));
+    let Some(&best) = v.first() else {
+        return (None, Lead::Undecided);
+    };
+    let e0 = errors[best];
+    let gap = v.get(1).map_or(f64::INFINITY, |&j| errors[j] - e0);
+    let lead = if e0 < max_error_deg && gap > margin_deg {
+        Lead::Fit
+    } else if wide_margin_deg.is_some_and(|w| e0 < CHANCE_PHASE_ERROR_DEG && gap > w) {
+        Lead::Wide
+    } else {
+        Lead::Undecided
+    };
+    (Some(best), lead)
 }
 
 /// The outcome of [`resolve_branch`].
@@ -400,12 +455,7 @@ pub(crate) fn colour_check(
     c: &BranchCandidate,
     options: &EstimateOptions,
 ) -> Result<(), EstimateError> {
-    if c.identity_phase_error_deg > options.max_identity_error_deg {
-        return Err(EstimateError::ColourIdentity {
-            error_deg: c.identity_phase_error_deg,
-            limit_deg: options.max_identity_error_deg,
-        });
-    }
+    identity_check(c, options)?;
     let side_is_read = options.branch == BranchRule::ColourPhase;
     if side_is_read
         && c.mirror_phase_error_deg < options.side_phase_max_error_deg
@@ -416,6 +466,24 @@ pub(crate) fn colour_check(
             mirror_error_deg: c.mirror_phase_error_deg,
             fit_limit_deg: options.side_phase_max_error_deg,
             margin_deg: options.side_mirror_margin_deg,
+        });
+    }
+    Ok(())
+}
+
+/// The CFA-only half of [`colour_check`]: reading `c`'s CFA-only phases within
+/// `max_identity_error_deg` (a `NaN` error, no such feature, passes).
+///
+/// # Errors
+/// [`EstimateError::ColourIdentity`].
+pub(crate) fn identity_check(
+    c: &BranchCandidate,
+    options: &EstimateOptions,
+) -> Result<(), EstimateError> {
+    if c.identity_phase_error_deg > options.max_identity_error_deg {
+        return Err(EstimateError::ColourIdentity {
+            error_deg: c.identity_phase_error_deg,
+            limit_deg: options.max_identity_error_deg,
         });
     }
     Ok(())
@@ -542,6 +610,47 @@ mod tests {
         // Within the chance level: kept (true readings fitted within 39°).
         let fits = reading([46.0, 179.9], 39.4, Decision::WorkingRangeMinRoll);
         assert_eq!(colour_check_report(&fits.report, &paper), Ok(()));
+    }
+
+    /// The colour phase's decision among readings, on the candidates of bench photos (mean
+    /// side-phase errors, degrees).
+    #[test]
+    fn the_colour_phase_decides_on_a_fit_or_a_wide_lead() {
+        let o = EstimateOptions::default();
+        let decide = |errors: &[f64]| {
+            let pool: Vec<usize> = (0..errors.len()).collect();
+            colour_decision(
+                errors,
+                &pool,
+                o.side_phase_max_error_deg,
+                o.side_phase_margin_deg,
+                Some(o.side_phase_wide_margin_deg),
+            )
+        };
+        // A fit with the margin: S1 × C1 at 275 mm (27° against 93°).
+        assert_eq!(decide(&[93.0, 27.0]), (Some(1), Lead::Fit));
+        // A fit without it: undecided.
+        assert_eq!(decide(&[50.0, 80.0]), (Some(0), Lead::Undecided));
+        // No fit, but better than chance and far ahead: S3 × C3 at 366 mm, roll −26° (the true
+        // reading 75.6°, the two others 133.4°; the near side taken instead was 104 mm off).
+        assert_eq!(decide(&[75.6, 133.4, 133.4]), (Some(0), Lead::Wide));
+        // ... and S1 × C7 at 512 mm, roll −26° (66.2° against 173.8°).
+        assert_eq!(decide(&[173.8, 66.2]), (Some(1), Lead::Wide));
+        // No fit and a narrow lead: undecided (S1 × C6 at 198 mm, roll 23°: the best, 78.4°,
+        // was a wrong reading, 8.7° ahead).
+        assert_eq!(decide(&[78.4, 137.6, 87.1, 138.7]).1, Lead::Undecided);
+        // Worse than chance: undecided however far ahead.
+        assert_eq!(decide(&[95.0, 170.0]).1, Lead::Undecided);
+        // Without the wide margin (the paper-model pool, a pool after an undecided side) only
+        // a fit decides.
+        let pool = [0, 1];
+        assert_eq!(
+            colour_decision(&[75.6, 133.4], &pool, 60.0, 15.0, None).1,
+            Lead::Undecided
+        );
+        // NaN errors are no candidates; no candidate, no decision.
+        assert_eq!(decide(&[f64::NAN, 40.0]), (Some(1), Lead::Fit));
+        assert_eq!(decide(&[f64::NAN]), (None, Lead::Undecided));
     }
 
     /// The side test of [`colour_check`], on the final readings of 28-pair range-run photos

@@ -82,8 +82,14 @@ pub enum Decision {
     WorkingRange,
     /// [`crate::BranchRule::ColourPhase`] with an inconclusive phase: the near side assumed.
     NearAssumed,
-    /// The colour phase, conclusive over all candidates.
+    /// The colour phase, conclusive over all candidates: the reading fits and leads every
+    /// other by `side_phase_margin_deg`.
     ColourPhase,
+    /// The colour phase by a wide lead only: the reading fits better than chance, not within
+    /// `side_phase_max_error_deg`, and leads every other by `side_phase_wide_margin_deg`.
+    /// It decides the side, but it does not confirm the reading against the full mode's
+    /// rival explanations ([`Decision::confirms_reading`]).
+    ColourPhaseWide,
     /// The colour phase among the paper-model variants (fundamental aliased against `g_X`,
     /// `g_Y`), with its smaller margin.
     ColourPhasePaperModel,
@@ -96,6 +102,16 @@ pub enum Decision {
 impl Decision {
     /// Whether the colour phase decided (not a working-range assumption or the least roll).
     pub fn by_colour_phase(self) -> bool {
+        self.confirms_reading() || self == Decision::ColourPhaseWide
+    }
+
+    /// Whether the colour phase decided with a fit, so that a rival explanation of the same
+    /// peaks may relabel the reading but not move it (full mode,
+    /// [`crate::EstimateError::RivalReadings`]). A wide lead without a fit does not: it
+    /// also arises between two wrong readings mirrored about the critical distance when the
+    /// true one is not among the candidates (S1 × C1 at 204 mm, roll 18°: 73.5° against
+    /// 163.8° for readings at 511 and 514 mm, where the field's rival was right).
+    pub fn confirms_reading(self) -> bool {
         matches!(
             self,
             Decision::ColourPhase | Decision::ColourPhasePaperModel
@@ -109,6 +125,7 @@ impl std::fmt::Display for Decision {
             Decision::WorkingRange => "working range",
             Decision::NearAssumed => "working range (colour phase inconclusive, near side assumed)",
             Decision::ColourPhase => "colour phase",
+            Decision::ColourPhaseWide => "colour phase (a wide lead, no fit)",
             Decision::ColourPhasePaperModel => "colour phase among the paper-model variants",
             Decision::WorkingRangeColourPhase => {
                 "working range + colour phase among the paper-model variants"

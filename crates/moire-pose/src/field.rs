@@ -74,11 +74,12 @@ pub(crate) fn fit_field(
     // cannot (a wrong raster implies a wrong tilt, hence a wrong perspective change).
     let mut explanations = vec![hyp.clone()];
     // Each explanation's colour support: its reading's colour-phase errors (the final one
-    // must pass [`branch::colour_check`]) and whether the colour phase decided its reading.
+    // must pass [`branch::colour_check`]) and whether the colour phase confirmed its reading
+    // (decided it with a fit).
     let support_of = |b: &BranchReport| {
         (
             b.candidates[b.chosen],
-            b.decided_by.by_colour_phase() && b.poi_override.is_none(),
+            b.decided_by.confirms_reading() && b.poi_override.is_none(),
         )
     };
     let mut support = vec![support_of(inputs.branch)];
@@ -280,6 +281,19 @@ pub(crate) fn fit_field(
                 finalists.push((j, q));
             }
         }
+        // The centre's own explanation is always among them: a rival can lead it on
+        // bin-level peaks and then misfit the sub-bin field (S4 × C2 at 5.1 m: the near-side
+        // rival led by 9.0·10⁻⁴ against 2.8·10⁻³ on the coarse grid and misfitted by
+        // 8.0·10⁻³ on the full one, where the centre's fitted 3.1·10⁻⁴).
+        if i != 0 {
+            let centre_best = coarse_fits
+                .iter()
+                .filter(|c| c.0 == 0)
+                .min_by(|a, b| a.2.total_cmp(&b.2));
+            if let Some(&(j, q, _)) = centre_best {
+                finalists.push((j, q));
+            }
+        }
         let mut chosen: Option<(usize, full::Fitted)> = None;
         let mut last_err = None;
         for (j, q) in finalists {
@@ -295,10 +309,21 @@ pub(crate) fn fit_field(
             return Err(last_err.unwrap_or_else(full::no_start));
         };
         branch::colour_check(&support[i].0, options)?;
+        let shift = (pose.distance_mm - centre_pose.distance_mm).abs() / centre_pose.distance_mm;
+        // A rival that relabels the centre's reading (its pose within the shift limit) but has
+        // no CFA-only feature of its own cannot vouch for which peak is which raster: the
+        // centre reading's CFA-only phases judge the pose (S4 × C3 at 2.6 m, roll −25°,
+        // beyond the band: the centre's reading misfitted them by 126°, its relabelling had
+        // none, and the pose came out 1.2 m off).
+        if i != 0
+            && shift <= options.full_rival_max_shift_frac
+            && support[i].0.identity_phase_error_deg.is_nan()
+        {
+            branch::identity_check(&support[0].0, options)?;
+        }
         // A rival explanation may relabel the peaks of a reading the colour phase confirmed
         // (the same pose, better fitted), not move it: two explanations of one set of peaks
         // that both fit the field and give different poses leave the photo undecided.
-        let shift = (pose.distance_mm - centre_pose.distance_mm).abs() / centre_pose.distance_mm;
         if i != 0 && support[0].1 && shift > options.full_rival_max_shift_frac {
             return Err(EstimateError::RivalReadings {
                 centre_mm: centre_pose.distance_mm,

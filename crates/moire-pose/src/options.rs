@@ -209,10 +209,15 @@ pub struct EstimateOptions {
     pub full_sigma_scale: f64,
     /// Paper mode: largest mean angle between the camera axes of the centre pose and of the
     /// pose fitted to the centre part's and the four POIs' moiré ([`EstimateError::PoiPosture`]),
-    /// degrees (3°: the posture bound of a wrong pose. On the range-run photos whose centre
-    /// pose was off by more than 3° with the distance right, the difference matched that
-    /// posture error to 0.3° on 15 of 16 (1.5° on the 16th), so it measures the error; on 70
-    /// right answers of the same replays it was 0.0–2.9°).
+    /// degrees (2°: where a posture error becomes a wrong pose. On the range-run photos whose
+    /// centre pose was off by more than 3° with the distance right, the difference matched
+    /// that posture error to 0.3° on 15 of 16 (1.5° on the 16th), so it measures the error.
+    /// A posture error tilts the camera's position about the origin as well: the paper mode's
+    /// answers with a difference above 1° were off in position by 2.2–2.6 % of the distance
+    /// per degree (25 answers over a 28-pair bench run, seed 8383, and the S1 × C1 and
+    /// S4 × C7 factor sweeps), so the wrong-pose bound of 5 % falls at 1.9–2.3°, before the
+    /// 3° posture bound. Above 2° on those runs and two more fresh 28-pair runs: one right
+    /// answer (2.13°, 4.7 % off) and six wrong poses (2.09–2.72°, 5.2–7.0 %)).
     pub max_poi_posture_deg: f64,
     /// Side by the colour phase: a feature's expected blue-vs-red phase tells the side only
     /// where its `|sin|` is above this (0.3: ≥ 17° from 0° and 180°; the side flips the
@@ -224,6 +229,16 @@ pub struct EstimateOptions {
     /// Side by the colour phase: ... and every other reading's must be worse by more than
     /// this, degrees (35°, set on S1 × C1 photos).
     pub side_phase_margin_deg: f64,
+    /// Side by the colour phase, where the best reading does not fit (above
+    /// `side_phase_max_error_deg`) but fits better than chance (below 90°): it still decides
+    /// when every other reading is worse by more than this, degrees (40°). Near the colour
+    /// Nyquist at rolls of 20–30° the true reading's phases fit by 60–90°; the near-side
+    /// assumption that otherwise decides took a reading that fitted by 133° against the true
+    /// one's 76° (S3 × C3, 366 mm, roll −26°: 104 mm off). On 448 photos (a 28-pair bench
+    /// run, seed 8383, and the S1 × C1 and S4 × C7 factor sweeps, seed 2028) 17 best readings
+    /// fitted by 60–90°: 16 were the true one (leading the next by 2–108°), the wrong one led
+    /// by 9°; 40° keeps 4× that and decides 7 of the 16.
+    pub side_phase_wide_margin_deg: f64,
     /// The same margin among the readings of the paper's model only (each fundamental
     /// against its own lattice point, `g_X` and `g_Y`), degrees (15°, set on S1 × C1 photos:
     /// that pool holds only the side and the raster identity, not the lattice shifts across
@@ -247,7 +262,9 @@ pub struct EstimateOptions {
     /// that relabelled such readings moved them by ≤ 0.4 % on S1 × C1 and S3 × C6, the one that
     /// misread horizontal-stripe content by 8 %).
     pub full_rival_max_shift_frac: f64,
-    /// Full mode: most screened poses fitted on the full grid with sub-bin peaks.
+    /// Full mode: most screened poses fitted on the full grid with sub-bin peaks, besides the
+    /// centre's own explanation's best start, which is always fitted there when a rival leads
+    /// the screening.
     pub full_finalists: usize,
     /// Full mode: starts on a ring of tilt axes where only one raster is seen.
     pub full_ring_starts: usize,
@@ -296,12 +313,13 @@ impl Default for EstimateOptions {
             single_primary_max_ratio: 4.0,
             max_identity_error_deg: 90.0,
             side_mirror_margin_deg: 5.0,
-            max_poi_posture_deg: 3.0,
+            max_poi_posture_deg: 2.0,
             full_max_sigma_frac: 1e-3,
             full_sigma_scale: 1.5,
             side_phase_min_sin: 0.3,
             side_phase_max_error_deg: 60.0,
             side_phase_margin_deg: 35.0,
+            side_phase_wide_margin_deg: 40.0,
             paper_model_phase_margin_deg: 15.0,
             alias_cell_excess_frac: 0.06,
             full_alternatives: 3,
@@ -477,6 +495,12 @@ impl EstimateOptions {
             return bad(
                 "side_phase_max_error_deg",
                 "the side-phase limit must be > 0 and its margins ≥ 0 degrees",
+            );
+        }
+        if self.side_phase_wide_margin_deg.is_nan() || self.side_phase_wide_margin_deg < 0.0 {
+            return bad(
+                "side_phase_wide_margin_deg",
+                "must be ≥ 0 degrees (infinity: off)",
             );
         }
         if !(self.alias_cell_excess_frac >= 0.0 && self.alias_cell_excess_frac < 0.5) {

@@ -313,9 +313,12 @@ pub fn working_ranges_csv(wr: &[WorkingRange]) -> String {
 pub struct Summary {
     /// Rows.
     pub n: usize,
-    /// Fraction that succeeded.
+    /// Fraction that succeeded (wrong poses included).
     #[serde(deserialize_with = "nan_if_null")]
     pub success_rate: f64,
+    /// Successes that are wrong poses ([`is_wrong_pose`]).
+    #[serde(default)]
+    pub wrong_poses: usize,
     /// Median Euclidean position error of the successes, mm.
     #[serde(deserialize_with = "nan_if_null")]
     pub median_position_error_mm: f64,
@@ -372,6 +375,7 @@ pub fn summarize(rs: &[&Rec]) -> Summary {
         } else {
             ok.len() as f64 / rs.len() as f64
         },
+        wrong_poses: rs.iter().filter(|r| is_wrong_pose(r)).count(),
         median_position_error_mm: median(&col(&|r| r.position_error_mm)),
         p90_position_error_mm: quantile(&col(&|r| r.position_error_mm), 0.9),
         median_mae_deg: median(&col(&|r| r.mae_deg)),
