@@ -306,7 +306,7 @@ pub(crate) mod avx2 {
     /// [`super::sin_cos_turns`] of four values.
     #[inline]
     #[target_feature(enable = "avx2")]
-    fn sin_cos_turns(u: __m256d) -> (__m256d, __m256d) {
+    pub(crate) fn sin_cos_turns(u: __m256d) -> (__m256d, __m256d) {
         let (n, sn, cs) = quarter_kernels(u);
         let (a, b) = quarter_factors(n);
         let sin = _mm256_add_pd(_mm256_mul_pd(a, sn), _mm256_mul_pd(b, cs));

@@ -23,9 +23,50 @@ pub fn uniform(seed: u64, index: u64, draw: u64) -> f64 {
 /// Standard normal draw keyed by `(seed, index, draw)`: Box–Muller,
 /// `√(−2 ln u₁) · cos 2πu₂`, on the uniforms of draws `2·draw` and `2·draw + 1`.
 pub fn normal(seed: u64, index: u64, draw: u64) -> f64 {
+    let (r, u2) = box_muller(seed, index, draw);
+    r * math::cos_turns(u2)
+}
+
+/// The Box–Muller radius `√(−2 ln u₁)` and angle `u₂` (turns) of draw `(seed, index, draw)`.
+#[inline(always)]
+fn box_muller(seed: u64, index: u64, draw: u64) -> (f64, f64) {
     let u1 = uniform(seed, index, 2 * draw);
     let u2 = uniform(seed, index, 2 * draw + 1);
-    (-2.0 * math::ln(u1)).sqrt() * math::cos_turns(u2)
+    ((-2.0 * math::ln(u1)).sqrt(), u2)
+}
+
+/// The two standard normals of one Box–Muller draw keyed by `(seed, index, draw)`:
+/// `(√(−2 ln u₁) · cos 2πu₂, √(−2 ln u₁) · sin 2πu₂)`, independent; the first is
+/// [`normal`]'s bits. Two quantities drawn per pixel take one logarithm and one reduction.
+pub fn normal_pair(seed: u64, index: u64, draw: u64) -> (f64, f64) {
+    let (r, u2) = box_muller(seed, index, draw);
+    let (s, c) = math::sin_cos_turns(u2);
+    (r * c, r * s)
+}
+
+/// `(first[i], second[i]) = normal_pair(seed, first_index + i, draw)` over the shorter of the
+/// two slices, four at a time where the CPU has AVX2 (the same bits).
+pub fn fill_normal_pairs(
+    seed: u64,
+    first_index: u64,
+    draw: u64,
+    first: &mut [f64],
+    second: &mut [f64],
+) {
+    let len = first.len().min(second.len());
+    let (first, second) = (&mut first[..len], &mut second[..len]);
+    #[cfg(target_arch = "x86_64")]
+    if math::has_avx2() {
+        #[allow(unsafe_code)]
+        // SAFETY: this CPU has AVX2 (checked just above).
+        unsafe {
+            avx2::fill_normal_pairs(seed, first_index, draw, first, second)
+        };
+        return;
+    }
+    for (i, (a, b)) in first.iter_mut().zip(second.iter_mut()).enumerate() {
+        (*a, *b) = normal_pair(seed, first_index + i as u64, draw);
+    }
 }
 
 /// `out[i] = normal(seed, first_index + i, draw)`: four at a time where the CPU has AVX2 (the
@@ -51,7 +92,7 @@ pub fn fill_normals(seed: u64, first_index: u64, draw: u64, out: &mut [f64]) {
 #[cfg(target_arch = "x86_64")]
 #[allow(unsafe_code)]
 mod avx2 {
-    use crate::math::avx2::{cos_turns, ln_normal};
+    use crate::math::avx2::{cos_turns, ln_normal, sin_cos_turns};
     use std::arch::x86_64::{
         __m256d, __m256i, _mm256_add_epi64, _mm256_add_pd, _mm256_and_si256, _mm256_castsi256_pd,
         _mm256_mul_epu32, _mm256_mul_pd, _mm256_or_si256, _mm256_set_epi64x, _mm256_set1_epi64x,
@@ -105,6 +146,18 @@ mod avx2 {
         )
     }
 
+    /// [`super::box_muller`] of the four indices from `first`.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn box_muller(seed: u64, first: u64, draw: u64) -> (__m256d, __m256d) {
+        let b = first as i64;
+        let index = _mm256_set_epi64x(b + 3, b + 2, b + 1, b);
+        let u1 = uniform(seed, index, 2 * draw);
+        let u2 = uniform(seed, index, 2 * draw + 1);
+        let r = _mm256_sqrt_pd(_mm256_mul_pd(_mm256_set1_pd(-2.0), ln_normal(u1)));
+        (r, u2)
+    }
+
     /// [`super::fill_normals`].
     ///
     /// # Safety
@@ -113,17 +166,40 @@ mod avx2 {
     pub(super) unsafe fn fill_normals(seed: u64, first_index: u64, draw: u64, out: &mut [f64]) {
         let n = out.len() - out.len() % 4;
         for i in (0..n).step_by(4) {
-            let b = first_index.wrapping_add(i as u64) as i64;
-            let index = _mm256_set_epi64x(b + 3, b + 2, b + 1, b);
-            let u1 = uniform(seed, index, 2 * draw);
-            let u2 = uniform(seed, index, 2 * draw + 1);
-            let r = _mm256_sqrt_pd(_mm256_mul_pd(_mm256_set1_pd(-2.0), ln_normal(u1)));
+            let (r, u2) = box_muller(seed, first_index.wrapping_add(i as u64), draw);
             let z = _mm256_mul_pd(r, cos_turns(u2));
             // SAFETY: `i + 4 <= n <= out.len()`.
             unsafe { _mm256_storeu_pd(out.as_mut_ptr().add(i), z) };
         }
         for (i, z) in out.iter_mut().enumerate().skip(n) {
             *z = super::normal(seed, first_index + i as u64, draw);
+        }
+    }
+
+    /// [`super::fill_normal_pairs`].
+    ///
+    /// # Safety
+    /// The CPU has AVX2; `first` and `second` have the same length.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn fill_normal_pairs(
+        seed: u64,
+        first_index: u64,
+        draw: u64,
+        first: &mut [f64],
+        second: &mut [f64],
+    ) {
+        let n = first.len() - first.len() % 4;
+        for i in (0..n).step_by(4) {
+            let (r, u2) = box_muller(seed, first_index.wrapping_add(i as u64), draw);
+            let (s, c) = sin_cos_turns(u2);
+            // SAFETY: `i + 4 <= n <= first.len() == second.len()`.
+            unsafe {
+                _mm256_storeu_pd(first.as_mut_ptr().add(i), _mm256_mul_pd(r, c));
+                _mm256_storeu_pd(second.as_mut_ptr().add(i), _mm256_mul_pd(r, s));
+            }
+        }
+        for i in n..first.len() {
+            (first[i], second[i]) = super::normal_pair(seed, first_index + i as u64, draw);
         }
     }
 }
@@ -163,6 +239,42 @@ mod tests {
                 assert_eq!(z.to_bits(), one.to_bits(), "index {first} + {i}");
             }
         }
+    }
+
+    #[test]
+    fn normal_pairs_are_two_independent_normals_with_the_bits_of_single_draws() {
+        for (first, len) in [
+            (0u64, 1usize),
+            (5, 7),
+            (1 << 32 | 3, 37),
+            (u64::MAX - 20, 16),
+        ] {
+            let (mut a, mut b) = (vec![0.0; len], vec![0.0; len]);
+            fill_normal_pairs(0xDEAD_BEEF, first, 3, &mut a, &mut b);
+            for i in 0..len {
+                let idx = first.wrapping_add(i as u64);
+                let (c, s) = normal_pair(0xDEAD_BEEF, idx, 3);
+                assert_eq!(a[i].to_bits(), c.to_bits(), "index {first} + {i}");
+                assert_eq!(b[i].to_bits(), s.to_bits(), "index {first} + {i}");
+                assert_eq!(c.to_bits(), normal(0xDEAD_BEEF, idx, 3).to_bits());
+            }
+        }
+        // The sine half: unit variance, zero mean, uncorrelated with the cosine half
+        // (n = 200 000: standard errors 0.0022 for the mean and the correlation, 0.0032 for
+        // the variance).
+        let n = 200_000u64;
+        let (mut s, mut s2, mut sc) = (0.0, 0.0, 0.0);
+        for i in 0..n {
+            let (c, z) = normal_pair(9, i, 2);
+            s += z;
+            s2 += z * z;
+            sc += z * c;
+        }
+        let nf = n as f64;
+        let (m, v, corr) = (s / nf, s2 / nf - (s / nf).powi(2), sc / nf);
+        assert!(m.abs() < 0.01, "mean {m}");
+        assert!((v - 1.0).abs() < 0.015, "variance {v}");
+        assert!(corr.abs() < 0.01, "correlation {corr}");
     }
 
     #[test]

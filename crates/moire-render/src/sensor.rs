@@ -162,7 +162,7 @@ fn mean_drive(s: &ScreenRadiance) -> [f64; 3] {
 
 /// Counter-based random numbers keyed by (seed, pixel, draw): the same on every backend,
 /// thread count and CPU (the project's one generator, [`moire_model::rng`]).
-pub use moire_model::rng::{fill_normals, normal, uniform};
+pub use moire_model::rng::{fill_normal_pairs, fill_normals, normal, uniform};
 
 /// Poisson draw of mean `lambda`: exact inversion below 30, normal approximation above.
 pub fn poisson(lambda: f64, seed: u64, index: u64) -> f64 {
@@ -203,10 +203,9 @@ fn poisson_small(lambda: f64, seed: u64, index: u64) -> f64 {
 /// Draw numbers of the counter-based generator (per pixel); the temporal draws are keyed by
 /// the scene seed, the fixed-pattern draws by the camera's `fpn_seed`.
 mod draw {
-    /// Shot noise's normal approximation (normal).
+    /// Shot noise's normal approximation and read noise (the two normals of one Box–Muller
+    /// draw).
     pub const SHOT: u64 = 7;
-    /// Read noise (normal).
-    pub const READ: u64 = 3;
     /// PRNU (normal, fixed pattern).
     pub const PRNU: u64 = 11;
     /// DSNU (normal, fixed pattern).
@@ -419,8 +418,10 @@ impl Row {
             draw::DSNU,
             fixed && adc.dsnu_e > 0.0,
         );
-        draw(&mut self.shot, adc.seed, draw::SHOT, true);
-        draw(&mut self.read, adc.seed, draw::READ, true);
+        // Shot and read noise: the two normals of one Box–Muller draw.
+        self.shot.resize(len, 0.0);
+        self.read.resize(len, 0.0);
+        fill_normal_pairs(adc.seed, index0, draw::SHOT, &mut self.shot, &mut self.read);
     }
 }
 
