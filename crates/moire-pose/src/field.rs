@@ -296,12 +296,18 @@ pub(crate) fn fit_field(
         }
         let mut chosen: Option<(usize, full::Fitted)> = None;
         let mut last_err = None;
+        // The centre's own explanation's best residual on the full grid.
+        let mut centre_rms = f64::INFINITY;
         for (j, q) in finalists {
             match fit_from((j, q), options) {
-                Ok(f) if chosen.as_ref().is_none_or(|c| beats(j, &f, c)) => {
-                    chosen = Some((j, f));
+                Ok(f) => {
+                    if j == 0 {
+                        centre_rms = centre_rms.min(f.1.residual_rms_cyc_per_px);
+                    }
+                    if chosen.as_ref().is_none_or(|c| beats(j, &f, c)) {
+                        chosen = Some((j, f));
+                    }
                 }
-                Ok(_) => {}
                 Err(e) => last_err = Some(e),
             }
         }
@@ -323,8 +329,14 @@ pub(crate) fn fit_field(
         }
         // A rival explanation may relabel the peaks of a reading the colour phase confirmed
         // (the same pose, better fitted), not move it: two explanations of one set of peaks
-        // that both fit the field and give different poses leave the photo undecided.
-        if i != 0 && support[0].1 && shift > options.full_rival_max_shift_frac {
+        // that both fit the field and give different poses leave the photo undecided. Unless
+        // the field rules the confirmed reading out (its own explanation misfits beyond the
+        // gate, which would refuse it alone) and the rival fits it as true readings do.
+        let centre_ruled_out = centre_rms.is_finite()
+            && centre_rms > options.max_residual_cyc_per_px
+            && report.residual_rms_cyc_per_px <= options.full_rival_fit_cyc_per_px;
+        if i != 0 && support[0].1 && shift > options.full_rival_max_shift_frac && !centre_ruled_out
+        {
             return Err(EstimateError::RivalReadings {
                 centre_mm: centre_pose.distance_mm,
                 field_mm: pose.distance_mm,

@@ -262,6 +262,14 @@ pub struct EstimateOptions {
     /// that relabelled such readings moved them by ≤ 0.4 % on S1 × C1 and S3 × C6, the one that
     /// misread horizontal-stripe content by 8 %).
     pub full_rival_max_shift_frac: f64,
+    /// Full mode: largest residual on the full grid, cycles/px RMS, at which the field fit's
+    /// rival may still move a colour-confirmed reading, where that reading's own explanation
+    /// misfits the field beyond `max_residual_cyc_per_px` (7·10⁻⁴). On three fresh 28-pair
+    /// runs (seeds 8383, 9494, 1212) 14 photos were refused by `rival_readings`: in 7 the
+    /// rival was right and fitted by 2.8·10⁻⁶–4.5·10⁻⁴ while the confirmed reading's
+    /// explanation misfitted by 1.4·10⁻²–2.6·10⁻²; the wrong rivals that fitted within the
+    /// gate did so by 1.2·10⁻³–2.0·10⁻³.
+    pub full_rival_fit_cyc_per_px: f64,
     /// Full mode: most screened poses fitted on the full grid with sub-bin peaks, besides the
     /// centre's own explanation's best start, which is always fitted there when a rival leads
     /// the screening.
@@ -326,6 +334,7 @@ impl Default for EstimateOptions {
             full_alternative_score_frac: 0.35,
             full_rival_margin: 2.0,
             full_rival_max_shift_frac: 0.02,
+            full_rival_fit_cyc_per_px: 7e-4,
             full_finalists: 2,
             full_ring_starts: 8,
             full_ring_min_tilt_deg: 8.0,
@@ -509,6 +518,12 @@ impl EstimateOptions {
         if !(self.full_alternative_score_frac > 0.0 && self.full_alternative_score_frac <= 1.0) {
             return bad("full_alternative_score_frac", "must be in (0, 1]");
         }
+        if self.full_rival_fit_cyc_per_px.is_nan() || self.full_rival_fit_cyc_per_px < 0.0 {
+            return bad(
+                "full_rival_fit_cyc_per_px",
+                "must be ≥ 0 cycles/px (0: a confirmed reading is never moved)",
+            );
+        }
         if self.full_rival_max_shift_frac.is_nan() || self.full_rival_max_shift_frac <= 0.0 {
             return bad("full_rival_max_shift_frac", "must be > 0");
         }
@@ -581,5 +596,32 @@ mod tests {
             }
         }
         assert!(EstimateOptions::default().validate().is_ok());
+    }
+
+    #[test]
+    fn the_new_colour_and_rival_limits_are_validated_by_name() {
+        let named = |o: EstimateOptions| match o.validate() {
+            Err(EstimateError::InvalidOption { option, .. }) => option,
+            other => panic!("{other:?}"),
+        };
+        for bad in [-1.0, f64::NAN] {
+            let o = EstimateOptions {
+                side_phase_wide_margin_deg: bad,
+                ..Default::default()
+            };
+            assert_eq!(named(o), "side_phase_wide_margin_deg", "{bad}");
+            let o = EstimateOptions {
+                full_rival_fit_cyc_per_px: bad,
+                ..Default::default()
+            };
+            assert_eq!(named(o), "full_rival_fit_cyc_per_px", "{bad}");
+        }
+        // Infinity turns the wide lead off; 0 never lets a rival move a confirmed reading.
+        let off = EstimateOptions {
+            side_phase_wide_margin_deg: f64::INFINITY,
+            full_rival_fit_cyc_per_px: 0.0,
+            ..Default::default()
+        };
+        assert!(off.validate().is_ok());
     }
 }
