@@ -284,13 +284,16 @@ pub(crate) fn fit_field(
         // The centre's own explanation is always among them: a rival can lead it on
         // bin-level peaks and then misfit the sub-bin field (S4 × C2 at 5.1 m: the near-side
         // rival led by 9.0·10⁻⁴ against 2.8·10⁻³ on the coarse grid and misfitted by
-        // 8.0·10⁻³ on the full one, where the centre's fitted 3.1·10⁻⁴).
+        // 8.0·10⁻³ on the full one, where the centre's fitted 3.1·10⁻⁴). Its best start may
+        // be a finalist already (within the margin of the leader): one full fit is enough.
         if i != 0 {
             let centre_best = coarse_fits
                 .iter()
                 .filter(|c| c.0 == 0)
                 .min_by(|a, b| a.2.total_cmp(&b.2));
-            if let Some(&(j, q, _)) = centre_best {
+            if let Some(&(j, q, _)) = centre_best
+                && !finalists.contains(&(j, q))
+            {
                 finalists.push((j, q));
             }
         }

@@ -308,8 +308,8 @@ impl Adc {
     }
 
     /// The read-out chain of one row of pixels from full-image index `index0`: the row's
-    /// standard normals drawn together ([`fill_normals`], four lanes at a time; the fixed
-    /// pattern's from `kept` when given), then each step over the whole row, so that the
+    /// standard normals drawn together ([`fill_normals`], and [`fill_normal_pairs`] for the shot
+    /// and read noise, four lanes at a time; the fixed pattern's from `kept` when given), then each step over the whole row, so that the
     /// common path has no branch per pixel and the Poisson inversion (means below 30) runs
     /// only for the pixels that need it.
     fn convert_row(
