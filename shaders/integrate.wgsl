@@ -142,8 +142,9 @@ const K_MAX: i32 = 24;
 const FOURIER_CUT: f32 = 20.7;
 const TWO_PI_SQ: f32 = 19.7392088;
 const TAU: f32 = 6.28318531;
-// Erf steps beyond this many σ are dropped (tails below 1e-9).
-const REACH: f32 = 6.0;
+// Erf steps beyond this many σ are dropped: the fast reach (aperture.rs FAST_REACH_SIGMAS), whose
+// tail Q(5) = 2.9e-7 per side is of the order of one f32 erf evaluation's error.
+const REACH: f32 = 5.0;
 
 // e^{2πi x} as (cos, sin), reduced to one turn first.
 fn cis_turns(x: f32) -> vec2<f32> {
@@ -177,8 +178,8 @@ fn clamped_step_sum(t: f32, s: f32, lo: f32, hi: f32, o: i32, n: i32) -> f32 {
 
 // Σ_cells drive · (Gaussian-blurred subpixel rectangle)(c), c relative to the cell origin (oi, oj).
 fn blurred_raster(c: vec2<f32>, sx: f32, sy: f32, rect: vec4<f32>, p: u32, oi: i32, oj: i32) -> f32 {
-    let reach_x = 6.0 * sx;
-    let reach_y = 6.0 * sy;
+    let reach_x = REACH * sx;
+    let reach_y = REACH * sy;
     var i0 = i32(floor(c.x - reach_x - rect.z));
     var i1 = i32(floor(c.x + reach_x - rect.x));
     var j0 = i32(floor(c.y - reach_y - rect.w));

@@ -43,7 +43,8 @@ fn shoot(d: f64, yaw: f64, pitch: f64, roll: f64) -> Case {
     let sc = scene(BASE, &ov);
     let photo = render(&sc, Backend::Auto).expect("render");
     let [w, h] = photo.truth.image_size;
-    let img = image::RgbImage::from_raw(w, h, photo.rgb).expect("image");
+    let img =
+        image::RgbImage::from_raw(w, h, photo.into_rgb().expect("photo pixels")).expect("image");
     Case { sc, img }
 }
 

@@ -183,7 +183,10 @@ fn same_scene_and_seed_give_identical_bytes() {
     let a = render(&scene(S1_C1, &ov), Backend::Cpu).expect("render");
     let b = render(&scene(S1_C1, &ov), Backend::Cpu).expect("render");
     assert_eq!(a.raw_dn, b.raw_dn);
-    assert_eq!(a.rgb, b.rgb);
+    assert_eq!(
+        a.rgb().expect("photo pixels"),
+        b.rgb().expect("photo pixels")
+    );
     let c = render(
         &scene(
             S1_C1,

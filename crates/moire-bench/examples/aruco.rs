@@ -53,7 +53,8 @@ fn main() {
         let sc = Scene::from_toml(&text, "probe", std::path::Path::new("."), &[]).expect("scene");
         let photo = moire_render::render(&sc, moire_render::Backend::Cpu).expect("render");
         let mut truth = photo.truth.clone();
-        let mut img = image::RgbImage::from_raw(w, h, photo.rgb.clone()).expect("image");
+        let mut img = image::RgbImage::from_raw(w, h, photo.rgb().expect("photo pixels").to_vec())
+            .expect("image");
         let mut off = [0.0, 0.0];
         if full {
             let mut frame = image::RgbImage::new(4032, 3024);

@@ -8,7 +8,8 @@ fn main() {
         Scene::from_toml(&text, "default", std::path::Path::new("scenes"), &args).expect("scene");
     let photo = moire_render::render(&sc, moire_render::Backend::Auto).expect("render");
     let [w, h] = photo.truth.image_size;
-    let img = image::RgbImage::from_raw(w, h, photo.rgb.clone()).expect("img");
+    let img =
+        image::RgbImage::from_raw(w, h, photo.rgb().expect("photo pixels").to_vec()).expect("img");
     img.save("/tmp/board.png").ok();
     match moire_bench::baselines::checkerboard_pnp(&img, &sc.camera, &sc.screen, 64) {
         Ok(p) => {

@@ -52,7 +52,9 @@ fn main() {
             let photo = moire_render::render(&sc, moire_render::Backend::Auto).expect("render");
             let [w, h] = photo.truth.image_size;
             eprintln!("render {w}x{h}: {:.1} s", t.elapsed().as_secs_f64());
-            let mut img = image::RgbImage::from_raw(w, h, photo.rgb.clone()).expect("img");
+            let mut img =
+                image::RgbImage::from_raw(w, h, photo.rgb().expect("photo pixels").to_vec())
+                    .expect("img");
             if win.is_some() {
                 let [x0, y0, ww, wh] = photo.truth.window_px;
                 let mut big = image::RgbImage::new(full[0], full[1]);

@@ -321,8 +321,12 @@ pub fn photo_with(job: &Job, how: Render<'_>) -> Result<BenchPhoto, BenchError> 
     let [w, h] = sc.camera.output_size_px();
     let [x0, y0, ww, wh] = photo.truth.window_px;
     let mut img = image::RgbImage::new(w, h);
+    let rgb = photo.rgb().map_err(|source| BenchError::Render {
+        job: job.index,
+        source,
+    })?;
     for y in 0..wh {
-        let src = &photo.rgb[(y * ww * 3) as usize..((y + 1) * ww * 3) as usize];
+        let src = &rgb[(y * ww * 3) as usize..((y + 1) * ww * 3) as usize];
         let row = (y0 + y) as usize * w as usize * 3 + x0 as usize * 3;
         img.as_mut()[row..row + src.len()].copy_from_slice(src);
     }

@@ -25,7 +25,8 @@ fn render(
     );
     let sc = Scene::from_toml(&text, "aruco test", std::path::Path::new("."), &[]).expect("scene");
     let photo = moire_render::render(&sc, moire_render::Backend::Cpu).expect("render");
-    let img = image::RgbImage::from_raw(WIN, WIN, photo.rgb.clone()).expect("image");
+    let img = image::RgbImage::from_raw(WIN, WIN, photo.rgb().expect("photo pixels").to_vec())
+        .expect("image");
     (sc, img, photo.truth)
 }
 

@@ -243,10 +243,11 @@ pub fn photo_files(
     let mut out = Vec::new();
     for f in &spec.output.photo {
         if f == "png" {
-            let b = enc(
-                "photo",
-                moire_render::output::encode_png_rgb8(&photo.rgb, w, h),
-            )?;
+            let rgb = photo.rgb().map_err(|source| DatasetError::Render {
+                index: params.index,
+                source,
+            })?;
+            let b = enc("photo", moire_render::output::encode_png_rgb8(rgb, w, h))?;
             out.push((format!("{split}/rgb/{stem}.png"), b));
         } else if f == "jpeg" {
             let b = photo

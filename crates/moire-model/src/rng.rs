@@ -69,6 +69,26 @@ pub fn fill_normal_pairs(
     }
 }
 
+/// `out[i] = uniform(seed, indices[i], draw)` over the shorter of the two slices: four at a
+/// time where the CPU has AVX2 (the same bits). For draws at scattered indices (the pixels of
+/// a row that need one).
+pub fn fill_uniforms_at(seed: u64, draw: u64, indices: &[u64], out: &mut [f64]) {
+    let len = indices.len().min(out.len());
+    let (indices, out) = (&indices[..len], &mut out[..len]);
+    #[cfg(target_arch = "x86_64")]
+    if math::has_avx2() {
+        #[allow(unsafe_code)]
+        // SAFETY: this CPU has AVX2 (checked just above).
+        unsafe {
+            avx2::fill_uniforms_at(seed, draw, indices, out)
+        };
+        return;
+    }
+    for (u, &i) in out.iter_mut().zip(indices) {
+        *u = uniform(seed, i, draw);
+    }
+}
+
 /// `out[i] = normal(seed, first_index + i, draw)`: four at a time where the CPU has AVX2 (the
 /// same bits), one by one otherwise. A row of pixels in one call.
 pub fn fill_normals(seed: u64, first_index: u64, draw: u64, out: &mut [f64]) {
@@ -158,6 +178,24 @@ mod avx2 {
         (r, u2)
     }
 
+    /// [`super::fill_uniforms_at`].
+    ///
+    /// # Safety
+    /// The CPU has AVX2; `indices` and `out` have the same length.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn fill_uniforms_at(seed: u64, draw: u64, indices: &[u64], out: &mut [f64]) {
+        let n = out.len() - out.len() % 4;
+        for i in (0..n).step_by(4) {
+            let ix = |k: usize| indices[i + k] as i64;
+            let u = uniform(seed, _mm256_set_epi64x(ix(3), ix(2), ix(1), ix(0)), draw);
+            // SAFETY: `i + 4 <= n <= out.len()`.
+            unsafe { _mm256_storeu_pd(out.as_mut_ptr().add(i), u) };
+        }
+        for i in n..out.len() {
+            out[i] = super::uniform(seed, indices[i], draw);
+        }
+    }
+
     /// [`super::fill_normals`].
     ///
     /// # Safety
@@ -220,6 +258,25 @@ mod tests {
         assert_eq!(uniform(3, 7, 1), uniform(3, 7, 1));
         assert_ne!(uniform(3, 7, 1), uniform(3, 7, 2));
         assert_ne!(uniform(3, 7, 1), uniform(4, 7, 1));
+    }
+
+    #[test]
+    fn scattered_uniforms_give_the_bits_of_single_draws() {
+        // Tails past the four-lane chunks, indices out of order and across 2³².
+        for len in [1usize, 4, 7, 37] {
+            let idx: Vec<u64> = (0..len as u64)
+                .map(|i| (i * 7919) ^ (i << 33) ^ u64::MAX.wrapping_mul(i & 1))
+                .collect();
+            let mut out = vec![0.0; len];
+            fill_uniforms_at(0xDEAD_BEEF, 1000, &idx, &mut out);
+            for (u, &i) in out.iter().zip(&idx) {
+                assert_eq!(
+                    u.to_bits(),
+                    uniform(0xDEAD_BEEF, i, 1000).to_bits(),
+                    "index {i}"
+                );
+            }
+        }
     }
 
     #[test]

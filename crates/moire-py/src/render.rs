@@ -197,23 +197,30 @@ pub struct Photo {
 
 impl Photo {
     /// Moves a rendered photo's buffers into NumPy arrays (no copies).
-    fn new(py: Python<'_>, p: moire_render::Photo, tm: Timings) -> PyResult<Photo> {
+    fn new(py: Python<'_>, mut p: moire_render::Photo, tm: Timings) -> PyResult<Photo> {
         let [w, h] = p.truth.image_size;
         let (w, h) = (w as usize, h as usize);
         let shape = |e: numpy::ndarray::ShapeError| {
             errors::RenderError::new_err(format!("photo buffers do not match {w}×{h} px: {e}"))
         };
-        let rgb = Array3::from_shape_vec((h, w, 3), p.rgb).map_err(shape)?;
-        let raw = Array2::from_shape_vec((h, w), p.raw_dn).map_err(shape)?;
-        let electrons = Array2::from_shape_vec((h, w), p.electrons).map_err(shape)?;
-        let truth = convert::json_to_py(py, &convert::to_json(&p.truth)?)?;
+        let truth_py = convert::json_to_py(py, &convert::to_json(&p.truth)?)?;
+        let (jpeg, raw_dn, electrons, truth_rs) = (
+            p.jpeg.clone(),
+            std::mem::take(&mut p.raw_dn),
+            std::mem::take(&mut p.electrons),
+            p.truth.clone(),
+        );
+        let rgb = p.into_rgb().map_err(errors::render)?;
+        let rgb = Array3::from_shape_vec((h, w, 3), rgb).map_err(shape)?;
+        let raw = Array2::from_shape_vec((h, w), raw_dn).map_err(shape)?;
+        let electrons = Array2::from_shape_vec((h, w), electrons).map_err(shape)?;
         Ok(Photo {
             photo: rgb.into_pyarray(py).unbind(),
             raw: raw.into_pyarray(py).unbind(),
             electrons: electrons.into_pyarray(py).unbind(),
-            truth,
-            truth_rs: p.truth,
-            jpeg: p.jpeg,
+            truth: truth_py,
+            truth_rs,
+            jpeg,
             timings: tm.stages,
         })
     }
@@ -284,14 +291,14 @@ impl Photo {
             .iter()
             .copied()
             .collect();
-        let photo = moire_render::Photo {
-            rgb,
-            jpeg: self.jpeg.clone(),
+        let photo = moire_render::Photo::new(
+            Some(rgb),
+            self.jpeg.clone(),
             raw_dn,
-            electrons: Vec::new(),
-            signal_e: Vec::new(),
-            truth: self.truth_rs.clone(),
-        };
+            Vec::new(),
+            Vec::new(),
+            self.truth_rs.clone(),
+        );
         let written = py
             .detach(|| {
                 moire_render::output::write_photo_with(

@@ -150,7 +150,7 @@ impl Setup {
         let mut inside = [false; 2];
         for ax in 0..2 {
             let b = tm * (jq[ax][0].abs() + jq[ax][1].abs());
-            let reach = REACH_SIGMAS * s[ax];
+            let reach = E::REACH_SIGMAS * s[ax];
             let c0 = floor_i64(q0[ax] - b - reach - hi[ax]);
             let c1 = floor_i64(q0[ax] + b + reach - lo[ax]);
             range[ax] = [c0, c1];
@@ -418,9 +418,8 @@ impl Setup {
                 * clamped_step_sum::<E>(q[0], sx, rect.x0, rect.x1, w)
                 * clamped_step_sum::<E>(q[1], sy, rect.y0, rect.y1, h);
         };
-        // Beyond 6σ the erf tails are below 1e-9.
-        let reach_x = REACH_SIGMAS * sx;
-        let reach_y = REACH_SIGMAS * sy;
+        let reach_x = E::REACH_SIGMAS * sx;
+        let reach_y = E::REACH_SIGMAS * sy;
         // Off-screen cells have zero drive: clamp the ranges.
         let i0 = (floor_i64(q[0] - reach_x - rect.x1)).max(0);
         let i1 = (floor_i64(q[0] + reach_x - rect.x0)).min(w - 1);
@@ -620,8 +619,14 @@ pub fn gauss_legendre(n: usize) -> Vec<(f64, f64)> {
     nodes.iter().map(|&(t, w)| (t, w / total)).collect()
 }
 
-/// Erf steps beyond this many σ are dropped (tails below 1e-9).
+/// The reference's erf steps beyond this many σ are dropped (tails below 1e-9).
 pub(crate) const REACH_SIGMAS: f64 = 6.0;
+/// The fast backends' reach (the SIMD [`FastErf`] path, the tile classification and the GPU
+/// kernel): the tail it drops beyond 5σ, `Q(5)` = 2.9·10⁻⁷ of a cell's step per side, is no
+/// larger than the error of one of the fast erf's own evaluations (≤ 4·10⁻⁷), where the
+/// reference's 6σ drops 1·10⁻⁹. The reach sets which pixels see a content edge and leave the
+/// Fourier path, so 5σ instead of 6σ sends a sixth fewer of them to the erf steps.
+pub(crate) const FAST_REACH_SIGMAS: f64 = 5.0;
 /// Highest harmonic the Fourier path evaluates; a blur that would need more (σ below
 /// ≈ 0.043 cell) uses the erf steps instead.
 pub const FOURIER_K_MAX: usize = 24;
@@ -859,6 +864,9 @@ pub(crate) trait Erf {
     /// Whether [`Erf::step_sum_block`] uses the unclamped (1-periodic) sums when given them.
     const USES_PERIODIC: bool = false;
 
+    /// The erf steps are summed over the cells within this many σ of a point.
+    const REACH_SIGMAS: f64 = REACH_SIGMAS;
+
     /// [`clamped_step_sum`] at the first `len` of the points `t` (the rest of `out` is
     /// unspecified): one aperture block's screen-clamped erf steps along one axis.
     /// `periodic`, when given, holds the same sums over every integer cell (the axis's
@@ -923,7 +931,7 @@ pub(crate) trait Erf {
     ) where
         Self: Sized,
     {
-        let reach = REACH_SIGMAS * s;
+        let reach = Self::REACH_SIGMAS * s;
         for (o, &tt) in out.iter_mut().zip(t).take(len) {
             let c0 = floor_i64(tt - reach - hi).max(pr.first);
             let c1 = floor_i64(tt + reach - lo).min(pr.first + pr.len as i64 - 1);
@@ -961,6 +969,8 @@ impl Erf for FastErf {
     }
 
     const USES_PERIODIC: bool = true;
+
+    const REACH_SIGMAS: f64 = FAST_REACH_SIGMAS;
 
     /// The same sums as [`clamped_step_sum`] with the A&S formula, lane by lane over the
     /// block so that the compiler vectorises it ([`step_sum_lanes`]; 4 lanes wide where the
@@ -1084,7 +1094,7 @@ fn raster_sum_lanes(
     let mut first = [0i64; 2];
     let mut count = [0usize; 2];
     for ax in 0..2 {
-        let reach = REACH_SIGMAS * s[ax];
+        let reach = FAST_REACH_SIGMAS * s[ax];
         let k = std::f64::consts::FRAC_1_SQRT_2 / s[ax];
         // Padding lanes repeat the first point, so they widen no range.
         let mut tl = [t[ax][0]; BLOCK];
@@ -1176,7 +1186,7 @@ fn profile_sum_lanes(
     base: f64,
     out: &mut [f64; BLOCK],
 ) {
-    let reach = REACH_SIGMAS * s;
+    let reach = FAST_REACH_SIGMAS * s;
     let k = std::f64::consts::FRAC_1_SQRT_2 / s;
     let (p0, p1) = (pr.first, pr.first + pr.len as i64 - 1);
     let mut tl = [t[0]; BLOCK];
@@ -1224,7 +1234,7 @@ fn step_sum_lanes(
     periodic: Option<&[f64; BLOCK]>,
     out: &mut [f64; BLOCK],
 ) {
-    let reach = REACH_SIGMAS * s;
+    let reach = FAST_REACH_SIGMAS * s;
     let k = std::f64::consts::FRAC_1_SQRT_2 / s;
     // Plain loops, not `array::map`: its closures are not inlined into the AVX2 copy.
     // Padding lanes repeat the first point, so they widen no range.
@@ -1381,7 +1391,7 @@ fn step<E: Erf>(lo: f64, hi: f64, t: f64, s: f64) -> f64 {
 /// cells along one axis).
 #[inline]
 fn clamped_step_sum<E: Erf>(t: f64, s: f64, lo: f64, hi: f64, n: i64) -> f64 {
-    let reach = REACH_SIGMAS * s;
+    let reach = E::REACH_SIGMAS * s;
     let i0 = floor_i64(t - reach - hi).max(0);
     let i1 = floor_i64(t + reach - lo).min(n - 1);
     (i0..=i1)

@@ -38,6 +38,14 @@ pub enum RenderError {
         /// Why.
         reason: String,
     },
+    /// The photo's JPEG bytes could not be decoded back to pixels ([`crate::Photo::rgb`]).
+    #[error("{path}: cannot decode: {reason}")]
+    Decode {
+        /// The file the bytes are (or would be) written to.
+        path: String,
+        /// Why.
+        reason: String,
+    },
     /// The GPU backend was asked for but is not available.
     #[error("{0}")]
     NoGpu(String),

@@ -32,7 +32,7 @@ use std::collections::HashMap;
 use std::sync::Mutex;
 use std::time::Instant;
 
-use crate::aperture::{FOURIER_K_MAX, Harmonics, footprint_values};
+use crate::aperture::{FAST_REACH_SIGMAS, FOURIER_K_MAX, Harmonics, footprint_values};
 use crate::errors::RenderError;
 use crate::sensor::Setup;
 
@@ -880,7 +880,7 @@ impl<'a> Classifier<'a> {
             let mut c = [[0i64; 2]; 2];
             let (mut p_off, mut p_four) = (false, true);
             for ax in 0..2 {
-                let reach = 6.0 * sp[1] * jn[ax][1];
+                let reach = FAST_REACH_SIGMAS * sp[1] * jn[ax][1];
                 c[ax] = range(p, ax, (self.tm + self.motion_px) * jsum[ax] + reach);
                 p_off |= off(c[ax], ax);
                 p_four &= on(c[ax], ax) && sp[0] * jn[ax][0] >= CLASS_GROWTH * self.s_min;
@@ -1090,7 +1090,7 @@ mod tests {
             ("LIST_STRIDE", LIST_STRIDE as f64),
             ("K_MAX", FOURIER_K_MAX as f64),
             ("FOURIER_CUT", crate::aperture::FOURIER_CUT),
-            ("REACH", crate::aperture::REACH_SIGMAS),
+            ("REACH", crate::aperture::FAST_REACH_SIGMAS),
         ];
         for (name, host) in pairs {
             assert_eq!(wgsl(name), host, "{name}: WGSL vs host");

@@ -45,7 +45,7 @@ pub fn encode_rgb8(
 pub fn decode_rgb8(bytes: &[u8]) -> Result<Vec<u8>, String> {
     let img = image::load_from_memory_with_format(bytes, image::ImageFormat::Jpeg)
         .map_err(|e| e.to_string())?;
-    Ok(img.to_rgb8().into_raw())
+    Ok(img.into_rgb8().into_raw())
 }
 
 /// The sampling factors `(h, v)` of each component in the first SOF0/SOF2 segment of a JPEG

@@ -85,6 +85,7 @@ pub use sensor::Setup;
 pub use timings::Timings;
 
 use moire_model::{Scene, Truth};
+use std::sync::OnceLock;
 
 /// Which implementation integrates the per-pixel irradiance.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -116,9 +117,9 @@ impl Backend {
 /// A rendered photo with its ground truth, in memory.
 #[derive(Debug, Clone)]
 pub struct Photo {
-    /// 8-bit sRGB photo, row-major RGB, `truth.image_size` (with `isp.jpeg`, the decoded JPEG:
-    /// what a reader of `photo.jpg` sees).
-    pub rgb: Vec<u8>,
+    /// The 8-bit sRGB pixels ([`Photo::rgb`]); for a JPEG photo decoded from `jpeg` on first
+    /// use, so a caller that only writes the file (a dataset) never pays for the decode.
+    rgb: OnceLock<Vec<u8>>,
     /// The JPEG file's bytes when `isp.jpeg` is on.
     pub jpeg: Option<Vec<u8>>,
     /// CFA mosaic in DN, row-major.
@@ -131,6 +132,65 @@ pub struct Photo {
     pub signal_e: Vec<f32>,
     /// Ground truth.
     pub truth: Truth,
+}
+
+impl Photo {
+    /// A photo from its parts. `rgb` is the 8-bit sRGB photo, row-major RGB,
+    /// `truth.image_size`; with `jpeg` it may be `None`, and [`Photo::rgb`] then decodes the
+    /// JPEG bytes.
+    pub fn new(
+        rgb: Option<Vec<u8>>,
+        jpeg: Option<Vec<u8>>,
+        raw_dn: Vec<u16>,
+        electrons: Vec<f32>,
+        signal_e: Vec<f32>,
+        truth: Truth,
+    ) -> Photo {
+        Photo {
+            rgb: rgb.map(OnceLock::from).unwrap_or_default(),
+            jpeg,
+            raw_dn,
+            electrons,
+            signal_e,
+            truth,
+        }
+    }
+
+    /// The 8-bit sRGB photo, row-major RGB, `truth.image_size`: what a reader of the photo
+    /// file sees (with `isp.jpeg`, the decoded JPEG, decoded on the first call).
+    ///
+    /// # Errors
+    /// [`RenderError::Decode`] when the JPEG bytes cannot be decoded (or the photo was built
+    /// with neither pixels nor JPEG bytes).
+    pub fn rgb(&self) -> Result<&[u8], RenderError> {
+        if let Some(rgb) = self.rgb.get() {
+            return Ok(rgb);
+        }
+        let rgb = self.decode()?;
+        Ok(self.rgb.get_or_init(|| rgb))
+    }
+
+    /// [`Photo::rgb`], moved out of the photo.
+    ///
+    /// # Errors
+    /// As [`Photo::rgb`].
+    pub fn into_rgb(mut self) -> Result<Vec<u8>, RenderError> {
+        match self.rgb.take() {
+            Some(rgb) => Ok(rgb),
+            None => self.decode(),
+        }
+    }
+
+    fn decode(&self) -> Result<Vec<u8>, RenderError> {
+        let bytes = self.jpeg.as_deref().ok_or_else(|| RenderError::Decode {
+            path: "photo".into(),
+            reason: "the photo has neither pixels nor JPEG bytes".into(),
+        })?;
+        jpeg::decode_rgb8(bytes).map_err(|reason| RenderError::Decode {
+            path: "photo.jpg".into(),
+            reason,
+        })
+    }
 }
 
 /// Renders a scene.
@@ -250,7 +310,7 @@ pub fn finish_timed(
         setup.iso,
     );
     let color = |x: usize, y: usize| setup.color_at(x0 + x as u32, y0 + y as u32);
-    let mut rgb = isp.process_timed(
+    let rgb = isp.process_timed(
         &raw_dn,
         w as usize,
         h as usize,
@@ -258,11 +318,9 @@ pub fn finish_timed(
         setup.cfa_cell as usize,
         tm,
     );
-    let jpeg = if scene.isp.jpeg {
-        let enc = |reason: String| RenderError::Encode {
-            path: "photo.jpg".into(),
-            reason,
-        };
+    // A JPEG photo keeps its bytes only: the pixels a reader sees are decoded when asked for
+    // (`Photo::rgb`).
+    let (rgb, jpeg) = if scene.isp.jpeg {
         let bytes = tm
             .time("jpeg: encode", || {
                 jpeg::encode_rgb8(
@@ -273,26 +331,17 @@ pub fn finish_timed(
                     scene.isp.chroma_subsampling,
                 )
             })
-            .map_err(enc)?;
-        rgb = tm
-            .time("jpeg: decode (the photo a reader sees)", || {
-                jpeg::decode_rgb8(&bytes)
-            })
-            .map_err(enc)?;
-        Some(bytes)
+            .map_err(|reason| RenderError::Encode {
+                path: "photo.jpg".into(),
+                reason,
+            })?;
+        (None, Some(bytes))
     } else {
-        None
+        (Some(rgb), None)
     };
     let mut truth = tm.time("truth", || truth(scene, setup));
     truth.conversion_gain_dn_per_e = adc.gain_dn_per_e;
-    Ok(Photo {
-        rgb,
-        jpeg,
-        raw_dn,
-        electrons,
-        signal_e,
-        truth,
-    })
+    Ok(Photo::new(rgb, jpeg, raw_dn, electrons, signal_e, truth))
 }
 
 /// Ground truth of a scene as rendered by `setup`.

@@ -221,7 +221,7 @@ pub fn write_photo_with(
     let encode_photo = || -> Result<Vec<u8>, RenderError> {
         match &photo.jpeg {
             Some(j) => Ok(j.clone()),
-            None => encode_png_rgb8(&photo.rgb, w, h).map_err(enc_err("photo.png")),
+            None => encode_png_rgb8(photo.rgb()?, w, h).map_err(enc_err("photo.png")),
         }
     };
     let encode_raw = || encode_png_l16(&photo.raw_dn, w, h).map_err(enc_err("raw.png"));

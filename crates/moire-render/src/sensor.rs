@@ -162,7 +162,7 @@ fn mean_drive(s: &ScreenRadiance) -> [f64; 3] {
 
 /// Counter-based random numbers keyed by (seed, pixel, draw): the same on every backend,
 /// thread count and CPU (the project's one generator, [`moire_model::rng`]).
-pub use moire_model::rng::{fill_normal_pairs, fill_normals, normal, uniform};
+pub use moire_model::rng::{fill_normal_pairs, fill_normals, fill_uniforms_at, normal, uniform};
 
 /// Poisson draw of mean `lambda`: exact inversion below 30, normal approximation above.
 pub fn poisson(lambda: f64, seed: u64, index: u64) -> f64 {
@@ -189,7 +189,12 @@ fn poisson_small(lambda: f64, seed: u64, index: u64) -> f64 {
     if lambda <= 0.0 {
         return 0.0;
     }
-    let u = uniform(seed, index, 1000);
+    invert_poisson(lambda, uniform(seed, index, draw::SMALL_POISSON))
+}
+
+/// The inversion of [`poisson_small`] on the uniform `u`: the smallest `k` (at most 200) whose
+/// cumulative probability reaches `u`, summed from `k = 0` (`lambda > 0`).
+fn invert_poisson(lambda: f64, u: f64) -> f64 {
     let (mut k, mut p) = (0.0, (-lambda).exp());
     let mut cdf = p;
     while u > cdf && k < 200.0 {
@@ -200,9 +205,80 @@ fn poisson_small(lambda: f64, seed: u64, index: u64) -> f64 {
     k
 }
 
+/// [`poisson_small`] of the pixels `small` (`(position in k, full-image index, mean)`) on their
+/// uniforms `u`, into `k`: four pixels at a time ([`poisson_small_lanes`]), in AVX2 lanes
+/// where the CPU has them (the same bits).
+fn invert_small(small: &[(usize, u64, f64)], u: &[f64], k: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if crate::has_avx2() {
+        #[allow(unsafe_code)]
+        // SAFETY: this CPU has AVX2 (checked just above).
+        unsafe {
+            invert_small_avx2(small, u, k)
+        };
+        return;
+    }
+    invert_small_lanes(small, u, k);
+}
+
+/// [`invert_small`] compiled for AVX2.
+///
+/// # Safety
+/// The CPU has AVX2.
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+#[target_feature(enable = "avx2")]
+unsafe fn invert_small_avx2(small: &[(usize, u64, f64)], u: &[f64], k: &mut [f64]) {
+    invert_small_lanes(small, u, k);
+}
+
+#[inline(always)]
+fn invert_small_lanes(small: &[(usize, u64, f64)], u: &[f64], k: &mut [f64]) {
+    for (px, uu) in small.chunks(4).zip(u.chunks(4)) {
+        // A short last chunk pads with mean 0, which stops at once (k = 0).
+        let mut lam = [0.0; 4];
+        let mut ul = [0.5; 4];
+        for (l, (p, &v)) in px.iter().zip(uu).enumerate() {
+            (lam[l], ul[l]) = (p.2, v);
+        }
+        let kl = poisson_small_lanes(lam, ul);
+        for (p, &kv) in px.iter().zip(&kl) {
+            k[p.0] = kv;
+        }
+    }
+}
+
+/// [`poisson_small`] of four means on their uniforms `u`, with the scalar's bits: every
+/// lane's probabilities `p` and cumulative sums are the scalar's sequence (the same products
+/// and sums, whether the lane has stopped or not), and a lane's count is the number of steps
+/// at which its cumulative sum was still below its uniform, which is where the scalar stops
+/// because the sum never decreases (at most 200). A mean of 0 or below stops at once (its
+/// first term is at least 1).
+#[inline(always)]
+fn poisson_small_lanes(lambda: [f64; 4], u: [f64; 4]) -> [f64; 4] {
+    let mut p = lambda.map(|l| (-l).exp());
+    let mut cdf = p;
+    let mut k = [0.0f64; 4];
+    for j in 1..=200u32 {
+        let below = [0, 1, 2, 3].map(|l| u[l] > cdf[l]);
+        if below == [false; 4] {
+            break;
+        }
+        let jf = f64::from(j);
+        for l in 0..4 {
+            k[l] += f64::from(u8::from(below[l]));
+            p[l] *= lambda[l] / jf;
+            cdf[l] += p[l];
+        }
+    }
+    k
+}
+
 /// Draw numbers of the counter-based generator (per pixel); the temporal draws are keyed by
 /// the scene seed, the fixed-pattern draws by the camera's `fpn_seed`.
 mod draw {
+    /// Shot noise's inversion (the uniform of a pixel whose Poisson mean is below 30).
+    pub const SMALL_POISSON: u64 = 1000;
     /// Shot noise's normal approximation and read noise (the two normals of one Box–Muller
     /// draw).
     pub const SHOT: u64 = 7;
@@ -354,10 +430,21 @@ impl Adc {
                 .zip(&row.shot)
                 .map(|(&l, &z)| poisson_normal(l, z)),
         );
-        for (i, (kv, &l)) in k.iter_mut().zip(lam.iter()).enumerate() {
-            if l < 30.0 {
-                *kv = poisson_small(l, self.seed, index0 + i as u64);
-            }
+        let small = &mut row.small;
+        small.clear();
+        small.extend(
+            lam.iter()
+                .enumerate()
+                .filter(|&(_, &l)| l < 30.0)
+                .map(|(i, &l)| (i, index0 + i as u64, l)),
+        );
+        if !small.is_empty() {
+            let (idx, u) = (&mut row.small_index, &mut row.small_u);
+            idx.clear();
+            idx.extend(small.iter().map(|s| s.1));
+            u.resize(idx.len(), 0.0);
+            fill_uniforms_at(self.seed, draw::SMALL_POISSON, idx, u);
+            invert_small(small, u, k);
         }
         // DSNU, full-well clipping, read noise, conversion.
         if self.dsnu_e > 0.0 {
@@ -384,7 +471,8 @@ fn round_half_away(x: f64) -> f64 {
 
 /// A thread's buffers for [`Adc::convert_row`], reused from row to row: the row's standard
 /// normals (PRNU and DSNU when not kept, shot noise's normal approximation, read noise), the
-/// Poisson means and the electron counts.
+/// Poisson means and the electron counts, and the pixels whose means take the inversion with
+/// their indices and uniforms.
 #[derive(Default)]
 struct Row {
     prnu: Vec<f64>,
@@ -393,6 +481,10 @@ struct Row {
     read: Vec<f64>,
     lam: Vec<f64>,
     k: Vec<f64>,
+    /// The pixels whose mean is below 30: position in the row, full-image index, mean.
+    small: Vec<(usize, u64, f64)>,
+    small_index: Vec<u64>,
+    small_u: Vec<f64>,
 }
 
 impl Row {
@@ -567,6 +659,46 @@ mod tests {
         v.extend((0..2000).map(|i| i as f64 * 0.25 - 250.0));
         for x in v {
             assert_eq!(round_half_away(x), x.round(), "{x}");
+        }
+    }
+
+    #[test]
+    fn the_lanes_inversion_gives_the_scalar_counts() {
+        // Means across the inversion's range (0, tiny, up to just below 30) and uniforms
+        // across (0, 1), including the largest one the generator gives (the search may run to
+        // its cap there); chunk tails of 1-3 pixels; pixels out of order.
+        let u_max = ((1u64 << 53) as f64 - 0.5) / (1u64 << 53) as f64;
+        let mut small = Vec::new();
+        let mut u = Vec::new();
+        for i in 0..4003u64 {
+            let lam = match i % 7 {
+                0 => 0.0,
+                1 => 1e-9,
+                2 => 29.999_999,
+                _ => 30.0 * uniform(5, i, 1),
+            };
+            small.push(((i * 37 % 4003) as usize, i, lam));
+            u.push(if i % 11 == 0 { u_max } else { uniform(5, i, 2) });
+        }
+        for n in [1, 2, 3, 4, 5, 4003] {
+            let mut k = vec![-1.0; 4003];
+            invert_small(&small[..n], &u[..n], &mut k);
+            for (&(at, _, lam), &uv) in small[..n].iter().zip(&u) {
+                let want = if lam <= 0.0 {
+                    0.0
+                } else {
+                    invert_poisson(lam, uv)
+                };
+                assert_eq!(k[at].to_bits(), want.to_bits(), "λ {lam} u {uv}");
+            }
+        }
+        // And through the row path: the scalar draw of each small mean.
+        for (i, lam) in [0.0, 0.5, 7.0, 29.9].into_iter().enumerate() {
+            let idx = 1000 + i as u64;
+            let mut k = [0.0];
+            let uv = uniform(9, idx, draw::SMALL_POISSON);
+            invert_small(&[(0, idx, lam)], &[uv], &mut k);
+            assert_eq!(k[0], poisson_small(lam, 9, idx), "λ {lam}");
         }
     }
 

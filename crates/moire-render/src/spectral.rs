@@ -31,7 +31,7 @@
 use rayon::prelude::*;
 
 use crate::aperture::{
-    FOURIER_K_MAX, FastErf, Harmonics, REACH_SIGMAS, blur_norm, cis_turns, cmul, floor_i64,
+    FAST_REACH_SIGMAS, FOURIER_K_MAX, FastErf, Harmonics, blur_norm, cis_turns, cmul, floor_i64,
     fourier_terms,
 };
 use crate::errors::RenderError;
@@ -683,7 +683,7 @@ impl<'a> Frame<'a> {
         let half_px = nw.max(nh) as f64 / 2.0 + s.aperture_px + s.motion_reach_px();
         (0..2).any(|ax| {
             let (ja, jb) = (f[2 + 2 * ax].abs(), f[3 + 2 * ax].abs());
-            let reach = 1.5 * ((ja + jb) * half_px + REACH_SIGMAS * sigma * (ja + jb)) + 2.0;
+            let reach = 1.5 * ((ja + jb) * half_px + FAST_REACH_SIGMAS * sigma * (ja + jb)) + 2.0;
             f[ax] + reach < 0.0 || f[ax] - reach > res[ax]
         })
     }
@@ -710,7 +710,8 @@ impl<'a> Frame<'a> {
                 for ax in 0..2 {
                     let (ja, jb) = (n[2 + 2 * ax], n[3 + 2 * ax]);
                     let sc = n[6 + p] * blur_norm(ja, jb);
-                    let reach = REACH_SIGMAS * sc + tm * (ja.abs() + jb.abs()) + CLASS_MARGIN_CELLS;
+                    let reach =
+                        FAST_REACH_SIGMAS * sc + tm * (ja.abs() + jb.abs()) + CLASS_MARGIN_CELLS;
                     lo_c[ax] = lo_c[ax].min(floor_i64(n[ax] - reach - hi[ax]));
                     hi_c[ax] = hi_c[ax].max(floor_i64(n[ax] + reach - lo[ax]));
                 }
@@ -1215,7 +1216,8 @@ impl<'a> Frame<'a> {
             for ax in 0..2 {
                 let (ja, jb) = (f[2 + 2 * ax], f[3 + 2 * ax]);
                 let sc = f[6 + p] * blur_norm(ja, jb);
-                let reach = REACH_SIGMAS * sc + tm * (ja.abs() + jb.abs()) + CLASS_MARGIN_CELLS;
+                let reach =
+                    FAST_REACH_SIGMAS * sc + tm * (ja.abs() + jb.abs()) + CLASS_MARGIN_CELLS;
                 let c0 = floor_i64(f[ax] - reach - hi[ax]);
                 let c1 = floor_i64(f[ax] + reach - lo[ax]);
                 p_inside &= fourier_terms(sc).is_some() && c0 >= 0 && c1 < res[ax];

@@ -375,7 +375,7 @@ fn jpeg_is_420_and_trades_size_for_quality() {
         "pose.distance_mm=300.0",
     ];
     let png = render(&scene("", &base), Backend::Cpu).expect("render");
-    let png_len = moire_render::output::encode_png_rgb8(&png.rgb, 128, 96)
+    let png_len = moire_render::output::encode_png_rgb8(&png.rgb().expect("photo pixels"), 128, 96)
         .expect("png")
         .len();
     let mut last_psnr = f64::INFINITY;
@@ -390,7 +390,10 @@ fn jpeg_is_420_and_trades_size_for_quality() {
             Some(vec![(2, 2), (1, 1), (1, 1)]),
             "4:2:0"
         );
-        let quality = psnr(&p.rgb, &png.rgb);
+        let quality = psnr(
+            &p.rgb().expect("photo pixels"),
+            &png.rgb().expect("photo pixels"),
+        );
         eprintln!(
             "JPEG q{q}: {} bytes (PNG {png_len}), PSNR {quality:.1} dB vs the ISP output",
             j.len()
@@ -418,7 +421,10 @@ fn jpeg_is_420_and_trades_size_for_quality() {
         Backend::Cpu,
     )
     .expect("render");
-    let q444 = psnr(&p444.rgb, &png.rgb);
+    let q444 = psnr(
+        &p444.rgb().expect("photo pixels"),
+        &png.rgb().expect("photo pixels"),
+    );
     eprintln!(
         "JPEG q95 4:4:4: {} bytes, PSNR {q444:.1} dB",
         p444.jpeg.as_ref().map_or(0, |j| j.len())
@@ -527,7 +533,11 @@ fn aruco_truth_matches_the_rendered_marker() {
             let [x, y] = project(q);
             let (xi, yi) = (x.round() as usize, y.round() as usize);
             let i = (yi * t.image_size[0] as usize + xi) * 3;
-            let lum = p.rgb[i..i + 3].iter().map(|&v| v as f64).sum::<f64>() / 3.0;
+            let lum = p.rgb().expect("photo pixels")[i..i + 3]
+                .iter()
+                .map(|&v| v as f64)
+                .sum::<f64>()
+                / 3.0;
             if moire_model::targets::aruco_module_white(3, col, row) {
                 white.push(lum);
             } else {
@@ -554,7 +564,7 @@ fn game_content_and_checkerboard_truth() {
         ],
     );
     let p = render(&s, Backend::Cpu).expect("render");
-    let (_, v) = mean_var(p.rgb.iter().map(|&x| x as f64));
+    let (_, v) = mean_var(p.rgb().expect("photo pixels").iter().map(|&x| x as f64));
     assert!(v > 10.0, "game content is not flat");
     let s = scene(
         "",
@@ -580,9 +590,10 @@ fn isp_stages_switch() {
         render(&scene("", &v), Backend::Cpu).expect("render")
     };
     let mean_rgb = |p: &moire_render::Photo| {
-        let n = (p.rgb.len() / 3) as f64;
+        let n = (p.rgb().expect("photo pixels").len() / 3) as f64;
         [0, 1, 2].map(|k| {
-            p.rgb
+            p.rgb()
+                .expect("photo pixels")
                 .iter()
                 .skip(k)
                 .step_by(3)
@@ -610,9 +621,10 @@ fn isp_stages_switch() {
     assert!(green[1] > green[0] + 40.0 && (gw[1] - gw[0]).abs() < 0.3 * (green[1] - green[0]));
     // Sharpening raises the pixel-to-pixel contrast of the moiré; every demosaic runs.
     let hf = |p: &moire_render::Photo| {
-        p.rgb
+        p.rgb()
+            .expect("photo pixels")
             .chunks(3)
-            .zip(p.rgb.chunks(3).skip(1))
+            .zip(p.rgb().expect("photo pixels").chunks(3).skip(1))
             .map(|(a, b)| (a[1] as f64 - b[1] as f64).abs())
             .sum::<f64>()
     };
@@ -626,7 +638,7 @@ fn isp_stages_switch() {
     );
     for d in ["bilinear", "malvar", "hamilton_adams"] {
         let p = photo(&[&format!("isp.demosaic=\"{d}\"")]);
-        assert_eq!(p.rgb.len(), 32 * 32 * 3);
+        assert_eq!(p.rgb().expect("photo pixels").len(), 32 * 32 * 3);
     }
 }
 
@@ -648,10 +660,17 @@ fn phone_realism_denoises_and_lab_keeps_the_default_bytes() {
         &["isp.preset=raw-like"],
         &["realism=lab", "isp.preset=raw-like"],
     ] {
-        assert_eq!(photo(sets).rgb, default.rgb, "{sets:?}");
+        assert_eq!(
+            photo(sets).rgb().expect("photo pixels"),
+            default.rgb().expect("photo pixels"),
+            "{sets:?}"
+        );
     }
     let phone = photo(&["realism=phone"]);
-    assert_ne!(phone.rgb, default.rgb);
+    assert_ne!(
+        phone.rgb().expect("photo pixels"),
+        default.rgb().expect("photo pixels")
+    );
     assert_eq!(phone.truth.scene["realism"], "phone");
     assert_eq!(phone.truth.scene["isp"]["preset"], "phone");
     assert_eq!(phone.truth.scene["sensor"]["noise"], true);
@@ -663,9 +682,10 @@ fn phone_realism_denoises_and_lab_keeps_the_default_bytes() {
         b.extend_from_slice(sets);
         let (pa, pb) = (photo(&a), photo(&b));
         let d = pa
-            .rgb
+            .rgb()
+            .expect("photo pixels")
             .chunks(3)
-            .zip(pb.rgb.chunks(3))
+            .zip(pb.rgb().expect("photo pixels").chunks(3))
             .map(|(x, y)| x[1] as f64 - y[1] as f64);
         mean_var(d).1.sqrt()
     };

@@ -363,7 +363,11 @@ fn zero_motion_keeps_bytes_and_a_seed_keeps_its_shake() {
         let a = moire_render::render(&still, backend).expect("still");
         let b = moire_render::render(&zero, backend).expect("zero shake");
         assert_eq!(a.raw_dn, b.raw_dn, "{backend:?}");
-        assert_eq!(a.rgb, b.rgb, "{backend:?}");
+        assert_eq!(
+            a.rgb().expect("photo pixels"),
+            b.rgb().expect("photo pixels"),
+            "{backend:?}"
+        );
         assert!(a.truth.motion.is_none() && b.truth.motion.is_none());
         assert!(a.truth.scene.get("motion").is_none());
     }
@@ -376,7 +380,10 @@ fn zero_motion_keeps_bytes_and_a_seed_keeps_its_shake() {
     };
     let (a, b, c) = (shaky(5), shaky(5), shaky(6));
     assert_eq!(a.raw_dn, b.raw_dn);
-    assert_eq!(a.rgb, b.rgb);
+    assert_eq!(
+        a.rgb().expect("photo pixels"),
+        b.rgb().expect("photo pixels")
+    );
     let (ma, mc) = (a.truth.motion.expect("a"), c.truth.motion.expect("c"));
     assert_eq!(Some(&ma), b.truth.motion.as_ref());
     assert_ne!(ma.angular_velocity_deg_per_s, mc.angular_velocity_deg_per_s);
