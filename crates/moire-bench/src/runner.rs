@@ -157,10 +157,29 @@ pub struct Row {
     /// The faster of the two raster moiré vectors at the image centre (truth), cycles/px:
     /// the frequency an estimator must resolve ([`moire_model::Truth::moire_vectors_cpp`]).
     pub truth_moire_cpp: f64,
+    /// What chose the moiré estimators' reading of the centre
+    /// ([`moire_pose::Decision`], snake_case), with `+poi` where the POI check then replaced
+    /// it; empty for other estimators and for refusals. The full mode starts from this
+    /// reading and may move it by its field fit.
+    pub branch_decision: String,
+}
+
+/// The `branch_decision` column of a moiré estimate: the decision's snake_case name, `+poi`
+/// where the POI check replaced the reading it chose.
+fn branch_decision(b: &moire_pose::diagnostics::BranchReport) -> String {
+    let name = serde_json::to_value(b.decided_by)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_string))
+        .unwrap_or_default();
+    if b.poi_override.is_some() {
+        format!("{name}+poi")
+    } else {
+        name
+    }
 }
 
 /// CSV header of `results.csv`.
-pub const HEADER: &str = "job,sweep,screen,camera,distance_mm,yaw_deg,pitch_deg,roll_deg,content,brightness,seed,overrides,estimator,status,error,est_distance_mm,position_error_mm,error_x_mm,error_y_mm,error_z_mm,error_u_deg,error_v_deg,error_w_deg,mae_deg,distance_error_mm,error_roll_deg,sigma_distance_mm,fit_residual_cyc_per_px,time_ms,render_s,truth_moire_cpp";
+pub const HEADER: &str = "job,sweep,screen,camera,distance_mm,yaw_deg,pitch_deg,roll_deg,content,brightness,seed,overrides,estimator,status,error,est_distance_mm,position_error_mm,error_x_mm,error_y_mm,error_z_mm,error_u_deg,error_v_deg,error_w_deg,mae_deg,distance_error_mm,error_roll_deg,sigma_distance_mm,fit_residual_cyc_per_px,time_ms,render_s,truth_moire_cpp,branch_decision";
 
 impl Row {
     /// The CSV line (no newline). Error texts are quoted with inner quotes doubled.
@@ -185,7 +204,7 @@ impl Row {
         let g = |pick: &dyn Fn(&Errors) -> f64| e.as_ref().map(|x| f(pick(x))).unwrap_or_default();
         let overrides = format!("\"{}\"", j.overrides.join(";").replace('"', "\"\""));
         format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             j.index,
             j.sweep.name(),
             j.screen,
@@ -216,7 +235,8 @@ impl Row {
             f(self.fit_residual_cyc_per_px),
             f(self.time_ms),
             f(self.render_s),
-            f(self.truth_moire_cpp)
+            f(self.truth_moire_cpp),
+            self.branch_decision
         )
     }
 }
@@ -373,6 +393,7 @@ pub fn run_job(job: &Job, how: Render<'_>, est: &[Estimator]) -> Result<Vec<Row>
             time_ms,
             render_s,
             truth_moire_cpp,
+            branch_decision: String::new(),
         };
         // A board or marker baseline: skipped when the photo does not show its target.
         let baseline = |r: Option<Result<crate::baselines::BaselinePose, String>>| match r {
@@ -398,6 +419,7 @@ pub fn run_job(job: &Job, how: Render<'_>, est: &[Estimator]) -> Result<Vec<Row>
                             .map_or(p.diagnostics.poi_residual_cyc_per_px, |f| {
                                 f.residual_rms_cyc_per_px
                             }),
+                        branch_decision: branch_decision(&p.diagnostics.branch),
                         ..blank(false, None, t.elapsed().as_secs_f64() * 1e3)
                     },
                     // The check that refused leads the text (`check: message`), for the

@@ -49,6 +49,7 @@ fn row(j: &Job, est: &str, err_mm: Option<f64>) -> Row {
         time_ms: 5.0,
         render_s: 1.0,
         truth_moire_cpp: 0.1,
+        branch_decision: "colour_phase".into(),
     }
 }
 
@@ -335,4 +336,50 @@ fn the_jpeg_and_game_levels_come_last_at_the_factor_distance() {
             .enumerate()
             .all(|(i, j)| j.index == i && !(j.content == "game" && i <= last_old))
     );
+}
+
+/// A photo where the POIs overruled the colour phase into a wrong pose (seed 4545's S2 × C5 at
+/// 155 mm, roll 18°, truth moiré 0.223 cycles/px): the colour phase chose the true reading
+/// (its side phases fit by 25°), the POIs misfitted it (3.7e-3 cycles/px) and replaced it with
+/// a reading at 385 mm whose side phases fit by 85°, which both modes returned 231 mm off.
+/// Now the POIs may trade a colour-chosen reading only for a rival within the colour phase's
+/// wide margin of it: neither mode may return a wrong pose here (a refusal is right).
+#[test]
+fn the_pois_do_not_overrule_the_colour_phase_into_a_wrong_pose() {
+    let j = Job {
+        index: 90,
+        sweep: Sweep::Range,
+        screen: "S2".into(),
+        camera: "C5".into(),
+        distance_mm: 155.484,
+        yaw_deg: 4.015612935716841,
+        pitch_deg: -1.0989459862258322,
+        roll_deg: 18.38734239603187,
+        content: "white".into(),
+        brightness: 1.0,
+        seed: 4545013725,
+        overrides: vec![],
+    };
+    let rows = moire_bench::runner::run_job(
+        &j,
+        moire_bench::runner::Render::Simd,
+        &moire_bench::runner::estimators()
+            .into_iter()
+            .filter(|e| e.name == "full" || e.name == "paper")
+            .collect::<Vec<_>>(),
+    )
+    .expect("render");
+    assert_eq!(rows.len(), 2);
+    for r in &rows {
+        if let Some(e) = &r.errors {
+            assert!(
+                e.position_mm <= 0.05 * j.distance_mm && e.mae_deg <= 3.0,
+                "{}: a wrong pose, {:.1} mm / {:.1}° off ({})",
+                r.estimator,
+                e.position_mm,
+                e.mae_deg,
+                r.branch_decision
+            );
+        }
+    }
 }

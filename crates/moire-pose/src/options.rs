@@ -237,7 +237,10 @@ pub struct EstimateOptions {
     /// one's 76° (S3 × C3, 366 mm, roll −26°: 104 mm off). On 448 photos (a 28-pair bench
     /// run, seed 8383, and the S1 × C1 and S4 × C7 factor sweeps, seed 2028) 17 best readings
     /// fitted by 60–90°: 16 were the true one (leading the next by 2–108°), the wrong one led
-    /// by 9°; 40° keeps 4× that and decides 7 of the 16.
+    /// by 9°; 40° keeps 4× that and decides 7 of the 16. The same lead bounds the paper
+    /// mode's POI check: a reading the colour phase chose is traded only for a rival whose side
+    /// phases fit within this of its own (S2 × C5, 155 mm: 25° against the POIs' rival's 85°,
+    /// 231 mm off).
     pub side_phase_wide_margin_deg: f64,
     /// The same margin among the readings of the paper's model only (each fundamental
     /// against its own lattice point, `g_X` and `g_Y`), degrees (15°, set on S1 × C1 photos:

@@ -313,7 +313,8 @@ pub(crate) struct Reading {
 /// predicts the perspective change between them. A rival replaces the chosen reading when the
 /// chosen one misfits the POIs by more than `options.poi_rival_min_residual_cyc_per_px` (more
 /// than true readings do) and the rival's POI residual is `options.poi_rival_margin` times
-/// smaller.
+/// smaller; where the colour phase chose the reading ([`crate::diagnostics::Decision::by_colour_phase`]), only a
+/// rival whose colour phases fit within `options.side_phase_wide_margin_deg` of its own.
 ///
 /// # Errors
 /// As [`read_centre`] for the chosen hypothesis.
@@ -344,8 +345,18 @@ pub(crate) fn choose_reading(
         });
     }
     let mut best: Option<(usize, lattice::Hypothesis, CentreReading)> = None;
+    // A reading the colour phase chose is not traded for one whose colour phases it rules out
+    // by a wide lead on their own: the POIs then misfit for another reason (near the colour
+    // Nyquist a POI's moiré may cross it), and the misfit is left to the checks after.
+    let colour_bound = branch.decided_by.by_colour_phase().then(|| {
+        branch.candidates[branch.chosen].phase_error_deg + options.side_phase_wide_margin_deg
+    });
     for (i, alt) in variants.iter().enumerate() {
         if i == branch.chosen || !options.branch.allows(&branch.candidates[i]) {
+            continue;
+        }
+        let phase_deg = branch.candidates[i].phase_error_deg;
+        if colour_bound.is_some_and(|b| phase_deg > b || phase_deg.is_nan()) {
             continue;
         }
         let mut alt = alt.clone();
