@@ -625,7 +625,8 @@ pub(crate) const REACH_SIGMAS: f64 = 6.0;
 /// kernel): the tail it drops beyond 5σ, `Q(5)` = 2.9·10⁻⁷ of a cell's step per side, is no
 /// larger than the error of one of the fast erf's own evaluations (≤ 4·10⁻⁷), where the
 /// reference's 6σ drops 1·10⁻⁹. The reach sets which pixels see a content edge and leave the
-/// Fourier path, so 5σ instead of 6σ sends a sixth fewer of them to the erf steps.
+/// Fourier path, so 5σ instead of 6σ sends fewer of them to the erf steps, and each of their
+/// sums is shorter.
 pub(crate) const FAST_REACH_SIGMAS: f64 = 5.0;
 /// Highest harmonic the Fourier path evaluates; a blur that would need more (σ below
 /// ≈ 0.043 cell) uses the erf steps instead.

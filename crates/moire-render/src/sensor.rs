@@ -205,10 +205,10 @@ fn invert_poisson(lambda: f64, u: f64) -> f64 {
     k
 }
 
-/// [`poisson_small`] of the pixels `small` (`(position in k, full-image index, mean)`) on their
+/// [`poisson_small`] of the pixels `small` (`(position in k, mean)`) on their
 /// uniforms `u`, into `k`: four pixels at a time ([`poisson_small_lanes`]), in AVX2 lanes
 /// where the CPU has them (the same bits).
-fn invert_small(small: &[(usize, u64, f64)], u: &[f64], k: &mut [f64]) {
+fn invert_small(small: &[(usize, f64)], u: &[f64], k: &mut [f64]) {
     #[cfg(target_arch = "x86_64")]
     if crate::has_avx2() {
         #[allow(unsafe_code)]
@@ -228,18 +228,18 @@ fn invert_small(small: &[(usize, u64, f64)], u: &[f64], k: &mut [f64]) {
 #[cfg(target_arch = "x86_64")]
 #[allow(unsafe_code)]
 #[target_feature(enable = "avx2")]
-unsafe fn invert_small_avx2(small: &[(usize, u64, f64)], u: &[f64], k: &mut [f64]) {
+unsafe fn invert_small_avx2(small: &[(usize, f64)], u: &[f64], k: &mut [f64]) {
     invert_small_lanes(small, u, k);
 }
 
 #[inline(always)]
-fn invert_small_lanes(small: &[(usize, u64, f64)], u: &[f64], k: &mut [f64]) {
+fn invert_small_lanes(small: &[(usize, f64)], u: &[f64], k: &mut [f64]) {
     for (px, uu) in small.chunks(4).zip(u.chunks(4)) {
         // A short last chunk pads with mean 0, which stops at once (k = 0).
         let mut lam = [0.0; 4];
         let mut ul = [0.5; 4];
         for (l, (p, &v)) in px.iter().zip(uu).enumerate() {
-            (lam[l], ul[l]) = (p.2, v);
+            (lam[l], ul[l]) = (p.1, v);
         }
         let kl = poisson_small_lanes(lam, ul);
         for (p, &kv) in px.iter().zip(&kl) {
@@ -436,12 +436,12 @@ impl Adc {
             lam.iter()
                 .enumerate()
                 .filter(|&(_, &l)| l < 30.0)
-                .map(|(i, &l)| (i, index0 + i as u64, l)),
+                .map(|(i, &l)| (i, l)),
         );
         if !small.is_empty() {
             let (idx, u) = (&mut row.small_index, &mut row.small_u);
             idx.clear();
-            idx.extend(small.iter().map(|s| s.1));
+            idx.extend(small.iter().map(|s| index0 + s.0 as u64));
             u.resize(idx.len(), 0.0);
             fill_uniforms_at(self.seed, draw::SMALL_POISSON, idx, u);
             invert_small(small, u, k);
@@ -481,8 +481,8 @@ struct Row {
     read: Vec<f64>,
     lam: Vec<f64>,
     k: Vec<f64>,
-    /// The pixels whose mean is below 30: position in the row, full-image index, mean.
-    small: Vec<(usize, u64, f64)>,
+    /// The pixels whose mean is below 30: position in the row, mean.
+    small: Vec<(usize, f64)>,
     small_index: Vec<u64>,
     small_u: Vec<f64>,
 }
@@ -677,13 +677,13 @@ mod tests {
                 2 => 29.999_999,
                 _ => 30.0 * uniform(5, i, 1),
             };
-            small.push(((i * 37 % 4003) as usize, i, lam));
+            small.push(((i * 37 % 4003) as usize, lam));
             u.push(if i % 11 == 0 { u_max } else { uniform(5, i, 2) });
         }
         for n in [1, 2, 3, 4, 5, 4003] {
             let mut k = vec![-1.0; 4003];
             invert_small(&small[..n], &u[..n], &mut k);
-            for (&(at, _, lam), &uv) in small[..n].iter().zip(&u) {
+            for (&(at, lam), &uv) in small[..n].iter().zip(&u) {
                 let want = if lam <= 0.0 {
                     0.0
                 } else {
@@ -697,7 +697,7 @@ mod tests {
             let idx = 1000 + i as u64;
             let mut k = [0.0];
             let uv = uniform(9, idx, draw::SMALL_POISSON);
-            invert_small(&[(0, idx, lam)], &[uv], &mut k);
+            invert_small(&[(0, lam)], &[uv], &mut k);
             assert_eq!(k[0], poisson_small(lam, 9, idx), "λ {lam}");
         }
     }
