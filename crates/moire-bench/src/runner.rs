@@ -162,6 +162,12 @@ pub struct Row {
     /// it; empty for other estimators and for refusals. The full mode starts from this
     /// reading and may move it by its field fit.
     pub branch_decision: String,
+    /// Distance of that centre reading, mm (`NaN` where there is none): against
+    /// `est_distance_mm` it shows how far the full mode's field fit moved it.
+    pub centre_reading_mm: f64,
+    /// That centre reading's CFA-only colour phase error, degrees (`NaN` where it has no
+    /// CFA-only feature): what `colour_identity` judges (limit `max_identity_error_deg`).
+    pub identity_deg: f64,
 }
 
 /// The `branch_decision` column of a moiré estimate: the decision's snake_case name, `+poi`
@@ -178,8 +184,15 @@ fn branch_decision(b: &moire_pose::diagnostics::BranchReport) -> String {
     }
 }
 
+/// The centre reading a moiré estimate went on with.
+fn chosen(
+    b: &moire_pose::diagnostics::BranchReport,
+) -> Option<&moire_pose::diagnostics::BranchCandidate> {
+    b.candidates.get(b.chosen)
+}
+
 /// CSV header of `results.csv`.
-pub const HEADER: &str = "job,sweep,screen,camera,distance_mm,yaw_deg,pitch_deg,roll_deg,content,brightness,seed,overrides,estimator,status,error,est_distance_mm,position_error_mm,error_x_mm,error_y_mm,error_z_mm,error_u_deg,error_v_deg,error_w_deg,mae_deg,distance_error_mm,error_roll_deg,sigma_distance_mm,fit_residual_cyc_per_px,time_ms,render_s,truth_moire_cpp,branch_decision";
+pub const HEADER: &str = "job,sweep,screen,camera,distance_mm,yaw_deg,pitch_deg,roll_deg,content,brightness,seed,overrides,estimator,status,error,est_distance_mm,position_error_mm,error_x_mm,error_y_mm,error_z_mm,error_u_deg,error_v_deg,error_w_deg,mae_deg,distance_error_mm,error_roll_deg,sigma_distance_mm,fit_residual_cyc_per_px,time_ms,render_s,truth_moire_cpp,branch_decision,centre_reading_mm,identity_deg";
 
 impl Row {
     /// The CSV line (no newline). Error texts are quoted with inner quotes doubled.
@@ -204,7 +217,7 @@ impl Row {
         let g = |pick: &dyn Fn(&Errors) -> f64| e.as_ref().map(|x| f(pick(x))).unwrap_or_default();
         let overrides = format!("\"{}\"", j.overrides.join(";").replace('"', "\"\""));
         format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             j.index,
             j.sweep.name(),
             j.screen,
@@ -236,7 +249,9 @@ impl Row {
             f(self.time_ms),
             f(self.render_s),
             f(self.truth_moire_cpp),
-            self.branch_decision
+            self.branch_decision,
+            f(self.centre_reading_mm),
+            f(self.identity_deg)
         )
     }
 }
@@ -394,6 +409,8 @@ pub fn run_job(job: &Job, how: Render<'_>, est: &[Estimator]) -> Result<Vec<Row>
             render_s,
             truth_moire_cpp,
             branch_decision: String::new(),
+            centre_reading_mm: f64::NAN,
+            identity_deg: f64::NAN,
         };
         // A board or marker baseline: skipped when the photo does not show its target.
         let baseline = |r: Option<Result<crate::baselines::BaselinePose, String>>| match r {
@@ -420,6 +437,10 @@ pub fn run_job(job: &Job, how: Render<'_>, est: &[Estimator]) -> Result<Vec<Row>
                                 f.residual_rms_cyc_per_px
                             }),
                         branch_decision: branch_decision(&p.diagnostics.branch),
+                        centre_reading_mm: chosen(&p.diagnostics.branch)
+                            .map_or(f64::NAN, |c| c.distance_mm),
+                        identity_deg: chosen(&p.diagnostics.branch)
+                            .map_or(f64::NAN, |c| c.identity_phase_error_deg),
                         ..blank(false, None, t.elapsed().as_secs_f64() * 1e3)
                     },
                     // The check that refused leads the text (`check: message`), for the

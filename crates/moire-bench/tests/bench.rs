@@ -50,6 +50,8 @@ fn row(j: &Job, est: &str, err_mm: Option<f64>) -> Row {
         render_s: 1.0,
         truth_moire_cpp: 0.1,
         branch_decision: "colour_phase".into(),
+        centre_reading_mm: j.distance_mm,
+        identity_deg: 12.0,
     }
 }
 
