@@ -41,10 +41,10 @@ fn shoot(d: f64, yaw: f64, pitch: f64, roll: f64) -> Case {
     ];
     let ov: Vec<&str> = ov.iter().map(String::as_str).collect();
     let sc = scene(BASE, &ov);
-    let photo = render(&sc, Backend::Auto).expect("render");
+    let mut photo = render(&sc, Backend::Auto).expect("render");
     let [w, h] = photo.truth.image_size;
     let img =
-        image::RgbImage::from_raw(w, h, photo.into_rgb().expect("photo pixels")).expect("image");
+        image::RgbImage::from_raw(w, h, photo.take_rgb().expect("photo pixels")).expect("image");
     Case { sc, img }
 }
 

@@ -425,24 +425,25 @@ pub fn run_job(job: &Job, how: Render<'_>, est: &[Estimator]) -> Result<Vec<Row>
         match &e.method {
             Method::Moire(options) => {
                 match moire_pose::estimate(&img, &sc.camera, &sc.screen, options) {
-                    Ok(p) => Row {
-                        errors: Some(score(p.position_mm, &p.axes, p.distance_mm, &truth)),
-                        est_distance_mm: p.distance_mm,
-                        sigma_distance_mm: p.sigma_distance_mm,
-                        fit_residual_cyc_per_px: p
-                            .diagnostics
-                            .full
-                            .as_ref()
-                            .map_or(p.diagnostics.poi_residual_cyc_per_px, |f| {
-                                f.residual_rms_cyc_per_px
-                            }),
-                        branch_decision: branch_decision(&p.diagnostics.branch),
-                        centre_reading_mm: chosen(&p.diagnostics.branch)
-                            .map_or(f64::NAN, |c| c.distance_mm),
-                        identity_deg: chosen(&p.diagnostics.branch)
-                            .map_or(f64::NAN, |c| c.identity_phase_error_deg),
-                        ..blank(false, None, t.elapsed().as_secs_f64() * 1e3)
-                    },
+                    Ok(p) => {
+                        let centre = chosen(&p.diagnostics.branch);
+                        Row {
+                            errors: Some(score(p.position_mm, &p.axes, p.distance_mm, &truth)),
+                            est_distance_mm: p.distance_mm,
+                            sigma_distance_mm: p.sigma_distance_mm,
+                            fit_residual_cyc_per_px: p
+                                .diagnostics
+                                .full
+                                .as_ref()
+                                .map_or(p.diagnostics.poi_residual_cyc_per_px, |f| {
+                                    f.residual_rms_cyc_per_px
+                                }),
+                            branch_decision: branch_decision(&p.diagnostics.branch),
+                            centre_reading_mm: centre.map_or(f64::NAN, |c| c.distance_mm),
+                            identity_deg: centre.map_or(f64::NAN, |c| c.identity_phase_error_deg),
+                            ..blank(false, None, t.elapsed().as_secs_f64() * 1e3)
+                        }
+                    }
                     // The check that refused leads the text (`check: message`), for the
                     // report's refusal counts.
                     Err(err) => blank(

@@ -313,8 +313,9 @@ pub(crate) struct Reading {
 /// predicts the perspective change between them. A rival replaces the chosen reading when the
 /// chosen one misfits the POIs by more than `options.poi_rival_min_residual_cyc_per_px` (more
 /// than true readings do) and the rival's POI residual is `options.poi_rival_margin` times
-/// smaller; where the colour phase chose the reading ([`crate::diagnostics::Decision::by_colour_phase`]), only a
-/// rival whose colour phases fit within `options.side_phase_wide_margin_deg` of its own.
+/// smaller; where the colour phase chose the reading
+/// ([`crate::diagnostics::Decision::by_colour_phase`]), only a rival whose colour phases fit
+/// within `options.side_phase_wide_margin_deg` of its own.
 ///
 /// # Errors
 /// As [`read_centre`] for the chosen hypothesis.

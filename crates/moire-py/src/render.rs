@@ -203,24 +203,18 @@ impl Photo {
         let shape = |e: numpy::ndarray::ShapeError| {
             errors::RenderError::new_err(format!("photo buffers do not match {w}×{h} px: {e}"))
         };
-        let truth_py = convert::json_to_py(py, &convert::to_json(&p.truth)?)?;
-        let (jpeg, raw_dn, electrons, truth_rs) = (
-            p.jpeg.clone(),
-            std::mem::take(&mut p.raw_dn),
-            std::mem::take(&mut p.electrons),
-            p.truth.clone(),
-        );
-        let rgb = p.into_rgb().map_err(errors::render)?;
+        let rgb = p.take_rgb().map_err(errors::render)?;
         let rgb = Array3::from_shape_vec((h, w, 3), rgb).map_err(shape)?;
-        let raw = Array2::from_shape_vec((h, w), raw_dn).map_err(shape)?;
-        let electrons = Array2::from_shape_vec((h, w), electrons).map_err(shape)?;
+        let raw = Array2::from_shape_vec((h, w), p.raw_dn).map_err(shape)?;
+        let electrons = Array2::from_shape_vec((h, w), p.electrons).map_err(shape)?;
+        let truth = convert::json_to_py(py, &convert::to_json(&p.truth)?)?;
         Ok(Photo {
             photo: rgb.into_pyarray(py).unbind(),
             raw: raw.into_pyarray(py).unbind(),
             electrons: electrons.into_pyarray(py).unbind(),
-            truth: truth_py,
-            truth_rs,
-            jpeg,
+            truth,
+            truth_rs: p.truth,
+            jpeg: p.jpeg,
             timings: tm.stages,
         })
     }

@@ -170,11 +170,12 @@ impl Photo {
         Ok(self.rgb.get_or_init(|| rgb))
     }
 
-    /// [`Photo::rgb`], moved out of the photo.
+    /// [`Photo::rgb`], moved out of the photo (its other buffers stay; a later
+    /// [`Photo::rgb`] decodes the JPEG bytes again, or fails without them).
     ///
     /// # Errors
     /// As [`Photo::rgb`].
-    pub fn into_rgb(mut self) -> Result<Vec<u8>, RenderError> {
+    pub fn take_rgb(&mut self) -> Result<Vec<u8>, RenderError> {
         match self.rgb.take() {
             Some(rgb) => Ok(rgb),
             None => self.decode(),
