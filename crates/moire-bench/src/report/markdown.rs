@@ -352,8 +352,9 @@ pub fn write_report(
         );
     }
     // Failure reasons: the moiré estimators' texts lead with the check that refused
-    // (`moire_pose::Check`).
-    let mut reasons: BTreeMap<(String, String), usize> = BTreeMap::new();
+    // (`moire_pose::Check`); counted in band and beyond it, since a refusal beyond the band is
+    // right and one in band costs coverage.
+    let mut reasons: BTreeMap<(String, String), [usize; 3]> = BTreeMap::new();
     for r in recs.iter().filter(|r| !r.ok) {
         let head: String = r
             .error
@@ -363,15 +364,25 @@ pub fn write_report(
             .chars()
             .take(60)
             .collect();
-        *reasons.entry((r.estimator.clone(), head)).or_default() += 1;
+        let n = reasons.entry((r.estimator.clone(), head)).or_default();
+        match report::quality::band_of(r) {
+            Some(true) => n[0] += 1,
+            Some(false) => n[1] += 1,
+            None => n[2] += 1,
+        }
     }
     if !reasons.is_empty() {
         let _ = writeln!(
             md,
-            "\n## Failures\n\n| estimator | reason | count |\n|---|---|---|"
+            "\n## Failures\n\nBy the text's lead (a moiré estimator's check), counted by the photo's band (as in the coverage section; `?`: no truth moiré or camera not catalogued).\n\n| estimator | reason | in band | beyond | ? | all |\n|---|---|---|---|---|---|"
         );
-        for ((e, why), n) in reasons {
-            let _ = writeln!(md, "| {e} | {} | {n} |", why.replace('|', "/"));
+        for ((e, why), [a, b, c]) in reasons {
+            let _ = writeln!(
+                md,
+                "| {e} | {} | {a} | {b} | {c} | {} |",
+                why.replace('|', "/"),
+                a + b + c
+            );
         }
     }
     write_atomic(&out.join("report.md"), md.as_bytes())
