@@ -145,8 +145,8 @@ fn main() {
                 // bench uses moire_bench::runner::FULL_EXTENT_FRAC).
                 full_extent_frac: env("PROBE_EXTENT").unwrap_or(defaults.full_extent_frac),
                 // PROBE_MAXRES: the full model's residual gate (to see a rejected fit).
-                max_residual_cyc_per_px: env("PROBE_MAXRES")
-                    .unwrap_or(defaults.max_residual_cyc_per_px),
+                full_max_residual_cyc_per_px: env("PROBE_MAXRES")
+                    .unwrap_or(defaults.full_max_residual_cyc_per_px),
                 ..Default::default()
             },
         ),

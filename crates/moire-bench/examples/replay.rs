@@ -67,13 +67,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         if std::env::var("REPLAY_ONLY").is_ok_and(|only| only != e.name) {
             continue;
         }
-        // REPLAY_MAXRES: the full model's residual gate (to see a rejected fit).
+        // REPLAY_MAXRES: both modes' residual gates (to see a rejected fit).
         let mut opt = *opt;
         if let Some(r) = std::env::var("REPLAY_MAXRES")
             .ok()
             .and_then(|v| v.parse().ok())
         {
             opt.max_residual_cyc_per_px = r;
+            opt.full_max_residual_cyc_per_px = r;
         }
         // REPLAY_NOCHECKS: the colour-identity, colour-side, σ and POI-posture checks off (to
         // see the readings they refuse).

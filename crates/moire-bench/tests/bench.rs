@@ -362,8 +362,14 @@ fn the_pois_do_not_overrule_the_colour_phase_into_a_wrong_pose() {
         seed: 4545013725,
         overrides: vec![],
     };
+    assert_no_wrong_pose(&j);
+}
+
+/// Renders `j` (simd) and asserts that neither moiré mode returns a wrong pose (a refusal
+/// passes).
+fn assert_no_wrong_pose(j: &Job) {
     let rows = moire_bench::runner::run_job(
-        &j,
+        j,
         moire_bench::runner::Render::Simd,
         &moire_bench::runner::estimators()
             .into_iter()
@@ -384,4 +390,153 @@ fn the_pois_do_not_overrule_the_colour_phase_into_a_wrong_pose() {
             );
         }
     }
+}
+
+/// Renders `j` (simd) and asserts that the full mode answers it within `frac` of the distance
+/// in position and `mae_deg` of posture.
+fn assert_full_answers_within(j: &Job, frac: f64, mae_deg: f64) {
+    let rows = moire_bench::runner::run_job(
+        j,
+        moire_bench::runner::Render::Simd,
+        &moire_bench::runner::estimators()
+            .into_iter()
+            .filter(|e| e.name == "full")
+            .collect::<Vec<_>>(),
+    )
+    .expect("render");
+    assert_eq!(rows.len(), 1);
+    let r = &rows[0];
+    let e = r
+        .errors
+        .as_ref()
+        .unwrap_or_else(|| panic!("full refused: {:?}", r.failure));
+    assert!(
+        e.position_mm <= frac * j.distance_mm && e.mae_deg <= mae_deg,
+        "full: {:.3} mm / {:.3}° off",
+        e.position_mm,
+        e.mae_deg
+    );
+}
+
+/// Seed 4545's S1 × C5 photo at 598 mm (white, roll 0.9°, tilt 6°): the phone screen fills
+/// only the middle of the frame, so the full mode's ROI grid's top and bottom rows straddle its
+/// edges and latch onto wrong peaks (1–6·10⁻² cycles/px off). A single pass of outlier
+/// rejection, made after a first fit those ROIs have pulled, keeps the milder of them and the
+/// field fit misfits by 6.6·10⁻³ cycles/px (refused by `field_misfit`); passes repeated until
+/// none drops anything leave the ROIs on the screen, which fit the true pose. Full mode must answer
+/// this in-band photo (truth moiré 0.187 cycles/px) within 0.05 % of the distance and 0.05°.
+#[test]
+fn the_field_fit_drops_the_rois_on_the_screens_edge() {
+    let j = Job {
+        index: 39,
+        sweep: Sweep::Range,
+        screen: "S1".into(),
+        camera: "C5".into(),
+        distance_mm: 597.72615,
+        yaw_deg: -4.999779965260724,
+        pitch_deg: -3.2952038455034907,
+        roll_deg: 0.9192979175919547,
+        content: "white".into(),
+        brightness: 1.0,
+        seed: 4545013674,
+        overrides: vec![],
+    };
+    assert_full_answers_within(&j, 5e-4, 0.05);
+}
+
+/// Seed 4545's S2 × C6 (Quad Bayer) photo at 194 mm (white, roll −23.6°, tilt 8.9°, truth moiré
+/// 0.117 against the colour Nyquist 0.125 cycles/px): across a third of the full mode's ROI
+/// grid the tilt takes the X raster's moiré to the Nyquist, where its peak, measured at
+/// 0.134–0.138 cycles/px, cannot be told from its mirror alias; those features misfitted the
+/// true pose by 1–3·10⁻² cycles/px and the field fit was refused (8.5·10⁻³ RMS). Peaks measured
+/// beyond the band are left out of the fit: full mode must answer within 0.05 % and 0.05°.
+#[test]
+fn the_field_fit_leaves_out_peaks_measured_beyond_the_band() {
+    let j = Job {
+        index: 101,
+        sweep: Sweep::Range,
+        screen: "S2".into(),
+        camera: "C6".into(),
+        distance_mm: 194.28075000000004,
+        yaw_deg: 8.325540874460149,
+        pitch_deg: -3.135621523863704,
+        roll_deg: -23.63831162988623,
+        content: "white".into(),
+        brightness: 1.0,
+        seed: 4545013736,
+        overrides: vec![],
+    };
+    assert_full_answers_within(&j, 5e-4, 0.05);
+}
+
+/// Seed 8383's S4 × C5 photo at 7186 mm (white, roll −20.7°, truth moiré 0.285 cycles/px, beyond
+/// the band): the paper mode's reading (4091 mm) could not be checked against its POIs (no POI
+/// fit), and a reading with no POI residual passed the check unexamined, 43 % off. Neither
+/// mode may return a wrong pose here.
+#[test]
+fn a_paper_reading_its_pois_cannot_check_is_refused() {
+    let j = Job {
+        index: 206,
+        sweep: Sweep::Range,
+        screen: "S4".into(),
+        camera: "C5".into(),
+        distance_mm: 7186.095,
+        yaw_deg: -8.512749514262913,
+        pitch_deg: -3.9735160680024877,
+        roll_deg: -20.68156314438666,
+        content: "white".into(),
+        brightness: 1.0,
+        seed: 8383025355,
+        overrides: vec![],
+    };
+    assert_no_wrong_pose(&j);
+}
+
+/// Seed 4545's S4 × C5 photo at 7186 mm (white, roll −16.3°, truth moiré 0.248 cycles/px, just
+/// beyond the band): the centre reads an exact alias at 8853 mm, and once the outlier passes
+/// leave only the ROIs on the screen its field fits by 1.9·10⁻³ cycles/px, inside the paper
+/// mode's POI gate (3·10⁻³) but above every right full-mode fit of four 28-pair runs but one.
+/// The full mode's own gate (`full_max_residual_cyc_per_px`, 1.2·10⁻³) refuses it.
+#[test]
+fn an_exact_alias_beyond_the_band_misfits_the_full_gate() {
+    let j = Job {
+        index: 207,
+        sweep: Sweep::Range,
+        screen: "S4".into(),
+        camera: "C5".into(),
+        distance_mm: 7186.095,
+        yaw_deg: 1.1635261541149218,
+        pitch_deg: -2.505031593582784,
+        roll_deg: -16.29862551287176,
+        content: "white".into(),
+        brightness: 1.0,
+        seed: 4545013842,
+        overrides: vec![],
+    };
+    assert_no_wrong_pose(&j);
+}
+
+/// Seed 5151's S2 × C7 photo at 132 mm (white, roll 21.4°, truth moiré 0.236 cycles/px): a
+/// rival explanation relabels the centre's reading and gives its pose, fitting the field by
+/// 8.7·10⁻⁶ against 3.9·10⁻⁵, but misfits its own CFA-only colour phases by 106° where the
+/// centre reading's fit by 10°. The same pose is vouched for by the centre reading's colours:
+/// full mode must answer within 0.05 % and 0.05° (judged by the rival's colours alone it was
+/// refused by `colour_identity`).
+#[test]
+fn the_centres_colours_vouch_for_a_relabelling() {
+    let j = Job {
+        index: 107,
+        sweep: Sweep::Range,
+        screen: "S2".into(),
+        camera: "C7".into(),
+        distance_mm: 132.144262295082,
+        yaw_deg: 11.280907449920605,
+        pitch_deg: 0.6198018697790832,
+        roll_deg: 21.38027865121424,
+        content: "white".into(),
+        brightness: 1.0,
+        seed: 5151015560,
+        overrides: vec![],
+    };
+    assert_full_answers_within(&j, 5e-4, 0.05);
 }

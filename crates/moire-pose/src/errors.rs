@@ -89,14 +89,15 @@ pub enum EstimateError {
     /// harmonics and neighbouring aliases. Move the camera nearer to or farther from the
     /// critical distance.
     #[error(
-        "no pose explains the moiré of the {region}: fit residual {residual_cyc_per_px:.1e} cycles/px RMS, limit {limit_cyc_per_px:.0e} (a fundamental beyond the resolvable band leaves only harmonics)"
+        "no pose explains the moiré of the {region}: fit residual {residual_cyc_per_px:.1e} cycles/px RMS, limit {limit_cyc_per_px:.1e} (a fundamental beyond the resolvable band leaves only harmonics)"
     )]
     FieldMisfit {
         /// `ROI grid` (full mode) or `centre and POIs` (paper mode).
         region: &'static str,
-        /// RMS residual of the best pose, cycles/px.
+        /// RMS residual of the best pose, cycles/px (NaN where no pose could be fitted).
         residual_cyc_per_px: f64,
-        /// The accepted residual (`max_residual_cyc_per_px`), cycles/px.
+        /// The accepted residual (`full_max_residual_cyc_per_px` in full mode,
+        /// `max_residual_cyc_per_px` in paper mode), cycles/px.
         limit_cyc_per_px: f64,
     },
     /// The centre's strongest peaks, read as the rasters' fundamentals, are achromatic: blue

@@ -40,7 +40,7 @@ pub(crate) struct Inputs<'a> {
 ///
 /// # Errors
 /// [`EstimateError::FieldMisfit`] when the best fit's residual exceeds
-/// `max_residual_cyc_per_px`; the fits' own errors when every start fails.
+/// `full_max_residual_cyc_per_px`; the fits' own errors when every start fails.
 pub(crate) fn fit_field(
     inputs: &Inputs<'_>,
 ) -> Result<(Pose, FullReport, Option<String>), EstimateError> {
@@ -206,9 +206,13 @@ pub(crate) fn fit_field(
         // Screen every start on a coarse grid with FFT-bin peaks (a wrong explanation
         // misfits by ~10⁻² cycles/px, a bin is ~10⁻³), then fit the best on the full
         // grid with sub-bin peaks.
+        // One pass of outlier rejection there: on the few ROIs of the coarse grid, repeated
+        // passes let wrong starts shed the features that misfit them and crowd the true one
+        // out of the finalists (S3 × C2 at 159 mm, roll 23°).
         let coarse = EstimateOptions {
             full_grid: options.full_screen_grid.min(options.full_grid),
             subbin: false,
+            full_outlier_passes: 1,
             ..*options
         };
         let tracks: Vec<(Vec<lattice::Feature>, moire_model::Pose)> = starts
@@ -317,18 +321,21 @@ pub(crate) fn fit_field(
         let Some((i, (pose, mut report))) = chosen else {
             return Err(last_err.unwrap_or_else(full::no_start));
         };
-        branch::colour_check(&support[i].0, options)?;
         let shift = (pose.distance_mm - centre_pose.distance_mm).abs() / centre_pose.distance_mm;
-        // A rival that relabels the centre's reading (its pose within the shift limit) but has
-        // no CFA-only feature of its own cannot vouch for which peak is which raster: the
-        // centre reading's CFA-only phases judge the pose (S4 × C3 at 2.6 m, roll −25°,
-        // beyond the band: the centre's reading misfitted them by 126°, its relabelling had
-        // none, and the pose came out 1.2 m off).
-        if i != 0
-            && shift <= options.full_rival_max_shift_frac
-            && support[i].0.identity_phase_error_deg.is_nan()
-        {
-            branch::identity_check(&support[0].0, options)?;
+        let relabels = i != 0 && shift <= options.full_rival_max_shift_frac;
+        // A rival that relabels the centre's reading (its pose within the shift limit) gives the
+        // centre's pose, which the centre reading's colour phases vouch for as well as its own
+        // (S2 × C7 at 132 mm, roll 21°: the relabelling fitted the field by 8.7·10⁻⁶ against
+        // 3.9·10⁻⁵, its CFA-only phases by 106°, the centre reading's by 10°).
+        if !(relabels && branch::colour_check(&support[0].0, options).is_ok()) {
+            branch::colour_check(&support[i].0, options)?;
+            // A relabelling with no CFA-only feature of its own cannot vouch for which peak is
+            // which raster: the centre reading's CFA-only phases judge the pose (S4 × C3 at
+            // 2.6 m, roll −25°, beyond the band: the centre's reading misfitted them by 126°,
+            // its relabelling had none, and the pose came out 1.2 m off).
+            if relabels && support[i].0.identity_phase_error_deg.is_nan() {
+                branch::identity_check(&support[0].0, options)?;
+            }
         }
         // A rival explanation may relabel the peaks of a reading the colour phase confirmed
         // (the same pose, better fitted), not move it: two explanations of one set of peaks
@@ -336,7 +343,7 @@ pub(crate) fn fit_field(
         // the field rules the confirmed reading out (its own explanation misfits beyond the
         // gate, which would refuse it alone) and the rival fits it as true readings do.
         let centre_ruled_out = centre_rms.is_finite()
-            && centre_rms > options.max_residual_cyc_per_px
+            && centre_rms > options.full_max_residual_cyc_per_px
             && report.residual_rms_cyc_per_px <= options.full_rival_fit_cyc_per_px;
         if i != 0 && support[0].1 && shift > options.full_rival_max_shift_frac && !centre_ruled_out
         {
@@ -356,11 +363,11 @@ pub(crate) fn fit_field(
         (pose, report)
     };
     let rms = report.residual_rms_cyc_per_px;
-    if rms.is_nan() || rms > options.max_residual_cyc_per_px {
+    if rms.is_nan() || rms > options.full_max_residual_cyc_per_px {
         return Err(EstimateError::FieldMisfit {
             region: "ROI grid",
             residual_cyc_per_px: rms,
-            limit_cyc_per_px: options.max_residual_cyc_per_px,
+            limit_cyc_per_px: options.full_max_residual_cyc_per_px,
         });
     }
     Ok((pose, report, note))

@@ -71,6 +71,14 @@ impl<'a> FitProblem<'a> {
         p[0] > -0.9 && p[1].abs() < 1.4 && p[2].abs() < 1.4
     }
 
+    /// The same problem over `rois`.
+    fn on<'b>(&self, rois: &'b [RoiMeas]) -> FitProblem<'b>
+    where
+        'a: 'b,
+    {
+        FitProblem { rois, ..*self }
+    }
+
     fn pose(&self, p: &[f64]) -> Pose {
         Pose {
             target_mm: [0.0, 0.0],
@@ -306,10 +314,23 @@ fn roi_meas(
             "full-model ROI",
         )
         .ok()?;
-    let snr = local.features.iter().map(|f| f.snr).fold(0.0, f64::max);
+    // A peak measured outside the lattice's alias cell (nearer another lattice point than the
+    // origin) is no alias of the label's lattice point: the raster's alias has crossed the
+    // colour Nyquist there and the peak found is its mirror's neighbour (Quad Bayer, S2 × C6 at
+    // 194 mm, roll −24°: such peaks, measured at 0.134–0.138 cycles/px against the Nyquist
+    // 0.125, misfit the true pose by 1–3·10⁻² cycles/px across a third of the grid).
+    let features: Vec<Feature> = local
+        .features
+        .into_iter()
+        .filter(|f| optics.lattice.nearest(f.k, fc) == [0.0, 0.0])
+        .collect();
+    if features.is_empty() {
+        return None;
+    }
+    let snr = features.iter().map(|f| f.snr).fold(0.0, f64::max);
     Some(RoiMeas {
         pixel: c,
-        features: local.features,
+        features,
         snr,
         weight: 1.0,
     })
@@ -396,20 +417,21 @@ pub fn screen(
                 .filter_map(|(rect, sp)| roi_meas(sp, *rect, &model, track, optics, options))
                 .collect();
             rois.push(centre_meas(problem0.principal_px, track));
-            fit_measured(rois, problem0, *init, options)
+            fit_measured(rois, problem0, *init, options, options.full_outlier_passes)
         })
         .collect()
 }
 
-/// Nelder–Mead fit of distance, yaw, pitch and roll to measured ROIs, one pass of outlier
-/// rejection, and the report.
+/// Nelder–Mead fit of distance, yaw, pitch and roll to measured ROIs (`template` gives the
+/// camera, optics and parameterisation), at most `passes` passes of outlier rejection each
+/// followed by a refit, and the report.
 fn fit_measured(
     rois: Vec<RoiMeas>,
-    problem0: FitProblem<'_>,
+    template: FitProblem<'_>,
     init: Pose,
     options: &EstimateOptions,
+    passes: usize,
 ) -> Result<Fitted, EstimateError> {
-    let camera = problem0.camera;
     if rois.len() < 3 {
         return Err(EstimateError::NoMoire {
             region: "full-model ROI grid".into(),
@@ -417,10 +439,7 @@ fn fit_measured(
             min_snr: options.min_snr,
         });
     }
-    let problem = FitProblem {
-        rois: &rois,
-        ..problem0
-    };
+    let problem = template.on(&rois);
     let start = vec![
         0.0,
         init.yaw_deg.to_radians(),
@@ -430,96 +449,25 @@ fn fit_measured(
     let (p1, it1, problem) = nelder_mead(problem, start, [0.01, 0.03, 0.03, 0.01])?;
     // Restart from the best vertex with a small simplex: Nelder–Mead can stall on a degenerate
     // simplex; a restart is the standard cure.
-    let (p2, it2, problem) = nelder_mead(problem, p1, [1e-4, 1e-3, 1e-3, 1e-4])?;
-    // One pass of outlier rejection, then the fit is repeated. A tracked label whose residuals
-    // are large in most ROIs (median > 5× the best label's and > 3·10⁻⁴ cycles/px: a harmonic
-    // whose peak is biased by a neighbouring alias) is dropped everywhere; then a feature
-    // latched onto a wrong peak in one ROI (residual > 5× the median of the remaining ones
-    // and > 2·10⁻⁴ cycles/px) is dropped there.
-    let res0 = problem
-        .residuals(problem.pose(&p2))
-        .ok_or(EstimateError::NonFinite("full-model residuals"))?;
-    let norm = |a: &[f64; 2]| a[0].hypot(a[1]);
-    let mut by_label: Vec<((i32, i32), Vec<f64>)> = Vec::new();
-    for (r, rr) in rois.iter().zip(&res0) {
-        for (f, (a, _)) in r.features.iter().zip(rr) {
-            match by_label.iter_mut().find(|(l, _)| *l == (f.n, f.m)) {
-                Some((_, v)) => v.push(norm(a)),
-                None => by_label.push(((f.n, f.m), vec![norm(a)])),
-            }
-        }
-    }
-    let label_median: Vec<((i32, i32), f64)> = by_label
-        .into_iter()
-        .map(|(l, mut v)| {
-            v.sort_by(f64::total_cmp);
-            (l, v[v.len() / 2])
-        })
-        .collect();
-    let best_label = label_median
-        .iter()
-        .map(|x| x.1)
-        .fold(f64::INFINITY, f64::min);
-    let bad_label = |n: i32, m: i32| {
-        label_median
-            .iter()
-            .any(|&(l, med)| l == (n, m) && med > (5.0 * best_label).max(3e-4))
-    };
-    let mut norms: Vec<f64> = rois
-        .iter()
-        .zip(&res0)
-        .flat_map(|(r, rr)| {
-            r.features
-                .iter()
-                .zip(rr)
-                .filter(|(f, _)| !bad_label(f.n, f.m))
-                .map(|(_, (a, _))| norm(a))
-        })
-        .collect();
-    norms.sort_by(f64::total_cmp);
-    let med = norms.get(norms.len() / 2).copied().unwrap_or(0.0);
-    let cut = (5.0 * med).max(2e-4);
-    let mut kept = rois.clone();
-    let mut dropped = 0usize;
-    for (r, rr) in kept.iter_mut().zip(&res0) {
-        let before = r.features.len();
-        let mut it = rr.iter();
-        r.features.retain(|f| {
-            it.next()
-                .is_some_and(|(a, _)| norm(a) <= cut && !bad_label(f.n, f.m))
-        });
-        dropped += before - r.features.len();
-    }
-    kept.retain(|r| !r.features.is_empty());
-    let (p_optics, p_lc, p_d0, p_pp) = (
-        problem.optics,
-        problem.lens_correction,
-        problem.d_init_mm,
-        problem.principal_px,
-    );
-    let _ = problem;
-    let (rois, p2, it2) = if dropped > 0 && kept.len() >= 3 {
-        let problem2 = FitProblem {
-            rois: &kept,
-            optics: p_optics,
-            camera,
-            lens_correction: p_lc,
-            d_init_mm: p_d0,
-            principal_px: p_pp,
+    let (p2, it2, _) = nelder_mead(problem, p1, [1e-4, 1e-3, 1e-3, 1e-4])?;
+    // Outlier rejection, then the fit is repeated, until a pass drops nothing (at most
+    // `passes`): ROIs off a small screen see only its edge's leakage, latch onto wrong peaks
+    // by 1–6·10⁻² cycles/px and pull the first fit so far that the ROIs on the screen misfit
+    // by 3–7·10⁻³, and one pass's cut (5× that median) keeps the milder outliers (S1 × C5 at
+    // 598 mm: 6.6·10⁻³ RMS after one pass, 5·10⁻⁵ once the passes stop dropping).
+    let (mut rois, mut p2, mut it2) = (rois, p2, it2);
+    for _ in 0..passes {
+        let problem = template.on(&rois);
+        let res = problem
+            .residuals(problem.pose(&p2))
+            .ok_or(EstimateError::NonFinite("full-model residuals"))?;
+        let Some(kept) = reject_outliers(&rois, &res) else {
+            break;
         };
-        let (p3, it3, _) = nelder_mead(problem2, p2, [1e-4, 1e-3, 1e-3, 1e-4])?;
-        (kept, p3, it2 + it3)
-    } else {
-        (rois, p2, it2)
-    };
-    let problem = FitProblem {
-        rois: &rois,
-        optics: p_optics,
-        camera,
-        lens_correction: p_lc,
-        d_init_mm: p_d0,
-        principal_px: p_pp,
-    };
+        let (p3, it3, _) = nelder_mead(template.on(&kept), p2, [1e-4, 1e-3, 1e-3, 1e-4])?;
+        (rois, p2, it2) = (kept, p3, it2 + it3);
+    }
+    let problem = template.on(&rois);
     let pose = problem.pose(&p2);
     finite_pose(&pose, "full-model fit")?;
     let res = problem
@@ -568,6 +516,68 @@ fn fit_measured(
     Ok((pose, report))
 }
 
+/// One pass of outlier rejection over the residuals `res` of `rois` at the current fit: the
+/// ROIs with their outlying features removed, or `None` when nothing is dropped or fewer than
+/// 3 ROIs would remain. A tracked label whose residuals are large in most ROIs (median > 5× the
+/// best label's and > 3·10⁻⁴ cycles/px: a harmonic whose peak is biased by a neighbouring alias)
+/// is dropped everywhere; then a feature latched onto a wrong peak in one ROI (residual > 5×
+/// the median of the remaining ones and > 2·10⁻⁴ cycles/px) is dropped there.
+fn reject_outliers(rois: &[RoiMeas], res: &[Residuals]) -> Option<Vec<RoiMeas>> {
+    let norm = |a: &[f64; 2]| a[0].hypot(a[1]);
+    let mut by_label: Vec<((i32, i32), Vec<f64>)> = Vec::new();
+    for (r, rr) in rois.iter().zip(res) {
+        for (f, (a, _)) in r.features.iter().zip(rr) {
+            match by_label.iter_mut().find(|(l, _)| *l == (f.n, f.m)) {
+                Some((_, v)) => v.push(norm(a)),
+                None => by_label.push(((f.n, f.m), vec![norm(a)])),
+            }
+        }
+    }
+    let label_median: Vec<((i32, i32), f64)> = by_label
+        .into_iter()
+        .map(|(l, mut v)| {
+            v.sort_by(f64::total_cmp);
+            (l, v[v.len() / 2])
+        })
+        .collect();
+    let best_label = label_median
+        .iter()
+        .map(|x| x.1)
+        .fold(f64::INFINITY, f64::min);
+    let bad_label = |n: i32, m: i32| {
+        label_median
+            .iter()
+            .any(|&(l, med)| l == (n, m) && med > (5.0 * best_label).max(3e-4))
+    };
+    let mut norms: Vec<f64> = rois
+        .iter()
+        .zip(res)
+        .flat_map(|(r, rr)| {
+            r.features
+                .iter()
+                .zip(rr)
+                .filter(|(f, _)| !bad_label(f.n, f.m))
+                .map(|(_, (a, _))| norm(a))
+        })
+        .collect();
+    norms.sort_by(f64::total_cmp);
+    let med = norms.get(norms.len() / 2).copied().unwrap_or(0.0);
+    let cut = (5.0 * med).max(2e-4);
+    let mut kept = rois.to_vec();
+    let mut dropped = 0usize;
+    for (r, rr) in kept.iter_mut().zip(res) {
+        let before = r.features.len();
+        let mut it = rr.iter();
+        r.features.retain(|f| {
+            it.next()
+                .is_some_and(|(a, _)| norm(a) <= cut && !bad_label(f.n, f.m))
+        });
+        dropped += before - r.features.len();
+    }
+    kept.retain(|r| !r.features.is_empty());
+    (dropped > 0 && kept.len() >= 3).then_some(kept)
+}
+
 /// The full model fitted from `init` to features measured at a few image pixels (the paper
 /// mode's POIs) and the centre part's `track`, and its RMS residual (cycles/px): a consistency
 /// check of a reading, without the full mode's ROI grid. `None` where the fit fails.
@@ -591,7 +601,9 @@ pub fn refit(
         })
         .collect();
     rois.push(centre_meas(problem0.principal_px, track));
-    fit_measured(rois, problem0, init, options)
+    // One pass: with a handful of POIs, repeated passes would let a wrong reading drop the
+    // points that misfit it.
+    fit_measured(rois, problem0, init, options, 1)
         .ok()
         .map(|f| (f.0, f.1.residual_rms_cyc_per_px))
 }

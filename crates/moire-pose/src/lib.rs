@@ -499,14 +499,18 @@ fn colour_phase_planes(prep_rgb: &mut spectrum::Prepared, pool: &pool::Pool) -> 
 /// ([`perspective_sigma_mm`]).
 ///
 /// # Errors
-/// [`EstimateError::FieldMisfit`] when the POI residual exceeds the option's limit.
+/// [`EstimateError::FieldMisfit`] when the POI residual exceeds the option's limit or there is
+/// none.
 fn paper_pose(
     reading: &CentreReading,
     optics: &Optics,
     centre_side_px: u32,
     options: &EstimateOptions,
 ) -> Result<(moire_model::Pose, f64), EstimateError> {
-    if reading.poi_residual > options.max_residual_cyc_per_px {
+    // No POI fit (too few POIs measured, or the fit failed) leaves the reading unchecked: a
+    // refusal, as the full mode's NaN residual is (S4 × C5 at 7.2 m, truth moiré 0.285 beyond
+    // the band: a reading 43 % off passed with none).
+    if reading.poi_residual.is_nan() || reading.poi_residual > options.max_residual_cyc_per_px {
         return Err(EstimateError::FieldMisfit {
             region: "centre and POIs",
             residual_cyc_per_px: reading.poi_residual,

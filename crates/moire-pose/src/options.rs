@@ -100,17 +100,22 @@ pub struct EstimateOptions {
     pub full_grid: usize,
     /// Full mode: side of the ROI grid as a fraction of the image's short side.
     pub full_extent_frac: f64,
-    /// Largest accepted RMS residual of the pose fitted to the moiré field, cycles/px: the
-    /// full mode's ROI grid, the paper mode's centre + four POIs. A larger misfit means the
-    /// peaks are not one raster under one pose (typically a fundamental beyond the band,
-    /// leaving only harmonics): an [`EstimateError::FieldMisfit`] instead of a pose. On the
-    /// 28-pair range run the accurate full-mode fits had a median of 3.5·10⁻⁵, 99 % below
-    /// 2.0·10⁻³ and all below 2.9·10⁻³, while readings of harmonics misfit by 10⁻²; the wrong
-    /// poses that passed fitted at 3·10⁻⁵–3·10⁻³ like right ones, which is why the colour
-    /// and σ checks stand beside this gate. The paper mode
-    /// also consults its POIs on the rival readings of the centre where the chosen one fits
-    /// worse than this.
+    /// Largest accepted RMS residual of the paper mode's pose fitted to the moiré of its
+    /// centre and POIs, cycles/px. A larger misfit means the peaks are not one raster under one
+    /// pose (typically a fundamental beyond the band, leaving only harmonics): an
+    /// [`EstimateError::FieldMisfit`] instead of a pose. On four 28-pair runs (seeds 4545,
+    /// 9494, 1212, 8383; 644 right answers) the right paper answers' POI residuals had a median
+    /// of 4·10⁻⁵, 99 % below 1.0·10⁻³ and all below 2.7·10⁻³. The paper mode also consults its POIs on the
+    /// rival readings of the centre where the chosen one fits worse than this.
     pub max_residual_cyc_per_px: f64,
+    /// Largest accepted RMS residual of the full mode's field fit over the ROI grid, cycles/px
+    /// ([`EstimateError::FieldMisfit`]). With the outlier passes, on four 28-pair runs (seeds
+    /// 4545, 9494, 1212, 8383; 707 right answers under a 3·10⁻³ gate) the right fits had a
+    /// median of 3·10⁻⁵, 99 % below 2.8·10⁻⁴ and all but one (1.6 % off, 2.4·10⁻³) at most
+    /// 1.0·10⁻³, while the wrong poses above 10⁻³ fitted by 1.4–2.3·10⁻³ (exact aliases beyond
+    /// the band) and readings of harmonics misfit by 10⁻². Wrong poses below it fit like right
+    /// ones (down to 10⁻⁵), which is why the colour and σ checks stand beside this gate.
+    pub full_max_residual_cyc_per_px: f64,
     /// Channel selection: the cluster and partner tests of the candidates' pair score.
     pub pair_rule: PairRule,
     /// Lattice search: projected raster frequencies considered, fractions of `f_c` (0.35–1.9:
@@ -267,7 +272,7 @@ pub struct EstimateOptions {
     pub full_rival_max_shift_frac: f64,
     /// Full mode: largest residual on the full grid, cycles/px RMS, at which the field fit's
     /// rival may still move a colour-confirmed reading, where that reading's own explanation
-    /// misfits the field beyond `max_residual_cyc_per_px` (7·10⁻⁴). On three fresh 28-pair
+    /// misfits the field beyond `full_max_residual_cyc_per_px` (7·10⁻⁴). On three fresh 28-pair
     /// runs (seeds 8383, 9494, 1212) 14 photos were refused by `rival_readings`: in 7 the
     /// rival was right and fitted by 2.8·10⁻⁶–4.5·10⁻⁴ while the confirmed reading's
     /// explanation misfitted by 1.4·10⁻²–2.6·10⁻²; the wrong rivals that fitted within the
@@ -284,6 +289,11 @@ pub struct EstimateOptions {
     pub full_ring_min_tilt_deg: f64,
     /// Full mode: side of the coarse ROI grid explanations are screened on.
     pub full_screen_grid: usize,
+    /// Full mode: most passes of outlier rejection after the field fit, each followed by a
+    /// refit; the passes stop early when one drops nothing (0: no rejection). ROIs straddling
+    /// the screen's edge misread their peaks by 1–6·10⁻² cycles/px and bias the first fit so
+    /// that a single pass keeps the milder of them.
+    pub full_outlier_passes: usize,
 }
 
 impl Default for EstimateOptions {
@@ -307,6 +317,7 @@ impl Default for EstimateOptions {
             full_grid: 5,
             full_extent_frac: 0.6,
             max_residual_cyc_per_px: 3e-3,
+            full_max_residual_cyc_per_px: 1.2e-3,
             pair_rule: PairRule::default(),
             raster_frac_range: [0.35, 1.9],
             max_roll_deg: 40.0,
@@ -342,6 +353,7 @@ impl Default for EstimateOptions {
             full_ring_starts: 8,
             full_ring_min_tilt_deg: 8.0,
             full_screen_grid: 3,
+            full_outlier_passes: 4,
         }
     }
 }
@@ -430,6 +442,9 @@ impl EstimateOptions {
         if self.max_residual_cyc_per_px.is_nan() || self.max_residual_cyc_per_px <= 0.0 {
             return bad("max_residual_cyc_per_px", "must be > 0");
         }
+        if self.full_max_residual_cyc_per_px.is_nan() || self.full_max_residual_cyc_per_px <= 0.0 {
+            return bad("full_max_residual_cyc_per_px", "must be > 0");
+        }
         let [f0, f1] = self.raster_frac_range;
         if !(f0 > 0.0 && f0 < f1 && f1.is_finite()) {
             return bad("raster_frac_range", "need 0 < min < max, finite");
@@ -473,7 +488,7 @@ impl EstimateOptions {
         if !(self.content_max_ratio_dev >= 0.0 && self.content_max_ratio_dev < 1.0) {
             return bad("content_max_ratio_dev", "must be in [0, 1)");
         }
-        if !(self.single_primary_max_ratio > 1.0) {
+        if self.single_primary_max_ratio.is_nan() || self.single_primary_max_ratio <= 1.0 {
             return bad(
                 "single_primary_max_ratio",
                 "must be a ratio > 1 (infinity: off)",
