@@ -206,9 +206,9 @@ pub(crate) fn fit_field(
         // Screen every start on a coarse grid with FFT-bin peaks (a wrong explanation
         // misfits by ~10⁻² cycles/px, a bin is ~10⁻³), then fit the best on the full
         // grid with sub-bin peaks.
-        // One pass of outlier rejection there: on the few ROIs of the coarse grid, repeated
-        // passes let wrong starts shed the features that misfit them and crowd the true one
-        // out of the finalists (S3 × C2 at 159 mm, roll 23°).
+        // One pass of outlier rejection there: the screening only ranks the starts at bin
+        // precision, and on its nine ROIs a wrong start could shed the features that misfit
+        // it over repeated passes (more passes here are not measured).
         let coarse = EstimateOptions {
             full_grid: options.full_screen_grid.min(options.full_grid),
             subbin: false,

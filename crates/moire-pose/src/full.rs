@@ -601,8 +601,8 @@ pub fn refit(
         })
         .collect();
     rois.push(centre_meas(problem0.principal_px, track));
-    // One pass: with a handful of POIs, repeated passes would let a wrong reading drop the
-    // points that misfit it.
+    // One pass: with a handful of POIs a wrong reading could shed the points that misfit it
+    // over repeated passes (more passes here are not measured).
     fit_measured(rois, problem0, init, options, 1)
         .ok()
         .map(|f| (f.0, f.1.residual_rms_cyc_per_px))
