@@ -270,9 +270,9 @@ pub struct EstimateOptions {
     /// that relabelled such readings moved them by ≤ 0.4 % on S1 × C1 and S3 × C6, the one that
     /// misread horizontal-stripe content by 8 %).
     pub full_rival_max_shift_frac: f64,
-    /// Full mode: largest residual on the full grid, cycles/px RMS, at which the field fit's
-    /// rival may still move a colour-confirmed reading, where that reading's own explanation
-    /// misfits the field beyond `full_max_residual_cyc_per_px` (7·10⁻⁴). On three fresh 28-pair
+    /// Full mode: largest residual on the full grid, cycles/px RMS (7·10⁻⁴), at which the field
+    /// fit's rival may still move a colour-confirmed reading, where that reading's own
+    /// explanation misfits the field beyond `full_max_residual_cyc_per_px`. On three fresh 28-pair
     /// runs (seeds 8383, 9494, 1212) 14 photos were refused by `rival_readings`: in 7 the
     /// rival was right and fitted by 2.8·10⁻⁶–4.5·10⁻⁴ while the confirmed reading's
     /// explanation misfitted by 1.4·10⁻²–2.6·10⁻²; the wrong rivals that fitted within the
