@@ -540,3 +540,57 @@ fn the_centres_colours_vouch_for_a_relabelling() {
     };
     assert_full_answers_within(&j, 5e-4, 0.05);
 }
+
+/// Seed 9494's S1 × C1 photo at 436 mm (white, roll 1.2°, tilt 9.8°, truth moiré 0.194
+/// cycles/px): the X raster's fundamental aliases to 0.183 cycles/px, above the direct band
+/// (0.15), as the strongest peak of the centre's spectrum (SNR 4.5·10⁴), and the thumbnail did
+/// not recover it. Without it the lattice search's reading misfitted its CFA-only colour phases
+/// by 144° and both modes refused the photo (`colour_identity`). The range extension keeps the
+/// full-resolution spectrum's clusters above the direct band: full mode must answer within
+/// 0.05 % and 0.05°, and neither mode may return a wrong pose.
+#[test]
+fn the_centre_keeps_the_peaks_its_own_spectrum_found_above_the_direct_band() {
+    let j = Job {
+        index: 6,
+        sweep: Sweep::Range,
+        screen: "S1".into(),
+        camera: "C1".into(),
+        distance_mm: 436.498375,
+        yaw_deg: 1.1310984141059761,
+        pitch_deg: -9.751892958280175,
+        roll_deg: 1.179749164292252,
+        content: "white".into(),
+        brightness: 1.0,
+        seed: 9494028488,
+        overrides: vec![],
+    };
+    assert_full_answers_within(&j, 5e-4, 0.05);
+    assert_no_wrong_pose(&j);
+}
+
+/// Seed 4545's S1 × C2 photo at 428 mm (white, roll −2.6°, tilt 15°, truth moiré 0.203
+/// cycles/px): the spectrum's strongest cluster (the X fundamental's alias, 0.189 cycles/px) and
+/// the thumbnail's estimate of the same moiré (0.193, within a bin of the truth's alias at the
+/// image centre) lie 5 bins apart where the tilt spreads the moiré's frequency across the
+/// centre part. Taken as a second peak, the cluster took the same label and the field fit
+/// misfitted by 2.8·10⁻² cycles/px; it is left out when a peak lies within two match
+/// tolerances of it. Full mode must answer within 0.1 % and 0.05° (it lands 0.24 mm off,
+/// 0.06 %).
+#[test]
+fn the_centre_does_not_take_one_moire_twice() {
+    let j = Job {
+        index: 14,
+        sweep: Sweep::Range,
+        screen: "S1".into(),
+        camera: "C2".into(),
+        distance_mm: 427.54724999999996,
+        yaw_deg: 10.170878923339739,
+        pitch_deg: -10.994980754899334,
+        roll_deg: -2.620739165534415,
+        content: "white".into(),
+        brightness: 1.0,
+        seed: 4545013649,
+        overrides: vec![],
+    };
+    assert_full_answers_within(&j, 1e-3, 0.05);
+}

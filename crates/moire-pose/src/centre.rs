@@ -164,6 +164,20 @@ pub(crate) fn measure_centre(
                 snr: spectrum::power_at(&prep, k) / bg,
             });
         }
+        // The spectrum's strongest cluster is a peak whether or not the thumbnail recovered it
+        // (S1 × C1 at 436 mm, roll 1°, tilt 10°: the X raster's fundamental at 0.183
+        // cycles/px, SNR 4.5·10⁴, was not recovered, and the reading built without it
+        // misfitted its CFA-only colour phases by 144°). Unless a peak lies within two match
+        // tolerances of it: the same moiré, whose chirp across a tilted centre part can put the
+        // grid's and the thumbnail's estimates several bins apart (S1 × C2 at 428 mm, tilt
+        // 15°: 5 bins), and two peaks there would take one label.
+        let reach = 2.0 * options.peak_match_bins / side.max(1) as f64;
+        let near = |k: [f64; 2]| {
+            geometry::dist2(k, a.k) < reach || geometry::dist2(k, [-a.k[0], -a.k[1]]) < reach
+        };
+        if !peaks.iter().any(|p| near(p.k)) {
+            peaks.push(lattice::Peak { k: a.k, snr: a.snr });
+        }
         band_used = band_ext;
         thumb = Some((ratio, recovered));
     }

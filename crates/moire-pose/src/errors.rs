@@ -86,11 +86,10 @@ pub enum EstimateError {
     },
     /// One pose cannot explain the moiré field (the full mode's ROI grid, or the paper mode's
     /// centre and four POIs): typically a fundamental beyond the resolvable band leaving only
-    /// harmonics and neighbouring aliases. Move the camera nearer to or farther from the
-    /// critical distance.
-    #[error(
-        "no pose explains the moiré of the {region}: fit residual {residual_cyc_per_px:.1e} cycles/px RMS, limit {limit_cyc_per_px:.1e} (a fundamental beyond the resolvable band leaves only harmonics)"
-    )]
+    /// harmonics and neighbouring aliases; or no pose could be fitted at all (too few POIs
+    /// measured), which leaves the reading unchecked. Move the camera nearer to or farther
+    /// from the critical distance.
+    #[error("{}", field_misfit_message(region, *residual_cyc_per_px, *limit_cyc_per_px))]
     FieldMisfit {
         /// `ROI grid` (full mode) or `centre and POIs` (paper mode).
         region: &'static str,
@@ -346,5 +345,45 @@ pub(crate) fn finite(v: f64, what: &'static str) -> Result<f64, EstimateError> {
         Ok(v)
     } else {
         Err(EstimateError::NonFinite(what))
+    }
+}
+
+/// [`EstimateError::FieldMisfit`]'s message: the residual against its limit, or, where no
+/// pose could be fitted (`NaN`), that.
+fn field_misfit_message(region: &str, residual_cyc_per_px: f64, limit_cyc_per_px: f64) -> String {
+    if residual_cyc_per_px.is_nan() {
+        format!(
+            "no pose explains the moiré of the {region}: none could be fitted to its features (too few measured), so the reading is unchecked"
+        )
+    } else {
+        format!(
+            "no pose explains the moiré of the {region}: fit residual {residual_cyc_per_px:.1e} cycles/px RMS, limit {limit_cyc_per_px:.1e} (a fundamental beyond the resolvable band leaves only harmonics)"
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A refusal with no fitted pose says so, instead of blaming a residual it does not have.
+    #[test]
+    fn a_field_misfit_without_a_fit_says_none_was_fitted() {
+        let none = EstimateError::FieldMisfit {
+            region: "centre and POIs",
+            residual_cyc_per_px: f64::NAN,
+            limit_cyc_per_px: 3e-3,
+        }
+        .to_string();
+        assert!(none.contains("none could be fitted"), "{none}");
+        assert!(!none.contains("NaN"), "{none}");
+        let misfit = EstimateError::FieldMisfit {
+            region: "ROI grid",
+            residual_cyc_per_px: 4.3e-3,
+            limit_cyc_per_px: 1.2e-3,
+        }
+        .to_string();
+        assert!(misfit.contains("fit residual 4.3e-3"), "{misfit}");
+        assert!(misfit.contains("limit 1.2e-3"), "{misfit}");
     }
 }
