@@ -545,11 +545,11 @@ fn the_centres_colours_vouch_for_a_relabelling() {
 /// cycles/px): the X raster's fundamental aliases to 0.183 cycles/px, above the direct band
 /// (0.15), as the strongest peak of the centre's spectrum (SNR 4.5·10⁴), and the thumbnail did
 /// not recover it. Without it the lattice search's reading misfitted its CFA-only colour phases
-/// by 144° and both modes refused the photo (`colour_identity`). The range extension keeps the
-/// full-resolution spectrum's clusters above the direct band: full mode must answer within
-/// 0.05 % and 0.05°, and neither mode may return a wrong pose.
+/// by 144° and both modes refused the photo (`colour_identity`). The spectrum's strongest
+/// cluster now joins the thumbnail's peaks: full mode must answer within 0.05 % and 0.05°, and
+/// neither mode may return a wrong pose.
 #[test]
-fn the_centre_keeps_the_peaks_its_own_spectrum_found_above_the_direct_band() {
+fn the_centre_keeps_the_strongest_peak_the_thumbnail_missed() {
     let j = Job {
         index: 6,
         sweep: Sweep::Range,
