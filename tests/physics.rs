@@ -397,6 +397,38 @@ fn pentile_red_lattice_aliases_along_the_diagonal() {
             (fm - fe).abs() / fe < 5e-3 && angle.abs() < 0.5,
             "PenTile at {d}: {fm} vs {fe}, angle {angle}"
         );
+        // The truth describes this lattice: its moiré vectors are the two diagonal
+        // fundamentals' (the measured one among them, up to sign), its fronto-parallel
+        // frequency their magnitude, and its critical distance the one where the projected
+        // pixel pitch is one camera pixel (the checkerboard's cell two).
+        let t = &photo.truth;
+        let near = |v: [f64; 2]| {
+            (v[0] - mx)
+                .hypot(v[1] - my)
+                .min((v[0] + mx).hypot(v[1] + my))
+        };
+        let best = t
+            .moire_vectors_cpp
+            .iter()
+            .map(|&v| near(v))
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            best < 5e-3 * fe,
+            "PenTile at {d}: truth {:?}, measured ({mx}, {my})",
+            t.moire_vectors_cpp
+        );
+        assert!(
+            (t.moire_frequency_cpp - fe).abs() < 5e-3 * fe,
+            "{} vs {fe}",
+            t.moire_frequency_cpp
+        );
+        let p_mm = t.screen_pitch_um * 1e-3;
+        let dc = t.image_distance_mm * p_mm / (t.pixel_pitch_um * 1e-3);
+        assert!(
+            (t.critical_distance_mm - dc).abs() < 1e-6 * dc,
+            "{} vs {dc}",
+            t.critical_distance_mm
+        );
         // GPU twin, when an adapter exists.
         match render(&sc, Backend::Gpu) {
             Ok(g) => {

@@ -185,15 +185,30 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                         &track,
                         init,
                     ) {
-                        Ok((p, r)) => println!(
-                            "  from truth: d {:.3} yaw {:.3} pitch {:.3} roll {:.3} rms {:.2e} ({} features)",
-                            p.distance_mm,
-                            p.yaw_deg,
-                            p.pitch_deg,
-                            p.roll_deg,
-                            r.residual_rms_cyc_per_px,
-                            r.features
-                        ),
+                        Ok((p, r)) => {
+                            println!(
+                                "  from truth: d {:.3} yaw {:.3} pitch {:.3} roll {:.3} rms {:.2e} ({} features)",
+                                p.distance_mm,
+                                p.yaw_deg,
+                                p.pitch_deg,
+                                p.roll_deg,
+                                r.residual_rms_cyc_per_px,
+                                r.features
+                            );
+                            if std::env::var("REPLAY_ROIS").is_ok() {
+                                for roi in &r.rois {
+                                    println!(
+                                        "    roi {:?} kx {:?} ky {:?} res_x {:?} res_y {:?} snr {:.0}",
+                                        roi.pixel,
+                                        roi.k_x,
+                                        roi.k_y,
+                                        roi.residual_x,
+                                        roi.residual_y,
+                                        roi.snr
+                                    );
+                                }
+                            }
+                        }
                         Err(e) => println!("  from truth: error {e}"),
                     }
                 }

@@ -206,13 +206,18 @@ pub fn critical_distance_mm(screen: &Screen, camera: &Camera) -> f64 {
     moire_model::critical_distance_mm(screen, camera, None)
 }
 
-/// Distance at which the moiré frequency at the centre is `f_m` cycles/px, on the near (`-1`)
-/// or far (`+1`) side of the critical distance.
+/// Distance at which the fronto-parallel moiré frequency at the centre is `f_m` cycles/px, on
+/// the near (`-1`) or far (`+1`) side of the critical distance: the chroma lattice's
+/// fundamental `(n, m)` (cell `T`, [`Screen::lattice_pitch_um`]) projects to `|(n, m)|·f_p`
+/// against the colour lattice point `|(n, m)|/P` of its direction, so
+/// `f_p = 1/P ± f_m/|(n, m)|` (PenTile's diagonal fundamentals: `|(n, m)| = √2`).
 pub fn distance_for_moire_mm(screen: &Screen, camera: &Camera, f_m: f64, side: f64) -> f64 {
     let f = camera.focal_length_mm;
     let c = camera.output_pitch_um() * 1e-3;
-    let ts = screen.pitch_um * 1e-3;
-    f + ts * f / c * (1.0 / camera.cfa_period_px() as f64 + side * f_m)
+    let ts = screen.lattice_pitch_um() * 1e-3;
+    let [n, m] = screen.lattice_fundamentals()[0];
+    let norm = f64::from(n).hypot(f64::from(m));
+    f + ts * f / c * (1.0 / camera.cfa_period_px() as f64 + side * f_m / norm)
 }
 
 /// The marker of the baseline sweep's ArUco photos: `DICT_4X4_50` id 0, 48 screen pixels per

@@ -392,10 +392,9 @@ fn assert_no_wrong_pose(j: &Job) {
     }
 }
 
-/// Renders `j` (simd) and asserts that the full mode answers it within `frac` of the distance
-/// in position and `mae_deg` of posture.
-fn assert_full_answers_within(j: &Job, frac: f64, mae_deg: f64) {
-    let rows = moire_bench::runner::run_job(
+/// Renders `j` (simd) and runs the full mode on it.
+fn full_row(j: &Job) -> Row {
+    let mut rows = moire_bench::runner::run_job(
         j,
         moire_bench::runner::Render::Simd,
         &moire_bench::runner::estimators()
@@ -405,7 +404,13 @@ fn assert_full_answers_within(j: &Job, frac: f64, mae_deg: f64) {
     )
     .expect("render");
     assert_eq!(rows.len(), 1);
-    let r = &rows[0];
+    rows.remove(0)
+}
+
+/// Renders `j` (simd) and asserts that the full mode answers it within `frac` of the distance
+/// in position and `mae_deg` of posture.
+fn assert_full_answers_within(j: &Job, frac: f64, mae_deg: f64) {
+    let r = &full_row(j);
     let e = r
         .errors
         .as_ref()
@@ -593,4 +598,105 @@ fn the_centre_does_not_take_one_moire_twice() {
         overrides: vec![],
     };
     assert_full_answers_within(&j, 1e-3, 0.05);
+}
+
+/// Seed 4545's S4 × C3 photo at 2596 mm (white, roll 13.1°, tilt 0.5°, in band): the lattice
+/// search kept its 40 best seeds by score, and equal-scoring equivalents of one explanation
+/// (lattice shifts and mirrors of the same labels on the same peaks) filled them, pushing the
+/// true reading's seed out. Both modes returned 4138 mm, roll −10.6° (a wrong pose, 59 % off).
+/// One seed per explanation is kept now: full mode must answer within 0.05 % and 0.05°.
+#[test]
+fn the_search_keeps_one_seed_per_explanation() {
+    let j = Job {
+        index: 187,
+        sweep: Sweep::Range,
+        screen: "S4".into(),
+        camera: "C3".into(),
+        distance_mm: 2596.2131147540986,
+        yaw_deg: -0.002716738310980699,
+        pitch_deg: 0.5142605364761242,
+        roll_deg: 13.106247258192276,
+        content: "white".into(),
+        brightness: 1.0,
+        seed: 4545013822,
+        overrides: vec![],
+    };
+    assert_full_answers_within(&j, 5e-4, 0.05);
+    assert_no_wrong_pose(&j);
+}
+
+/// A PenTile (S5 × C1) photo of seed 4545's plan: `distance_mm`, yaw, pitch, roll, scene seed.
+fn pentile_job(index: usize, pose: [f64; 4], seed: u64) -> Job {
+    Job {
+        index,
+        sweep: Sweep::Range,
+        screen: "S5".into(),
+        camera: "C1".into(),
+        distance_mm: pose[0],
+        yaw_deg: pose[1],
+        pitch_deg: pose[2],
+        roll_deg: pose[3],
+        content: "white".into(),
+        brightness: 1.0,
+        seed,
+        overrides: vec![],
+    }
+}
+
+/// PenTile's R and B checkerboards are read as the centred lattice of cell 2·pitch (S5 × C1:
+/// critical distance 174.6 mm, where the projected pixel is one camera pixel). Near side:
+/// 143.9 mm, roll 1.2°, tilt 7.8° (truth moiré 0.126 cycles/px); far side: 194.5 mm, roll
+/// −2.6°, tilt 4.7° (0.091). The colour phase cannot tell the side here (B's moiré is R's
+/// turned by 180° on both), so the field fit does: both readings are fitted and the other
+/// side's misfits. Full mode must answer both within 0.1 % and 0.05° (0.096 and 0.022 mm off,
+/// 0.07 % and 0.01 %).
+#[test]
+fn pentile_photos_are_read_on_both_sides_of_the_critical_distance() {
+    let near = pentile_job(
+        6,
+        [
+            143.92678586016402,
+            7.641334674237459,
+            1.3110073910697464,
+            1.151974070143451,
+        ],
+        4545013641,
+    );
+    let far = pentile_job(
+        20,
+        [
+            194.51560914930565,
+            1.6122874732647388,
+            4.385431104892233,
+            -2.6407742937121057,
+        ],
+        4545013655,
+    );
+    for j in [&near, &far] {
+        assert_full_answers_within(j, 1e-3, 0.05);
+        assert_no_wrong_pose(j);
+    }
+}
+
+/// S5 × C1 at 216.2 mm, nearly fronto-parallel (tilt 1.0°, roll −2.1°): with no perspective
+/// change across the photo both sides' readings fit the field (near 133.4 mm at 2.6·10⁻⁴
+/// cycles/px RMS, far 216.2 mm at 3.4·10⁻⁵, both within the 1.2·10⁻³ gate), and the colour
+/// phase cannot choose. Full mode refuses (`side_undecided`) rather than assume the near side
+/// (which returned 133 mm, 83 mm off, before); neither mode returns a wrong pose.
+#[test]
+fn a_fronto_parallel_pentile_photo_leaves_the_side_undecided() {
+    let j = pentile_job(
+        24,
+        [
+            216.19653341608065,
+            0.851610565724121,
+            0.5586872692317517,
+            -2.1075188937045084,
+        ],
+        4545013659,
+    );
+    let row = full_row(&j);
+    let failure = row.failure.as_deref().unwrap_or("answered");
+    assert!(failure.starts_with("side_undecided"), "{failure}");
+    assert_no_wrong_pose(&j);
 }

@@ -195,6 +195,39 @@ impl SubpixelRect {
 }
 
 impl Screen {
+    /// Side of the square cell of the lattice on which one chroma primary's (R's, and B's)
+    /// emitters repeat, µm: the pixel pitch, except on PenTile, whose R emitters sit on a
+    /// checkerboard: the centred square lattice of cell `2·pitch_um` (B's is the same lattice
+    /// one pixel over). The moiré the estimator reads is this lattice's alias, so its critical
+    /// distance is set by this side.
+    pub fn lattice_pitch_um(&self) -> f64 {
+        if self.lattice_centred() {
+            2.0 * self.pitch_um
+        } else {
+            self.pitch_um
+        }
+    }
+
+    /// Whether the chroma lattice of [`Screen::lattice_pitch_um`] is centred (an emitter at the
+    /// middle of each cell as well as at its corners, PenTile): its harmonics `(n, m)` of the
+    /// cell's frequencies `(n, m)/cell` are then only those with `n + m` even, and its
+    /// fundamentals are the diagonals `(1, 1)` and `(1, −1)`, `1/(√2·pitch)` apart from the
+    /// origin.
+    pub fn lattice_centred(&self) -> bool {
+        self.layout == SubpixelLayout::Pentile
+    }
+
+    /// The two fundamentals of the chroma lattice as harmonics `(n, m)` of its cell
+    /// ([`Screen::lattice_pitch_um`]): `(1, 0)` and `(0, 1)` for a plain lattice, `(1, 1)` and
+    /// `(1, −1)` for a centred one.
+    pub fn lattice_fundamentals(&self) -> [[i32; 2]; 2] {
+        if self.lattice_centred() {
+            [[1, 1], [1, -1]]
+        } else {
+            [[1, 0], [0, 1]]
+        }
+    }
+
     /// Per-primary drive factor of pixel `(i, j)` imposed by the layout: 1 for stripes and LED
     /// clusters; for PenTile 2 or 0 for R and B in a checkerboard (so the screen average is kept).
     pub fn layout_gain(&self, i: u32, j: u32) -> [f32; 3] {
@@ -648,7 +681,8 @@ pub fn gaussian_var_for_mtf50(mtf50_cy_per_px: f64, aperture_px: f64) -> Option<
 
 /// Critical distance of a screen–camera pair, mm: the distance at which the projected screen
 /// pitch equals the CFA colour period at the image centre (zero moiré frequency,
-/// fronto-parallel), `d = f_eff·T_s/(P·c)`. Focused on the screen (`focus_distance_mm = None`),
+/// fronto-parallel), `d = f_eff·T_s/(P·c)`, with `T_s` the chroma lattice's cell
+/// ([`Screen::lattice_pitch_um`]: twice the pixel pitch on PenTile). Focused on the screen (`focus_distance_mm = None`),
 /// `f_eff = f·d/(d − f)` and `d_c = f·(1 + T_s/(P·c))`; with a fixed focus distance `s`,
 /// `d_c = f·s/(s − f) · T_s/(P·c)`.
 pub fn critical_distance_mm(
@@ -656,7 +690,7 @@ pub fn critical_distance_mm(
     camera: &Camera,
     focus_distance_mm: Option<f64>,
 ) -> f64 {
-    let k = screen.pitch_um / (camera.cfa_period_px() as f64 * camera.output_pitch_um());
+    let k = screen.lattice_pitch_um() / (camera.cfa_period_px() as f64 * camera.output_pitch_um());
     match focus_distance_mm {
         Some(s) => camera.image_distance_mm(s) * k,
         None => camera.focal_length_mm * (1.0 + k),

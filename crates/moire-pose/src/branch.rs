@@ -15,8 +15,9 @@ const CHANCE_PHASE_ERROR_DEG: f64 = 90.0;
 /// Colour-phase errors of hypothesis `h` (weighted by `ln SNR`): over the features whose
 /// expected phase tells the side (it differs from its mirror's), against their expected
 /// phases and against the mirror side's (the negated ones); and over the features whose
-/// expected phase is the CFA term alone ([`colour_phase::cfa_only_phase`], which tell which
-/// peak is which raster). `NaN` where no feature of that kind exists.
+/// expected phase is the CFA term alone ([`colour_phase::cfa_only_phase`]) or that term turned
+/// by half a turn ([`colour_phase::antiphase`], PenTile's diagonals), which tell which peak is
+/// which raster. `NaN` where no feature of that kind exists.
 pub(crate) fn phase_error(
     h: &lattice::Hypothesis,
     phases: &spectrum::Memo<'_>,
@@ -33,7 +34,9 @@ pub(crate) fn phase_error(
         let exp = colour_phase::expected_phase_deg(layout, f.n, f.m, f.g);
         let (meas, _) = phases.relative_phase_deg(f.k);
         let w = f.snr.max(1.0).ln();
-        if colour_phase::cfa_only_phase(layout, f.n, f.m) {
+        if colour_phase::cfa_only_phase(layout, f.n, f.m)
+            || colour_phase::antiphase(layout, f.n, f.m)
+        {
             ie += w * err(meas, exp);
             iw += w;
         }
@@ -58,8 +61,56 @@ pub(crate) struct PhaseErrors {
     pub(crate) side_deg: f64,
     /// The same features against the mirror side.
     pub(crate) mirror_deg: f64,
-    /// Over the CFA-only features.
+    /// Over the CFA-only (and antiphase) features.
     pub(crate) identity_deg: f64,
+}
+
+/// The side of the critical distance of reading `h`: near when its mean projected raster
+/// frequency is below the lattice frequency `fc`.
+pub(crate) fn side_of(h: &lattice::Hypothesis, fc: f64) -> Side {
+    let mean_fp = (h.fpx[0].hypot(h.fpx[1]) + h.fpy[0].hypot(h.fpy[1])) / 2.0;
+    if mean_fp < fc { Side::Near } else { Side::Far }
+}
+
+/// How far (cycles/px) the paper model's aliases of `h`'s fundamentals
+/// ([`lattice::Harmonics::natural_aliases`]) lie outside their alias cell (`|k| ≤ f_c/2` per
+/// axis): 0 for a reading of the paper's model.
+pub(crate) fn natural_excess(h: &lattice::Hypothesis, optics: &Optics) -> f64 {
+    let fc = optics.cfa_frequency();
+    let [kx, ky] = optics.harmonics.natural_aliases(h.fpx, h.fpy, fc);
+    [kx[0], kx[1], ky[0], ky[1]]
+        .iter()
+        .map(|v| (v.abs() - fc / 2.0).max(0.0))
+        .fold(0.0, f64::max)
+}
+
+/// Whether the layout's expected colour phases (`expected`, degrees, X and Y raster) can tell
+/// the side of the critical distance: one of them differs from its mirror (its sine is above
+/// `side_phase_min_sin`). RGB stripes: the X raster's ±60°; PenTile: never (180° on both).
+pub(crate) fn layout_tells_side(expected: (f64, f64), options: &EstimateOptions) -> bool {
+    [expected.0, expected.1]
+        .iter()
+        .any(|e| e.to_radians().sin().abs() > options.side_phase_min_sin)
+}
+
+/// The reading of the other side of the critical distance that predicts the same peaks as `h`
+/// ([`lattice::equivalents`]): of the paper's model if one is (else the least outside its alias
+/// cell), the least roll among those. `None` when no such reading is plausible.
+pub(crate) fn other_side(
+    h: &lattice::Hypothesis,
+    prior: &lattice::Prior,
+    optics: &Optics,
+) -> Option<lattice::Hypothesis> {
+    let fc = optics.cfa_frequency();
+    let side = side_of(h, fc);
+    lattice::equivalents(h, prior)
+        .into_iter()
+        .filter(|e| side_of(e, fc) != side)
+        .min_by(|a, b| {
+            natural_excess(a, optics)
+                .total_cmp(&natural_excess(b, optics))
+                .then(a.polar_roll().abs().total_cmp(&b.polar_roll().abs()))
+        })
 }
 
 /// Resolves the near/far ambiguity (Eq. 14): the best-scoring raster hypothesis and its mirror
@@ -74,10 +125,7 @@ pub(crate) fn resolve_branch(
     options: &EstimateOptions,
 ) -> Result<Branch, EstimateError> {
     let fc = optics.cfa_frequency();
-    let side_of = |h: &lattice::Hypothesis| {
-        let mean_fp = (h.fpx[0].hypot(h.fpx[1]) + h.fpy[0].hypot(h.fpy[1])) / 2.0;
-        if mean_fp < fc { Side::Near } else { Side::Far }
-    };
+    let side_of = |h: &lattice::Hypothesis| side_of(h, fc);
     let dist_of = |h: &lattice::Hypothesis| {
         let (smin, _) = geometry::centre_singular_values(h.fpx, h.fpy);
         optics.focused_distance_mm(smin, options.lens_correction).0
@@ -110,7 +158,10 @@ pub(crate) fn resolve_branch(
         cands.push(BranchCandidate {
             k_x: fx.map_or([f64::NAN; 2], |f| f.k),
             k_y: fy.map_or(
-                lattice::alias(h.fpx, h.fpy, 0, 1, fc, prior.lattice).1,
+                {
+                    let (n, m) = prior.harmonics.fundamentals()[1];
+                    lattice::alias(h.fpx, h.fpy, n, m, fc, prior.lattice).1
+                },
                 |f| f.k,
             ),
             side: side_of(h),
@@ -147,7 +198,7 @@ pub(crate) fn resolve_branch(
     // (`side_phase_max_error_deg`) and every other one fits clearly worse
     // (`side_phase_margin_deg`), or when it fits better than chance (90°) and every other one
     // fits worse by the wider `side_phase_wide_margin_deg`.
-    let layout_tells_side = expected.0.to_radians().sin().abs() > options.side_phase_min_sin;
+    let layout_tells_side = layout_tells_side(expected, options);
     let errors: Vec<f64> = cands.iter().map(|c| c.phase_error_deg).collect();
     let decide = |pool: &[usize], margin: f64, wide: Option<f64>| {
         let (best, lead) = colour_decision(
@@ -191,14 +242,7 @@ pub(crate) fn resolve_branch(
     // The paper's model: the X fundamental aliases against g_X and the Y one against g_Y
     // (`natural`); a variant whose fundamental lies just across the alias cell (roll ≈ ±25°
     // near d_c) stays a contender, decided by the colour phase.
-    let excess = |h: &lattice::Hypothesis| {
-        let kx = [fc - h.fpx[0], -h.fpx[1]];
-        let ky = [-h.fpy[0], -fc - h.fpy[1]];
-        [kx[0], kx[1], ky[0], ky[1]]
-            .iter()
-            .map(|v| (v.abs() - fc / 2.0).max(0.0))
-            .fold(0.0, f64::max)
-    };
+    let excess = |h: &lattice::Hypothesis| natural_excess(h, optics);
     let mut decided_by = Decision::WorkingRange;
     let rule = match options.branch {
         BranchRule::ColourPhase if conclusive => BranchRule::ColourPhase,

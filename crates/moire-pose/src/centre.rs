@@ -40,7 +40,10 @@ pub(crate) fn peak_report(k: [f64; 2], snr: f64, sigma: f64) -> PeakReport {
 }
 
 /// Spectrum of the centre part and its peaks; the thumbnail path when the strongest peak is
-/// above the direct band.
+/// above the direct band. `harmonics`: the screen raster's ([`lattice::Harmonics`]).
+// The centre's planes, their FFT plans and known spectrum, the options, band, lattice and
+// raster: each an independent input of the measurement.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn measure_centre(
     fft: &spectrum::Fft,
     planes: &[Plane],
@@ -48,6 +51,7 @@ pub(crate) fn measure_centre(
     options: &EstimateOptions,
     band_lo: f64,
     fc: f64,
+    harmonics: lattice::Harmonics,
     notes: &mut Vec<String>,
 ) -> Result<CentreMeasurement, EstimateError> {
     let side = planes.first().map_or(0, |p| p.width.min(p.height));
@@ -171,12 +175,29 @@ pub(crate) fn measure_centre(
         // tolerances of it: the same moiré, whose chirp across a tilted centre part can put the
         // grid's and the thumbnail's estimates several bins apart (S1 × C2 at 428 mm, tilt
         // 15°: 5 bins), and two peaks there would take one label.
+        // On a centred lattice (PenTile) the two fundamentals are equally strong (the
+        // checkerboard is the same along both diagonals): the strongest cluster's partner
+        // ([`crate::channel::is_partner`]) is the other one and is kept the same way (S5 × C1
+        // at 212 mm, fronto-parallel: the thumbnail recovered neither of the two, 1.1·10⁵ and
+        // 1.0·10⁵ over the background, and the reading of one alone was 53 mm off).
         let reach = 2.0 * options.peak_match_bins / side.max(1) as f64;
-        let near = |k: [f64; 2]| {
-            geometry::dist2(k, a.k) < reach || geometry::dist2(k, [-a.k[0], -a.k[1]]) < reach
-        };
-        if !peaks.iter().any(|p| near(p.k)) {
-            peaks.push(lattice::Peak { k: a.k, snr: a.snr });
+        let mut kept = vec![a];
+        if harmonics == lattice::Harmonics::EvenSum
+            && let Some(b) = search
+                .clusters
+                .iter()
+                .skip(1)
+                .find(|c| crate::channel::is_partner(a.k, c.k, &options.pair_rule))
+        {
+            kept.push(*b);
+        }
+        for c in kept {
+            let near = |k: [f64; 2]| {
+                geometry::dist2(k, c.k) < reach || geometry::dist2(k, [-c.k[0], -c.k[1]]) < reach
+            };
+            if !peaks.iter().any(|p| near(p.k)) {
+                peaks.push(lattice::Peak { k: c.k, snr: c.snr });
+            }
         }
         band_used = band_ext;
         thumb = Some((ratio, recovered));

@@ -29,10 +29,22 @@ pub fn cfa_only_phase(layout: &PhaseLayout, n: i32, m: i32) -> bool {
     (t - t.round()).abs() < 1e-6
 }
 
+/// Whether feature `(n, m)`'s B moiré is R's turned by half a turn beside the CFA term: the
+/// B−R subpixel offsets add an odd number of half cycles along its raster (PenTile's diagonal
+/// fundamentals, B's checkerboard being R's one pixel over). Like a [`cfa_only_phase`] this
+/// phase is exact whatever the colour crosstalk mixes (R and B stay in antiphase), and it is
+/// its own mirror: it tells which peak is which harmonic, never the side.
+pub fn antiphase(layout: &PhaseLayout, n: i32, m: i32) -> bool {
+    let t = 2.0 * (n as f64 * layout.dxi[0] + m as f64 * layout.dxi[1]);
+    (t - t.round()).abs() < 1e-6 && !cfa_only_phase(layout, n, m)
+}
+
 /// Subpixel and CFA offsets between B and R (see [`expected_phase_deg`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct PhaseLayout {
-    /// `(ξ_B − ξ_R)` along screen X and screen Y, screen-pixel units.
+    /// `(ξ_B − ξ_R)` along screen X and screen Y, in units of the chroma lattice's cell
+    /// ([`moire_model::Screen::lattice_pitch_um`]: the screen pixel, or PenTile's 2-pixel
+    /// checkerboard cell, in which B's lattice is R's one pixel over: `(0.5, 0)`).
     pub dxi: [f64; 2],
     /// Mean B site minus mean R site of the CFA, `(col, row)` px.
     pub dr: [f64; 2],
@@ -66,31 +78,39 @@ impl PhaseLayout {
         };
         let (cr, rr) = mean_pos(0);
         let (cb, rb) = mean_pos(2);
+        // On a centred (checkerboard) lattice B's emitters are R's one pixel to the right.
+        let (over_px, cell_px) = if screen.lattice_centred() {
+            (1.0, 2.0)
+        } else {
+            (0.0, 1.0)
+        };
         PhaseLayout {
-            dxi: [xb - xr, -(yb - yr)],
+            dxi: [(xb - xr + over_px) / cell_px, -(yb - yr) / cell_px],
             dr: [cb - cr, rb - rr],
         }
     }
 }
 
 /// Expected relative phase (degrees) of the B moiré with respect to the R moiré, measured at
-/// the signed moiré vector `f_m = g − f_p`, for the X raster and the Y raster.
+/// the signed moiré vector `f_m = g − f_p`, for the X raster and the Y raster (the chroma
+/// lattice's two fundamentals, [`crate::lattice::Harmonics::fundamentals`], each at the lattice
+/// point `n·g_X + m·g_Y` it meets at the critical distance).
 ///
 /// Derivation: primary `k` of the raster is `cos(2π(f_p·r) − 2πξ_k)` with `ξ_k` its subpixel
 /// centre in cell units along the raster direction; sampled on its CFA sub-lattice (offset `r_k`,
 /// lattice vector `g`) and interpolated it becomes `cos(2π f_m·r − 2π g·r_k + 2πξ_k)`, so
 /// `Δ = 2π(ξ_B − ξ_R) − 2π g·(r_B − r_R)`. RGB stripe on RGGB: X raster `240° − 180° = +60°`,
 /// Y raster `0° + 180° = 180°` (no information on the side). The far side has `f_m` reversed,
-/// so at a fixed measured vector the X-raster phase flips sign across `d_c`.
+/// so at a fixed measured vector the X-raster phase flips sign across `d_c`. PenTile on RGGB:
+/// both diagonals `180° − 360° = 180°`: its colour phase never tells the side.
 pub fn expected_phases_deg(camera: &Camera, screen: &Screen) -> (f64, f64) {
     let layout = PhaseLayout::new(camera, screen);
     let fc = 1.0 / camera.cfa_period_px() as f64;
-    let tau = 2.0 * std::f64::consts::PI;
-    // X raster: ξ along screen +X = cell x; g = (f_c, 0).
-    let dx = tau * layout.dxi[0] - tau * fc * layout.dr[0];
-    // Y raster: screen +Y is cell −y; g = (0, −f_c).
-    let dy = tau * layout.dxi[1] + tau * fc * layout.dr[1];
-    (wrap_pi(dx).to_degrees(), wrap_pi(dy).to_degrees())
+    // Screen +Y is image up: g_Y = (0, −f_c).
+    let [x, y] = crate::lattice::Harmonics::of(screen)
+        .fundamentals()
+        .map(|(n, m)| expected_phase_deg(&layout, n, m, [n as f64 * fc, -m as f64 * fc]));
+    (x, y)
 }
 
 #[cfg(test)]
@@ -108,5 +128,27 @@ mod tests {
         let layout = PhaseLayout::new(&c, &s);
         let fc = 1.0 / c.cfa_period_px() as f64;
         assert!((expected_phase_deg(&layout, 1, 0, [fc, 0.0]) - px).abs() < 1e-9);
+    }
+
+    #[test]
+    fn pentile_colour_phase_never_tells_the_side() {
+        // B's checkerboard is R's one pixel over: half a cell of the 2-pixel lattice along X.
+        let cat = moire_model::Catalog::builtin();
+        let (c, s) = (cat.camera("C1").expect("C1"), cat.screen("S5").expect("S5"));
+        let layout = PhaseLayout::new(&c, &s);
+        assert_eq!(layout.dxi, [0.5, 0.0]);
+        // Both diagonals at 180° (their mirror), as the rendered photos measure; the pixel
+        // raster's (2, 0) and (0, 2) are CFA-only.
+        let (px, py) = expected_phases_deg(&c, &s);
+        assert!(
+            (px.abs() - 180.0).abs() < 1e-9 && (py.abs() - 180.0).abs() < 1e-9,
+            "{px} {py}"
+        );
+        assert!(cfa_only_phase(&layout, 2, 0) && cfa_only_phase(&layout, 0, 2));
+        assert!(!cfa_only_phase(&layout, 1, 1) && antiphase(&layout, 1, 1));
+        assert!(antiphase(&layout, 1, -1) && !antiphase(&layout, 2, 0));
+        // No stripe feature of order ≤ 3 is in antiphase (their B−R offsets are thirds).
+        let stripe = PhaseLayout::new(&c, &cat.screen("S1").expect("S1"));
+        assert!((-3..=3).all(|n| (-3..=3).all(|m| !antiphase(&stripe, n, m))));
     }
 }

@@ -36,17 +36,6 @@ pub enum EstimateError {
         /// What is wrong with it.
         message: String,
     },
-    /// The device is valid but of a kind the estimator does not model (it refuses rather than
-    /// read the photo with the wrong raster).
-    #[error("unsupported {device}: field `{field}`: {message}")]
-    UnsupportedDevice {
-        /// `camera` or `screen`.
-        device: &'static str,
-        /// The field whose value is not modelled.
-        field: &'static str,
-        /// What is not modelled, and what is.
-        message: String,
-    },
     /// No spectral peak stands out of the background in the analysed region: no moiré.
     #[error("no moiré found in {region}: best peak SNR {best_snr:.1} below {min_snr:.1}")]
     NoMoire {
@@ -209,6 +198,25 @@ pub enum EstimateError {
         /// The accepted relative difference (`full_rival_max_shift_frac`).
         limit_frac: f64,
     },
+    /// Full mode, on a layout whose colour phase cannot tell the side of the critical
+    /// distance (PenTile: B's moiré is R's turned by 180° on both sides): the readings of both
+    /// sides fit the field within the residual gate, so the photo does not say which it is (a
+    /// nearly fronto-parallel view has no perspective change to tell them).
+    #[error(
+        "the colour phase of this screen cannot tell the side of the critical distance, and the field fits both: near {near_mm:.1} mm ({near_rms_cyc_per_px:.1e} cycles/px RMS) and far {far_mm:.1} mm ({far_rms_cyc_per_px:.1e}), limit {limit_cyc_per_px:.1e}"
+    )]
+    SideUndecided {
+        /// Distance of the near-side reading's fit, mm.
+        near_mm: f64,
+        /// Its residual, cycles/px RMS.
+        near_rms_cyc_per_px: f64,
+        /// Distance of the far-side reading's fit, mm.
+        far_mm: f64,
+        /// Its residual, cycles/px RMS.
+        far_rms_cyc_per_px: f64,
+        /// The residual gate both are within (`full_max_residual_cyc_per_px`).
+        limit_cyc_per_px: f64,
+    },
     /// A computation produced NaN or infinity (degenerate input or geometry).
     #[error("non-finite value in {0}")]
     NonFinite(&'static str),
@@ -243,8 +251,6 @@ pub enum Check {
     ImageTooSmall,
     /// [`EstimateError::InvalidDevice`].
     InvalidDevice,
-    /// [`EstimateError::UnsupportedDevice`].
-    UnsupportedDevice,
     /// [`EstimateError::NoMoire`].
     NoMoire,
     /// [`EstimateError::OutOfBand`].
@@ -269,6 +275,8 @@ pub enum Check {
     PoiPosture,
     /// [`EstimateError::RivalReadings`].
     RivalReadings,
+    /// [`EstimateError::SideUndecided`].
+    SideUndecided,
     /// [`EstimateError::NonFinite`].
     NonFinite,
     /// [`EstimateError::Solver`].
@@ -285,7 +293,6 @@ impl Check {
             Check::InvalidImage => "invalid_image",
             Check::ImageTooSmall => "image_too_small",
             Check::InvalidDevice => "invalid_device",
-            Check::UnsupportedDevice => "unsupported_device",
             Check::NoMoire => "no_moire",
             Check::OutOfBand => "out_of_band",
             Check::NoRaster => "no_raster",
@@ -298,6 +305,7 @@ impl Check {
             Check::Unpinned => "unpinned",
             Check::PoiPosture => "poi_posture",
             Check::RivalReadings => "rival_readings",
+            Check::SideUndecided => "side_undecided",
             Check::NonFinite => "non_finite",
             Check::Solver => "solver",
             Check::InvalidOption => "invalid_option",
@@ -319,7 +327,6 @@ impl EstimateError {
             EstimateError::InvalidImage(_) => Check::InvalidImage,
             EstimateError::ImageTooSmall { .. } => Check::ImageTooSmall,
             EstimateError::InvalidDevice { .. } => Check::InvalidDevice,
-            EstimateError::UnsupportedDevice { .. } => Check::UnsupportedDevice,
             EstimateError::NoMoire { .. } => Check::NoMoire,
             EstimateError::OutOfBand { .. } => Check::OutOfBand,
             EstimateError::NoRaster { .. } => Check::NoRaster,
@@ -332,6 +339,7 @@ impl EstimateError {
             EstimateError::Unpinned { .. } => Check::Unpinned,
             EstimateError::PoiPosture { .. } => Check::PoiPosture,
             EstimateError::RivalReadings { .. } => Check::RivalReadings,
+            EstimateError::SideUndecided { .. } => Check::SideUndecided,
             EstimateError::NonFinite(_) => Check::NonFinite,
             EstimateError::Solver { .. } => Check::Solver,
             EstimateError::InvalidOption { .. } => Check::InvalidOption,

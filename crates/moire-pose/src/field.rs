@@ -125,6 +125,42 @@ pub(crate) fn fit_field(
             support.push(support_of(&alt_branch));
         }
     }
+    // Where the layout's colour phase cannot tell the side (PenTile), the branch only assumed
+    // one: the other side's reading of the same peaks is a rival, and only the field's
+    // perspective change can rule one side out.
+    let side_untold = !branch::layout_tells_side(expected, options);
+    let fc = optics.cfa_frequency();
+    if side_untold && let Some(mut h) = branch::other_side(hyp, prior, &optics) {
+        refine_hypothesis(&mut h, centre_memo, options.subbin);
+        let same = |e: &lattice::Hypothesis| {
+            geometry::dist2(e.fpx, h.fpx) < prior.tol && geometry::dist2(e.fpy, h.fpy) < prior.tol
+        };
+        if !explanations.iter().any(same) {
+            let errs = branch::phase_error(&h, phases, layout, options.side_phase_min_sin);
+            let (smin, _) = geometry::centre_singular_values(h.fpx, h.fpy);
+            let chosen = inputs.branch.candidates[inputs.branch.chosen];
+            let k_of = |x: bool| h.best_pure(x).map_or([f64::NAN; 2], |f| f.k);
+            support.push((
+                diagnostics::BranchCandidate {
+                    k_x: k_of(true),
+                    k_y: k_of(false),
+                    side: branch::side_of(&h, fc),
+                    roll_deg: h.polar_roll().to_degrees(),
+                    distance_mm: optics.focused_distance_mm(smin, options.lens_correction).0,
+                    phase_error_deg: errs.side_deg,
+                    identity_phase_error_deg: errs.identity_deg,
+                    mirror_phase_error_deg: errs.mirror_deg,
+                    ..chosen
+                },
+                false,
+            ));
+            explanations.push(h);
+        }
+    }
+    let side_of_expl: Vec<geometry::Side> = explanations
+        .iter()
+        .map(|e| branch::side_of(e, fc))
+        .collect();
     // The centre fixes |tilt| but not its sign; the multilateration's sign can be wrong
     // when the POI distances are close. Each explanation starts from both signs.
     let mut starts: Vec<(usize, moire_model::Pose)> = Vec::new();
@@ -301,15 +337,36 @@ pub(crate) fn fit_field(
                 finalists.push((j, q));
             }
         }
+        // With the side untold, each side's best start is fitted on the full grid, so that
+        // the field can rule the other one out (or leave the photo undecided, below).
+        if side_untold {
+            for side in [geometry::Side::Near, geometry::Side::Far] {
+                let side_best = coarse_fits
+                    .iter()
+                    .filter(|c| side_of_expl[c.0] == side)
+                    .min_by(|a, b| a.2.total_cmp(&b.2));
+                if let Some(&(j, q, _)) = side_best
+                    && !finalists.contains(&(j, q))
+                {
+                    finalists.push((j, q));
+                }
+            }
+        }
         let mut chosen: Option<(usize, full::Fitted)> = None;
         let mut last_err = None;
         // The centre's own explanation's best residual on the full grid.
         let mut centre_rms = f64::INFINITY;
+        // Each side's best full fit, `(rms, distance)`: near, far.
+        let mut side_best = [(f64::INFINITY, f64::NAN); 2];
         for (j, q) in finalists {
             match fit_from((j, q), options) {
                 Ok(f) => {
                     if j == 0 {
                         centre_rms = centre_rms.min(f.1.residual_rms_cyc_per_px);
+                    }
+                    let s = &mut side_best[usize::from(side_of_expl[j] == geometry::Side::Far)];
+                    if f.1.residual_rms_cyc_per_px < s.0 {
+                        *s = (f.1.residual_rms_cyc_per_px, f.0.distance_mm);
                     }
                     if chosen.as_ref().is_none_or(|c| beats(j, &f, c)) {
                         chosen = Some((j, f));
@@ -321,6 +378,17 @@ pub(crate) fn fit_field(
         let Some((i, (pose, mut report))) = chosen else {
             return Err(last_err.unwrap_or_else(full::no_start));
         };
+        let [(near_rms, near_mm), (far_rms, far_mm)] = side_best;
+        let gate = options.full_max_residual_cyc_per_px;
+        if side_untold && near_rms <= gate && far_rms <= gate {
+            return Err(EstimateError::SideUndecided {
+                near_mm,
+                near_rms_cyc_per_px: near_rms,
+                far_mm,
+                far_rms_cyc_per_px: far_rms,
+                limit_cyc_per_px: gate,
+            });
+        }
         let shift = (pose.distance_mm - centre_pose.distance_mm).abs() / centre_pose.distance_mm;
         let relabels = i != 0 && shift <= options.full_rival_max_shift_frac;
         // A rival that relabels the centre's reading (its pose within the shift limit) gives the

@@ -485,7 +485,7 @@ fn fit_measured(
             r.features
                 .iter()
                 .zip(rr)
-                .find(|(f, _)| if x { f.m == 0 } else { f.n == 0 })
+                .find(|(f, _)| f.pure(x))
                 .map_or(([f64::NAN; 2], [f64::NAN; 2]), |(f, (a, _))| (f.k, *a))
         };
         let (kx, ax) = pick(true);

@@ -47,8 +47,12 @@ pub struct Optics {
     pub pixel_pitch_mm: f64,
     /// CFA colour period `P`, delivered pixels.
     pub cfa_period_px: f64,
-    /// Screen pixel pitch `T_s`, mm.
+    /// Cell `T_s` of the screen's chroma lattice, mm: the pixel pitch, twice it on PenTile
+    /// ([`moire_model::Screen::lattice_pitch_um`]). The projected rasters `f_pX`, `f_pY` are
+    /// this cell's frequencies.
     pub screen_pitch_mm: f64,
+    /// Which harmonics of that cell the raster carries (PenTile: those with `n + m` even).
+    pub harmonics: crate::lattice::Harmonics,
     /// The reciprocal-lattice points the analysis channel's aliases lie at
     /// ([`CfaLattice::Square`] until a channel is chosen: [`Optics::with_channel`]).
     pub lattice: CfaLattice,
@@ -116,7 +120,8 @@ impl Optics {
             focal_length_mm: camera.focal_length_mm,
             pixel_pitch_mm: camera.output_pitch_um() * 1e-3,
             cfa_period_px: camera.cfa_period_px() as f64,
-            screen_pitch_mm: screen.pitch_um * 1e-3,
+            screen_pitch_mm: screen.lattice_pitch_um() * 1e-3,
+            harmonics: crate::lattice::Harmonics::of(screen),
             lattice: CfaLattice::Square,
         }
     }

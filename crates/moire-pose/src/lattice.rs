@@ -29,13 +29,94 @@ use serde::Serialize;
 pub use crate::geometry::CfaLattice;
 use crate::geometry::nearer_than;
 
+/// Which harmonics `(n, m)` of the chroma lattice's cell (frequencies `(n, m)/T`, `T` the cell
+/// of [`moire_model::Screen::lattice_pitch_um`]) the screen's raster carries, and which of them
+/// are its fundamentals.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Harmonics {
+    /// Every `(n, m)`: a plain square lattice (stripes, LED clusters), fundamentals `(1, 0)`
+    /// (the X raster) and `(0, 1)` (the Y raster).
+    #[default]
+    All,
+    /// Those with `n + m` even: the centred square lattice of PenTile's R (and B) emitters, a
+    /// checkerboard of cell `2·pitch`. Its fundamentals are the diagonals `(1, 1)` (read as the
+    /// "X raster") and `(1, −1)` (the "Y raster"); `(2, 0)`, `(0, 2)` are the pixel raster.
+    EvenSum,
+}
+
+impl Harmonics {
+    /// The harmonics of `screen`'s chroma lattice.
+    pub fn of(screen: &moire_model::Screen) -> Harmonics {
+        if screen.lattice_centred() {
+            Harmonics::EvenSum
+        } else {
+            Harmonics::All
+        }
+    }
+
+    /// Whether harmonic `(n, m)` exists.
+    pub fn carries(self, n: i32, m: i32) -> bool {
+        match self {
+            Harmonics::All => true,
+            Harmonics::EvenSum => (n + m).rem_euclid(2) == 0,
+        }
+    }
+
+    /// The fundamentals `[(n, m) of the X raster, (n, m) of the Y raster]`.
+    pub fn fundamentals(self) -> [(i32, i32); 2] {
+        match self {
+            Harmonics::All => [(1, 0), (0, 1)],
+            Harmonics::EvenSum => [(1, 1), (1, -1)],
+        }
+    }
+
+    /// `(n, m)` in the basis of the fundamentals: `(a, b)` with `(n, m) = a·X + b·Y`.
+    fn in_fundamentals(self, n: i32, m: i32) -> (i32, i32) {
+        match self {
+            Harmonics::All => (n, m),
+            // (n, m) = a(1, 1) + b(1, −1); n + m is even for every carried label.
+            Harmonics::EvenSum => ((n + m).div_euclid(2), (n - m).div_euclid(2)),
+        }
+    }
+
+    /// Harmonic order: `|a| + |b|` in the fundamentals' basis (`|n| + |m|` on a plain lattice,
+    /// `max(|n|, |m|)` on a centred one).
+    pub fn order(self, n: i32, m: i32) -> i32 {
+        let (a, b) = self.in_fundamentals(n, m);
+        a.abs() + b.abs()
+    }
+
+    /// The paper-model aliases of the two fundamentals: each `(n, m)` against
+    /// `n·g_X + m·g_Y` (`g_X = (f_c, 0)`, `g_Y = (0, −f_c)`), the lattice point it meets at
+    /// the critical distance of a fronto-parallel view without roll.
+    pub fn natural_aliases(self, fpx: [f64; 2], fpy: [f64; 2], fc: f64) -> [[f64; 2]; 2] {
+        self.fundamentals().map(|(n, m)| {
+            let (n, m) = (n as f64, m as f64);
+            [
+                n * fc - n * fpx[0] - m * fpy[0],
+                -m * fc - n * fpx[1] - m * fpy[1],
+            ]
+        })
+    }
+
+    /// Whether `(n, m)` is a harmonic of the X raster's fundamental alone (`x_raster`), or of
+    /// the Y raster's.
+    pub fn pure(self, n: i32, m: i32, x_raster: bool) -> bool {
+        let (a, b) = self.in_fundamentals(n, m);
+        if x_raster { b == 0 } else { a == 0 }
+    }
+}
+
 /// One labelled spectral feature: the alias of raster harmonic `(n, m)`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Feature {
-    /// Harmonic order along the X raster.
+    /// Harmonic order along the lattice cell's X frequency `1/T`.
     pub n: i32,
-    /// Harmonic order along the Y raster.
+    /// Harmonic order along the lattice cell's Y frequency.
     pub m: i32,
+    /// Which harmonics the raster carries (how `(n, m)` splits into the fundamentals).
+    pub harmonics: Harmonics,
     /// Reciprocal-lattice point `G` the harmonic aliased against, cycles/px.
     pub g: [f64; 2],
     /// Signed measured alias `k = G − (n·f_pX + m·f_pY)`, cycles/px.
@@ -59,9 +140,15 @@ impl Feature {
         ]
     }
 
-    /// Harmonic order `|n| + |m|`.
+    /// Harmonic order ([`Harmonics::order`]: `|n| + |m|` on a plain lattice).
     pub fn order(&self) -> i32 {
-        self.n.abs() + self.m.abs()
+        self.harmonics.order(self.n, self.m)
+    }
+
+    /// Whether this is a harmonic of the X raster's fundamental alone (`x_raster`), or of the
+    /// Y raster's ([`Harmonics::pure`]).
+    pub fn pure(&self, x_raster: bool) -> bool {
+        self.harmonics.pure(self.n, self.m, x_raster)
     }
 }
 
@@ -111,17 +198,14 @@ impl Hypothesis {
         }
     }
 
-    /// The strongest explained feature of a pure raster (`m = 0` for X, `n = 0` for Y),
+    /// The strongest explained feature of a pure raster ([`Feature::pure`]: `m = 0` for X,
+    /// `n = 0` for Y on a plain lattice),
     /// ranked by `order²·SNR` (the precision of `f_p` from order `n` scales as `n·√SNR`)
     /// among those within [`PURE_SNR_SPAN`] of the raster's strongest: a weak harmonic's peak
     /// is the one most biased by neighbouring aliases (a Y-raster 3rd harmonic at SNR 38 beat
     /// its fundamental at SNR 325 on `order²·SNR` and misled every ROI at 436 mm, tilt 12.9°).
     pub fn best_pure(&self, x_raster: bool) -> Option<Feature> {
-        let pure = || {
-            self.features
-                .iter()
-                .filter(move |f| if x_raster { f.m == 0 } else { f.n == 0 })
-        };
+        let pure = || self.features.iter().filter(move |f| f.pure(x_raster));
         let strongest = pure().map(|f| f.snr).fold(0.0, f64::max);
         pure()
             .filter(|f| f.snr * PURE_SNR_SPAN >= strongest)
@@ -145,17 +229,33 @@ impl Hypothesis {
 /// All plausible hypotheses that predict the same aliases as `h`: `±M + [G₁ G₂]` for
 /// reciprocal-lattice vectors `G₁, G₂` (the alias set is invariant under both, so the spectrum
 /// alone cannot tell them; the prior and the colour phase can). Includes the near/far mirror.
+/// On a centred raster ([`Harmonics::EvenSum`]) `G₁, G₂` may also be half-lattice vectors
+/// whose sum and difference are lattice vectors: every carried `n·G₁ + m·G₂` (`n + m` even)
+/// is then a lattice point.
 pub fn equivalents(h: &Hypothesis, prior: &Prior) -> Vec<Hypothesis> {
-    let fc = prior.fc;
-    let r = 3i32;
+    // Shifts in units of `step`: the lattice's own, or half of it on a centred raster.
+    let (step, r) = match prior.harmonics {
+        Harmonics::All => (prior.fc, 3i32),
+        Harmonics::EvenSum => (prior.fc / 2.0, 6i32),
+    };
+    let shift_ok = |a1: i32, b1: i32, a2: i32, b2: i32| match prior.harmonics {
+        Harmonics::All => {
+            prior.lattice.carries(a1 as i64, b1 as i64)
+                && prior.lattice.carries(a2 as i64, b2 as i64)
+        }
+        // Whole lattice vectors only on the quincunx (not a layout this estimator reads with
+        // a centred raster: such a channel is refused before the search).
+        Harmonics::EvenSum => {
+            prior.lattice == CfaLattice::Square
+                && (a1 - a2).rem_euclid(2) == 0
+                && (b1 - b2).rem_euclid(2) == 0
+        }
+    };
     let mut out: Vec<Hypothesis> = Vec::new();
     for s in [1.0, -1.0] {
         for a1 in -r..=r {
             for b1 in -r..=r {
-                if !prior.lattice.carries(a1 as i64, b1 as i64) {
-                    continue;
-                }
-                let g1 = [a1 as f64 * fc, b1 as f64 * fc];
+                let g1 = [a1 as f64 * step, b1 as f64 * step];
                 let fpx = [s * h.fpx[0] + g1[0], s * h.fpx[1] + g1[1]];
                 let f = fpx[0].hypot(fpx[1]);
                 if !(f >= prior.fp_range[0] && f <= prior.fp_range[1]) || fpx[0] <= 0.0 {
@@ -163,10 +263,10 @@ pub fn equivalents(h: &Hypothesis, prior: &Prior) -> Vec<Hypothesis> {
                 }
                 for a2 in -r..=r {
                     for b2 in -r..=r {
-                        if !prior.lattice.carries(a2 as i64, b2 as i64) {
+                        if !shift_ok(a1, b1, a2, b2) {
                             continue;
                         }
-                        let g2 = [a2 as f64 * fc, b2 as f64 * fc];
+                        let g2 = [a2 as f64 * step, b2 as f64 * step];
                         let fpy = [s * h.fpy[0] + g2[0], s * h.fpy[1] + g2[1]];
                         if !plausible(fpx, fpy, prior) {
                             continue;
@@ -217,6 +317,9 @@ pub struct Prior {
     /// The lattice points the analysis channel aliases against: aliases, seeds and
     /// equivalent readings use only these.
     pub lattice: CfaLattice,
+    /// The harmonics the screen's chroma raster carries: labels, seeds and equivalent readings
+    /// use only these.
+    pub harmonics: Harmonics,
 }
 
 /// A spectral peak of the centre part (canonical member of `±k`) and its SNR.
@@ -228,28 +331,26 @@ pub struct Peak {
     pub snr: f64,
 }
 
-/// Number of [`labels`].
+/// Largest number of [`labels`] (those of [`Harmonics::All`]).
 const N_LABELS: usize = 24;
 
-/// Highest order `|n| + |m|` of the [`labels`].
+/// Highest order ([`Harmonics::order`]) of the [`labels`].
 const MAX_LABEL_ORDER: i32 = 6;
 
-/// Labels used to predict aliases: `|n|, |m| ≤ 3`, one of each `±` pair ([`N_LABELS`] of
-/// them, lowest order first).
-fn labels() -> [(i32, i32); N_LABELS] {
-    let mut v = [(0, 0); N_LABELS];
-    let mut i = 0;
+/// Labels used to predict aliases: the carried `(n, m)` with `|n|, |m| ≤ 3`, one of each `±`
+/// pair (at most [`N_LABELS`] of them), lowest order first.
+fn labels(harmonics: Harmonics) -> Vec<(i32, i32)> {
+    let mut v = Vec::with_capacity(N_LABELS);
     for n in 0..=3i32 {
         for m in -3..=3i32 {
-            if n == 0 && m <= 0 {
+            if (n == 0 && m <= 0) || !harmonics.carries(n, m) {
                 continue;
             }
-            v[i] = (n, m);
-            i += 1;
+            v.push((n, m));
         }
     }
     // Stable: equal orders keep the loop's order.
-    v.sort_by_key(|&(n, m)| n.abs() + m.abs());
+    v.sort_by_key(|&(n, m)| harmonics.order(n, m));
     v
 }
 
@@ -278,21 +379,23 @@ fn explain(
     fpx: [f64; 2],
     fpy: [f64; 2],
     peaks: &[Peak],
-    fc: f64,
-    lattice: CfaLattice,
+    prior: &Prior,
     tol_of: &dyn Fn(i32) -> f64,
 ) -> (Vec<Feature>, Vec<usize>) {
+    let (fc, lattice, harmonics) = (prior.fc, prior.lattice, prior.harmonics);
     // The search calls this for thousands of hypotheses: the labels are built once per thread,
     // each order's tolerance once per call.
     thread_local! {
-        static LABELS: [(i32, i32); N_LABELS] = labels();
+        static LABELS: [Vec<(i32, i32)>; 2] = [labels(Harmonics::All), labels(Harmonics::EvenSum)];
     }
-    LABELS.with(|labs| {
+    LABELS.with(|all| {
+        let labs = &all[usize::from(harmonics == Harmonics::EvenSum)];
         let mut preds: [Prediction; N_LABELS] = [(0, 0, 0, [0.0; 2], [0.0; 2]); N_LABELS];
         for (p, &(n, m)) in preds.iter_mut().zip(labs) {
             let (g, k) = alias(fpx, fpy, n, m, fc, lattice);
-            *p = (n, m, n.abs() + m.abs(), g, k);
+            *p = (n, m, harmonics.order(n, m), g, k);
         }
+        let preds = &preds[..labs.len()];
         let mut tols = [0.0; MAX_LABEL_ORDER as usize + 1];
         for (o, t) in tols.iter_mut().enumerate() {
             *t = tol_of(o as i32);
@@ -301,7 +404,7 @@ fn explain(
         let mut idx = Vec::new();
         for (ci, p) in peaks.iter().enumerate() {
             let mut best: Option<(i32, f64, Feature)> = None;
-            for &(n, m, ord, g, k) in &preds {
+            for &(n, m, ord, g, k) in preds {
                 // The labels come lowest order first, and a match of lower order always wins.
                 if best.is_some_and(|b| ord > b.0) {
                     break;
@@ -323,6 +426,7 @@ fn explain(
                             Feature {
                                 n,
                                 m,
+                                harmonics,
                                 g,
                                 k: kk,
                                 snr: p.snr,
@@ -450,18 +554,43 @@ fn score(fpx: [f64; 2], fpy: [f64; 2], feats: &[Feature], peaks: &[Peak], prior:
         .sum();
     // An in-band X fundamental that nothing explains: the hypothesis predicts a strong peak
     // that is not there.
-    let (_, k1) = alias(fpx, fpy, 1, 0, prior.fc, prior.lattice);
+    let (n1, m1) = prior.harmonics.fundamentals()[0];
+    let (_, k1) = alias(fpx, fpy, n1, m1, prior.fc, prior.lattice);
     let f1 = k1[0].hypot(k1[1]);
     let edge = 0.4 * prior.fc;
     if f1 >= prior.penalty_band[0]
         && f1 <= prior.penalty_band[1]
         && k1[0].abs() < edge
         && k1[1].abs() < edge
-        && !feats.iter().any(|f| f.n == 1 && f.m == 0)
+        && !feats.iter().any(|f| f.n == n1 && f.m == m1)
     {
         s -= peaks.first().map_or(0.0, |p| p.snr.max(1.0).ln());
     }
     s
+}
+
+/// The labels an explanation gives its clusters, `(cluster, n, m)`, sorted.
+type ExplanationKey = Vec<(usize, i32, i32)>;
+
+/// A seed of [`search`]: score, `f_pX`, `f_pY` and its explanation's key.
+type Seed = (f64, [f64; 2], [f64; 2], Option<ExplanationKey>);
+
+/// The labels an explanation gives its clusters ([`ExplanationKey`]), when two of them are
+/// independent (they then fix `M` up to the alias set's equivalences); `None` otherwise.
+fn explanation_key(features: &[Feature], clusters: &[usize]) -> Option<ExplanationKey> {
+    let independent = features
+        .iter()
+        .enumerate()
+        .any(|(i, a)| features[i + 1..].iter().any(|b| a.n * b.m - a.m * b.n != 0));
+    independent.then(|| {
+        let mut key: ExplanationKey = clusters
+            .iter()
+            .zip(features)
+            .map(|(&c, f)| (c, f.n, f.m))
+            .collect();
+        key.sort_unstable();
+        key
+    })
 }
 
 /// A projected raster `(f_pX, f_pY)`, cycles/px.
@@ -520,18 +649,31 @@ impl NearSet {
 /// hypotheses found, best first (mirror pairs both included, with equal scores).
 pub fn search(peaks: &[Peak], prior: &Prior) -> Vec<Hypothesis> {
     let fc = prior.fc;
-    let seeds_labels = [
-        (1, 0),
-        (2, 0),
-        (3, 0),
-        (0, 1),
-        (0, 2),
-        (0, 3),
-        (1, 1),
-        (1, -1),
-    ];
+    // The fundamentals, their second and third harmonics, and the first cross terms.
+    let seeds_labels = match prior.harmonics {
+        Harmonics::All => [
+            (1, 0),
+            (2, 0),
+            (3, 0),
+            (0, 1),
+            (0, 2),
+            (0, 3),
+            (1, 1),
+            (1, -1),
+        ],
+        Harmonics::EvenSum => [
+            (1, 1),
+            (2, 2),
+            (3, 3),
+            (1, -1),
+            (2, -2),
+            (3, -3),
+            (2, 0),
+            (0, 2),
+        ],
+    };
     let n_seed = peaks.len().min(6);
-    let mut seeds: Vec<(f64, [f64; 2], [f64; 2])> = Vec::new();
+    let mut seeds: Vec<Seed> = Vec::new();
     let near = 0.3 * prior.tol;
     let mut seen_seeds = NearSet::new(near);
     let loose = |ord: i32| prior.tol + 0.04 * prior.fp_range[1].min(1.0) * ord as f64 * 0.5;
@@ -559,24 +701,33 @@ pub fn search(peaks: &[Peak], prior: &Prior) -> Vec<Hypothesis> {
                             continue;
                         }
                         seen_seeds.insert(fpx, fpy);
-                        let (feats, _) = explain(fpx, fpy, peaks, fc, prior.lattice, &loose);
+                        let (feats, idx) = explain(fpx, fpy, peaks, prior, &loose);
                         let sc = score(fpx, fpy, &feats, peaks, prior);
-                        seeds.push((sc, fpx, fpy));
+                        seeds.push((sc, fpx, fpy, explanation_key(&feats, &idx)));
                     }
                 }
             }
         }
     }
     seeds.sort_by(|a, b| b.0.total_cmp(&a.0));
+    // Seeds that give the same labels to the same clusters, two of them independent, are
+    // equivalent readings (a lattice shift or the mirror, [`equivalents`]), which the branch
+    // resolution recovers from any one of them: the best-scoring one stands for all, so that
+    // equal-scoring equivalents (many on a centred raster, whose half-lattice shifts are
+    // equivalences too) do not fill the kept seeds and push a distinct reading out (S5 × C1 at
+    // 212 mm: the natural reading of both diagonal fundamentals was cut, by rounding-level
+    // score differences among its 1240 equivalents).
+    let mut seen_keys = std::collections::HashSet::new();
+    seeds.retain(|(_, _, _, key)| key.as_ref().is_none_or(|k| seen_keys.insert(k.clone())));
     let tight = |ord: i32| prior.tol * (1.0 + 0.25 * (ord - 1) as f64);
     // Starting points: each seed (fronto-parallel Y), and the exact solutions of every pair
     // of independent features it explains loosely (no fronto assumption: tilt-proof).
     let mut starts: Vec<([f64; 2], [f64; 2], bool)> = Vec::new();
     let mut seen_starts = NearSet::new(near);
-    for &(_, fpx0, fpy0) in seeds.iter().take(40) {
+    for &(_, fpx0, fpy0, _) in seeds.iter().take(40) {
         starts.push((fpx0, fpy0, true));
         seen_starts.insert(fpx0, fpy0);
-        let (feats, _) = explain(fpx0, fpy0, peaks, fc, prior.lattice, &loose);
+        let (feats, _) = explain(fpx0, fpy0, peaks, prior, &loose);
         for a in 0..feats.len() {
             for b in a + 1..feats.len() {
                 let (fa, fb) = (feats[a], feats[b]);
@@ -625,9 +776,9 @@ pub fn search(peaks: &[Peak], prior: &Prior) -> Vec<Hypothesis> {
         for it in 0..4 {
             let use_loose = loose_first && it < 2;
             let (f, i) = if use_loose {
-                explain(fpx, fpy, peaks, fc, prior.lattice, &loose)
+                explain(fpx, fpy, peaks, prior, &loose)
             } else {
-                explain(fpx, fpy, peaks, fc, prior.lattice, &tight)
+                explain(fpx, fpy, peaks, prior, &tight)
             };
             // The same explanation under the same tolerance as the last pass: the solve would
             // return the `(fpx, fpy)` it returned then, so the passes under this tolerance
@@ -653,7 +804,7 @@ pub fn search(peaks: &[Peak], prior: &Prior) -> Vec<Hypothesis> {
             fpy = y;
         }
         if !current {
-            let (f, i) = explain(fpx, fpy, peaks, fc, prior.lattice, &tight);
+            let (f, i) = explain(fpx, fpy, peaks, prior, &tight);
             if !f.is_empty() {
                 feats = f;
                 idx = i;
@@ -692,6 +843,7 @@ mod tests {
             tol: 0.006,
             penalty_band: [0.02, 0.2],
             lattice: CfaLattice::Square,
+            harmonics: Harmonics::All,
         }
     }
 
@@ -739,6 +891,7 @@ mod tests {
             tol: 3.0 * bin,
             penalty_band: [6.0 * bin, 0.9 * 0.245],
             lattice,
+            harmonics: Harmonics::All,
         }
     }
 
@@ -827,23 +980,171 @@ mod tests {
         }
     }
 
-    #[test]
-    fn mirror_predicts_negated_aliases() {
-        let (fpx, fpy) = fronto(0.47, 8.0);
-        let h = Hypothesis {
+    /// A hypothesis with no features.
+    fn bare(fpx: [f64; 2], fpy: [f64; 2]) -> Hypothesis {
+        Hypothesis {
             fpx,
             fpy,
             features: vec![],
             cluster: vec![],
             score: 0.0,
-        };
+        }
+    }
+
+    #[test]
+    fn mirror_predicts_negated_aliases() {
+        let (fpx, fpy) = fronto(0.47, 8.0);
+        let h = bare(fpx, fpy);
         let mh = h.mirror(0.5);
-        for (n, m) in labels() {
+        for (n, m) in labels(Harmonics::All) {
             let (_, a) = alias(h.fpx, h.fpy, n, m, 0.5, CfaLattice::Square);
             let (_, b) = alias(mh.fpx, mh.fpy, n, m, 0.5, CfaLattice::Square);
             // Equal up to sign modulo the lattice.
             let d = [(a[0] + b[0]) / 0.5, (a[1] + b[1]) / 0.5];
             assert!((d[0] - d[0].round()).abs() < 1e-9 && (d[1] - d[1].round()).abs() < 1e-9);
         }
+    }
+
+    #[test]
+    fn a_centred_raster_carries_the_even_sum_harmonics_with_the_diagonals_as_fundamentals() {
+        let h = Harmonics::EvenSum;
+        assert!(h.carries(1, 1) && h.carries(2, 0) && h.carries(3, -1));
+        assert!(!h.carries(1, 0) && !h.carries(0, 1) && !h.carries(2, 1));
+        assert_eq!(h.fundamentals(), [(1, 1), (1, -1)]);
+        // (2, 0) = (1, 1) + (1, −1): order 2, of neither raster alone.
+        assert_eq!(
+            (h.order(1, 1), h.order(2, 0), h.order(2, 2), h.order(3, 1)),
+            (1, 2, 2, 3)
+        );
+        assert!(h.pure(2, 2, true) && h.pure(1, -1, false) && !h.pure(2, 0, true));
+        let labs = labels(h);
+        assert!(labs.iter().all(|&(n, m)| h.carries(n, m)));
+        assert_eq!(labs[..2], [(1, -1), (1, 1)]);
+        // On a plain lattice nothing changes.
+        assert_eq!(labels(Harmonics::All).len(), N_LABELS);
+        assert_eq!(Harmonics::All.order(2, -1), 3);
+    }
+
+    #[test]
+    fn the_half_lattice_shifts_of_a_centred_raster_predict_the_same_aliases() {
+        // fpx + g1, fpy + g2 with g1 = g2 = (f_c/2, f_c/2): every n + m even harmonic moves by
+        // a lattice point; an odd one (not carried) would not.
+        let (fpx, fpy) = fronto(0.6, 3.0);
+        let h = bare(fpx, fpy);
+        let prior = Prior {
+            harmonics: Harmonics::EvenSum,
+            fp_range: [0.1, 1.5],
+            min_sv_ratio: 0.0,
+            max_roll: std::f64::consts::PI,
+            ..prior_c1(CfaLattice::Square)
+        };
+        let eq = equivalents(&h, &prior);
+        let half = eq.iter().find(|e| {
+            let d = [e.fpx[0] - fpx[0], e.fpx[1] - fpx[1]];
+            (d[0] - 0.25).abs() < 1e-12 && (d[1] - 0.25).abs() < 1e-12
+        });
+        let half = half.expect("the half-lattice shift among the equivalents");
+        for (n, m) in labels(Harmonics::EvenSum) {
+            let (_, a) = alias(fpx, fpy, n, m, 0.5, CfaLattice::Square);
+            let (_, b) = alias(half.fpx, half.fpy, n, m, 0.5, CfaLattice::Square);
+            let same = |u: [f64; 2], v: [f64; 2]| (u[0] - v[0]).hypot(u[1] - v[1]) < 1e-9;
+            assert!(
+                same(a, b) || same(a, [-b[0], -b[1]]),
+                "({n}, {m}): {a:?} {b:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_search_reads_both_diagonal_fundamentals_of_a_centred_raster() {
+        // S5 × C1 at 212 mm, nearly fronto-parallel, roll 0.9°: the two diagonal fundamentals'
+        // aliases (0.157 cycles/px), the pixel raster's (2, 0) and (0, 2), and the junk peaks
+        // of a bright, flat centre part. The natural reading is one of 1240 equal-scoring
+        // equivalents of the best seed's explanation; before the search kept one seed per
+        // explanation, they filled its 40 seeds and the reading found used one fundamental
+        // (as a (3, −1) harmonic) and two junk peaks, 53 mm off.
+        // The centre part's peaks of that photo (k cycles/px, SNR), as measured.
+        let peaks: Vec<Peak> = [
+            (
+                [0.12044192787898106, -0.09997082478320574],
+                233383.40045781955,
+            ),
+            (
+                [0.09998657242587802, 0.1197541155446806],
+                113713.75867789614,
+            ),
+            (
+                [0.22174908638879517, 0.018963909837822902],
+                1038.4890425459816,
+            ),
+            ([0.0213932647683231, 0.0326995386982798], 39.24499304909091),
+            (
+                [0.04469800261742953, -0.009244805625391398],
+                35.74832805718563,
+            ),
+            (
+                [0.012254485811791923, -0.030780749377759275],
+                35.65472339750922,
+            ),
+            (
+                [0.08740429439369356, 0.006364052635192857],
+                32.484354542370355,
+            ),
+            (
+                [0.08025465614303066, 0.01324737853983128],
+                31.801837990609823,
+            ),
+            (
+                [0.05940443620834626, 0.005784344978460534],
+                31.379807410561856,
+            ),
+            (
+                [0.033093029350043435, 0.03602658295583297],
+                30.728991949335274,
+            ),
+            (
+                [0.00793038360176228, 0.058394858874224916],
+                30.266028625217363,
+            ),
+            (
+                [0.08455470055324019, 0.008880991787757711],
+                29.438989058001628,
+            ),
+        ]
+        .into_iter()
+        .map(|(k, snr)| Peak { k, snr })
+        .collect();
+        let (fpx, fpy) = fronto(0.5 * 212.13 / 174.6, 0.9);
+        let prior = Prior {
+            fc: 0.5,
+            fp_range: [0.255, 0.95],
+            max_roll: 40f64.to_radians(),
+            min_sv_ratio: 30f64.to_radians().cos(),
+            tol: 0.002976190476190476,
+            penalty_band: [0.005952380952380952, 0.2205],
+            lattice: CfaLattice::Square,
+            harmonics: Harmonics::EvenSum,
+        };
+        let hs = search(&peaks, &prior);
+        let best = &hs[0];
+        // Both fundamentals' peaks, the two strongest, read as the diagonals.
+        for c in [0, 1] {
+            let i = best.cluster.iter().position(|&j| j == c);
+            let f = i.map(|i| best.features[i]);
+            assert!(f.is_some_and(|f| f.order() == 1), "peak {c}: {best:?}");
+        }
+        // And the natural reading (fronto-parallel at 212 mm, roll 0.9°) is among its
+        // equivalents, to the photo's 3° tilt.
+        let truth = equivalents(best, &prior)
+            .into_iter()
+            .find(|h| geometry_near(h.fpx, fpx) && geometry_near(h.fpy, fpy));
+        assert!(
+            truth.is_some(),
+            "the natural reading is not equivalent to {best:?}"
+        );
+    }
+
+    fn geometry_near(a: [f64; 2], b: [f64; 2]) -> bool {
+        (a[0] - b[0]).hypot(a[1] - b[1]) < 2e-2
     }
 }

@@ -171,8 +171,7 @@ impl Estimator {
     /// Validates the devices and options.
     ///
     /// # Errors
-    /// [`EstimateError::InvalidDevice`], [`EstimateError::UnsupportedDevice`] (PenTile screens),
-    /// [`EstimateError::InvalidOption`].
+    /// [`EstimateError::InvalidDevice`], [`EstimateError::InvalidOption`].
     pub fn new(
         camera: &Camera,
         screen: &Screen,
@@ -193,16 +192,6 @@ impl Estimator {
                 field,
                 message,
             })?;
-        if screen.layout == moire_model::SubpixelLayout::Pentile {
-            // Its R and B emitters form a checkerboard: the chroma raster is the diagonal lattice
-            // of pitch √2·T at 45°, which the stripe model would read as another distance and
-            // roll.
-            return Err(EstimateError::UnsupportedDevice {
-                device: "screen",
-                field: "layout",
-                message: "PenTile is not modelled (stripe and LED-cluster rasters are)".into(),
-            });
-        }
         Ok(Estimator {
             camera: camera.clone(),
             screen: screen.clone(),
@@ -219,7 +208,8 @@ impl Estimator {
     /// [`EstimateError::OutOfBand`], [`EstimateError::NoRaster`],
     /// [`EstimateError::OutsideWorkingRange`], [`EstimateError::FieldMisfit`],
     /// [`EstimateError::ScreenContent`], [`EstimateError::ColourIdentity`],
-    /// [`EstimateError::RivalReadings`], [`EstimateError::NonFinite`], [`EstimateError::Solver`];
+    /// [`EstimateError::RivalReadings`], [`EstimateError::SideUndecided`],
+    /// [`EstimateError::NonFinite`], [`EstimateError::Solver`];
     /// [`EstimateError::check`] names the check.
     pub fn estimate(&self, image: &ImageView<'_>) -> Result<PoseEstimate, EstimateError> {
         run(*image, &self.camera, &self.screen, &self.options, &self.fft)
@@ -427,7 +417,16 @@ fn analyse_centre(
     pool.give_planes(rgb);
     // The enhancement changes the planes: their spectrum is not the selection's.
     let known = choice.spectrum.filter(|_| !options.enhance);
-    let meas = measure_centre(fft, &planes, known, options, band[0], fc, notes)?;
+    let meas = measure_centre(
+        fft,
+        &planes,
+        known,
+        options,
+        band[0],
+        fc,
+        optics.harmonics,
+        notes,
+    )?;
     pool.give_planes(planes);
     Ok(CentreAnalysis {
         rect,
@@ -462,6 +461,7 @@ fn lattice_prior(
     lattice::Prior {
         fc,
         lattice: optics.lattice,
+        harmonics: optics.harmonics,
         // A raster slower than (1 − max_thumbnail_frac)·f_c is nearer the origin than any
         // lattice point by more than the band's edge (the nearest non-zero point lies f_c away):
         // none of its aliases is an in-band moiré, so a reading there is screen content or a

@@ -112,7 +112,10 @@ pub(crate) fn read_centre(
     }
     let k_x = fx.k;
     let k_y = fy.map_or_else(
-        || lattice::alias(hyp.fpx, hyp.fpy, 0, 1, fc, optics.lattice).1,
+        || {
+            let (n, m) = optics.harmonics.fundamentals()[1];
+            lattice::alias(hyp.fpx, hyp.fpy, n, m, fc, optics.lattice).1
+        },
         |f| f.k,
     );
     let (fpx, fpy) = (hyp.fpx, hyp.fpy);

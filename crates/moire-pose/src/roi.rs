@@ -37,7 +37,7 @@ impl LocalFeatures {
             .features
             .iter()
             .zip(self.reports.iter().flatten())
-            .filter(|(f, _)| if y_raster { f.n == 0 } else { f.m == 0 })
+            .filter(|(f, _)| f.pure(!y_raster))
             .max_by(|a, b| a.0.snr.total_cmp(&b.0.snr))
             .map(|(_, r)| *r);
         pick.or_else(|| self.reports.iter().flatten().next().copied())
@@ -204,6 +204,7 @@ impl RoiSpectrum {
             out.features.push(lattice::Feature {
                 n: lab.n,
                 m: lab.m,
+                harmonics: lab.harmonics,
                 g,
                 k,
                 snr,

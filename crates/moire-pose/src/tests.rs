@@ -310,16 +310,6 @@ fn error_cases() {
         estimate(&flat, &bad, &scr, &opts),
         Err(EstimateError::InvalidDevice { .. })
     ));
-    // A PenTile screen is refused before any analysis (read as stripes, a rendered S5 photo at
-    // 250 mm came out at 60 mm).
-    let pentile = moire_model::Catalog::builtin().screen("S5").expect("S5");
-    assert!(matches!(
-        estimate(&flat, &cam, &pentile, &opts),
-        Err(EstimateError::UnsupportedDevice {
-            field: "layout",
-            ..
-        })
-    ));
     let bad_opts = EstimateOptions {
         min_snr: f64::NAN,
         ..Default::default()

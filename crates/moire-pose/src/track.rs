@@ -56,7 +56,7 @@ pub(crate) fn tracked_features(h: &lattice::Hypothesis) -> Vec<lattice::Feature>
         .features
         .iter()
         .filter(|f| !v.iter().any(|g| g.n == f.n && g.m == f.m))
-        .filter(|f| !(has_x && f.m == 0 || has_y && f.n == 0))
+        .filter(|f| !(has_x && f.pure(true) || has_y && f.pure(false)))
         .copied()
         .collect();
     rest.sort_by(|a, b| b.snr.total_cmp(&a.snr));

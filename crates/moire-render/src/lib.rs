@@ -391,8 +391,13 @@ pub fn truth(scene: &Scene, setup: &Setup) -> Truth {
         cfa_period_px: cam.cfa_period_px(),
         screen_pitch_um: scene.screen.pitch_um,
         critical_distance_mm: critical,
-        moire_frequency_cpp: (pose.distance_mm / (ts_mm * p.f_px[0]) - 1.0 / period).abs(),
-        moire_vectors_cpp: centre_moire_vectors(p, ts_mm, period),
+        moire_frequency_cpp: centre_moire_frequency(
+            &scene.screen,
+            pose.distance_mm,
+            p.f_px[0],
+            period,
+        ),
+        moire_vectors_cpp: centre_moire_vectors(p, &scene.screen, period),
         exposure_ms: setup.exposure_ms,
         iso: setup.iso,
         conversion_gain_dn_per_e: sensor::Adc::new(scene, setup).gain_dn_per_e,
@@ -420,18 +425,43 @@ pub fn truth(scene: &Scene, setup: &Setup) -> Truth {
     }
 }
 
-/// The X and Y raster fundamentals' moiré vectors at the image centre, cycles/px: the
-/// projected fundamental `Jᵀ·e/T_s` (J = d(X, Y)/d(col, row) of the centre pixel's footprint;
-/// image rows run down, screen Y up) reduced by its nearest colour-lattice point `(1/P)·ℤ²`.
-/// Zero vectors when the centre does not see the screen plane.
-fn centre_moire_vectors(p: &geometry::Projection, pitch_mm: f64, period: f64) -> [[f64; 2]; 2] {
+/// Fronto-parallel moiré frequency at the image centre, cycles/px: the chroma lattice's
+/// fundamental `|(n, m)|·s_z/(T·f_x)` ([`moire_model::Screen::lattice_pitch_um`] `T`, and
+/// `|(n, m)| = √2` for PenTile's diagonal fundamentals) against the colour lattice point of the
+/// same direction, `|(n, m)|/P`.
+fn centre_moire_frequency(
+    screen: &moire_model::Screen,
+    distance_mm: f64,
+    f_px: f64,
+    period: f64,
+) -> f64 {
+    let [n, m] = screen.lattice_fundamentals()[0];
+    let norm = f64::from(n).hypot(f64::from(m));
+    let lattice_mm = screen.lattice_pitch_um() * 1e-3;
+    norm * (distance_mm / (lattice_mm * f_px) - 1.0 / period).abs()
+}
+
+/// The chroma lattice's two fundamentals' moiré vectors at the image centre, cycles/px (the X
+/// and Y rasters' on stripes, the two diagonals' on PenTile: [`moire_model::Screen::lattice_fundamentals`]):
+/// the projected fundamental `Jᵀ·(n, m)/T` (J = d(X, Y)/d(col, row) of the centre pixel's
+/// footprint, T the lattice cell; image rows run down, screen Y up) reduced by its nearest
+/// colour-lattice point `(1/P)·ℤ²`. Zero vectors when the centre does not see the screen plane.
+fn centre_moire_vectors(
+    p: &geometry::Projection,
+    screen: &moire_model::Screen,
+    period: f64,
+) -> [[f64; 2]; 2] {
     let Some(fp) = p.footprint(p.c_px[0], p.c_px[1]) else {
         return [[0.0; 2]; 2];
     };
     let j = fp.jacobian_mm_per_px;
+    let cell_mm = screen.lattice_pitch_um() * 1e-3;
     let alias = |f: [f64; 2]| f.map(|v| v - (v * period).round() / period);
-    [
-        alias([j[(0, 0)] / pitch_mm, j[(0, 1)] / pitch_mm]),
-        alias([j[(1, 0)] / pitch_mm, j[(1, 1)] / pitch_mm]),
-    ]
+    screen.lattice_fundamentals().map(|[n, m]| {
+        let (n, m) = (f64::from(n), f64::from(m));
+        alias([
+            (n * j[(0, 0)] + m * j[(1, 0)]) / cell_mm,
+            (n * j[(0, 1)] + m * j[(1, 1)]) / cell_mm,
+        ])
+    })
 }
