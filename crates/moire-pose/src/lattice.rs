@@ -526,7 +526,33 @@ pub fn solve_local(
     ne.solve()
 }
 
+/// Smallest pixel-aperture MTF (a box of one pixel, `sinc(π f_col)·sinc(π f_row)`) at which a
+/// centred raster's fundamental is taken to reach the photo ([`plausible`]). On S5 × C1 the
+/// readings of the pixel raster's aliases as diagonals against `(1, 2)/P`, beyond the band,
+/// put a fundamental at 1.1 cycles/px where it is 0.01 (both modes returned such readings,
+/// 29–79 mm off); true in-band readings reach 0.08 at the band's far edge and a 30° roll.
+/// Only the centred lattice is held to it: it is not measured on stripes.
+const MIN_FUNDAMENTAL_PIXEL_MTF: f64 = 0.03;
+
+/// The pixel aperture's MTF at frequency `f`, cycles/px: a box of one pixel.
+fn pixel_mtf(f: [f64; 2]) -> f64 {
+    let sinc = |x: f64| {
+        let a = std::f64::consts::PI * x;
+        if a.abs() < 1e-12 { 1.0 } else { a.sin() / a }
+    };
+    (sinc(f[0]) * sinc(f[1])).abs()
+}
+
 fn plausible(fpx: [f64; 2], fpy: [f64; 2], prior: &Prior) -> bool {
+    if prior.harmonics == Harmonics::EvenSum
+        && prior.harmonics.fundamentals().iter().any(|&(n, m)| {
+            let (n, m) = (n as f64, m as f64);
+            pixel_mtf([n * fpx[0] + m * fpy[0], n * fpx[1] + m * fpy[1]])
+                < MIN_FUNDAMENTAL_PIXEL_MTF
+        })
+    {
+        return false;
+    }
     let f = fpx[0].hypot(fpx[1]);
     let fy = fpy[0].hypot(fpy[1]);
     if !(f >= prior.fp_range[0] && f <= prior.fp_range[1]) || fpx[0] <= 0.0 {
@@ -1146,5 +1172,24 @@ mod tests {
 
     fn geometry_near(a: [f64; 2], b: [f64; 2]) -> bool {
         (a[0] - b[0]).hypot(a[1] - b[1]) < 2e-2
+    }
+
+    #[test]
+    fn a_centred_fundamental_the_pixel_aperture_removes_is_implausible() {
+        // S5 × C1 at 194.5 mm, roll 26°, beyond the band: the pixel raster's aliases read as
+        // the diagonals against (1, 2)/P and (2, −1)/P, a fundamental at 1.1 cycles/px (pixel
+        // MTF 0.01), returned 273.6 mm by both modes; the true reading's diagonals are at 0.79
+        // cycles/px (MTF 0.27).
+        let prior = Prior {
+            harmonics: Harmonics::EvenSum,
+            ..prior_c1(CfaLattice::Square)
+        };
+        let (wx, wy) = ([0.746, 0.260], [0.260, -0.746]);
+        assert!(pixel_mtf([wx[0] - wy[0], wx[1] - wy[1]]) < MIN_FUNDAMENTAL_PIXEL_MTF);
+        assert!(!plausible(wx, wy, &prior));
+        let (tx, ty) = fronto(0.5 * 194.5 / 174.6, 26.0);
+        assert!(plausible(tx, ty, &prior));
+        // Stripes are not held to it.
+        assert!(plausible(wx, wy, &prior_c1(CfaLattice::Square)));
     }
 }
