@@ -215,8 +215,7 @@ pub fn distance_for_moire_mm(screen: &Screen, camera: &Camera, f_m: f64, side: f
     let f = camera.focal_length_mm;
     let c = camera.output_pitch_um() * 1e-3;
     let ts = screen.lattice_pitch_um() * 1e-3;
-    let [n, m] = screen.lattice_fundamentals()[0];
-    let norm = f64::from(n).hypot(f64::from(m));
+    let norm = screen.lattice_fundamental_norm();
     f + ts * f / c * (1.0 / camera.cfa_period_px() as f64 + side * f_m / norm)
 }
 

@@ -268,8 +268,7 @@ pub fn scene(job: &Job) -> Result<Scene, BenchError> {
     let f_p = camera.output_pitch_um() * 1e-3 * (job.distance_mm - camera.focal_length_mm)
         / (screen.lattice_pitch_um() * 1e-3 * camera.focal_length_mm);
     let period = camera.cfa_period_px();
-    let [n, m] = screen.lattice_fundamentals()[0];
-    let f_m = f64::from(n).hypot(f64::from(m)) * (f_p - 1.0 / period as f64).abs();
+    let f_m = screen.lattice_fundamental_norm() * (f_p - 1.0 / period as f64).abs();
     let window = window_px(camera.output_size_px(), period, f_m);
     scene_text(job, Some(window))
 }

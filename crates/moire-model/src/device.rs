@@ -228,6 +228,14 @@ impl Screen {
         }
     }
 
+    /// Length of the chroma lattice's fundamentals, cycles per cell: 1, or √2 for the centred
+    /// lattice's diagonals. Fronto-parallel, the moiré frequency is this times
+    /// `|f_p − 1/P|` (`f_p` the projected cell frequency, `P` the colour period).
+    pub fn lattice_fundamental_norm(&self) -> f64 {
+        let [n, m] = self.lattice_fundamentals()[0];
+        f64::from(n).hypot(f64::from(m))
+    }
+
     /// Per-primary drive factor of pixel `(i, j)` imposed by the layout: 1 for stripes and LED
     /// clusters; for PenTile 2 or 0 for R and B in a checkerboard (so the screen average is kept).
     pub fn layout_gain(&self, i: u32, j: u32) -> [f32; 3] {

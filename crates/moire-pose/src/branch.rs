@@ -113,6 +113,48 @@ pub(crate) fn other_side(
         })
 }
 
+/// Distance (mm) of reading `h` at the image centre: the smaller singular value of its
+/// projected raster through the focused lens.
+pub(crate) fn reading_distance_mm(
+    h: &lattice::Hypothesis,
+    optics: &Optics,
+    options: &EstimateOptions,
+) -> f64 {
+    let (smin, _) = geometry::centre_singular_values(h.fpx, h.fpy);
+    optics.focused_distance_mm(smin, options.lens_correction).0
+}
+
+/// Reading `h` as a branch candidate: its X and Y peaks, side, roll, distance and colour-phase
+/// errors (no POI residual yet).
+pub(crate) fn candidate(
+    h: &lattice::Hypothesis,
+    prior: &lattice::Prior,
+    phases: &spectrum::Memo<'_>,
+    layout: &colour_phase::PhaseLayout,
+    optics: &Optics,
+    options: &EstimateOptions,
+) -> BranchCandidate {
+    let fc = optics.cfa_frequency();
+    let errs = phase_error(h, phases, layout, options.side_phase_min_sin);
+    let fx = h.best_pure(true).or_else(|| h.features.first().copied());
+    let fy = h.best_pure(false);
+    let (n, m) = prior.harmonics.fundamentals()[1];
+    BranchCandidate {
+        k_x: fx.map_or([f64::NAN; 2], |f| f.k),
+        k_y: fy.map_or(
+            lattice::alias(h.fpx, h.fpy, n, m, fc, prior.lattice).1,
+            |f| f.k,
+        ),
+        side: side_of(h, fc),
+        roll_deg: h.polar_roll().to_degrees(),
+        distance_mm: reading_distance_mm(h, optics, options),
+        phase_error_deg: errs.side_deg,
+        identity_phase_error_deg: errs.identity_deg,
+        mirror_phase_error_deg: errs.mirror_deg,
+        poi_residual_cyc_per_px: f64::NAN,
+    }
+}
+
 /// Resolves the near/far ambiguity (Eq. 14): the best-scoring raster hypothesis and its mirror
 /// explain the same peaks; the working-range rule or the colour phase picks one.
 pub(crate) fn resolve_branch(
@@ -125,11 +167,6 @@ pub(crate) fn resolve_branch(
     options: &EstimateOptions,
 ) -> Result<Branch, EstimateError> {
     let fc = optics.cfa_frequency();
-    let side_of = |h: &lattice::Hypothesis| side_of(h, fc);
-    let dist_of = |h: &lattice::Hypothesis| {
-        let (smin, _) = geometry::centre_singular_values(h.fpx, h.fpy);
-        optics.focused_distance_mm(smin, options.lens_correction).0
-    };
     // Candidates: every plausible hypothesis equivalent to the best-scoring one (same
     // predicted peaks: lattice shifts of f_pX, f_pY and the near/far mirror).
     let top = hyps[0].score;
@@ -150,29 +187,10 @@ pub(crate) fn resolve_branch(
     if variants.is_empty() {
         variants.push(hyps[0].clone());
     }
-    let mut cands = Vec::new();
-    for h in &variants {
-        let errs = phase_error(h, phases, layout, options.side_phase_min_sin);
-        let fx = h.best_pure(true).or_else(|| h.features.first().copied());
-        let fy = h.best_pure(false);
-        cands.push(BranchCandidate {
-            k_x: fx.map_or([f64::NAN; 2], |f| f.k),
-            k_y: fy.map_or(
-                {
-                    let (n, m) = prior.harmonics.fundamentals()[1];
-                    lattice::alias(h.fpx, h.fpy, n, m, fc, prior.lattice).1
-                },
-                |f| f.k,
-            ),
-            side: side_of(h),
-            roll_deg: h.polar_roll().to_degrees(),
-            distance_mm: dist_of(h),
-            phase_error_deg: errs.side_deg,
-            identity_phase_error_deg: errs.identity_deg,
-            mirror_phase_error_deg: errs.mirror_deg,
-            poi_residual_cyc_per_px: f64::NAN,
-        });
-    }
+    let mut cands: Vec<BranchCandidate> = variants
+        .iter()
+        .map(|h| candidate(h, prior, phases, layout, optics, options))
+        .collect();
     // Which peak is which raster: when some hypothesis fits its CFA-only phases closely, those
     // that fit clearly worse are out (at large rolls the two rasters' peaks are otherwise
     // interchangeable). Hypotheses without such a feature are kept.

@@ -178,8 +178,8 @@ pub(crate) fn measure_centre(
         // On a centred lattice (PenTile) the two fundamentals are equally strong (the
         // checkerboard is the same along both diagonals): the strongest cluster's partner
         // ([`crate::channel::is_partner`]) is the other one and is kept the same way (S5 × C1
-        // at 212 mm, fronto-parallel: the thumbnail recovered neither of the two, 1.1·10⁵ and
-        // 1.0·10⁵ over the background, and the reading of one alone was 53 mm off).
+        // at 165.6 mm, roll 21°, tilt 7°, seed 4545: without it the full mode refused the
+        // photo, `field_misfit`; it is the one of 60 S5 photos the rule changed).
         let reach = 2.0 * options.peak_match_bins / side.max(1) as f64;
         let mut kept = vec![a];
         if harmonics == lattice::Harmonics::EvenSum

@@ -73,6 +73,10 @@ pub(crate) fn fit_field(
     // resolution: the moiré field over the image tells them apart where the centre
     // cannot (a wrong raster implies a wrong tilt, hence a wrong perspective change).
     let mut explanations = vec![hyp.clone()];
+    // Two explanations are one where both projected rasters agree within the match tolerance.
+    let same_reading = |a: &lattice::Hypothesis, b: &lattice::Hypothesis| {
+        geometry::dist2(a.fpx, b.fpx) < prior.tol && geometry::dist2(a.fpy, b.fpy) < prior.tol
+    };
     // Each explanation's colour support: its reading's colour-phase errors (the final one
     // must pass [`branch::colour_check`]) and whether the colour phase confirmed its reading
     // (decided it with a fit).
@@ -117,10 +121,7 @@ pub(crate) fn fit_field(
             continue;
         }
         refine_hypothesis(&mut h, centre_memo, options.subbin);
-        let same = |e: &lattice::Hypothesis| {
-            geometry::dist2(e.fpx, h.fpx) < prior.tol && geometry::dist2(e.fpy, h.fpy) < prior.tol
-        };
-        if !explanations.iter().any(same) {
+        if !explanations.iter().any(|e| same_reading(e, &h)) {
             explanations.push(h);
             support.push(support_of(&alt_branch));
         }
@@ -132,28 +133,9 @@ pub(crate) fn fit_field(
     let fc = optics.cfa_frequency();
     if side_untold && let Some(mut h) = branch::other_side(hyp, prior, &optics) {
         refine_hypothesis(&mut h, centre_memo, options.subbin);
-        let same = |e: &lattice::Hypothesis| {
-            geometry::dist2(e.fpx, h.fpx) < prior.tol && geometry::dist2(e.fpy, h.fpy) < prior.tol
-        };
-        if !explanations.iter().any(same) {
-            let errs = branch::phase_error(&h, phases, layout, options.side_phase_min_sin);
-            let (smin, _) = geometry::centre_singular_values(h.fpx, h.fpy);
-            let chosen = inputs.branch.candidates[inputs.branch.chosen];
-            let k_of = |x: bool| h.best_pure(x).map_or([f64::NAN; 2], |f| f.k);
-            support.push((
-                diagnostics::BranchCandidate {
-                    k_x: k_of(true),
-                    k_y: k_of(false),
-                    side: branch::side_of(&h, fc),
-                    roll_deg: h.polar_roll().to_degrees(),
-                    distance_mm: optics.focused_distance_mm(smin, options.lens_correction).0,
-                    phase_error_deg: errs.side_deg,
-                    identity_phase_error_deg: errs.identity_deg,
-                    mirror_phase_error_deg: errs.mirror_deg,
-                    ..chosen
-                },
-                false,
-            ));
+        if !explanations.iter().any(|e| same_reading(e, &h)) {
+            let c = branch::candidate(&h, prior, phases, layout, &optics, options);
+            support.push((c, false));
             explanations.push(h);
         }
     }
@@ -168,10 +150,8 @@ pub(crate) fn fit_field(
         let base = if i == 0 {
             centre_pose
         } else {
-            let (smin, _) = geometry::centre_singular_values(h.fpx, h.fpy);
-            let (d, _) = optics.focused_distance_mm(smin, options.lens_correction);
             let p0 = moire_model::Pose {
-                distance_mm: d,
+                distance_mm: branch::reading_distance_mm(h, &optics, options),
                 roll_deg: h.polar_roll().to_degrees(),
                 ..ml_pose
             };

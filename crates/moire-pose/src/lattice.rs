@@ -243,8 +243,8 @@ pub fn equivalents(h: &Hypothesis, prior: &Prior) -> Vec<Hypothesis> {
             prior.lattice.carries(a1 as i64, b1 as i64)
                 && prior.lattice.carries(a2 as i64, b2 as i64)
         }
-        // Whole lattice vectors only on the quincunx (not a layout this estimator reads with
-        // a centred raster: such a channel is refused before the search).
+        // On the quincunx (a green analysis plane) no shift is taken, not even the identity:
+        // the reading's equivalents are left to the branch's fallback (the reading as found).
         Harmonics::EvenSum => {
             prior.lattice == CfaLattice::Square
                 && (a1 - a2).rem_euclid(2) == 0
@@ -534,13 +534,10 @@ pub fn solve_local(
 /// Only the centred lattice is held to it: it is not measured on stripes.
 const MIN_FUNDAMENTAL_PIXEL_MTF: f64 = 0.03;
 
-/// The pixel aperture's MTF at frequency `f`, cycles/px: a box of one pixel.
+/// The pixel aperture's MTF at frequency `f`, cycles/px: a box of one pixel
+/// ([`moire_model::system_mtf`] along each axis, no blur).
 fn pixel_mtf(f: [f64; 2]) -> f64 {
-    let sinc = |x: f64| {
-        let a = std::f64::consts::PI * x;
-        if a.abs() < 1e-12 { 1.0 } else { a.sin() / a }
-    };
-    (sinc(f[0]) * sinc(f[1])).abs()
+    (moire_model::system_mtf(0.0, 1.0, f[0]) * moire_model::system_mtf(0.0, 1.0, f[1])).abs()
 }
 
 fn plausible(fpx: [f64; 2], fpy: [f64; 2], prior: &Prior) -> bool {

@@ -435,10 +435,8 @@ fn centre_moire_frequency(
     f_px: f64,
     period: f64,
 ) -> f64 {
-    let [n, m] = screen.lattice_fundamentals()[0];
-    let norm = f64::from(n).hypot(f64::from(m));
     let lattice_mm = screen.lattice_pitch_um() * 1e-3;
-    norm * (distance_mm / (lattice_mm * f_px) - 1.0 / period).abs()
+    screen.lattice_fundamental_norm() * (distance_mm / (lattice_mm * f_px) - 1.0 / period).abs()
 }
 
 /// The chroma lattice's two fundamentals' moiré vectors at the image centre, cycles/px (the X
