@@ -158,20 +158,23 @@ fn rolled_25_degrees_read_by_the_field() {
 #[test]
 fn beyond_the_band_is_refused_not_guessed() {
     // 365 mm at roll −25.8°: the X moiré (0.2495 cycles/px) is past the resolvable band
-    // (0.245); what is left explains the centre but not the field, nor its CFA-only colour
-    // phases (the reading of what is left fits them worse than chance).
+    // (0.245) but inside the R plane's alias cell, and its peak there is stronger than any in
+    // the band, which holds only what is left (that explains the centre but not the field,
+    // nor its CFA-only colour phases): both modes refuse it as beyond the band.
     let c = shoot(365.4, 0.88, -2.91, -25.77);
     for (tag, opts) in [("paper", paper()), ("full", full())] {
         match run(&c, &opts) {
-            Err(EstimateError::FieldMisfit { .. } | EstimateError::ColourIdentity { .. }) => {}
+            Err(EstimateError::OutOfBand {
+                frequency_cyc_per_px,
+                max_cyc_per_px,
+                ..
+            }) => assert!(
+                frequency_cyc_per_px > max_cyc_per_px,
+                "{tag}: {frequency_cyc_per_px} within the band"
+            ),
             Ok(e) => {
                 let (ed, er) = errors(&c, &e);
-                assert!(
-                    ed < 5e-3 && er < 0.5,
-                    "{tag}: a wrong pose instead of an error: d {:.1} roll {:.2}",
-                    e.distance_mm,
-                    e.roll_deg
-                );
+                panic!("{tag}: answered, {ed:.2e} of the distance and {er:.2}° off");
             }
             Err(e) => panic!("{tag}: {e}"),
         }

@@ -123,6 +123,25 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                         f.n, f.m, f.g, f.k, f.snr
                     );
                 }
+                // REPLAY_PEAKS: the peaks the lattice search was given, the centre part's
+                // clusters and the thumbnail's recovered peaks.
+                if std::env::var("REPLAY_PEAKS").is_ok() {
+                    println!("  band {:?}", d.band_cyc_per_px);
+                    for q in &d.centre_peaks {
+                        let f = q.k[0].hypot(q.k[1]);
+                        println!("    peak k {:.4?} |k| {f:.4} snr {:.0}", q.k, q.snr);
+                    }
+                    for c in &d.centre_clusters {
+                        let f = c.k[0].hypot(c.k[1]);
+                        println!("    cluster k {:.4?} |k| {f:.4} snr {:.0}", c.k, c.snr);
+                    }
+                    if let Some((_, peaks)) = &d.thumbnail {
+                        for t in peaks {
+                            let f = t.k[0].hypot(t.k[1]);
+                            println!("    thumb k {:.4?} |k| {f:.4} power {:.3e}", t.k, t.power);
+                        }
+                    }
+                }
                 for c in &d.branch.candidates {
                     println!(
                         "    {:?} d {:.2} roll {:.2} phase err {:.1} mirror {:.1} identity {:.1} poi {:.1e}",

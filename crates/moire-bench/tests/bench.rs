@@ -365,9 +365,8 @@ fn the_pois_do_not_overrule_the_colour_phase_into_a_wrong_pose() {
     assert_no_wrong_pose(&j);
 }
 
-/// Renders `j` (simd) and asserts that neither moiré mode returns a wrong pose (a refusal
-/// passes).
-fn assert_no_wrong_pose(j: &Job) {
+/// Renders `j` (simd) and runs both moiré modes on it: their rows.
+fn mode_rows(j: &Job) -> Vec<Row> {
     let rows = moire_bench::runner::run_job(
         j,
         moire_bench::runner::Render::Simd,
@@ -378,7 +377,13 @@ fn assert_no_wrong_pose(j: &Job) {
     )
     .expect("render");
     assert_eq!(rows.len(), 2);
-    for r in &rows {
+    rows
+}
+
+/// Renders `j` (simd) and asserts that neither moiré mode returns a wrong pose (a refusal
+/// passes).
+fn assert_no_wrong_pose(j: &Job) {
+    for r in &mode_rows(j) {
         if let Some(e) = &r.errors {
             assert!(
                 e.position_mm <= 0.05 * j.distance_mm && e.mae_deg <= 3.0,
@@ -699,4 +704,37 @@ fn a_fronto_parallel_pentile_photo_leaves_the_side_undecided() {
     let failure = row.failure.as_deref().unwrap_or("answered");
     assert!(failure.starts_with("side_undecided"), "{failure}");
     assert_no_wrong_pose(&j);
+}
+
+/// Seed 5151's S1 × C1 photo at 204.2 mm (white, roll 27.0°, fronto-parallel): the X and Y
+/// fundamentals' moiré lies at 0.261 cycles/px, beyond the band's 0.245 but inside the R
+/// channel's alias cell, and the band holds their second harmonics and cross terms. A raster
+/// turned by about 45° whose fundamentals are the true (1, ±1) explains those as well, and
+/// both modes returned it: 237.6 mm, roll 11.7° (16 % and 10° off). The beyond-band peak is
+/// 10× the band's strongest (`max_beyond_band_power_ratio`, 1): both modes must refuse it as
+/// `out_of_band`.
+#[test]
+fn a_moire_beyond_the_bands_edge_is_refused_not_read_from_its_harmonics() {
+    let j = Job {
+        index: 2,
+        sweep: Sweep::Range,
+        screen: "S1".into(),
+        camera: "C1".into(),
+        distance_mm: 204.20162500000004,
+        yaw_deg: 0.0050572703928070326,
+        pitch_deg: -0.23303602324351463,
+        roll_deg: 26.95138504578047,
+        content: "white".into(),
+        brightness: 1.0,
+        seed: 5151015455,
+        overrides: vec![],
+    };
+    for r in &mode_rows(&j) {
+        let failure = r.failure.as_deref().unwrap_or("answered");
+        assert!(
+            failure.starts_with("out_of_band"),
+            "{}: {failure}",
+            r.estimator
+        );
+    }
 }

@@ -52,6 +52,7 @@ pub(crate) fn measure_centre(
     band_lo: f64,
     fc: f64,
     harmonics: lattice::Harmonics,
+    cell: geometry::CfaLattice,
     notes: &mut Vec<String>,
 ) -> Result<CentreMeasurement, EstimateError> {
     let side = planes.first().map_or(0, |p| p.width.min(p.height));
@@ -106,10 +107,22 @@ pub(crate) fn measure_centre(
             }
         }
     }
+    let (beyond_p, beyond_f) = beyond_band_peak(&grid, band_ext, fc, cell);
     fft.pool.give_real(grid.power);
     if low_p > 4.0 * search.clusters[0].peak_power {
         return Err(EstimateError::OutOfBand {
             frequency_cyc_per_px: low_f,
+            min_cyc_per_px: band_lo,
+            max_cyc_per_px: band_ext,
+        });
+    }
+    // A moiré beyond the band's far edge but inside the alias cell (a roll of 20–30° puts a
+    // fundamental there, up to 0.35 cycles/px on a square cell): the band sees only its
+    // harmonics and cross terms, which a raster turned by about 45° also explains (on four
+    // 28-pair runs, 7 wrong full-mode poses beyond the band, 1.2–1.4× off).
+    if beyond_p > options.max_beyond_band_power_ratio * search.clusters[0].peak_power {
+        return Err(EstimateError::OutOfBand {
+            frequency_cyc_per_px: beyond_f,
             min_cyc_per_px: band_lo,
             max_cyc_per_px: band_ext,
         });
@@ -213,4 +226,87 @@ pub(crate) fn measure_centre(
         prep,
         band_used,
     })
+}
+
+/// The strongest bin of `grid` beyond the band's far edge `band_ext` (cycles/px) that is
+/// still inside the analysis channel's alias cell, the frequencies whose nearest point of
+/// `cell` (lattice frequency `fc`) is the origin: `(power, |k| in cycles/px)`, `(0, 0)` when
+/// there is none. An in-band moiré's replicas across the cell's edge lie outside the cell and
+/// are not counted; its leakage over the band's edge is weaker than its peak.
+fn beyond_band_peak(
+    grid: &spectrum::PowerGrid,
+    band_ext: f64,
+    fc: f64,
+    cell: geometry::CfaLattice,
+) -> (f64, f64) {
+    let (mut best_p, mut best_f) = (0.0f64, 0.0);
+    let cols: Vec<f64> = (0..grid.nx)
+        .map(|i| spectrum::bin_frequency(i, grid.nx))
+        .collect();
+    for j in 0..grid.ny {
+        let ky = spectrum::bin_frequency(j, grid.ny);
+        if ky.abs() > 0.5 * fc * std::f64::consts::SQRT_2 + 1e-12 {
+            continue;
+        }
+        for (i, &kx) in cols.iter().enumerate() {
+            let f = kx.hypot(ky);
+            if f <= band_ext || cell.nearest([kx, ky], fc) != [0.0, 0.0] {
+                continue;
+            }
+            let p = grid.power[j * grid.nx + i];
+            if p > best_p {
+                best_p = p;
+                best_f = f;
+            }
+        }
+    }
+    (best_p, best_f)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use geometry::CfaLattice;
+
+    /// A 100 × 100 grid (bins 0.01 cycles/px apart), dark but for `bins` (col, row, power).
+    fn grid(bins: &[(usize, usize, f64)]) -> spectrum::PowerGrid {
+        let mut power = vec![0.0; 100 * 100];
+        for &(i, j, p) in bins {
+            power[j * 100 + i] = p;
+        }
+        spectrum::PowerGrid {
+            nx: 100,
+            ny: 100,
+            power,
+            noise_floor: 0.0,
+        }
+    }
+
+    #[test]
+    fn the_beyond_band_peak_is_sought_inside_the_alias_cell_only() {
+        // (0.22, 0.14): |k| = 0.261, beyond a 0.245 band, nearest the origin of the square
+        // cell of f_c = 0.5 (R or B). (0.27, 0): nearer (0.5, 0), a replica, not counted
+        // however strong. (0.20, 0.10): in band.
+        let g = grid(&[(22, 14, 5.0), (27, 0, 50.0), (20, 10, 2.0)]);
+        let (p, f) = beyond_band_peak(&g, 0.245, 0.5, CfaLattice::Square);
+        assert_eq!(p, 5.0);
+        assert!((f - 0.22f64.hypot(0.14)).abs() < 1e-12, "{f}");
+        // The row of (0.22, −0.14) is bin 86 (unshifted order).
+        let g = grid(&[(22, 86, 3.0)]);
+        assert_eq!(beyond_band_peak(&g, 0.245, 0.5, CfaLattice::Square).0, 3.0);
+        // Green's quincunx cell is the diamond |k_col| + |k_row| ≤ f_c: (0.30, 0.10) is inside
+        // it (outside the square), (0.30, 0.25) is not.
+        let g = grid(&[(30, 10, 4.0), (30, 25, 40.0)]);
+        assert_eq!(
+            beyond_band_peak(&g, 0.245, 0.5, CfaLattice::Quincunx).0,
+            4.0
+        );
+        assert_eq!(beyond_band_peak(&g, 0.245, 0.5, CfaLattice::Square).0, 0.0);
+        // Nothing beyond the band.
+        let g = grid(&[(20, 10, 2.0)]);
+        assert_eq!(
+            beyond_band_peak(&g, 0.245, 0.5, CfaLattice::Square),
+            (0.0, 0.0)
+        );
+    }
 }

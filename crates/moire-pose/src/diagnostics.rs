@@ -266,6 +266,9 @@ pub struct Diagnostics {
     pub centre_y: PeakReport,
     /// All clusters found in the centre spectrum (canonical half-plane), strongest first.
     pub centre_clusters: Vec<crate::spectrum::Cluster>,
+    /// The peaks the lattice search explained (canonical half-plane, strongest first): the
+    /// clusters of the direct band and the peaks recovered above it, above the noise floor.
+    pub centre_peaks: Vec<crate::lattice::Peak>,
     /// Thumbnail ratio and recovered peaks, when the thumbnail path ran.
     pub thumbnail: Option<(ThumbnailRatio, Vec<ThumbnailPeak>)>,
     /// Colour-phase measurement.

@@ -47,7 +47,8 @@ pub enum EstimateError {
         min_snr: f64,
     },
     /// A moiré peak was found, but its frequency lies outside the band that can be resolved
-    /// (too close to the critical distance, or too far from it).
+    /// (too close to the critical distance, or too far from it: a peak beyond the band's far
+    /// edge stronger than any in it, [`crate::EstimateOptions::max_beyond_band_power_ratio`]).
     #[error(
         "moiré frequency {frequency_cyc_per_px:.4} cycles/px is outside the resolvable band [{min_cyc_per_px:.4}, {max_cyc_per_px:.4}]"
     )]

@@ -273,6 +273,7 @@ fn run(
         band_cyc_per_px: centre.reported_band,
         channel_scores: centre.channel_scores.clone(),
         centre_clusters: centre.meas.clusters.clone(),
+        centre_peaks: centre.meas.peaks.clone(),
         thumbnail: centre.meas.thumbnail.clone(),
         ..centre_diagnostics(&ctx, &reading, &hyp, report, colour, notes)
     };
@@ -425,6 +426,7 @@ fn analyse_centre(
         band[0],
         fc,
         optics.harmonics,
+        optics.with_channel(channel).lattice,
         notes,
     )?;
     pool.give_planes(planes);
@@ -575,6 +577,7 @@ fn centre_diagnostics(
         centre_x: peak_report(r.k_x, r.snr_x, r.sigma_fx),
         centre_y: peak_report(r.k_y, r.snr_y, r.sigma_fy),
         centre_clusters: Vec::new(),
+        centre_peaks: Vec::new(),
         thumbnail: None,
         colour_phase,
         branch,

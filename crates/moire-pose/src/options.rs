@@ -96,6 +96,16 @@ pub struct EstimateOptions {
     /// Upper band edge with the thumbnail method, fraction of `f_c` (must stay below the
     /// colour lattice's Nyquist 0.5·f_c).
     pub max_thumbnail_frac: f64,
+    /// Largest power of a bin beyond the band's far edge (`max_thumbnail_frac·f_c`) but
+    /// inside the analysis channel's alias cell, as a multiple of the strongest in-band peak's;
+    /// a stronger one is [`EstimateError::OutOfBand`]: the moiré lies beyond the band and the
+    /// band holds only its harmonics and cross terms, which other rasters explain too. 1: as
+    /// strong as the band's strongest peak. On four 28-pair runs (seeds 4545, 9494, 8383,
+    /// 5151; the full mode's answers) the 7 wrong poses beyond the band measured 1.5–7·10³
+    /// (median 10); of the 714 right answers in band one measured 2.2 (S3 × C2, 282 mm, roll
+    /// 24°: its centre moiré at 0.242 cycles/px chirps across the edge), the rest at most 0.87
+    /// (median 1.3·10⁻³).
+    pub max_beyond_band_power_ratio: f64,
     /// Full mode: ROIs per side of the grid.
     pub full_grid: usize,
     /// Full mode: side of the ROI grid as a fraction of the image's short side.
@@ -314,6 +324,7 @@ impl Default for EstimateOptions {
             min_cycles: 6.0,
             max_direct_frac: 0.3,
             max_thumbnail_frac: 0.49,
+            max_beyond_band_power_ratio: 1.0,
             full_grid: 5,
             full_extent_frac: 0.6,
             max_residual_cyc_per_px: 3e-3,
@@ -432,6 +443,9 @@ impl EstimateOptions {
                 "max_direct_frac",
                 "need 0 < max_direct_frac ≤ max_thumbnail_frac < 0.5",
             );
+        }
+        if self.max_beyond_band_power_ratio.is_nan() || self.max_beyond_band_power_ratio <= 0.0 {
+            return bad("max_beyond_band_power_ratio", "must be > 0 (infinity: off)");
         }
         if self.full_grid < 2 {
             return bad("full_grid", "must be ≥ 2");
