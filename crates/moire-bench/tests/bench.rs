@@ -738,3 +738,31 @@ fn a_moire_beyond_the_bands_edge_is_refused_not_read_from_its_harmonics() {
         );
     }
 }
+
+/// The S4 × C7 factor sweep's white photo at 5234 mm (seed 2028, roll 8.1°, tilt 0.7°): the
+/// colour phase was inconclusive (far 65°, near 96°) and the near side was assumed, which both
+/// modes returned, 3912 mm (25 % off). The full mode now fits the far candidate the branch
+/// weighed as a rival: it fits the field by 1.1·10⁻⁵ cycles/px, the near reading by
+/// 3.3·10⁻⁴, and a side that fits the rival margin (2×) better decides it. The paper mode reads
+/// the far candidate's POIs, which fit within the gate too (5.0·10⁻⁶ against 2.3·10⁻⁴), and
+/// refuses (`side_undecided`): below 10⁻³ its POI residuals do not rank readings. Full mode
+/// must answer within 0.01 % and 0.05°; neither mode may return a wrong pose.
+#[test]
+fn an_assumed_side_is_checked_against_the_other() {
+    let j = Job {
+        index: 18,
+        sweep: Sweep::Content,
+        screen: "S4".into(),
+        camera: "C7".into(),
+        distance_mm: 5233.9081967213115,
+        yaw_deg: 0.25706177580409006,
+        pitch_deg: 0.6349596304009543,
+        roll_deg: 8.059935337340018,
+        content: "white".into(),
+        brightness: 1.0,
+        seed: 2028006102,
+        overrides: vec![],
+    };
+    assert_full_answers_within(&j, 1e-4, 0.05);
+    assert_no_wrong_pose(&j);
+}

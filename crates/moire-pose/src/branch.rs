@@ -93,6 +93,44 @@ pub(crate) fn layout_tells_side(expected: (f64, f64), options: &EstimateOptions)
         .any(|e| e.to_radians().sin().abs() > options.side_phase_min_sin)
 }
 
+/// The other side's reading of `h` that the branch resolution weighed when the colour phase
+/// left the side to be assumed: of the equivalents of `h` on the other side
+/// ([`lattice::equivalents`]), the one nearest in roll, then in distance, to the report's
+/// other-side candidate of least phase error. `None` when the report has no such candidate or
+/// no equivalent lies on that side.
+///
+/// Why not [`other_side`]: its least-roll rule can pick an equivalent the field misfits while
+/// the branch's own candidate is the true reading (S4 × C7 at 5234 mm, roll 8°: the branch's far
+/// candidate was the truth, `other_side` gave roll −17° and misfitted by 10⁻²).
+pub(crate) fn assumed_side_rival(
+    h: &lattice::Hypothesis,
+    prior: &lattice::Prior,
+    optics: &Optics,
+    options: &EstimateOptions,
+    report: &BranchReport,
+) -> Option<lattice::Hypothesis> {
+    let fc = optics.cfa_frequency();
+    let side = side_of(h, fc);
+    let target = report
+        .candidates
+        .iter()
+        .filter(|c| c.side != side)
+        .min_by(|a, b| a.phase_error_deg.total_cmp(&b.phase_error_deg))?;
+    let gap = |e: &lattice::Hypothesis| {
+        (
+            (e.polar_roll().to_degrees() - target.roll_deg).abs(),
+            (reading_distance_mm(e, optics, options) - target.distance_mm).abs(),
+        )
+    };
+    lattice::equivalents(h, prior)
+        .into_iter()
+        .filter(|e| side_of(e, fc) != side)
+        .min_by(|a, b| {
+            let (ga, gb) = (gap(a), gap(b));
+            ga.0.total_cmp(&gb.0).then(ga.1.total_cmp(&gb.1))
+        })
+}
+
 /// The reading of the other side of the critical distance that predicts the same peaks as `h`
 /// ([`lattice::equivalents`]): of the paper's model if one is (else the least outside its alias
 /// cell), the least roll among those. `None` when no such reading is plausible.

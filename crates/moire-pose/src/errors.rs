@@ -199,23 +199,25 @@ pub enum EstimateError {
         /// The accepted relative difference (`full_rival_max_shift_frac`).
         limit_frac: f64,
     },
-    /// Full mode, on a layout whose colour phase cannot tell the side of the critical
-    /// distance (PenTile: B's moiré is R's turned by 180° on both sides): the readings of both
-    /// sides fit the field within the residual gate, so the photo does not say which it is (a
-    /// nearly fronto-parallel view has no perspective change to tell them).
+    /// The colour phase did not tell the side of the critical distance (a layout whose phase
+    /// cannot, PenTile: B's moiré is R's turned by 180° on both sides; or an inconclusive
+    /// phase, the near side assumed), and the readings of both sides fit: the full mode's
+    /// field within its gate, or the paper mode's POIs within theirs. The photo does not say
+    /// which side it is (a nearly fronto-parallel view has no perspective change to tell them).
     #[error(
-        "the colour phase of this screen cannot tell the side of the critical distance, and the field fits both: near {near_mm:.1} mm ({near_rms_cyc_per_px:.1e} cycles/px RMS) and far {far_mm:.1} mm ({far_rms_cyc_per_px:.1e}), limit {limit_cyc_per_px:.1e}"
+        "the colour phase does not tell the side of the critical distance here, and the moiré fits both: near {near_mm:.1} mm ({near_rms_cyc_per_px:.1e} cycles/px RMS) and far {far_mm:.1} mm ({far_rms_cyc_per_px:.1e}), limit {limit_cyc_per_px:.1e}"
     )]
     SideUndecided {
-        /// Distance of the near-side reading's fit, mm.
+        /// Distance of the near-side reading, mm.
         near_mm: f64,
-        /// Its residual, cycles/px RMS.
+        /// Its residual, cycles/px RMS: the field fit's (full mode) or the POI fit's (paper).
         near_rms_cyc_per_px: f64,
-        /// Distance of the far-side reading's fit, mm.
+        /// Distance of the far-side reading, mm.
         far_mm: f64,
         /// Its residual, cycles/px RMS.
         far_rms_cyc_per_px: f64,
-        /// The residual gate both are within (`full_max_residual_cyc_per_px`).
+        /// The gate both are within: `full_max_residual_cyc_per_px` (full mode) or
+        /// `max_residual_cyc_per_px` (paper).
         limit_cyc_per_px: f64,
     },
     /// A computation produced NaN or infinity (degenerate input or geometry).

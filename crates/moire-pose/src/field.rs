@@ -129,13 +129,27 @@ pub(crate) fn fit_field(
     // Where the layout's colour phase cannot tell the side (PenTile), the branch only assumed
     // one: the other side's reading of the same peaks is a rival, and only the field's
     // perspective change can rule one side out.
-    let side_untold = !branch::layout_tells_side(expected, options);
+    // Where the colour phase could tell the side but did not here (inconclusive, the near side
+    // assumed), the other side's candidate it weighed is that rival.
+    let layout_untold = !branch::layout_tells_side(expected, options);
+    let assumed = inputs.branch.decided_by == diagnostics::Decision::NearAssumed;
+    let side_untold = layout_untold || assumed;
     let fc = optics.cfa_frequency();
-    if side_untold && let Some(mut h) = branch::other_side(hyp, prior, &optics) {
+    let rival = if layout_untold {
+        branch::other_side(hyp, prior, &optics)
+    } else if assumed {
+        branch::assumed_side_rival(hyp, prior, &optics, options, inputs.branch)
+    } else {
+        None
+    };
+    // The rival's index among the explanations.
+    let mut rival_index = None;
+    if let Some(mut h) = rival {
         refine_hypothesis(&mut h, centre_memo, options.subbin);
         if !explanations.iter().any(|e| same_reading(e, &h)) {
             let c = branch::candidate(&h, prior, phases, layout, &optics, options);
             support.push((c, false));
+            rival_index = Some(explanations.len());
             explanations.push(h);
         }
     }
@@ -318,17 +332,28 @@ pub(crate) fn fit_field(
             }
         }
         // With the side untold, each side's best start is fitted on the full grid, so that
-        // the field can rule the other one out (or leave the photo undecided, below).
+        // the field can rule the other one out (or leave the photo undecided, below), and so
+        // is the other side's rival's best start: on a coarse grid another explanation of
+        // that side can lead it on a few features (S4 × C7 at 5234 mm: 3.9·10⁻⁴ on 3 features
+        // against the true rival's 1.5·10⁻³ on 12, which fitted the full grid by 1.1·10⁻⁵).
         if side_untold {
-            for side in [geometry::Side::Near, geometry::Side::Far] {
-                let side_best = coarse_fits
+            let best_of = |keep: &dyn Fn(usize) -> bool| {
+                coarse_fits
                     .iter()
-                    .filter(|c| side_of_expl[c.0] == side)
-                    .min_by(|a, b| a.2.total_cmp(&b.2));
-                if let Some(&(j, q, _)) = side_best
-                    && !finalists.contains(&(j, q))
-                {
-                    finalists.push((j, q));
+                    .filter(|c| keep(c.0))
+                    .min_by(|a, b| a.2.total_cmp(&b.2))
+                    .map(|&(j, q, _)| (j, q))
+            };
+            let mut extra = vec![
+                best_of(&|j| side_of_expl[j] == geometry::Side::Near),
+                best_of(&|j| side_of_expl[j] == geometry::Side::Far),
+            ];
+            if let Some(r) = rival_index {
+                extra.push(best_of(&|j| j == r));
+            }
+            for f in extra.into_iter().flatten() {
+                if !finalists.contains(&f) {
+                    finalists.push(f);
                 }
             }
         }
@@ -360,7 +385,12 @@ pub(crate) fn fit_field(
         };
         let [(near_rms, near_mm), (far_rms, far_mm)] = side_best;
         let gate = options.full_max_residual_cyc_per_px;
-        if side_untold && near_rms <= gate && far_rms <= gate {
+        // Where only this photo's colour phase left the side open, a side whose fit is the
+        // rival margin better than the other's decides it (the rival handicap has chosen it
+        // already); where the layout never tells the side (PenTile) both fitting within the
+        // gate leaves it undecided.
+        let close = near_rms.max(far_rms) < options.full_rival_margin * near_rms.min(far_rms);
+        if side_untold && near_rms <= gate && far_rms <= gate && (layout_untold || close) {
             return Err(EstimateError::SideUndecided {
                 near_mm,
                 near_rms_cyc_per_px: near_rms,

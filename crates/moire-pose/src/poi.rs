@@ -340,6 +340,41 @@ pub(crate) fn choose_reading(
     let misfits =
         reading.poi_residual.is_nan() || reading.poi_residual > options.max_residual_cyc_per_px;
     let fits_as_true_readings = reading.poi_residual <= options.poi_rival_min_residual_cyc_per_px;
+    // The paper mode's near side assumed (§9) where the colour phase was inconclusive: the
+    // other side's candidates the branch weighed are read as well, and one whose POIs fit
+    // within the gate leaves the side undecided (the full mode asks its field instead). On the
+    // S4 × C7 factor sweep two photos at 5234 mm (rolls 8° and 19°, nearly fronto-parallel)
+    // were returned 16–25 % short.
+    if options.mode == crate::Mode::Paper
+        && branch.decided_by == crate::diagnostics::Decision::NearAssumed
+        && !misfits
+    {
+        let side = branch.candidates[branch.chosen].side;
+        for (i, alt) in variants.iter().enumerate() {
+            if branch.candidates[i].side == side || !options.branch.allows(&branch.candidates[i]) {
+                continue;
+            }
+            let mut alt = alt.clone();
+            refine_hypothesis(&mut alt, centre_memo, options.subbin);
+            let Ok(r) = read_centre(ctx, &alt) else {
+                continue;
+            };
+            if r.poi_residual <= options.max_residual_cyc_per_px {
+                let (near, far) = if side == geometry::Side::Near {
+                    (&reading, &r)
+                } else {
+                    (&r, &reading)
+                };
+                return Err(EstimateError::SideUndecided {
+                    near_mm: near.centre_pose.distance_mm,
+                    near_rms_cyc_per_px: near.poi_residual,
+                    far_mm: far.centre_pose.distance_mm,
+                    far_rms_cyc_per_px: far.poi_residual,
+                    limit_cyc_per_px: options.max_residual_cyc_per_px,
+                });
+            }
+        }
+    }
     if (conclusive && !misfits) || fits_as_true_readings {
         return Ok(Reading {
             hyp,
