@@ -340,6 +340,14 @@ pub(crate) fn choose_reading(
     let misfits =
         reading.poi_residual.is_nan() || reading.poi_residual > options.max_residual_cyc_per_px;
     let fits_as_true_readings = reading.poi_residual <= options.poi_rival_min_residual_cyc_per_px;
+    // Each candidate's refined reading, read once for both the open-side check and the POI rivals below.
+    let read_variant = |i: usize| {
+        let mut alt = variants[i].clone();
+        refine_hypothesis(&mut alt, centre_memo, options.subbin);
+        read_centre(ctx, &alt).ok().map(|r| (alt, r))
+    };
+    let mut read: Vec<Option<Option<(lattice::Hypothesis, CentreReading)>>> =
+        (0..variants.len()).map(|_| None).collect();
     // The paper mode's near side assumed (§9) where the colour phase was inconclusive: the
     // other side's candidates the branch weighed are read as well, and one whose POIs fit
     // within the gate leaves the side undecided (the full mode asks its field instead). On the
@@ -350,20 +358,18 @@ pub(crate) fn choose_reading(
         && !misfits
     {
         let side = branch.candidates[branch.chosen].side;
-        for (i, alt) in variants.iter().enumerate() {
+        for (i, slot) in read.iter_mut().enumerate() {
             if branch.candidates[i].side == side || !options.branch.allows(&branch.candidates[i]) {
                 continue;
             }
-            let mut alt = alt.clone();
-            refine_hypothesis(&mut alt, centre_memo, options.subbin);
-            let Ok(r) = read_centre(ctx, &alt) else {
+            let Some((_, r)) = &*slot.get_or_insert_with(|| read_variant(i)) else {
                 continue;
             };
             if r.poi_residual <= options.max_residual_cyc_per_px {
                 let (near, far) = if side == geometry::Side::Near {
-                    (&reading, &r)
+                    (&reading, r)
                 } else {
-                    (&r, &reading)
+                    (r, &reading)
                 };
                 return Err(EstimateError::SideUndecided {
                     near_mm: near.centre_pose.distance_mm,
@@ -390,7 +396,7 @@ pub(crate) fn choose_reading(
     let colour_bound = branch.decided_by.by_colour_phase().then(|| {
         branch.candidates[branch.chosen].phase_error_deg + options.side_phase_wide_margin_deg
     });
-    for (i, alt) in variants.iter().enumerate() {
+    for (i, slot) in read.iter_mut().enumerate() {
         if i == branch.chosen || !options.branch.allows(&branch.candidates[i]) {
             continue;
         }
@@ -398,9 +404,7 @@ pub(crate) fn choose_reading(
         if colour_bound.is_some_and(|b| phase_deg > b || phase_deg.is_nan()) {
             continue;
         }
-        let mut alt = alt.clone();
-        refine_hypothesis(&mut alt, centre_memo, options.subbin);
-        let Ok(r) = read_centre(ctx, &alt) else {
+        let Some((alt, r)) = slot.take().unwrap_or_else(|| read_variant(i)) else {
             continue;
         };
         branch.candidates[i].poi_residual_cyc_per_px = r.poi_residual;
