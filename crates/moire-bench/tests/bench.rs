@@ -384,16 +384,30 @@ fn mode_rows(j: &Job) -> Vec<Row> {
 /// passes).
 fn assert_no_wrong_pose(j: &Job) {
     for r in &mode_rows(j) {
-        if let Some(e) = &r.errors {
-            assert!(
-                e.position_mm <= 0.05 * j.distance_mm && e.mae_deg <= 3.0,
-                "{}: a wrong pose, {:.1} mm / {:.1}° off ({})",
-                r.estimator,
-                e.position_mm,
-                e.mae_deg,
-                r.branch_decision
-            );
-        }
+        assert_not_wrong(j, r);
+    }
+}
+
+/// Asserts that row `r` of job `j` is not a wrong pose (a refusal passes).
+fn assert_not_wrong(j: &Job, r: &Row) {
+    if let Some(e) = &r.errors {
+        assert!(
+            e.position_mm <= 0.05 * j.distance_mm && e.mae_deg <= 3.0,
+            "{} at {:.1} mm: a wrong pose, {:.1} mm / {:.1}° off ({})",
+            r.estimator,
+            j.distance_mm,
+            e.position_mm,
+            e.mae_deg,
+            r.branch_decision
+        );
+    }
+}
+
+/// Renders `j` (simd) and asserts that both moiré modes refuse it by `check`.
+fn assert_both_modes_refuse(j: &Job, check: &str) {
+    for r in &mode_rows(j) {
+        let failure = r.failure.as_deref().unwrap_or("answered");
+        assert!(failure.starts_with(check), "{}: {failure}", r.estimator);
     }
 }
 
@@ -706,6 +720,26 @@ fn a_fronto_parallel_pentile_photo_leaves_the_side_undecided() {
     assert_no_wrong_pose(&j);
 }
 
+/// Seed 7373's S5 × C1 photo at 165.6 mm (roll 24.2°, tilt 0.5°), beyond the band (truth
+/// moiré 0.269 cycles/px): the paper mode's far reading (175.7 mm) fits the POIs by 1.7·10⁻⁵
+/// cycles/px, 23× better than the near one (132.5 mm), and is 26° off in posture. A POI lead
+/// does not decide the side on a layout whose colour phase never tells it (PenTile): both
+/// modes must refuse it as `side_undecided`.
+#[test]
+fn a_pentile_side_is_not_taken_from_a_poi_lead() {
+    let j = pentile_job(
+        2,
+        [
+            165.607710126939,
+            0.3402448830930092,
+            0.358990401155363,
+            24.212897999695244,
+        ],
+        7373022121,
+    );
+    assert_both_modes_refuse(&j, "side_undecided");
+}
+
 /// Seed 5151's S1 × C1 photo at 204.2 mm (white, roll 27.0°, fronto-parallel): the X and Y
 /// fundamentals' moiré lies at 0.261 cycles/px, beyond the band's 0.245 but inside the R
 /// channel's alias cell, and the band holds their second harmonics and cross terms. A raster
@@ -729,24 +763,21 @@ fn a_moire_beyond_the_bands_edge_is_refused_not_read_from_its_harmonics() {
         seed: 5151015455,
         overrides: vec![],
     };
-    for r in &mode_rows(&j) {
-        let failure = r.failure.as_deref().unwrap_or("answered");
-        assert!(
-            failure.starts_with("out_of_band"),
-            "{}: {failure}",
-            r.estimator
-        );
-    }
+    assert_both_modes_refuse(&j, "out_of_band");
 }
 
 /// The S4 × C7 factor sweep's white photo at 5234 mm (seed 2028, roll 8.1°, tilt 0.7°): the
 /// colour phase was inconclusive (far 65°, near 96°) and the near side was assumed, which both
-/// modes returned, 3912 mm (25 % off). The full mode now fits the far candidate the branch
+/// modes once returned, 3912 mm (25 % off). The full mode fits the far candidate the branch
 /// weighed as a rival: it fits the field by 1.1·10⁻⁵ cycles/px, the near reading by
 /// 3.3·10⁻⁴, and a side that fits the rival margin (2×) better decides it. The paper mode reads
-/// the far candidate's POIs, which fit within the gate too (5.0·10⁻⁶ against 2.3·10⁻⁴), and
-/// refuses (`side_undecided`): below 10⁻³ its POI residuals do not rank readings. Full mode
-/// must answer within 0.01 % and 0.05°; neither mode may return a wrong pose.
+/// the far candidate's POIs, which fit by 5.0·10⁻⁶ against the near's 2.3·10⁻⁴: a side whose
+/// POI fit leads by `poi_rival_margin` (2×) decides it there too. Seed 9494's S4 × C3 photo at
+/// 3518 mm (roll −12.3°, tilt 0.1°) is the other way round: the assumed near side is the true
+/// one and fits the POIs by 4.2·10⁻⁶ against the far reading's (4826 mm) 2.7·10⁻⁵, and the
+/// paper mode must keep it. Full mode must answer the
+/// first within 0.01 % and 0.05°, paper mode both within 1 % and 1°; neither mode may return
+/// a wrong pose.
 #[test]
 fn an_assumed_side_is_checked_against_the_other() {
     let j = Job {
@@ -763,6 +794,43 @@ fn an_assumed_side_is_checked_against_the_other() {
         seed: 2028006102,
         overrides: vec![],
     };
-    assert_full_answers_within(&j, 1e-4, 0.05);
-    assert_no_wrong_pose(&j);
+    let near = Job {
+        index: 185,
+        sweep: Sweep::Range,
+        screen: "S4".into(),
+        camera: "C3".into(),
+        distance_mm: 3518.3442622950824,
+        yaw_deg: -0.07345175710195681,
+        pitch_deg: 0.04887338936135594,
+        roll_deg: -12.337076378911839,
+        content: "white".into(),
+        brightness: 1.0,
+        seed: 9494028667,
+        overrides: vec![],
+    };
+    for job in [&j, &near] {
+        for r in &mode_rows(job) {
+            assert_not_wrong(job, r);
+            let (frac, mae_deg) = if r.estimator == "full" {
+                if job.index == near.index {
+                    continue;
+                }
+                (1e-4, 0.05)
+            } else {
+                (1e-2, 1.0)
+            };
+            let e = r
+                .errors
+                .as_ref()
+                .unwrap_or_else(|| panic!("{} refused: {:?}", r.estimator, r.failure));
+            assert!(
+                e.position_mm <= frac * job.distance_mm && e.mae_deg <= mae_deg,
+                "{} at {:.0} mm: {:.3} mm / {:.3}° off",
+                r.estimator,
+                job.distance_mm,
+                e.position_mm,
+                e.mae_deg
+            );
+        }
+    }
 }

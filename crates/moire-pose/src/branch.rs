@@ -109,8 +109,7 @@ pub(crate) fn assumed_side_rival(
     options: &EstimateOptions,
     report: &BranchReport,
 ) -> Option<lattice::Hypothesis> {
-    let fc = optics.cfa_frequency();
-    let side = side_of(h, fc);
+    let side = side_of(h, optics.cfa_frequency());
     let target = report
         .candidates
         .iter()
@@ -122,13 +121,10 @@ pub(crate) fn assumed_side_rival(
             (reading_distance_mm(e, optics, options) - target.distance_mm).abs(),
         )
     };
-    lattice::equivalents(h, prior)
-        .into_iter()
-        .filter(|e| side_of(e, fc) != side)
-        .min_by(|a, b| {
-            let (ga, gb) = (gap(a), gap(b));
-            ga.0.total_cmp(&gb.0).then(ga.1.total_cmp(&gb.1))
-        })
+    other_side_equivalents(h, prior, optics).min_by(|a, b| {
+        let (ga, gb) = (gap(a), gap(b));
+        ga.0.total_cmp(&gb.0).then(ga.1.total_cmp(&gb.1))
+    })
 }
 
 /// The reading of the other side of the critical distance that predicts the same peaks as `h`
@@ -139,16 +135,25 @@ pub(crate) fn other_side(
     prior: &lattice::Prior,
     optics: &Optics,
 ) -> Option<lattice::Hypothesis> {
+    other_side_equivalents(h, prior, optics).min_by(|a, b| {
+        natural_excess(a, optics)
+            .total_cmp(&natural_excess(b, optics))
+            .then(a.polar_roll().abs().total_cmp(&b.polar_roll().abs()))
+    })
+}
+
+/// The equivalents of `h` ([`lattice::equivalents`]: readings that predict the same peaks)
+/// on the other side of the critical distance.
+fn other_side_equivalents(
+    h: &lattice::Hypothesis,
+    prior: &lattice::Prior,
+    optics: &Optics,
+) -> impl Iterator<Item = lattice::Hypothesis> {
     let fc = optics.cfa_frequency();
     let side = side_of(h, fc);
     lattice::equivalents(h, prior)
         .into_iter()
-        .filter(|e| side_of(e, fc) != side)
-        .min_by(|a, b| {
-            natural_excess(a, optics)
-                .total_cmp(&natural_excess(b, optics))
-                .then(a.polar_roll().abs().total_cmp(&b.polar_roll().abs()))
-        })
+        .filter(move |e| side_of(e, fc) != side)
 }
 
 /// Distance (mm) of reading `h` at the image centre: the smaller singular value of its
@@ -409,6 +414,7 @@ pub(crate) fn resolve_branch(
         report,
         colour,
         conclusive: decided_by.by_colour_phase(),
+        layout_tells_side,
         variants: hyp_of,
     })
 }
@@ -467,6 +473,9 @@ pub(crate) struct Branch {
     pub(crate) colour: ColourPhaseReport,
     /// Whether the colour phase decided (not a working-range assumption or the least roll).
     pub(crate) conclusive: bool,
+    /// Whether the layout's colour phase can tell the side at all ([`layout_tells_side`];
+    /// never on PenTile).
+    pub(crate) layout_tells_side: bool,
     /// Every candidate reading, in the order of `report.candidates`.
     pub(crate) variants: Vec<lattice::Hypothesis>,
 }
@@ -634,6 +643,7 @@ mod tests {
                 indicated_side: None,
             },
             conclusive: decided_by.by_colour_phase(),
+            layout_tells_side: true,
             variants: vec![hyp],
         }
     }

@@ -240,15 +240,16 @@ fn beyond_band_peak(
     cell: geometry::CfaLattice,
 ) -> (f64, f64) {
     let (mut best_p, mut best_f) = (0.0f64, 0.0);
-    let cols: Vec<f64> = (0..grid.nx)
-        .map(|i| spectrum::bin_frequency(i, grid.nx))
-        .collect();
-    for j in 0..grid.ny {
-        let ky = spectrum::bin_frequency(j, grid.ny);
-        if ky.abs() > 0.5 * fc * std::f64::consts::SQRT_2 + 1e-12 {
-            continue;
-        }
-        for (i, &kx) in cols.iter().enumerate() {
+    // Only bins within the cell's reach along each axis can be inside it.
+    let reach = cell.cell_axis_reach(fc) + 1e-12;
+    let within = |n: usize| {
+        (0..n)
+            .map(move |i| (i, spectrum::bin_frequency(i, n)))
+            .filter(move |(_, k)| k.abs() <= reach)
+    };
+    let cols: Vec<(usize, f64)> = within(grid.nx).collect();
+    for (j, ky) in within(grid.ny) {
+        for &(i, kx) in &cols {
             let f = kx.hypot(ky);
             if f <= band_ext || cell.nearest([kx, ky], fc) != [0.0, 0.0] {
                 continue;
@@ -302,6 +303,14 @@ mod tests {
             4.0
         );
         assert_eq!(beyond_band_peak(&g, 0.245, 0.5, CfaLattice::Square).0, 0.0);
+        // The diamond reaches f_c along both axes: (0.05, 0.40) and (0.40, 0.05) are inside it,
+        // past the square's diagonal reach of 0.354.
+        for (i, j) in [(5, 40), (40, 5)] {
+            let g = grid(&[(i, j, 6.0), (20, 10, 2.0)]);
+            let (p, f) = beyond_band_peak(&g, 0.245, 0.5, CfaLattice::Quincunx);
+            assert_eq!(p, 6.0, "({i}, {j})");
+            assert!((f - 0.05f64.hypot(0.40)).abs() < 1e-12, "{f}");
+        }
         // Nothing beyond the band.
         let g = grid(&[(20, 10, 2.0)]);
         assert_eq!(

@@ -202,8 +202,10 @@ pub enum EstimateError {
     /// The colour phase did not tell the side of the critical distance (a layout whose phase
     /// cannot, PenTile: B's moiré is R's turned by 180° on both sides; or an inconclusive
     /// phase, the near side assumed), and the readings of both sides fit: the full mode's
-    /// field within its gate, or the paper mode's POIs within theirs. The photo does not say
-    /// which side it is (a nearly fronto-parallel view has no perspective change to tell them).
+    /// field within its gate, or the paper mode's POIs within theirs, and, where the layout can
+    /// tell the side (stripes), neither fits by the rival margin (2×) better than the other. The
+    /// photo does not say which side it is (a nearly fronto-parallel view has no perspective
+    /// change to tell them).
     #[error(
         "the colour phase does not tell the side of the critical distance here, and the moiré fits both: near {near_mm:.1} mm ({near_rms_cyc_per_px:.1e} cycles/px RMS) and far {far_mm:.1} mm ({far_rms_cyc_per_px:.1e}), limit {limit_cyc_per_px:.1e}"
     )]

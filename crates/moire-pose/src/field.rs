@@ -388,7 +388,9 @@ pub(crate) fn fit_field(
         // Where only this photo's colour phase left the side open, a side whose fit is the
         // rival margin better than the other's decides it (the rival handicap has chosen it
         // already); where the layout never tells the side (PenTile) both fitting within the
-        // gate leaves it undecided.
+        // gate leaves it undecided. (On four S5 × C1 seeds the margin would have answered 6
+        // in-band photos right, 2.7–41× apart, and returned one beyond the band, roll 27°,
+        // 31° off in posture, whose near reading led by 2.2×.)
         let close = near_rms.max(far_rms) < options.full_rival_margin * near_rms.min(far_rms);
         if side_untold && near_rms <= gate && far_rms <= gate && (layout_untold || close) {
             return Err(EstimateError::SideUndecided {

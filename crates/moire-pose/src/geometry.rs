@@ -98,6 +98,16 @@ impl CfaLattice {
         }
     }
 
+    /// The largest |component| along either axis, cycles/px, of a frequency whose nearest
+    /// point of this lattice (lattice frequency `fc`) is the origin: the alias cell's reach
+    /// along the axes (the square's half side `fc/2`; the quincunx diamond's vertex at `fc`).
+    pub fn cell_axis_reach(self, fc: f64) -> f64 {
+        match self {
+            CfaLattice::Square => 0.5 * fc,
+            CfaLattice::Quincunx => fc,
+        }
+    }
+
     /// The point of this lattice (lattice frequency `fc`, cycles/px) nearest to `p`.
     pub fn nearest(self, p: [f64; 2], fc: f64) -> [f64; 2] {
         let (x, y) = (p[0] / fc, p[1] / fc);

@@ -149,7 +149,10 @@ pub struct EstimateOptions {
     /// little and are matched by chance).
     pub max_peaks: usize,
     /// Factor by which a rival reading's POI misfit must beat the chosen one's to replace it (so
-    /// that noise in the POI residuals does not overturn the colour phase or the branch rule).
+    /// that noise in the POI residuals does not overturn the colour phase or the branch rule);
+    /// in paper mode also the lead by which one side's POI fit decides a side the colour phase
+    /// left open (within it, both fitting within `max_residual_cyc_per_px` is
+    /// [`crate::EstimateError::SideUndecided`]).
     pub poi_rival_margin: f64,
     /// The POIs overrule the branch's reading only where it misfits them by more than this,
     /// cycles/px (true readings misfit by 1e-5–7e-4 on 46 photos of S1/S3 × C1–C4, tilt to 15°

@@ -332,6 +332,7 @@ pub(crate) fn choose_reading(
         report: mut branch,
         colour,
         conclusive,
+        layout_tells_side,
         variants,
     } = branch;
     let options = ctx.options;
@@ -349,15 +350,22 @@ pub(crate) fn choose_reading(
     let mut read: Vec<Option<Option<(lattice::Hypothesis, CentreReading)>>> =
         (0..variants.len()).map(|_| None).collect();
     // The paper mode's near side assumed (§9) where the colour phase was inconclusive: the
-    // other side's candidates the branch weighed are read as well, and one whose POIs fit
-    // within the gate leaves the side undecided (the full mode asks its field instead). On the
-    // S4 × C7 factor sweep two photos at 5234 mm (rolls 8° and 19°, nearly fronto-parallel)
-    // were returned 16–25 % short.
+    // other side's candidates the branch weighed are read as well (the full mode asks its
+    // field instead). On the S4 × C7 factor sweep two photos at 5234 mm (rolls 8° and 19°,
+    // nearly fronto-parallel) were returned 16–25 % short. Where the layout can tell the side
+    // (stripes), the side whose best POI fit leads the other's by `poi_rival_margin` is taken;
+    // where the other side fits within the gate and neither leads so, or on a layout that
+    // never tells the side (PenTile), the side is undecided. (On six 28-pair seeds the better
+    // fit was the true side on all 12 photos where it led by 2× or more, 6.4–100×. On S5 a far
+    // reading beyond the band, roll 24°, fitted the POIs 23× better than the near one and was
+    // 26° off in posture.)
     if options.mode == crate::Mode::Paper
         && branch.decided_by == crate::diagnostics::Decision::NearAssumed
         && !misfits
     {
         let side = branch.candidates[branch.chosen].side;
+        // The other side's best POI fit within the gate: (index, residual, distance in mm).
+        let mut other: Option<(usize, f64, f64)> = None;
         for (i, slot) in read.iter_mut().enumerate() {
             if branch.candidates[i].side == side || !options.branch.allows(&branch.candidates[i]) {
                 continue;
@@ -365,17 +373,43 @@ pub(crate) fn choose_reading(
             let Some((_, r)) = &*slot.get_or_insert_with(|| read_variant(i)) else {
                 continue;
             };
-            if r.poi_residual <= options.max_residual_cyc_per_px {
+            branch.candidates[i].poi_residual_cyc_per_px = r.poi_residual;
+            if r.poi_residual <= options.max_residual_cyc_per_px
+                && other.is_none_or(|(_, best, _)| r.poi_residual < best)
+            {
+                other = Some((i, r.poi_residual, r.centre_pose.distance_mm));
+            }
+        }
+        if let Some((i, other_residual, other_mm)) = other {
+            let margin = options.poi_rival_margin;
+            if layout_tells_side && other_residual * margin < reading.poi_residual {
+                if let Some(Some((alt, r))) = read[i].take() {
+                    branch.poi_override = Some(PoiOverride {
+                        chosen_residual_cyc_per_px: r.poi_residual,
+                        replaced_residual_cyc_per_px: reading.poi_residual,
+                    });
+                    branch.chosen = i;
+                    branch.side = branch.candidates[i].side;
+                    return Ok(Reading {
+                        hyp: alt,
+                        reading: r,
+                        report: branch,
+                        colour,
+                    });
+                }
+            } else if !layout_tells_side || reading.poi_residual * margin >= other_residual {
+                let this = (reading.centre_pose.distance_mm, reading.poi_residual);
+                let that = (other_mm, other_residual);
                 let (near, far) = if side == geometry::Side::Near {
-                    (&reading, r)
+                    (this, that)
                 } else {
-                    (r, &reading)
+                    (that, this)
                 };
                 return Err(EstimateError::SideUndecided {
-                    near_mm: near.centre_pose.distance_mm,
-                    near_rms_cyc_per_px: near.poi_residual,
-                    far_mm: far.centre_pose.distance_mm,
-                    far_rms_cyc_per_px: far.poi_residual,
+                    near_mm: near.0,
+                    near_rms_cyc_per_px: near.1,
+                    far_mm: far.0,
+                    far_rms_cyc_per_px: far.1,
                     limit_cyc_per_px: options.max_residual_cyc_per_px,
                 });
             }
