@@ -740,6 +740,74 @@ fn a_pentile_side_is_not_taken_from_a_poi_lead() {
     assert_both_modes_refuse(&j, "side_undecided");
 }
 
+/// Seed 2929's S4 × C6 photo at 5069 mm (roll 13.2°, tilt 0.8°, far side): the colour phase did
+/// not decide (the true far reading fitted it by 71°, another far one by 67°), the near side
+/// was assumed and the least roll among its readings taken, 2735 mm at roll −25°, which both
+/// modes returned (46 % short). That side is as assumed as `near_assumed`'s
+/// (`side_assumed`), and both sides fit the POIs: 2.1·10⁻⁶ (near) and 1.7·10⁻⁶ (a far
+/// reading at 6729 mm). The paper mode must refuse it as `side_undecided`. (The full mode
+/// still returns 2735 mm: it checks the other side only for `near_assumed`, docs/bench.md.)
+/// Seed 3131's S2 × C2 photo at 149.5 mm (roll 20.7°, tilt 0.8°, near
+/// side), read by the least roll as well: a far reading (262 mm, roll −32°) fits the POIs by
+/// 1.6·10⁻⁶, 6× better than the true near one (1.0·10⁻⁵), so a POI lead must not take the
+/// side where the least roll chose; the paper mode must refuse it (`side_undecided`) and the
+/// full mode answer it within 0.01 % and 0.05° (the field fits the near reading).
+#[test]
+fn a_side_taken_by_the_least_roll_is_checked_against_the_other() {
+    let far = Job {
+        index: 215,
+        sweep: Sweep::Range,
+        screen: "S4".into(),
+        camera: "C6".into(),
+        distance_mm: 5068.7634375,
+        yaw_deg: 0.24972131910192646,
+        pitch_deg: 0.7303922079420588,
+        roll_deg: 13.163164178565726,
+        content: "white".into(),
+        brightness: 1.0,
+        seed: 2929009002,
+        overrides: vec![],
+    };
+    let rows = mode_rows(&far);
+    let paper = rows
+        .iter()
+        .find(|r| r.estimator == "paper")
+        .expect("paper row");
+    let failure = paper.failure.as_deref().unwrap_or("answered");
+    assert!(failure.starts_with("side_undecided"), "paper: {failure}");
+    let near = Job {
+        index: 65,
+        sweep: Sweep::Range,
+        screen: "S2".into(),
+        camera: "C2".into(),
+        distance_mm: 149.45999999999998,
+        yaw_deg: 0.04891679833062593,
+        pitch_deg: 0.7507997193002272,
+        roll_deg: 20.661486044567418,
+        content: "white".into(),
+        brightness: 1.0,
+        seed: 3131009458,
+        overrides: vec![],
+    };
+    for r in &mode_rows(&near) {
+        let failure = r.failure.as_deref().unwrap_or("answered");
+        if r.estimator == "paper" {
+            assert!(failure.starts_with("side_undecided"), "paper: {failure}");
+            continue;
+        }
+        let e = r
+            .errors
+            .as_ref()
+            .unwrap_or_else(|| panic!("full refused: {failure}"));
+        assert!(
+            e.position_mm <= 1e-4 * near.distance_mm && e.mae_deg <= 0.05,
+            "full: {:.3} mm / {:.3}° off",
+            e.position_mm,
+            e.mae_deg
+        );
+    }
+}
+
 /// Seed 5151's S1 × C1 photo at 204.2 mm (white, roll 27.0°, fronto-parallel): the X and Y
 /// fundamentals' moiré lies at 0.261 cycles/px, beyond the band's 0.245 but inside the R
 /// channel's alias cell, and the band holds their second harmonics and cross terms. A raster

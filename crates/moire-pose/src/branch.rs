@@ -406,6 +406,7 @@ pub(crate) fn resolve_branch(
         side: c.side,
         decided_by,
         poi_override: None,
+        side_assumed: options.branch == BranchRule::ColourPhase && !decided_by.by_colour_phase(),
         candidates: cands,
         chosen,
     };
@@ -620,6 +621,7 @@ mod tests {
                 side: Side::Near,
                 decided_by,
                 poi_override: None,
+                side_assumed: !decided_by.by_colour_phase(),
                 candidates: vec![BranchCandidate {
                     k_x: [0.01, 0.0],
                     k_y: [0.0, -0.01],

@@ -156,6 +156,13 @@ pub struct BranchReport {
     pub decided_by: Decision,
     /// Set where the POI field check replaced the reading `decided_by` chose.
     pub poi_override: Option<PoiOverride>,
+    /// Whether the side was assumed: the colour-phase rule was in force but the colour phase
+    /// did not decide (`decided_by` is not [`Decision::by_colour_phase`]: the near side
+    /// assumed, then the least roll among its readings). The paper mode then checks the other
+    /// side's POIs ([`crate::EstimateError::SideUndecided`]), the full mode its field where the
+    /// near side had one reading ([`Decision::NearAssumed`]); a forced rule is the caller's
+    /// assumption.
+    pub side_assumed: bool,
     /// All hypotheses considered.
     pub candidates: Vec<BranchCandidate>,
     /// Index of the chosen one in `candidates`.

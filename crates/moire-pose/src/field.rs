@@ -129,8 +129,12 @@ pub(crate) fn fit_field(
     // Where the layout's colour phase cannot tell the side (PenTile), the branch only assumed
     // one: the other side's reading of the same peaks is a rival, and only the field's
     // perspective change can rule one side out.
-    // Where the colour phase could tell the side but did not here (inconclusive, the near side
-    // assumed), the other side's candidate it weighed is that rival.
+    // Where the colour phase could tell the side but did not here, and the near side's one
+    // reading was assumed (`NearAssumed`), the other side's candidate the branch weighed is
+    // that rival. Not where the least roll chose among the near side's readings
+    // (`side_assumed` alone): on a fresh seed that rival took S1 × C3 at 217 mm, whose true
+    // reading misfits the field near the colour Nyquist (3.5·10⁻³), to 548 mm (a far reading
+    // fitted on 9 features by 1.7·10⁻⁴); the colour checks had refused the photo before.
     let layout_untold = !branch::layout_tells_side(expected, options);
     let assumed = inputs.branch.decided_by == diagnostics::Decision::NearAssumed;
     let side_untold = layout_untold || assumed;

@@ -349,40 +349,61 @@ pub(crate) fn choose_reading(
     };
     let mut read: Vec<Option<Option<(lattice::Hypothesis, CentreReading)>>> =
         (0..variants.len()).map(|_| None).collect();
-    // The paper mode's near side assumed (§9) where the colour phase was inconclusive: the
-    // other side's candidates the branch weighed are read as well (the full mode asks its
-    // field instead). On the S4 × C7 factor sweep two photos at 5234 mm (rolls 8° and 19°,
-    // nearly fronto-parallel) were returned 16–25 % short. Where the layout can tell the side
-    // (stripes), the side whose best POI fit leads the other's by `poi_rival_margin` is taken;
-    // where the other side fits within the gate and neither leads so, or on a layout that
-    // never tells the side (PenTile), the side is undecided. (On six 28-pair seeds the better
-    // fit was the true side on all 12 photos where it led by 2× or more, 6.4–100×. On S5 a far
-    // reading beyond the band, roll 24°, fitted the POIs 23× better than the near one and was
-    // 26° off in posture.)
-    if options.mode == crate::Mode::Paper
-        && branch.decided_by == crate::diagnostics::Decision::NearAssumed
-        && !misfits
-    {
+    // Where the side was assumed (`side_assumed`: the colour phase did not decide, the near
+    // side taken (§9), then the least roll among its readings): the other side's candidates
+    // the branch weighed are read as well (the full mode asks its field instead). On the
+    // S4 × C7 factor sweep two photos at 5234 mm (rolls 8° and 19°, nearly fronto-parallel)
+    // were returned 16–25 % short; on a fresh seed an S4 × C6 photo at 5069 mm (the least
+    // roll among the near side's readings) 46 % short.
+    // - The assumed side's best POI fit is weighed against the other side's: where that side
+    //   leads by `poi_rival_margin` the reading stands (the POI rivals below may still take a
+    //   better one of its side); else, the other side fitting within the gate, the side is
+    //   undecided.
+    // - Where the assumed side had one reading (`NearAssumed`) and the layout can tell the
+    //   side (stripes), the other side leading by the margin takes it. (On six 28-pair seeds
+    //   the better fit was the true side on all 12 such photos where it led by 2× or more,
+    //   6.4–100×.) Not where the least roll chose among several readings: there exact aliases
+    //   on both sides fit the POIs to 10⁻⁶, and a far one (S2 × C2 at 149 mm, roll 21°:
+    //   262 mm at 1.6·10⁻⁶) was 35° off. Not on PenTile: beyond the band a far reading that
+    //   fitted 23× better than the near one was 26° off in posture (S5, roll 24°).
+    if options.mode == crate::Mode::Paper && branch.side_assumed && !misfits {
         let side = branch.candidates[branch.chosen].side;
-        // The other side's best POI fit within the gate: (index, residual, distance in mm).
+        let one_reading = branch.decided_by == crate::diagnostics::Decision::NearAssumed;
+        // Each side's best POI fit, `(index, residual, distance in mm)`: the assumed side's
+        // (the chosen reading's own where it was that side's one reading), and the other
+        // side's within the gate.
+        let mut same = (
+            branch.chosen,
+            reading.poi_residual,
+            reading.centre_pose.distance_mm,
+        );
         let mut other: Option<(usize, f64, f64)> = None;
         for (i, slot) in read.iter_mut().enumerate() {
-            if branch.candidates[i].side == side || !options.branch.allows(&branch.candidates[i]) {
+            let on_side = branch.candidates[i].side == side;
+            if i == branch.chosen
+                || (on_side && one_reading)
+                || !options.branch.allows(&branch.candidates[i])
+            {
                 continue;
             }
             let Some((_, r)) = &*slot.get_or_insert_with(|| read_variant(i)) else {
                 continue;
             };
             branch.candidates[i].poi_residual_cyc_per_px = r.poi_residual;
-            if r.poi_residual <= options.max_residual_cyc_per_px
+            let fit = (i, r.poi_residual, r.centre_pose.distance_mm);
+            if on_side {
+                if r.poi_residual < same.1 {
+                    same = fit;
+                }
+            } else if r.poi_residual <= options.max_residual_cyc_per_px
                 && other.is_none_or(|(_, best, _)| r.poi_residual < best)
             {
-                other = Some((i, r.poi_residual, r.centre_pose.distance_mm));
+                other = Some(fit);
             }
         }
         if let Some((i, other_residual, other_mm)) = other {
             let margin = options.poi_rival_margin;
-            if layout_tells_side && other_residual * margin < reading.poi_residual {
+            if one_reading && layout_tells_side && other_residual * margin < reading.poi_residual {
                 if let Some(Some((alt, r))) = read[i].take() {
                     branch.poi_override = Some(PoiOverride {
                         chosen_residual_cyc_per_px: r.poi_residual,
@@ -397,8 +418,8 @@ pub(crate) fn choose_reading(
                         colour,
                     });
                 }
-            } else if !layout_tells_side || reading.poi_residual * margin >= other_residual {
-                let this = (reading.centre_pose.distance_mm, reading.poi_residual);
+            } else if !layout_tells_side || same.1 * margin >= other_residual {
+                let this = (same.2, same.1);
                 let that = (other_mm, other_residual);
                 let (near, far) = if side == geometry::Side::Near {
                     (this, that)
