@@ -429,14 +429,21 @@ fn full_row(j: &Job) -> Row {
 /// Renders `j` (simd) and asserts that the full mode answers it within `frac` of the distance
 /// in position and `mae_deg` of posture.
 fn assert_full_answers_within(j: &Job, frac: f64, mae_deg: f64) {
-    let r = &full_row(j);
+    assert_answered_within(j, &full_row(j), frac, mae_deg);
+}
+
+/// Asserts that row `r` of job `j` is an answer within `frac` of the distance in position and
+/// `mae_deg` of posture.
+fn assert_answered_within(j: &Job, r: &Row, frac: f64, mae_deg: f64) {
     let e = r
         .errors
         .as_ref()
-        .unwrap_or_else(|| panic!("full refused: {:?}", r.failure));
+        .unwrap_or_else(|| panic!("{} refused: {:?}", r.estimator, r.failure));
     assert!(
         e.position_mm <= frac * j.distance_mm && e.mae_deg <= mae_deg,
-        "full: {:.3} mm / {:.3}° off",
+        "{} at {:.1} mm: {:.3} mm / {:.3}° off",
+        r.estimator,
+        j.distance_mm,
         e.position_mm,
         e.mae_deg
     );
@@ -646,11 +653,16 @@ fn the_search_keeps_one_seed_per_explanation() {
 
 /// A PenTile (S5 × C1) photo of seed 4545's plan: `distance_mm`, yaw, pitch, roll, scene seed.
 fn pentile_job(index: usize, pose: [f64; 4], seed: u64) -> Job {
+    range_job("S5", "C1", index, pose, seed)
+}
+
+/// A white range-sweep photo of `screen` × `camera`: `distance_mm`, yaw, pitch, roll, scene seed.
+fn range_job(screen: &str, camera: &str, index: usize, pose: [f64; 4], seed: u64) -> Job {
     Job {
         index,
         sweep: Sweep::Range,
-        screen: "S5".into(),
-        camera: "C1".into(),
+        screen: screen.into(),
+        camera: camera.into(),
         distance_mm: pose[0],
         yaw_deg: pose[1],
         pitch_deg: pose[2],
@@ -754,20 +766,18 @@ fn a_pentile_side_is_not_taken_from_a_poi_lead() {
 /// full mode answer it within 0.01 % and 0.05° (the field fits the near reading).
 #[test]
 fn a_side_taken_by_the_least_roll_is_checked_against_the_other() {
-    let far = Job {
-        index: 215,
-        sweep: Sweep::Range,
-        screen: "S4".into(),
-        camera: "C6".into(),
-        distance_mm: 5068.7634375,
-        yaw_deg: 0.24972131910192646,
-        pitch_deg: 0.7303922079420588,
-        roll_deg: 13.163164178565726,
-        content: "white".into(),
-        brightness: 1.0,
-        seed: 2929009002,
-        overrides: vec![],
-    };
+    let far = range_job(
+        "S4",
+        "C6",
+        215,
+        [
+            5068.7634375,
+            0.24972131910192646,
+            0.7303922079420588,
+            13.163164178565726,
+        ],
+        2929009002,
+    );
     let rows = mode_rows(&far);
     let paper = rows
         .iter()
@@ -775,36 +785,25 @@ fn a_side_taken_by_the_least_roll_is_checked_against_the_other() {
         .expect("paper row");
     let failure = paper.failure.as_deref().unwrap_or("answered");
     assert!(failure.starts_with("side_undecided"), "paper: {failure}");
-    let near = Job {
-        index: 65,
-        sweep: Sweep::Range,
-        screen: "S2".into(),
-        camera: "C2".into(),
-        distance_mm: 149.45999999999998,
-        yaw_deg: 0.04891679833062593,
-        pitch_deg: 0.7507997193002272,
-        roll_deg: 20.661486044567418,
-        content: "white".into(),
-        brightness: 1.0,
-        seed: 3131009458,
-        overrides: vec![],
-    };
+    let near = range_job(
+        "S2",
+        "C2",
+        65,
+        [
+            149.45999999999998,
+            0.04891679833062593,
+            0.7507997193002272,
+            20.661486044567418,
+        ],
+        3131009458,
+    );
     for r in &mode_rows(&near) {
-        let failure = r.failure.as_deref().unwrap_or("answered");
         if r.estimator == "paper" {
+            let failure = r.failure.as_deref().unwrap_or("answered");
             assert!(failure.starts_with("side_undecided"), "paper: {failure}");
-            continue;
+        } else {
+            assert_answered_within(&near, r, 1e-4, 0.05);
         }
-        let e = r
-            .errors
-            .as_ref()
-            .unwrap_or_else(|| panic!("full refused: {failure}"));
-        assert!(
-            e.position_mm <= 1e-4 * near.distance_mm && e.mae_deg <= 0.05,
-            "full: {:.3} mm / {:.3}° off",
-            e.position_mm,
-            e.mae_deg
-        );
     }
 }
 
@@ -862,43 +861,27 @@ fn an_assumed_side_is_checked_against_the_other() {
         seed: 2028006102,
         overrides: vec![],
     };
-    let near = Job {
-        index: 185,
-        sweep: Sweep::Range,
-        screen: "S4".into(),
-        camera: "C3".into(),
-        distance_mm: 3518.3442622950824,
-        yaw_deg: -0.07345175710195681,
-        pitch_deg: 0.04887338936135594,
-        roll_deg: -12.337076378911839,
-        content: "white".into(),
-        brightness: 1.0,
-        seed: 9494028667,
-        overrides: vec![],
-    };
-    for job in [&j, &near] {
+    let near = range_job(
+        "S4",
+        "C3",
+        185,
+        [
+            3518.3442622950824,
+            -0.07345175710195681,
+            0.04887338936135594,
+            -12.337076378911839,
+        ],
+        9494028667,
+    );
+    // (job, whether the full mode's accuracy is asserted)
+    for (job, full_asserted) in [(&j, true), (&near, false)] {
         for r in &mode_rows(job) {
             assert_not_wrong(job, r);
-            let (frac, mae_deg) = if r.estimator == "full" {
-                if job.index == near.index {
-                    continue;
-                }
-                (1e-4, 0.05)
-            } else {
-                (1e-2, 1.0)
-            };
-            let e = r
-                .errors
-                .as_ref()
-                .unwrap_or_else(|| panic!("{} refused: {:?}", r.estimator, r.failure));
-            assert!(
-                e.position_mm <= frac * job.distance_mm && e.mae_deg <= mae_deg,
-                "{} at {:.0} mm: {:.3} mm / {:.3}° off",
-                r.estimator,
-                job.distance_mm,
-                e.position_mm,
-                e.mae_deg
-            );
+            match r.estimator.as_str() {
+                "full" if full_asserted => assert_answered_within(job, r, 1e-4, 0.05),
+                "full" => {}
+                _ => assert_answered_within(job, r, 1e-2, 1.0),
+            }
         }
     }
 }
