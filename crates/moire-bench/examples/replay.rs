@@ -84,6 +84,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             opt.max_poi_posture_deg = 180.0;
             opt.full_max_sigma_frac = f64::INFINITY;
         }
+        // REPLAY_BRANCH=near|far: that side forced (to see a reading the side checks refuse).
+        match std::env::var("REPLAY_BRANCH").as_deref() {
+            Ok("near") => opt.branch = moire_pose::BranchRule::Near,
+            Ok("far") => opt.branch = moire_pose::BranchRule::Far,
+            _ => {}
+        }
         let t = std::time::Instant::now();
         let res = moire_pose::estimate(&photo.image, &sc.camera, &sc.screen, &opt);
         println!("{}: {:.0} ms", e.name, t.elapsed().as_secs_f64() * 1e3);

@@ -757,8 +757,9 @@ fn a_pentile_side_is_not_taken_from_a_poi_lead() {
 /// was assumed and the least roll among its readings taken, 2735 mm at roll −25°, which both
 /// modes returned (46 % short). That side is as assumed as `near_assumed`'s
 /// (`side_assumed`), and both sides fit the POIs: 2.1·10⁻⁶ (near) and 1.7·10⁻⁶ (a far
-/// reading at 6729 mm). The paper mode must refuse it as `side_undecided`. (The full mode
-/// still returns 2735 mm: it checks the other side only for `near_assumed`, docs/bench.md.)
+/// reading at 6729 mm); the field fits the near reading by 4.1·10⁻⁴ and the far rival the
+/// branch weighed (the truth) by 2.7·10⁻⁴, neither leading by 2×. Both modes must refuse it
+/// as `side_undecided`.
 /// Seed 3131's S2 × C2 photo at 149.5 mm (roll 20.7°, tilt 0.8°, near
 /// side), read by the least roll as well: a far reading (262 mm, roll −32°) fits the POIs by
 /// 1.6·10⁻⁶, 6× better than the true near one (1.0·10⁻⁵), so a POI lead must not take the
@@ -778,13 +779,7 @@ fn a_side_taken_by_the_least_roll_is_checked_against_the_other() {
         ],
         2929009002,
     );
-    let rows = mode_rows(&far);
-    let paper = rows
-        .iter()
-        .find(|r| r.estimator == "paper")
-        .expect("paper row");
-    let failure = paper.failure.as_deref().unwrap_or("answered");
-    assert!(failure.starts_with("side_undecided"), "paper: {failure}");
+    assert_both_modes_refuse(&far, "side_undecided");
     let near = range_job(
         "S2",
         "C2",
@@ -803,6 +798,39 @@ fn a_side_taken_by_the_least_roll_is_checked_against_the_other() {
             assert!(failure.starts_with("side_undecided"), "paper: {failure}");
         } else {
             assert_answered_within(&near, r, 1e-4, 0.05);
+        }
+    }
+}
+
+/// Seed 7070's S1 × C1 photo at 204.2 mm (white, roll 18.4°, tilt 2.7°): the moiré of the X
+/// fundamental lies at (0.200, −0.100) cycles/px, `|k| = f_c/√5` (0.91 of the band's edge),
+/// where the strong X raster's second harmonic aliases onto the weak Y fundamental (1/70 of
+/// its power), 1.5 bins apart in the centre part and half a bin in the ROIs. Read as one peak,
+/// the Y fundamental's CFA-only phase was 145° off (both modes refused it as
+/// `colour_identity`) and the true pose misfitted the field by 3.0·10⁻³ cycles/px. Left out
+/// where blended, the X raster alone carries the fit: full mode must answer within 0.01 % and
+/// 0.1° (0.015 mm, 0.03°). The paper mode's distance and tilt are the centre raster's, which
+/// the blended peak sets off: it must refuse the photo as `blended`.
+#[test]
+fn a_fundamental_blended_with_the_other_rasters_harmonic_is_left_out() {
+    let j = range_job(
+        "S1",
+        "C1",
+        3,
+        [
+            204.20162500000004,
+            1.329361577200861,
+            2.343045493733328,
+            18.35464724272081,
+        ],
+        7070021213,
+    );
+    for r in &mode_rows(&j) {
+        if r.estimator == "full" {
+            assert_answered_within(&j, r, 1e-4, 0.1);
+        } else {
+            let failure = r.failure.as_deref().unwrap_or("answered");
+            assert!(failure.starts_with("blended"), "paper: {failure}");
         }
     }
 }

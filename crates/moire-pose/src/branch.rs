@@ -17,12 +17,15 @@ const CHANCE_PHASE_ERROR_DEG: f64 = 90.0;
 /// phases and against the mirror side's (the negated ones); and over the features whose
 /// expected phase is the CFA term alone ([`colour_phase::cfa_only_phase`]) or that term turned
 /// by half a turn ([`colour_phase::antiphase`], PenTile's diagonals), which tell which peak is
-/// which raster. `NaN` where no feature of that kind exists.
+/// which raster. A feature blended with a stronger raster's harmonic in the centre part
+/// ([`lattice::blended`]) carries a mixture of phases and is left out. `NaN` where no feature of
+/// that kind exists.
 pub(crate) fn phase_error(
     h: &lattice::Hypothesis,
     phases: &spectrum::Memo<'_>,
     layout: &colour_phase::PhaseLayout,
-    side_min_sin: f64,
+    optics: &Optics,
+    options: &EstimateOptions,
 ) -> PhaseErrors {
     let (mut se, mut me, mut sw, mut ie, mut iw) = (0.0, 0.0, 0.0, 0.0, 0.0);
     let err = |meas: f64, exp: f64| {
@@ -30,7 +33,22 @@ pub(crate) fn phase_error(
             .to_degrees()
             .abs()
     };
-    for f in &h.features {
+    let side_px = phases.prep.width.min(phases.prep.height) as f64;
+    let strengths = [true, false].map(|x| h.best_pure(x).map_or(0.0, |f| f.snr));
+    let blended = |f: &lattice::Feature| {
+        lattice::blended(
+            f,
+            h.fpx,
+            h.fpy,
+            optics.cfa_frequency(),
+            optics.lattice,
+            side_px,
+            strengths,
+            options.blend_bins,
+            options.blend_source_ratio,
+        )
+    };
+    for f in h.features.iter().filter(|f| !blended(f)) {
         let exp = colour_phase::expected_phase_deg(layout, f.n, f.m, f.g);
         let (meas, _) = phases.relative_phase_deg(f.k);
         let w = f.snr.max(1.0).ln();
@@ -40,7 +58,7 @@ pub(crate) fn phase_error(
             ie += w * err(meas, exp);
             iw += w;
         }
-        if exp.to_radians().sin().abs() > side_min_sin {
+        if exp.to_radians().sin().abs() > options.side_phase_min_sin {
             se += w * err(meas, exp);
             me += w * err(meas, -exp);
             sw += w;
@@ -178,7 +196,7 @@ pub(crate) fn candidate(
     options: &EstimateOptions,
 ) -> BranchCandidate {
     let fc = optics.cfa_frequency();
-    let errs = phase_error(h, phases, layout, options.side_phase_min_sin);
+    let errs = phase_error(h, phases, layout, optics, options);
     let fx = h.best_pure(true).or_else(|| h.features.first().copied());
     let fy = h.best_pure(false);
     let (n, m) = prior.harmonics.fundamentals()[1];

@@ -222,6 +222,22 @@ pub enum EstimateError {
         /// `max_residual_cyc_per_px` (paper).
         limit_cyc_per_px: f64,
     },
+    /// The raster peak a region's measurement needs shares the window's main lobe with a
+    /// stronger raster's harmonic ([`crate::lattice::blended`]): the peak found there is a
+    /// mixture, and its frequency measures neither raster.
+    #[error(
+        "in {region} the ({n}, {m}) raster peak is blended with a stronger raster's harmonic (within {bins:.1} bins): its frequency measures neither"
+    )]
+    Blended {
+        /// Which region was analysed (`ROI I_L`, …).
+        region: String,
+        /// The peak's harmonic along the lattice cell's X frequency.
+        n: i32,
+        /// The peak's harmonic along the lattice cell's Y frequency.
+        m: i32,
+        /// The least separation accepted, in bins of the region (`blend_bins`).
+        bins: f64,
+    },
     /// A computation produced NaN or infinity (degenerate input or geometry).
     #[error("non-finite value in {0}")]
     NonFinite(&'static str),
@@ -282,6 +298,8 @@ pub enum Check {
     RivalReadings,
     /// [`EstimateError::SideUndecided`].
     SideUndecided,
+    /// [`EstimateError::Blended`].
+    Blended,
     /// [`EstimateError::NonFinite`].
     NonFinite,
     /// [`EstimateError::Solver`].
@@ -311,6 +329,7 @@ impl Check {
             Check::PoiPosture => "poi_posture",
             Check::RivalReadings => "rival_readings",
             Check::SideUndecided => "side_undecided",
+            Check::Blended => "blended",
             Check::NonFinite => "non_finite",
             Check::Solver => "solver",
             Check::InvalidOption => "invalid_option",
@@ -345,6 +364,7 @@ impl EstimateError {
             EstimateError::PoiPosture { .. } => Check::PoiPosture,
             EstimateError::RivalReadings { .. } => Check::RivalReadings,
             EstimateError::SideUndecided { .. } => Check::SideUndecided,
+            EstimateError::Blended { .. } => Check::Blended,
             EstimateError::NonFinite(_) => Check::NonFinite,
             EstimateError::Solver { .. } => Check::Solver,
             EstimateError::InvalidOption { .. } => Check::InvalidOption,

@@ -131,17 +131,23 @@ pub(crate) fn fit_field(
     // perspective change can rule one side out.
     // Where the colour phase could tell the side but did not here, and the near side's one
     // reading was assumed (`NearAssumed`), the other side's candidate the branch weighed is
-    // that rival. Not where the least roll chose among the near side's readings
-    // (`side_assumed` alone): on a fresh seed that rival took S1 × C3 at 217 mm, whose true
-    // reading misfits the field near the colour Nyquist (3.5·10⁻³), to 548 mm (a far reading
-    // fitted on 9 features by 1.7·10⁻⁴); the colour checks had refused the photo before.
+    // that rival.
+    // Where the least roll chose among the near side's readings (`side_assumed` alone), that
+    // rival only checks the side: the chosen pose's side must lead it by the rival margin, and
+    // the rival is never taken. Taking it there turned S1 × C3 at 217 mm (whose true reading
+    // misfitted the field near the colour Nyquist by 3.5·10⁻³) into 548 mm, a far reading
+    // fitted on 9 features by 1.7·10⁻⁴. Refusing catches S4 × C6 at 5069 mm, returned 46 %
+    // short before: its far rival (the truth) fitted by 2.7·10⁻⁴, the near reading by 4.1·10⁻⁴.
+    // Without a rival nothing more is fitted: extra finalists only add chances for a wrong
+    // reading to fit (S2 × C1 at 113 mm, both candidates far: one fitted within the gate).
     let layout_untold = !branch::layout_tells_side(expected, options);
     let assumed = inputs.branch.decided_by == diagnostics::Decision::NearAssumed;
     let side_untold = layout_untold || assumed;
+    let least_roll = !side_untold && inputs.branch.side_assumed;
     let fc = optics.cfa_frequency();
     let rival = if layout_untold {
         branch::other_side(hyp, prior, &optics)
-    } else if assumed {
+    } else if assumed || least_roll {
         branch::assumed_side_rival(hyp, prior, &optics, options, inputs.branch)
     } else {
         None
@@ -340,7 +346,7 @@ pub(crate) fn fit_field(
         // is the other side's rival's best start: on a coarse grid another explanation of
         // that side can lead it on a few features (S4 × C7 at 5234 mm: 3.9·10⁻⁴ on 3 features
         // against the true rival's 1.5·10⁻³ on 12, which fitted the full grid by 1.1·10⁻⁵).
-        if side_untold {
+        if side_untold || (least_roll && rival_index.is_some()) {
             let best_of = |keep: &dyn Fn(usize) -> bool| {
                 coarse_fits
                     .iter()
@@ -377,7 +383,8 @@ pub(crate) fn fit_field(
                     if f.1.residual_rms_cyc_per_px < s.0 {
                         *s = (f.1.residual_rms_cyc_per_px, f.0.distance_mm);
                     }
-                    if chosen.as_ref().is_none_or(|c| beats(j, &f, c)) {
+                    let checks_only = least_roll && rival_index == Some(j);
+                    if !checks_only && chosen.as_ref().is_none_or(|c| beats(j, &f, c)) {
                         chosen = Some((j, f));
                     }
                 }
@@ -397,6 +404,29 @@ pub(crate) fn fit_field(
         // 31° off in posture, whose near reading led by 2.2×.)
         let close = near_rms.max(far_rms) < options.full_rival_margin * near_rms.min(far_rms);
         if side_untold && near_rms <= gate && far_rms <= gate && (layout_untold || close) {
+            return Err(EstimateError::SideUndecided {
+                near_mm,
+                near_rms_cyc_per_px: near_rms,
+                far_mm,
+                far_rms_cyc_per_px: far_rms,
+                limit_cyc_per_px: gate,
+            });
+        }
+        // The chosen pose's side must lead the other by the rival margin where the least roll
+        // assumed the side (the chosen may be another explanation of the centre's peaks, of
+        // either side: beyond the band, S3 × C1 at 343 mm, the true far one fitted by
+        // 5.3·10⁻⁵ against the assumed near side's 1.8·10⁻²).
+        let chosen_far = side_of_expl[i] == geometry::Side::Far;
+        let (own_rms, other_rms) = if chosen_far {
+            (far_rms, near_rms)
+        } else {
+            (near_rms, far_rms)
+        };
+        if least_roll
+            && rival_index.is_some()
+            && other_rms <= gate
+            && own_rms * options.full_rival_margin > other_rms
+        {
             return Err(EstimateError::SideUndecided {
                 near_mm,
                 near_rms_cyc_per_px: near_rms,

@@ -336,12 +336,48 @@ fn roi_meas(
     })
 }
 
-/// The centre part's own (refined) features: the best-measured point of all.
-fn centre_meas(principal_px: [f64; 2], track: &[Feature]) -> RoiMeas {
+/// The centre part's own (refined) features: the best-measured point of all, less those
+/// blended there with a stronger raster's harmonic ([`crate::lattice::blended`]; the centre
+/// part of a `size` photo is the region they were measured on).
+fn centre_meas(
+    principal_px: [f64; 2],
+    track: &[Feature],
+    optics: &Optics,
+    options: &EstimateOptions,
+    size: (u32, u32),
+) -> RoiMeas {
+    let side_px = crate::centre_part(size.0, size.1).width as f64;
+    let strength = |x: bool| {
+        track
+            .iter()
+            .filter(|f| f.pure(x) && f.order() == 1)
+            .map(|f| f.snr)
+            .fold(0.0, f64::max)
+    };
+    let features = match crate::lattice::solve_features(track, 1e-3) {
+        Some((fpx, fpy)) => track
+            .iter()
+            .filter(|f| {
+                !crate::lattice::blended(
+                    f,
+                    fpx,
+                    fpy,
+                    optics.cfa_frequency(),
+                    optics.lattice,
+                    side_px,
+                    [strength(true), strength(false)],
+                    options.blend_bins,
+                    options.blend_source_ratio,
+                )
+            })
+            .copied()
+            .collect(),
+        None => track.to_vec(),
+    };
     RoiMeas {
         pixel: principal_px,
-        features: track.to_vec(),
-        snr: track.iter().map(|f| f.snr).fold(0.0, f64::max),
+        snr: features.iter().map(|f| f.snr).fold(0.0, f64::max),
+        features,
         weight: 1.0,
     }
 }
@@ -416,7 +452,13 @@ pub fn screen(
                 .iter()
                 .filter_map(|(rect, sp)| roi_meas(sp, *rect, &model, track, optics, options))
                 .collect();
-            rois.push(centre_meas(problem0.principal_px, track));
+            rois.push(centre_meas(
+                problem0.principal_px,
+                track,
+                optics,
+                options,
+                (w, h),
+            ));
             fit_measured(rois, problem0, *init, options, options.full_outlier_passes)
         })
         .collect()
@@ -600,7 +642,13 @@ pub fn refit(
             weight: 1.0,
         })
         .collect();
-    rois.push(centre_meas(problem0.principal_px, track));
+    rois.push(centre_meas(
+        problem0.principal_px,
+        track,
+        optics,
+        options,
+        size,
+    ));
     // One pass: with a handful of POIs a wrong reading could shed the points that misfit it
     // over repeated passes (more passes here are not measured).
     fit_measured(rois, problem0, init, options, 1)

@@ -370,6 +370,66 @@ pub fn alias(
     (g, [g[0] - p[0], g[1] - p[1]])
 }
 
+/// Whether feature `f`'s peak, in a Hann-windowed region of `side_px`, is blended with another
+/// raster harmonic's: the alias (either sign, modulo the lattice) of a carried harmonic of
+/// order ≤ 2 under `(fpx, fpy)` lies within `blend_bins` bins of `f`'s own alias, and that
+/// harmonic's raster is at least `source_ratio` times stronger than `f` (`snr_x`, `snr_y`: the
+/// region's X and Y fundamentals, 0 where not measured; a cross term counts as its weaker
+/// raster). Two peaks that close share the window's main lobe (half-width 2 bins), so the
+/// measured frequency and colour phase are a mixture. On RGB stripes at `|k| = f_c/√5` (0.913
+/// of the band edge), rolled so that `2·f_pX − f_pY` is a lattice point, the strong X raster's
+/// second harmonic lands on the weak Y fundamental (S1 × C1 at 204 mm, roll 18°: 1.5 bins
+/// apart in the centre part, its CFA-only phase 145° off).
+// The region, the rasters, the lattice and the two strengths are each an independent input.
+#[allow(clippy::too_many_arguments)]
+pub fn blended(
+    f: &Feature,
+    fpx: [f64; 2],
+    fpy: [f64; 2],
+    fc: f64,
+    lattice: CfaLattice,
+    side_px: f64,
+    [snr_x, snr_y]: [f64; 2],
+    blend_bins: f64,
+    source_ratio: f64,
+) -> bool {
+    let (_, k) = alias(fpx, fpy, f.n, f.m, fc, lattice);
+    let radius = blend_bins / side_px.max(1.0);
+    let h = f.harmonics;
+    for p in -2..=2i32 {
+        for q in -2..=2i32 {
+            let own = (p == f.n && q == f.m) || (p == -f.n && q == -f.m);
+            if (p == 0 && q == 0) || own || !h.carries(p, q) || h.order(p, q) > 2 {
+                continue;
+            }
+            let (a, b) = h.in_fundamentals(p, q);
+            let source = match (a != 0, b != 0) {
+                (true, true) => snr_x.min(snr_y),
+                (true, false) => snr_x,
+                _ => snr_y,
+            };
+            // A NaN strength never blends.
+            let need = source_ratio * f.snr;
+            if source.is_nan() || need.is_nan() || source < need {
+                continue;
+            }
+            // Harmonic (p, q) peaks at ±(G − r) for every lattice point G, r its raster.
+            let r = [
+                p as f64 * fpx[0] + q as f64 * fpy[0],
+                p as f64 * fpx[1] + q as f64 * fpy[1],
+            ];
+            for s in [1.0, -1.0] {
+                let d = [k[0] + s * r[0], k[1] + s * r[1]];
+                let g = lattice.nearest(d, fc);
+                if (d[0] - g[0]).hypot(d[1] - g[1]) < radius {
+                    return true;
+                }
+            }
+        }
+    }
+    false
+}
+
 /// One label's prediction: `(n, m, order, lattice point, signed alias)`.
 type Prediction = (i32, i32, i32, [f64; 2], [f64; 2]);
 
@@ -873,6 +933,55 @@ mod tests {
     fn fronto(fp: f64, roll_deg: f64) -> ([f64; 2], [f64; 2]) {
         let (s, c) = roll_deg.to_radians().sin_cos();
         ([fp * c, fp * s], [fp * s, -fp * c])
+    }
+
+    /// RGB stripes at roll atan(1/3), |f_p| = √0.1 cycles/px: `2·f_pX − f_pY` is a lattice point,
+    /// so the X raster's second harmonic aliases exactly onto the Y fundamental's moiré
+    /// (`|k| = f_c/√5`). The weak Y fundamental is blended there, the X one (whose only
+    /// contaminant is the weak raster's harmonic) is not, nor are rasters of equal strength;
+    /// 1° of roll away the two peaks are more than two bins of a 1000 px region apart.
+    #[test]
+    fn a_strong_rasters_second_harmonic_blends_the_weak_fundamental() {
+        let roll = (1.0f64 / 3.0).atan().to_degrees();
+        let feature = |fpx, fpy, n, m, snr| {
+            let (g, k) = alias(fpx, fpy, n, m, 0.5, CfaLattice::Square);
+            Feature {
+                n,
+                m,
+                harmonics: Harmonics::All,
+                g,
+                k,
+                snr,
+            }
+        };
+        let is_blended = |fpx, fpy, f: &Feature, strengths| {
+            blended(
+                f,
+                fpx,
+                fpy,
+                0.5,
+                CfaLattice::Square,
+                1000.0,
+                strengths,
+                2.0,
+                10.0,
+            )
+        };
+        let (fpx, fpy) = fronto(0.1f64.sqrt(), roll);
+        let (x, y) = (feature(fpx, fpy, 1, 0, 5e7), feature(fpx, fpy, 0, 1, 7e5));
+        assert!((y.k[0].hypot(y.k[1]) - 0.5 / 5f64.sqrt()).abs() < 1e-12);
+        assert!(is_blended(fpx, fpy, &y, [5e7, 7e5]));
+        assert!(!is_blended(fpx, fpy, &x, [5e7, 7e5]));
+        let y_equal = Feature { snr: 5e7, ..y };
+        assert!(!is_blended(fpx, fpy, &y_equal, [5e7, 5e7]));
+        let (fpx, fpy) = fronto(0.1f64.sqrt(), roll + 1.0);
+        let y = feature(fpx, fpy, 0, 1, 7e5);
+        let (_, k2) = alias(fpx, fpy, 2, 0, 0.5, CfaLattice::Square);
+        let apart = (y.k[0] + k2[0])
+            .hypot(y.k[1] + k2[1])
+            .min((y.k[0] - k2[0]).hypot(y.k[1] - k2[1]));
+        assert!(apart > 2.0 / 1000.0, "{apart}");
+        assert!(!is_blended(fpx, fpy, &y, [5e7, 7e5]));
     }
 
     #[test]

@@ -501,8 +501,8 @@ fn colour_phase_planes(prep_rgb: &mut spectrum::Prepared, pool: &pool::Pool) -> 
 /// ([`perspective_sigma_mm`]).
 ///
 /// # Errors
-/// [`EstimateError::FieldMisfit`] when the POI residual exceeds the option's limit or there is
-/// none.
+/// [`EstimateError::Blended`] when a POI's raster peak was blended; [`EstimateError::FieldMisfit`]
+/// when the POI residual exceeds the option's limit or there is none.
 fn paper_pose(
     reading: &CentreReading,
     optics: &Optics,
@@ -512,6 +512,9 @@ fn paper_pose(
     // No POI fit (too few POIs measured, or the fit failed) leaves the reading unchecked: a
     // refusal, as the full mode's NaN residual is (S4 × C5 at 7.2 m, truth moiré 0.285 beyond
     // the band: a reading 43 % off passed with none).
+    if let Some(e) = &reading.blended {
+        return Err(e.clone());
+    }
     if reading.poi_residual.is_nan() || reading.poi_residual > options.max_residual_cyc_per_px {
         return Err(EstimateError::FieldMisfit {
             region: "centre and POIs",

@@ -88,6 +88,16 @@ pub struct EstimateOptions {
     pub roi_cycles: f64,
     /// Smallest ROI side, px (clamped to the centre part's side).
     pub roi_min_side_px: u32,
+    /// Least separation, in bins of the analysed region, between a feature's alias and a
+    /// stronger raster's harmonic for the feature to be measured there
+    /// ([`crate::lattice::blended`]): 2, the Hann window's main-lobe half-width.
+    pub blend_bins: f64,
+    /// How much stronger (power) a raster must be than a feature for its harmonics to blend
+    /// the feature's peak ([`crate::lattice::blended`]): 10. The second harmonic of a raster
+    /// carries a few per cent of its fundamental's power (RGB stripes: a weak Y fundamental at
+    /// 1/70 of the X one was read 145° off in colour phase under it), so rasters of comparable
+    /// strength keep both fundamentals.
+    pub blend_source_ratio: f64,
     /// Fewest moiré cycles across the centre part (sets the band's low edge).
     pub min_cycles: f64,
     /// Upper band edge for direct measurement, fraction of `f_c` (paper: 0.15 cycles/px for
@@ -324,6 +334,8 @@ impl Default for EstimateOptions {
             min_snr: 40.0,
             roi_cycles: 16.0,
             roi_min_side_px: 128,
+            blend_bins: 2.0,
+            blend_source_ratio: 10.0,
             min_cycles: 6.0,
             max_direct_frac: 0.3,
             max_thumbnail_frac: 0.49,
@@ -434,6 +446,12 @@ impl EstimateOptions {
         }
         if !(self.roi_cycles.is_finite() && self.roi_cycles >= 2.0) {
             return bad("roi_cycles", "must be ≥ 2");
+        }
+        if !(self.blend_bins.is_finite() && self.blend_bins >= 0.0) {
+            return bad("blend_bins", "must be a finite number of bins ≥ 0");
+        }
+        if !(self.blend_source_ratio.is_finite() && self.blend_source_ratio > 0.0) {
+            return bad("blend_source_ratio", "must be a finite ratio > 0");
         }
         if !(self.min_cycles.is_finite() && self.min_cycles >= 1.0) {
             return bad("min_cycles", "must be ≥ 1");

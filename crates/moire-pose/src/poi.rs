@@ -78,6 +78,11 @@ pub(crate) struct CentreReading {
     pub(crate) poi_posture_deg: f64,
     pub(crate) roll_eq12: Option<f64>,
     pub(crate) notes: Vec<String>,
+    /// A fundamental of the centre part's reading blended there with the other raster's
+    /// harmonic ([`EstimateError::Blended`]): the centre's raster, hence the paper mode's
+    /// distance and tilt, is off by the mixture. (A POI's blended peak is left out of the POI
+    /// fit, [`crate::roi::RoiSpectrum::features`]; the paper mode answers from the centre.)
+    pub(crate) blended: Option<EstimateError>,
 }
 
 /// Runs [`CentreReading`]'s steps for `hyp`.
@@ -159,6 +164,29 @@ pub(crate) fn read_centre(
     let has_y = hyp.features.iter().any(|f| f.m != 0);
     let mut pois = Vec::new();
     let mut poi_features = Vec::new();
+    // A fundamental blended in the centre part itself sets the centre's raster, hence its
+    // distance and tilt, off by the mixture (S1 × C6 at 198 mm, tilt 7.4°: the tilt read 11.2°).
+    let side_px = prep.width.min(prep.height) as f64;
+    let strengths = [snr_x, fy.map_or(0.0, |f| f.snr)];
+    let blended = [Some(fx), fy].into_iter().flatten().find_map(|f| {
+        lattice::blended(
+            &f,
+            fpx,
+            fpy,
+            fc,
+            optics.lattice,
+            side_px,
+            strengths,
+            options.blend_bins,
+            options.blend_source_ratio,
+        )
+        .then(|| EstimateError::Blended {
+            region: "centre part".into(),
+            n: f.n,
+            m: f.m,
+            bins: options.blend_bins,
+        })
+    });
     let mut screen_pts = Vec::new();
     let mut dists = Vec::new();
     for (name, px, horizontal) in pois_px {
@@ -295,6 +323,7 @@ pub(crate) fn read_centre(
         poi_posture_deg,
         roll_eq12,
         notes,
+        blended,
     })
 }
 

@@ -26,7 +26,7 @@ pub fn roi_side_px(k: [f64; 2], options: &EstimateOptions, centre_side_px: u32) 
 pub(crate) struct LocalFeatures {
     /// Measured features (label, lattice point and signed `k`), those above the SNR floor.
     pub features: Vec<lattice::Feature>,
-    /// Reports in the order measured, `None` where too weak.
+    /// Reports in the order measured, `None` where too weak or blended.
     pub reports: Vec<Option<PeakReport>>,
 }
 
@@ -230,6 +230,43 @@ impl RoiSpectrum {
                 min_snr: options.min_snr,
             });
         }
+        // A peak blended with a stronger raster's harmonic measures neither.
+        let fundamental_snr = |i: usize| {
+            out.features
+                .iter()
+                .filter(|f| {
+                    let (n, m) = f.harmonics.fundamentals()[i];
+                    (f.n, f.m) == (n, m) || (f.n, f.m) == (-n, -m)
+                })
+                .map(|f| f.snr)
+                .fold(0.0, f64::max)
+        };
+        let strengths = [fundamental_snr(0), fundamental_snr(1)];
+        let mut kept = out.features.iter();
+        let mut features = Vec::with_capacity(out.features.len());
+        for r in &mut out.reports {
+            if r.is_none() {
+                continue;
+            }
+            let Some(f) = kept.next() else { break };
+            let blended = lattice::blended(
+                f,
+                fpx,
+                fpy,
+                fc,
+                lattice,
+                nmin,
+                strengths,
+                options.blend_bins,
+                options.blend_source_ratio,
+            );
+            if blended {
+                *r = None;
+            } else {
+                features.push(*f);
+            }
+        }
+        out.features = features;
         Ok(out)
     }
 }
