@@ -757,8 +757,8 @@ fn a_pentile_side_is_not_taken_from_a_poi_lead() {
 /// was assumed and the least roll among its readings taken, 2735 mm at roll −25°, which both
 /// modes returned (46 % short). That side is as assumed as `near_assumed`'s
 /// (`side_assumed`), and both sides fit the POIs: 2.1·10⁻⁶ (near) and 1.7·10⁻⁶ (a far
-/// reading at 6729 mm); the field fits the near reading by 4.1·10⁻⁴ and the far rival the
-/// branch weighed (the truth) by 2.7·10⁻⁴, neither leading by 2×. Both modes must refuse it
+/// reading at 6729 mm); the field fits the near reading by 4.1·10⁻⁴ and a far one (6290 mm)
+/// by 2.7·10⁻⁴, neither leading by 2×. Both modes must refuse it
 /// as `side_undecided`.
 /// Seed 3131's S2 × C2 photo at 149.5 mm (roll 20.7°, tilt 0.8°, near
 /// side), read by the least roll as well: a far reading (262 mm, roll −32°) fits the POIs by

@@ -137,7 +137,7 @@ pub(crate) fn fit_field(
     // the rival is never taken. Taking it there turned S1 × C3 at 217 mm (whose true reading
     // misfitted the field near the colour Nyquist by 3.5·10⁻³) into 548 mm, a far reading
     // fitted on 9 features by 1.7·10⁻⁴. Refusing catches S4 × C6 at 5069 mm, returned 46 %
-    // short before: its far rival (the truth) fitted by 2.7·10⁻⁴, the near reading by 4.1·10⁻⁴.
+    // short before: a far reading (6290 mm) fitted by 2.7·10⁻⁴, the near one by 4.1·10⁻⁴.
     // Without a rival nothing more is fitted: extra finalists only add chances for a wrong
     // reading to fit (S2 × C1 at 113 mm, both candidates far: one fitted within the gate).
     let layout_untold = !branch::layout_tells_side(expected, options);
