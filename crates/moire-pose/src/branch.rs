@@ -18,7 +18,7 @@ const CHANCE_PHASE_ERROR_DEG: f64 = 90.0;
 /// expected phase is the CFA term alone ([`colour_phase::cfa_only_phase`]) or that term turned
 /// by half a turn ([`colour_phase::antiphase`], PenTile's diagonals), which tell which peak is
 /// which raster. A feature blended with a stronger raster's harmonic in the centre part
-/// ([`lattice::blended`]) carries a mixture of phases and is left out. `NaN` where no feature of
+/// ([`lattice::BlendTest::blends`]) carries a mixture of phases and is left out. `NaN` where no feature of
 /// that kind exists.
 pub(crate) fn phase_error(
     h: &lattice::Hypothesis,
@@ -33,22 +33,17 @@ pub(crate) fn phase_error(
             .to_degrees()
             .abs()
     };
-    let side_px = phases.prep.width.min(phases.prep.height) as f64;
-    let strengths = [true, false].map(|x| h.best_pure(x).map_or(0.0, |f| f.snr));
-    let blended = |f: &lattice::Feature| {
-        lattice::blended(
-            f,
-            h.fpx,
-            h.fpy,
-            optics.cfa_frequency(),
-            optics.lattice,
-            side_px,
-            strengths,
-            options.blend_bins,
-            options.blend_source_ratio,
-        )
+    let test = lattice::BlendTest {
+        fpx: h.fpx,
+        fpy: h.fpy,
+        fc: optics.cfa_frequency(),
+        lattice: optics.lattice,
+        side_px: phases.prep.width.min(phases.prep.height) as f64,
+        strengths: [true, false].map(|x| h.best_pure(x).map_or(0.0, |f| f.snr)),
+        blend_bins: options.blend_bins,
+        source_ratio: options.blend_source_ratio,
     };
-    for f in h.features.iter().filter(|f| !blended(f)) {
+    for f in h.features.iter().filter(|f| !test.blends(f)) {
         let exp = colour_phase::expected_phase_deg(layout, f.n, f.m, f.g);
         let (meas, _) = phases.relative_phase_deg(f.k);
         let w = f.snr.max(1.0).ln();

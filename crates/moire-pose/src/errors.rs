@@ -223,7 +223,7 @@ pub enum EstimateError {
         limit_cyc_per_px: f64,
     },
     /// The raster peak a region's measurement needs shares the window's main lobe with a
-    /// stronger raster's harmonic ([`crate::lattice::blended`]): the peak found there is a
+    /// stronger raster's harmonic ([`crate::lattice::BlendTest::blends`]): the peak found there is a
     /// mixture, and its frequency measures neither raster.
     #[error(
         "in {region} the ({n}, {m}) raster peak is blended with a stronger raster's harmonic (within {bins:.1} bins): its frequency measures neither"

@@ -403,30 +403,19 @@ pub(crate) fn fit_field(
         // in-band photos right, 2.7–41× apart, and returned one beyond the band, roll 27°,
         // 31° off in posture, whose near reading led by 2.2×.)
         let close = near_rms.max(far_rms) < options.full_rival_margin * near_rms.min(far_rms);
-        if side_untold && near_rms <= gate && far_rms <= gate && (layout_untold || close) {
-            return Err(EstimateError::SideUndecided {
-                near_mm,
-                near_rms_cyc_per_px: near_rms,
-                far_mm,
-                far_rms_cyc_per_px: far_rms,
-                limit_cyc_per_px: gate,
-            });
-        }
+        let untold_unled =
+            side_untold && near_rms <= gate && far_rms <= gate && (layout_untold || close);
         // The chosen pose's side must lead the other by the rival margin where the least roll
         // assumed the side (the chosen may be another explanation of the centre's peaks, of
         // either side: beyond the band, S3 × C1 at 343 mm, the true far one fitted by
         // 5.3·10⁻⁵ against the assumed near side's 1.8·10⁻²).
-        let chosen_far = side_of_expl[i] == geometry::Side::Far;
-        let (own_rms, other_rms) = if chosen_far {
-            (far_rms, near_rms)
-        } else {
-            (near_rms, far_rms)
-        };
-        if least_roll
+        let own = usize::from(side_of_expl[i] == geometry::Side::Far);
+        let (own_rms, other_rms) = (side_best[own].0, side_best[1 - own].0);
+        let least_roll_unled = least_roll
             && rival_index.is_some()
             && other_rms <= gate
-            && own_rms * options.full_rival_margin > other_rms
-        {
+            && own_rms * options.full_rival_margin > other_rms;
+        if untold_unled || least_roll_unled {
             return Err(EstimateError::SideUndecided {
                 near_mm,
                 near_rms_cyc_per_px: near_rms,

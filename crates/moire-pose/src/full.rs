@@ -337,7 +337,7 @@ fn roi_meas(
 }
 
 /// The centre part's own (refined) features: the best-measured point of all, less those
-/// blended there with a stronger raster's harmonic ([`crate::lattice::blended`]; the centre
+/// blended there with a stronger raster's harmonic ([`crate::lattice::BlendTest::blends`]; the centre
 /// part of a `size` photo is the region they were measured on).
 fn centre_meas(
     principal_px: [f64; 2],
@@ -346,32 +346,20 @@ fn centre_meas(
     options: &EstimateOptions,
     size: (u32, u32),
 ) -> RoiMeas {
-    let side_px = crate::centre_part(size.0, size.1).width as f64;
-    let strength = |x: bool| {
-        track
-            .iter()
-            .filter(|f| f.pure(x) && f.order() == 1)
-            .map(|f| f.snr)
-            .fold(0.0, f64::max)
-    };
     let features = match crate::lattice::solve_features(track, 1e-3) {
-        Some((fpx, fpy)) => track
-            .iter()
-            .filter(|f| {
-                !crate::lattice::blended(
-                    f,
-                    fpx,
-                    fpy,
-                    optics.cfa_frequency(),
-                    optics.lattice,
-                    side_px,
-                    [strength(true), strength(false)],
-                    options.blend_bins,
-                    options.blend_source_ratio,
-                )
-            })
-            .copied()
-            .collect(),
+        Some((fpx, fpy)) => {
+            let test = crate::lattice::BlendTest {
+                fpx,
+                fpy,
+                fc: optics.cfa_frequency(),
+                lattice: optics.lattice,
+                side_px: crate::centre_part(size.0, size.1).width as f64,
+                strengths: crate::lattice::fundamental_snrs(track),
+                blend_bins: options.blend_bins,
+                source_ratio: options.blend_source_ratio,
+            };
+            track.iter().filter(|f| !test.blends(f)).copied().collect()
+        }
         None => track.to_vec(),
     };
     RoiMeas {

@@ -370,64 +370,100 @@ pub fn alias(
     (g, [g[0] - p[0], g[1] - p[1]])
 }
 
-/// Whether feature `f`'s peak, in a Hann-windowed region of `side_px`, is blended with another
-/// raster harmonic's: the alias (either sign, modulo the lattice) of a carried harmonic of
-/// order ≤ 2 under `(fpx, fpy)` lies within `blend_bins` bins of `f`'s own alias, and that
-/// harmonic's raster is at least `source_ratio` times stronger than `f` (`snr_x`, `snr_y`: the
-/// region's X and Y fundamentals, 0 where not measured; a cross term counts as its weaker
-/// raster). Two peaks that close share the window's main lobe (half-width 2 bins), so the
-/// measured frequency and colour phase are a mixture. On RGB stripes at `|k| = f_c/√5` (0.913
-/// of the band edge), rolled so that `2·f_pX − f_pY` is a lattice point, the strong X raster's
-/// second harmonic lands on the weak Y fundamental (S1 × C1 at 204 mm, roll 18°: 1.5 bins
-/// apart in the centre part, its CFA-only phase 145° off).
-// The region, the rasters, the lattice and the two strengths are each an independent input.
-#[allow(clippy::too_many_arguments)]
-pub fn blended(
-    f: &Feature,
-    fpx: [f64; 2],
-    fpy: [f64; 2],
-    fc: f64,
-    lattice: CfaLattice,
-    side_px: f64,
-    [snr_x, snr_y]: [f64; 2],
-    blend_bins: f64,
-    source_ratio: f64,
-) -> bool {
-    let (_, k) = alias(fpx, fpy, f.n, f.m, fc, lattice);
-    let radius = blend_bins / side_px.max(1.0);
-    let h = f.harmonics;
-    for p in -2..=2i32 {
-        for q in -2..=2i32 {
-            let own = (p == f.n && q == f.m) || (p == -f.n && q == -f.m);
-            if (p == 0 && q == 0) || own || !h.carries(p, q) || h.order(p, q) > 2 {
-                continue;
-            }
-            let (a, b) = h.in_fundamentals(p, q);
-            let source = match (a != 0, b != 0) {
-                (true, true) => snr_x.min(snr_y),
-                (true, false) => snr_x,
-                _ => snr_y,
-            };
-            // A NaN strength never blends.
-            let need = source_ratio * f.snr;
-            if source.is_nan() || need.is_nan() || source < need {
-                continue;
-            }
-            // Harmonic (p, q) peaks at ±(G − r) for every lattice point G, r its raster.
-            let r = [
-                p as f64 * fpx[0] + q as f64 * fpy[0],
-                p as f64 * fpx[1] + q as f64 * fpy[1],
-            ];
-            for s in [1.0, -1.0] {
-                let d = [k[0] + s * r[0], k[1] + s * r[1]];
-                let g = lattice.nearest(d, fc);
-                if (d[0] - g[0]).hypot(d[1] - g[1]) < radius {
-                    return true;
+/// The blend test of one Hann-windowed region (`side_px` on its short side) under the rasters
+/// `(fpx, fpy)` ([`BlendTest::blends`]).
+#[derive(Debug, Clone, Copy)]
+pub struct BlendTest {
+    /// Projected X-raster fundamental, cycles/px.
+    pub fpx: [f64; 2],
+    /// Projected Y-raster fundamental, cycles/px.
+    pub fpy: [f64; 2],
+    /// Lattice frequency, cycles/px.
+    pub fc: f64,
+    /// The lattice the region's planes alias against.
+    pub lattice: CfaLattice,
+    /// The region's short side, px.
+    pub side_px: f64,
+    /// Peak-to-background ratios of the region's X and Y fundamentals (0 where not measured;
+    /// [`fundamental_snrs`]).
+    pub strengths: [f64; 2],
+    /// Least separation in bins (`EstimateOptions::blend_bins`).
+    pub blend_bins: f64,
+    /// Least strength ratio of a blending raster (`EstimateOptions::blend_source_ratio`).
+    pub source_ratio: f64,
+}
+
+impl BlendTest {
+    /// Whether feature `f`'s peak is blended with another raster harmonic's: the alias (either
+    /// sign, modulo the lattice) of a carried harmonic of order ≤ 2 lies within `blend_bins`
+    /// bins of `f`'s own alias, and that harmonic's raster is at least `source_ratio` times
+    /// stronger than `f` (a cross term counts as its weaker raster). Two peaks that close share
+    /// the window's main lobe (half-width 2 bins), so the measured frequency and colour phase
+    /// are a mixture. On RGB stripes at `|k| = f_c/√5` (0.913 of the band edge), rolled so that
+    /// `2·f_pX − f_pY` is a lattice point, the strong X raster's second harmonic lands on the
+    /// weak Y fundamental (S1 × C1 at 204 mm, roll 18°: 1.5 bins apart in the centre part, its
+    /// CFA-only phase 145° off).
+    pub fn blends(&self, f: &Feature) -> bool {
+        let BlendTest {
+            fpx,
+            fpy,
+            fc,
+            lattice,
+            ..
+        } = *self;
+        let [snr_x, snr_y] = self.strengths;
+        let (_, k) = alias(fpx, fpy, f.n, f.m, fc, lattice);
+        let radius = self.blend_bins / self.side_px.max(1.0);
+        let h = f.harmonics;
+        for p in -2..=2i32 {
+            for q in -2..=2i32 {
+                let own = (p == f.n && q == f.m) || (p == -f.n && q == -f.m);
+                if (p == 0 && q == 0) || own || !h.carries(p, q) || h.order(p, q) > 2 {
+                    continue;
+                }
+                let (a, b) = h.in_fundamentals(p, q);
+                let source = match (a != 0, b != 0) {
+                    (true, true) => snr_x.min(snr_y),
+                    (true, false) => snr_x,
+                    _ => snr_y,
+                };
+                // A NaN strength never blends.
+                let need = self.source_ratio * f.snr;
+                if source.is_nan() || need.is_nan() || source < need {
+                    continue;
+                }
+                // Harmonic (p, q) peaks at ±(G − r) for every lattice point G, r its raster.
+                let r = [
+                    p as f64 * fpx[0] + q as f64 * fpy[0],
+                    p as f64 * fpx[1] + q as f64 * fpy[1],
+                ];
+                for s in [1.0, -1.0] {
+                    let d = [k[0] + s * r[0], k[1] + s * r[1]];
+                    let g = lattice.nearest(d, fc);
+                    if (d[0] - g[0]).hypot(d[1] - g[1]) < radius {
+                        return true;
+                    }
                 }
             }
         }
+        false
     }
-    false
+}
+
+/// The strongest peak-to-background ratio of each fundamental (`[X, Y]`, either sign) among
+/// `features`, 0 where it is absent.
+pub fn fundamental_snrs<'a>(features: impl IntoIterator<Item = &'a Feature> + Clone) -> [f64; 2] {
+    [0, 1].map(|i| {
+        features
+            .clone()
+            .into_iter()
+            .filter(|f| {
+                let (n, m) = f.harmonics.fundamentals()[i];
+                (f.n, f.m) == (n, m) || (f.n, f.m) == (-n, -m)
+            })
+            .map(|f| f.snr)
+            .fold(0.0, f64::max)
+    })
 }
 
 /// One label's prediction: `(n, m, order, lattice point, signed alias)`.
@@ -955,17 +991,17 @@ mod tests {
             }
         };
         let is_blended = |fpx, fpy, f: &Feature, strengths| {
-            blended(
-                f,
+            BlendTest {
                 fpx,
                 fpy,
-                0.5,
-                CfaLattice::Square,
-                1000.0,
+                fc: 0.5,
+                lattice: CfaLattice::Square,
+                side_px: 1000.0,
                 strengths,
-                2.0,
-                10.0,
-            )
+                blend_bins: 2.0,
+                source_ratio: 10.0,
+            }
+            .blends(f)
         };
         let (fpx, fpy) = fronto(0.1f64.sqrt(), roll);
         let (x, y) = (feature(fpx, fpy, 1, 0, 5e7), feature(fpx, fpy, 0, 1, 7e5));

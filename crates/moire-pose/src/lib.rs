@@ -501,8 +501,9 @@ fn colour_phase_planes(prep_rgb: &mut spectrum::Prepared, pool: &pool::Pool) -> 
 /// ([`perspective_sigma_mm`]).
 ///
 /// # Errors
-/// [`EstimateError::Blended`] when a POI's raster peak was blended; [`EstimateError::FieldMisfit`]
-/// when the POI residual exceeds the option's limit or there is none.
+/// [`EstimateError::Blended`] when a fundamental of the centre part's reading was blended there;
+/// [`EstimateError::FieldMisfit`] when the POI residual exceeds the option's limit or there is
+/// none.
 fn paper_pose(
     reading: &CentreReading,
     optics: &Optics,

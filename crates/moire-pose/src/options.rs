@@ -90,10 +90,10 @@ pub struct EstimateOptions {
     pub roi_min_side_px: u32,
     /// Least separation, in bins of the analysed region, between a feature's alias and a
     /// stronger raster's harmonic for the feature to be measured there
-    /// ([`crate::lattice::blended`]): 2, the Hann window's main-lobe half-width.
+    /// ([`crate::lattice::BlendTest::blends`]): 2, the Hann window's main-lobe half-width.
     pub blend_bins: f64,
     /// How much stronger (power) a raster must be than a feature for its harmonics to blend
-    /// the feature's peak ([`crate::lattice::blended`]): 10. The second harmonic of a raster
+    /// the feature's peak ([`crate::lattice::BlendTest::blends`]): 10. The second harmonic of a raster
     /// carries a few per cent of its fundamental's power (RGB stripes: a weak Y fundamental at
     /// 1/70 of the X one was read 145° off in colour phase under it), so rasters of comparable
     /// strength keep both fundamentals.

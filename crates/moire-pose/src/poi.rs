@@ -166,21 +166,18 @@ pub(crate) fn read_centre(
     let mut poi_features = Vec::new();
     // A fundamental blended in the centre part itself sets the centre's raster, hence its
     // distance and tilt, off by the mixture (S1 × C6 at 198 mm, tilt 7.4°: the tilt read 11.2°).
-    let side_px = prep.width.min(prep.height) as f64;
-    let strengths = [snr_x, fy.map_or(0.0, |f| f.snr)];
+    let test = lattice::BlendTest {
+        fpx,
+        fpy,
+        fc,
+        lattice: optics.lattice,
+        side_px: prep.width.min(prep.height) as f64,
+        strengths: [snr_x, fy.map_or(0.0, |f| f.snr)],
+        blend_bins: options.blend_bins,
+        source_ratio: options.blend_source_ratio,
+    };
     let blended = [Some(fx), fy].into_iter().flatten().find_map(|f| {
-        lattice::blended(
-            &f,
-            fpx,
-            fpy,
-            fc,
-            optics.lattice,
-            side_px,
-            strengths,
-            options.blend_bins,
-            options.blend_source_ratio,
-        )
-        .then(|| EstimateError::Blended {
+        test.blends(&f).then(|| EstimateError::Blended {
             region: "centre part".into(),
             n: f.n,
             m: f.m,

@@ -231,17 +231,16 @@ impl RoiSpectrum {
             });
         }
         // A peak blended with a stronger raster's harmonic measures neither.
-        let fundamental_snr = |i: usize| {
-            out.features
-                .iter()
-                .filter(|f| {
-                    let (n, m) = f.harmonics.fundamentals()[i];
-                    (f.n, f.m) == (n, m) || (f.n, f.m) == (-n, -m)
-                })
-                .map(|f| f.snr)
-                .fold(0.0, f64::max)
+        let test = lattice::BlendTest {
+            fpx,
+            fpy,
+            fc,
+            lattice,
+            side_px: nmin,
+            strengths: lattice::fundamental_snrs(&out.features),
+            blend_bins: options.blend_bins,
+            source_ratio: options.blend_source_ratio,
         };
-        let strengths = [fundamental_snr(0), fundamental_snr(1)];
         let mut kept = out.features.iter();
         let mut features = Vec::with_capacity(out.features.len());
         for r in &mut out.reports {
@@ -249,18 +248,7 @@ impl RoiSpectrum {
                 continue;
             }
             let Some(f) = kept.next() else { break };
-            let blended = lattice::blended(
-                f,
-                fpx,
-                fpy,
-                fc,
-                lattice,
-                nmin,
-                strengths,
-                options.blend_bins,
-                options.blend_source_ratio,
-            );
-            if blended {
+            if test.blends(f) {
                 *r = None;
             } else {
                 features.push(*f);
