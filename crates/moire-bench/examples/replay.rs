@@ -84,6 +84,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             opt.max_poi_posture_deg = 180.0;
             opt.full_max_sigma_frac = f64::INFINITY;
         }
+        // REPLAY_NOID: no reading ruled out by the identity test (to see the branch choose
+        // among all of them).
+        if std::env::var("REPLAY_NOID").is_ok() {
+            opt.identity_trust_deg = 0.0;
+        }
         // REPLAY_BRANCH=near|far: that side forced (to see a reading the side checks refuse).
         match std::env::var("REPLAY_BRANCH").as_deref() {
             Ok("near") => opt.branch = moire_pose::BranchRule::Near,

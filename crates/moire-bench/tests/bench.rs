@@ -802,6 +802,55 @@ fn a_side_taken_by_the_least_roll_is_checked_against_the_other() {
     }
 }
 
+/// Two photos whose true reading the identity test ruled out: its CFA-only colour phase read
+/// tens of degrees off, another reading's a few degrees (seed 8642's S2 × C2 at 149.5 mm, roll
+/// 26.6°, truth moiré 0.225 cycles/px: the true reading 37.7° off, a far one at 279.6 mm 8.7°;
+/// seed 7070's S2 × C6 at 109.7 mm, roll −10.8°: 57.9° against a far reading's 8.2°). Among
+/// the readings left, the least roll took a far one that misfits the POIs (1.6·10⁻³
+/// cycles/px on both): the paper mode returned 279.5 mm and 274.6 mm. The POIs fit the true
+/// reading 100× and 7× better, and a reading the identity test ruled out stays a POI rival:
+/// the paper mode must answer both within 1 % and 0.5° (0.26 mm / 0.08° and 0.37 mm / 0.15°
+/// off on these simd photos), the full mode within 0.1 % and 0.1° (0.002 mm and 0.074 mm;
+/// it refused the first photo before, `field_misfit`).
+#[test]
+fn a_reading_the_identity_test_rules_out_stays_a_poi_rival() {
+    let photos = [
+        range_job(
+            "S2",
+            "C2",
+            64,
+            [
+                149.45999999999998,
+                1.5940394345666695,
+                1.479822508202859,
+                26.626313167346176,
+            ],
+            8642025990,
+        ),
+        range_job(
+            "S2",
+            "C6",
+            99,
+            [
+                109.67175,
+                -8.953506036286084,
+                -8.728956698032814,
+                -10.753692024670412,
+            ],
+            7070021309,
+        ),
+    ];
+    for j in &photos {
+        for r in &mode_rows(j) {
+            if r.estimator == "paper" {
+                assert_answered_within(j, r, 0.01, 0.5);
+            } else {
+                assert_answered_within(j, r, 1e-3, 0.1);
+            }
+        }
+    }
+}
+
 /// Seed 7070's S1 × C1 photo at 204.2 mm (white, roll 18.4°, tilt 2.7°): the moiré of the X
 /// fundamental lies at (0.200, −0.100) cycles/px, `|k| = f_c/√5` (0.91 of the band's edge),
 /// where the strong X raster's second harmonic aliases onto the weak Y fundamental (1/70 of

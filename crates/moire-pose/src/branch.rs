@@ -126,7 +126,7 @@ pub(crate) fn assumed_side_rival(
     let target = report
         .candidates
         .iter()
-        .filter(|c| c.side != side)
+        .filter(|c| c.side != side && !c.identity_ruled_out)
         .min_by(|a, b| a.phase_error_deg.total_cmp(&b.phase_error_deg))?;
     let gap = |e: &lattice::Hypothesis| {
         (
@@ -208,6 +208,7 @@ pub(crate) fn candidate(
         identity_phase_error_deg: errs.identity_deg,
         mirror_phase_error_deg: errs.mirror_deg,
         poi_residual_cyc_per_px: f64::NAN,
+        identity_ruled_out: false,
     }
 }
 
@@ -255,18 +256,17 @@ pub(crate) fn resolve_branch(
         .map(|c| c.identity_phase_error_deg)
         .filter(|e| e.is_finite())
         .fold(f64::INFINITY, f64::min);
-    let keep: Vec<bool> = cands
-        .iter()
-        .map(|c| {
-            best_id > options.identity_trust_deg
-                || !c.identity_phase_error_deg.is_finite()
-                || c.identity_phase_error_deg <= best_id + options.identity_margin_deg
-        })
+    // They stay candidates for the POIs' rival check (`poi::choose_reading`): the CFA-only
+    // phase of a fundamental can be off by tens of degrees (S2 × C2 at 149 mm, roll 26.6°: the
+    // true reading 37.7° off, a far one 8.7°; the POIs fit the true one 100× better).
+    for c in &mut cands {
+        c.identity_ruled_out = best_id <= options.identity_trust_deg
+            && c.identity_phase_error_deg.is_finite()
+            && c.identity_phase_error_deg > best_id + options.identity_margin_deg;
+    }
+    let eligible: Vec<usize> = (0..cands.len())
+        .filter(|&i| !cands[i].identity_ruled_out)
         .collect();
-    let mut it = keep.iter();
-    variants.retain(|_| *it.next().unwrap_or(&true));
-    let mut it = keep.iter();
-    cands.retain(|_| *it.next().unwrap_or(&true));
     let hyp_of = variants;
     // Colour phase among a pool: conclusive when the best candidate fits
     // (`side_phase_max_error_deg`) and every other one fits clearly worse
@@ -289,9 +289,8 @@ pub(crate) fn resolve_branch(
         };
         (best, lead)
     };
-    let all: Vec<usize> = (0..cands.len()).collect();
     let (phase_pick, global_lead) = decide(
-        &all,
+        &eligible,
         options.side_phase_margin_deg,
         Some(options.side_phase_wide_margin_deg),
     );
@@ -326,12 +325,14 @@ pub(crate) fn resolve_branch(
         }
         r => r,
     };
-    let mut pool: Vec<usize> = (0..cands.len())
+    let mut pool: Vec<usize> = eligible
+        .iter()
+        .copied()
         .filter(|&i| allowed(&cands[i], rule))
         .collect();
     if pool.is_empty() && options.branch == BranchRule::ColourPhase {
         // Nothing on the near side (large roll): any side.
-        pool = (0..cands.len()).collect();
+        pool.clone_from(&eligible);
     }
     let near_cell: Vec<usize> = pool
         .iter()
@@ -343,7 +344,9 @@ pub(crate) fn resolve_branch(
     }
     // Within the paper-model (natural) variants a smaller colour margin decides.
     // ColourPhase: all paper-model variants; a working-range rule: those it allows.
-    let natural_pool: Vec<usize> = (0..cands.len())
+    let natural_pool: Vec<usize> = eligible
+        .iter()
+        .copied()
         .filter(|&i| excess(&hyp_of[i]) == 0.0)
         .filter(|&i| options.branch == BranchRule::ColourPhase || allowed(&cands[i], rule))
         .collect();
@@ -645,6 +648,7 @@ mod tests {
                     identity_phase_error_deg: identity_deg,
                     mirror_phase_error_deg: 121.0,
                     poi_residual_cyc_per_px: f64::NAN,
+                    identity_ruled_out: false,
                 }],
                 chosen: 0,
             },

@@ -72,6 +72,11 @@ pub struct BranchCandidate {
     /// (`NaN` where it was not evaluated: the POIs are consulted only for the chosen reading,
     /// and for the others where the colour phase did not decide or the chosen one misfits).
     pub poi_residual_cyc_per_px: f64,
+    /// Whether the identity test ruled this reading out (another reading fitted the CFA-only
+    /// phases within `identity_trust_deg` and this one fitted worse by `identity_margin_deg`):
+    /// the branch rules never choose it; only the POIs can, as a rival of a reading that
+    /// misfits them.
+    pub identity_ruled_out: bool,
 }
 
 /// What chose a reading of the centre's peaks among the lattice-equivalent candidates.

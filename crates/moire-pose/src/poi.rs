@@ -344,7 +344,11 @@ pub(crate) struct Reading {
 /// than true readings do) and the rival's POI residual is `options.poi_rival_margin` times
 /// smaller; where the colour phase chose the reading
 /// ([`crate::diagnostics::Decision::by_colour_phase`]), only a rival whose colour phases fit
-/// within `options.side_phase_wide_margin_deg` of its own.
+/// within `options.side_phase_wide_margin_deg` of its own. The rivals include the readings the
+/// identity test ruled out ([`crate::diagnostics::BranchCandidate::identity_ruled_out`]): a CFA-only phase a few
+/// tens of degrees off rules out the true reading, which the POIs then fit far better (S2 × C2
+/// at 149 mm: 1.4·10⁻⁵ against the chosen far reading's 1.6·10⁻³); the side check that comes
+/// first leaves them out, as the branch did.
 ///
 /// # Errors
 /// As [`read_centre`] for the chosen hypothesis.
@@ -409,6 +413,7 @@ pub(crate) fn choose_reading(
             if i == branch.chosen
                 || (on_side && one_reading)
                 || !options.branch.allows(&branch.candidates[i])
+                || branch.candidates[i].identity_ruled_out
             {
                 continue;
             }
