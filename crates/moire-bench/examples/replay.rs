@@ -43,6 +43,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             );
         }
     };
+    // REPLAY_OVERRIDE=key=value[;key=value…]: scene overrides added to the job's (e.g.
+    // `isp.demosaic="bilinear"`).
+    let mut job = job;
+    if let Ok(o) = std::env::var("REPLAY_OVERRIDE") {
+        job.overrides.extend(o.split(';').map(str::to_owned));
+    }
     let job = &job;
     println!("{job:?}");
     let ctx = match std::env::var("REPLAY_CPU") {
