@@ -5,7 +5,7 @@
 use moire_model::Camera;
 
 use crate::MIN_IMAGE_SIDE_PX;
-use crate::branch::Branch;
+use crate::branch::{self, Branch};
 use crate::diagnostics::{BranchReport, ColourPhaseReport, PoiOverride, PoiReport};
 use crate::errors::{EstimateError, finite};
 use crate::geometry::{self, Optics};
@@ -345,7 +345,8 @@ pub(crate) struct Reading {
 /// smaller; where the colour phase chose the reading
 /// ([`crate::diagnostics::Decision::by_colour_phase`]), only a rival whose colour phases fit
 /// within `options.side_phase_wide_margin_deg` of its own. The rivals include the readings the
-/// identity test ruled out ([`crate::diagnostics::BranchCandidate::identity_ruled_out`]): a CFA-only phase a few
+/// identity test ruled out ([`crate::diagnostics::BranchCandidate::identity_ruled_out`]) whose
+/// CFA-only phases pass the final check (`options.max_identity_error_deg`): a CFA-only phase a few
 /// tens of degrees off rules out the true reading, which the POIs then fit far better (S2 × C2
 /// at 149 mm: 1.4·10⁻⁵ against the chosen far reading's 1.6·10⁻³); the side check that comes
 /// first leaves them out, as the branch did.
@@ -483,7 +484,12 @@ pub(crate) fn choose_reading(
         branch.candidates[branch.chosen].phase_error_deg + options.side_phase_wide_margin_deg
     });
     for (i, slot) in read.iter_mut().enumerate() {
-        if i == branch.chosen || !options.branch.allows(&branch.candidates[i]) {
+        let c = &branch.candidates[i];
+        // A ruled-out reading whose CFA-only phases the final check refuses is no rival: taken,
+        // it would turn the chosen reading into a refusal (S5 × C1 at 184 and 195 mm: true
+        // readings misfitting the POIs by more than 10⁻³ traded for ones 126° and 180° off).
+        let refused_identity = c.identity_ruled_out && branch::identity_check(c, options).is_err();
+        if i == branch.chosen || !options.branch.allows(c) || refused_identity {
             continue;
         }
         let phase_deg = branch.candidates[i].phase_error_deg;
