@@ -260,9 +260,7 @@ pub(crate) fn resolve_branch(
     // phase of a fundamental can be off by tens of degrees (S2 × C2 at 149 mm, roll 26.6°: the
     // true reading 37.7° off, a far one 8.7°; the POIs fit the true one 100× better).
     for c in &mut cands {
-        c.identity_ruled_out = best_id <= options.identity_trust_deg
-            && c.identity_phase_error_deg.is_finite()
-            && c.identity_phase_error_deg > best_id + options.identity_margin_deg;
+        c.identity_ruled_out = identity_ruled_out(c.identity_phase_error_deg, best_id, options);
     }
     let eligible: Vec<usize> = (0..cands.len())
         .filter(|&i| !cands[i].identity_ruled_out)
@@ -478,6 +476,20 @@ fn colour_decision(
         Lead::Undecided
     };
     (Some(best), lead)
+}
+
+/// Whether a reading whose CFA-only phases fit by `identity_deg` is ruled out by the identity
+/// test, the best reading fitting by `best_deg` (degrees): the best fits within
+/// `identity_trust_deg` and this one fits worse by more than `identity_margin_deg`. A `NaN`
+/// (no CFA-only feature) rules nothing out.
+pub(crate) fn identity_ruled_out(
+    identity_deg: f64,
+    best_deg: f64,
+    options: &EstimateOptions,
+) -> bool {
+    best_deg <= options.identity_trust_deg
+        && identity_deg.is_finite()
+        && identity_deg > best_deg + options.identity_margin_deg
 }
 
 /// The outcome of [`resolve_branch`].

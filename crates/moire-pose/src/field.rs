@@ -115,9 +115,7 @@ pub(crate) fn fit_field(
         // the layout has them (a fronto-parallel field cannot tell a swapped reading).
         let id_of = |b: &BranchReport| b.candidates[b.chosen].identity_phase_error_deg;
         let best_id = id_of(inputs.branch).min(id_of(&alt_branch));
-        if best_id <= options.identity_trust_deg
-            && id_of(&alt_branch) > id_of(inputs.branch) + options.identity_margin_deg
-        {
+        if branch::identity_ruled_out(id_of(&alt_branch), best_id, options) {
             continue;
         }
         refine_hypothesis(&mut h, centre_memo, options.subbin);

@@ -492,7 +492,7 @@ pub(crate) fn choose_reading(
         if i == branch.chosen || !options.branch.allows(c) || refused_identity {
             continue;
         }
-        let phase_deg = branch.candidates[i].phase_error_deg;
+        let phase_deg = c.phase_error_deg;
         if colour_bound.is_some_and(|b| phase_deg > b || phase_deg.is_nan()) {
             continue;
         }
