@@ -73,11 +73,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 job.distance_mm,
                 tilt,
                 job.roll_deg,
-                truth
-                    .moire_vectors_cpp
-                    .iter()
-                    .map(|k| k[0].hypot(k[1]))
-                    .fold(0.0, f64::max),
+                truth.centre_moire_cpp(),
                 e.name
             );
             match res {

@@ -101,6 +101,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             Ok("far") => opt.branch = moire_pose::BranchRule::Far,
             _ => {}
         }
+        // REPLAY_CHANNEL=NAME: that analysis channel instead of the automatic choice.
+        if let Ok(name) = std::env::var("REPLAY_CHANNEL") {
+            opt.channel = *moire_pose::Channel::CANDIDATES
+                .iter()
+                .find(|c| format!("{c:?}") == name)
+                .expect("REPLAY_CHANNEL names a Channel candidate (e.g. ChromaPair)");
+        }
         let t = std::time::Instant::now();
         let res = moire_pose::estimate(&photo.image, &sc.camera, &sc.screen, &opt);
         println!("{}: {:.0} ms", e.name, t.elapsed().as_secs_f64() * 1e3);

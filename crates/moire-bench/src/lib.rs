@@ -92,7 +92,7 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), BenchError> 
 /// [`BenchError`] for I/O or a photo that cannot be rendered.
 pub fn run(config: &Config, out: &Path) -> Result<Outcome, BenchError> {
     std::fs::create_dir_all(out).map_err(io(out))?;
-    let jobs = plan::jobs(&config.plan).map_err(BenchError::Device)?;
+    let jobs = plan::jobs(&config.plan)?;
     let est = runner::estimators_of(&config.plan);
     if est.is_empty() {
         return Err(BenchError::Plan(format!(

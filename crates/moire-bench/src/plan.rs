@@ -1,6 +1,7 @@
 //! What to render: the photo jobs of a bench run, each fully determined by the run's seed and
 //! the job's index.
 
+use crate::BenchError;
 use moire_model::{Camera, Catalog, Screen};
 use serde::{Deserialize, Serialize};
 
@@ -247,17 +248,32 @@ pub fn draw_pose(seed: u64, key: u64, max_tilt_deg: f64, max_roll_deg: f64) -> (
     )
 }
 
+/// Most poses a factor-sweep photo draws before it settles for a fronto-parallel roll
+/// ([`jobs`]).
+const FACTOR_POSE_DRAWS: u64 = 64;
+
 /// The jobs of a plan, in index order.
 ///
+/// Range-sweep photos take the pose drawn for their index ([`draw_pose`]), whatever moiré it
+/// makes: the range report classes each photo by its truth moiré (in band or beyond). A
+/// factor-sweep photo measures a factor, not the band: its pose is drawn again (draw `k` of
+/// index `i` under key `i + k·2³²`) until the truth moiré at the image centre
+/// ([`moire_render::centre_moire_cpp`]) lies inside the sweep band's top,
+/// [`SWEEP_BAND_CPP`]`.1` (scaled for the colour period), as the paper's factor photos lay
+/// inside each pair's working range. Roll is what moves it: at the sweeps' `f_m = 0.08`
+/// (Bayer) a roll beyond about 23° turns the moiré past 0.24 cycles/px. After
+/// [`FACTOR_POSE_DRAWS`] draws the last one is taken with its roll set to 0.
+///
 /// # Errors
-/// An unknown screen or camera id.
-pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, moire_model::ModelError> {
+/// An unknown screen or camera id, or a factor job that does not make a valid scene.
+pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, BenchError> {
     let cat = Catalog::builtin();
     let mut out = Vec::new();
     let realism = match spec.realism {
         moire_model::Realism::Lab => None,
         moire_model::Realism::Phone => Some("realism=\"phone\"".to_string()),
     };
+    // `max_moire_cpp`: `None` for a range photo, the band's top for a factor photo.
     let push_with = |out: &mut Vec<Job>,
                      sweep,
                      s: &str,
@@ -265,11 +281,11 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, moire_model::ModelError> {
                      d: f64,
                      content: &str,
                      brightness: f64,
-                     overrides: &[&str]| {
+                     overrides: &[&str],
+                     max_moire_cpp: Option<f64>|
+     -> Result<(), BenchError> {
         let idx = out.len();
-        let (yaw_deg, pitch_deg, roll_deg) =
-            draw_pose(spec.seed, idx as u64, spec.max_tilt_deg, spec.max_roll_deg);
-        out.push(Job {
+        let job_with = |(yaw_deg, pitch_deg, roll_deg): (f64, f64, f64)| Job {
             index: idx,
             sweep,
             screen: s.into(),
@@ -286,11 +302,34 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, moire_model::ModelError> {
                 .map(|o| o.to_string())
                 .chain(realism.clone())
                 .collect(),
-        });
+        };
+        let draw = |k: u64| {
+            let key = idx as u64 + (k << 32);
+            job_with(draw_pose(
+                spec.seed,
+                key,
+                spec.max_tilt_deg,
+                spec.max_roll_deg,
+            ))
+        };
+        let mut job = draw(0);
+        if let Some(hi) = max_moire_cpp {
+            let mut k = 0;
+            while moire_render::centre_moire_cpp(&crate::runner::scene(&job)?) > hi {
+                k += 1;
+                if k == FACTOR_POSE_DRAWS {
+                    job.roll_deg = 0.0;
+                    break;
+                }
+                job = draw(k);
+            }
+        }
+        out.push(job);
+        Ok(())
     };
     for (pair, (s, c)) in spec.pairs.iter().enumerate() {
-        let screen = cat.screen(s)?;
-        let camera = cat.camera(c)?;
+        let screen = cat.screen(s).map_err(BenchError::Device)?;
+        let camera = cat.camera(c).map_err(BenchError::Device)?;
         let scale = 2.0 / camera.cfa_period_px() as f64;
         let (lo, hi) = (SWEEP_BAND_CPP.0 * scale, SWEEP_BAND_CPP.1 * scale);
         let sides: &[f64] = match (spec.alternate_sides, pair % 2) {
@@ -308,15 +347,16 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, moire_model::ModelError> {
                     continue;
                 }
                 for _ in 0..spec.photos_per_distance {
-                    push_with(&mut out, Sweep::Range, s, c, d, "white", 1.0, &[]);
+                    push_with(&mut out, Sweep::Range, s, c, d, "white", 1.0, &[], None)?;
                 }
             }
         }
     }
     // Factor sweeps on the first pair, on the far side at a comfortable moiré frequency.
     if let Some((s, c)) = spec.pairs.first() {
-        let screen = cat.screen(s)?;
-        let camera = cat.camera(c)?;
+        let screen = cat.screen(s).map_err(BenchError::Device)?;
+        let camera = cat.camera(c).map_err(BenchError::Device)?;
+        let band_top_cpp = SWEEP_BAND_CPP.1 * 2.0 / camera.cfa_period_px() as f64;
         let d = distance_for_moire_mm(
             &screen,
             &camera,
@@ -329,13 +369,16 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, moire_model::ModelError> {
                      d: f64,
                      content: &str,
                      brightness: f64,
-                     overrides: &[&str]| {
+                     overrides: &[&str]|
+         -> Result<(), BenchError> {
             for _ in 0..spec.photos_per_factor {
-                push_with(out, sweep, s, c, d, content, brightness, overrides);
+                let top = Some(band_top_cpp);
+                push_with(out, sweep, s, c, d, content, brightness, overrides, top)?;
             }
+            Ok(())
         };
         for b in [1.0, 0.7, 0.4, 0.1] {
-            level(&mut out, Sweep::Brightness, d, "white", b, &[]);
+            level(&mut out, Sweep::Brightness, d, "white", b, &[])?;
         }
         for content in [
             "white",
@@ -347,11 +390,11 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, moire_model::ModelError> {
             "checkerboard:64",
             "gradient",
         ] {
-            level(&mut out, Sweep::Content, d, content, 1.0, &[]);
+            level(&mut out, Sweep::Content, d, content, 1.0, &[])?;
         }
         for lux in ["0", "20", "500"] {
             let key = format!("light.ambient_lux={lux}");
-            level(&mut out, Sweep::Light, d, "white", 1.0, &[&key]);
+            level(&mut out, Sweep::Light, d, "white", 1.0, &[&key])?;
         }
         // Fig. 19: a PWM-dimmed backlight (240 Hz, 40 % duty) against DC dimming at the same
         // brightness, at three shutter speeds.
@@ -360,7 +403,7 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, moire_model::ModelError> {
             for dimming in ["\"dc\"", "\"pwm\""] {
                 let dim = format!("screen.dimming={dimming}");
                 let keys = [dim.as_str(), "screen.pwm_frequency_hz=240.0", &t];
-                level(&mut out, Sweep::Display, d, "white", 0.4, &keys);
+                level(&mut out, Sweep::Display, d, "white", 0.4, &keys)?;
             }
         }
         // The classical baselines, near and far of the critical distance: photos of a
@@ -374,7 +417,7 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, moire_model::ModelError> {
                 0.08 * 2.0 / camera.cfa_period_px() as f64,
                 side,
             );
-            level(&mut out, Sweep::Baseline, d, "checkerboard:64", 1.0, &[]);
+            level(&mut out, Sweep::Baseline, d, "checkerboard:64", 1.0, &[])?;
         }
         for k in first..out.len() {
             let idx = out.len();
@@ -387,11 +430,11 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, moire_model::ModelError> {
         }
         // Sweeps added later come last, so the jobs above keep their indices, poses and seeds
         // (and a stored run's photos).
-        level(&mut out, Sweep::Content, d, "game", 1.0, &[]);
+        level(&mut out, Sweep::Content, d, "game", 1.0, &[])?;
         for quality in ["92", "75"] {
             let q = format!("isp.jpeg_quality={quality}");
             let keys = ["isp.jpeg=true", "isp.chroma_subsampling=\"420\"", &q];
-            level(&mut out, Sweep::Jpeg, d, "white", 1.0, &keys);
+            level(&mut out, Sweep::Jpeg, d, "white", 1.0, &keys)?;
         }
     }
     Ok(out)

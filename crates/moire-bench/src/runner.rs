@@ -386,11 +386,7 @@ pub fn run_job(job: &Job, how: Render<'_>, est: &[Estimator]) -> Result<Vec<Row>
         truth,
         render_s,
     } = photo_with(job, how)?;
-    let truth_moire_cpp = truth
-        .moire_vectors_cpp
-        .iter()
-        .map(|k| k[0].hypot(k[1]))
-        .fold(0.0, f64::max);
+    let truth_moire_cpp = truth.centre_moire_cpp();
     // The estimators are independent: run them side by side, each on a thread of its own
     // whatever `--jobs` is (their times are then measured under that load, as on a phone
     // running other work).

@@ -340,6 +340,70 @@ fn the_jpeg_and_game_levels_come_last_at_the_factor_distance() {
     );
 }
 
+/// A factor-sweep photo measures its factor inside the pair's band: on the committed factor
+/// runs (S1 × C1 and S4 × C7, seed 2028) every factor photo's truth moiré at the image centre
+/// (the renderer's geometry, tilt and roll included) is at most the sweep band's top, 0.24
+/// cycles/px. The poses drawn for their indices put some beyond it (at roll 25° the S1 × C1
+/// moiré is 0.25 cycles/px): those, and only those, are drawn again. Range photos keep the pose
+/// drawn for their index.
+#[test]
+fn factor_photos_lie_inside_the_band() {
+    use moire_bench::plan::{ARUCO_CONTENT, draw_pose};
+    let top_cpp = moire_bench::plan::SWEEP_BAND_CPP.1;
+    for (s, c) in [("S1", "C1"), ("S4", "C7")] {
+        let plan = moire_bench::PlanSpec {
+            pairs: vec![(s.into(), c.into())],
+            distances_per_side: 1,
+            photos_per_distance: 2,
+            photos_per_factor: 4,
+            seed: 2028,
+            ..moire_bench::PlanSpec::full()
+        };
+        let moire_cpp = |j: &Job| {
+            moire_render::centre_moire_cpp(&moire_bench::runner::scene(j).expect("scene"))
+        };
+        let mut redrawn = 0;
+        for j in moire_bench::plan::jobs(&plan).expect("jobs") {
+            let (yaw_deg, pitch_deg, roll_deg) = draw_pose(
+                plan.seed,
+                j.index as u64,
+                plan.max_tilt_deg,
+                plan.max_roll_deg,
+            );
+            let first = Job {
+                yaw_deg,
+                pitch_deg,
+                roll_deg,
+                ..j.clone()
+            };
+            let kept = first.yaw_deg == j.yaw_deg
+                && first.pitch_deg == j.pitch_deg
+                && first.roll_deg == j.roll_deg;
+            if j.sweep == Sweep::Range {
+                assert!(kept, "range job {} was redrawn", j.index);
+                continue;
+            }
+            let f = moire_cpp(&j);
+            assert!(
+                f <= top_cpp,
+                "{s} × {c} factor job {}: truth moiré {f:.4} cycles/px",
+                j.index
+            );
+            // A marker photo takes its checkerboard twin's pose, not one of its own.
+            if !kept && j.content != ARUCO_CONTENT {
+                redrawn += 1;
+                let f0 = moire_cpp(&first);
+                assert!(
+                    f0 > top_cpp,
+                    "job {} redrawn from {f0:.4} cycles/px",
+                    j.index
+                );
+            }
+        }
+        assert!(redrawn > 0, "{s} × {c}: no factor pose left the band");
+    }
+}
+
 /// A photo where the POIs overruled the colour phase into a wrong pose (seed 4545's S2 × C5 at
 /// 155 mm, roll 18°, truth moiré 0.223 cycles/px): the colour phase chose the true reading
 /// (its side phases fit by 25°), the POIs misfitted it (3.7e-3 cycles/px) and replaced it with

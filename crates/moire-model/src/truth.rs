@@ -95,6 +95,12 @@ pub struct Truth {
 }
 
 impl Truth {
+    /// The larger of the two centre moiré frequencies of [`Truth::moire_vectors_cpp`],
+    /// cycles/px: the frequency an estimator must resolve at the image centre.
+    pub fn centre_moire_cpp(&self) -> f64 {
+        max_norm_cpp(&self.moire_vectors_cpp)
+    }
+
     /// Pixel (full delivered image, OpenCV: pixel centres at integers) of screen point `p_mm`
     /// (screen frame, mm), through `R_w2c`, `t_w2c_mm`, the Brown–Conrady `distortion` and `K`;
     /// `None` behind the camera.
@@ -117,4 +123,12 @@ impl Truth {
             self.K[1][1] * yd + self.K[1][2],
         ])
     }
+}
+
+/// The larger norm of two moiré vectors, cycles/px ([`Truth::centre_moire_cpp`]).
+pub fn max_norm_cpp(vectors_cpp: &[[f64; 2]; 2]) -> f64 {
+    vectors_cpp
+        .iter()
+        .map(|k| k[0].hypot(k[1]))
+        .fold(0.0, f64::max)
 }

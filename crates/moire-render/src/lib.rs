@@ -425,6 +425,16 @@ pub fn truth(scene: &Scene, setup: &Setup) -> Truth {
     }
 }
 
+/// The larger centre moiré frequency of `scene`'s photo, cycles/px
+/// ([`moire_model::Truth::centre_moire_cpp`] of the photo it renders), computed from the
+/// geometry alone: what a plan needs to keep a drawn pose inside a pair's band without
+/// rendering it.
+pub fn centre_moire_cpp(scene: &Scene) -> f64 {
+    let p = geometry::Projection::new(scene);
+    let period = scene.camera.cfa_period_px() as f64;
+    moire_model::truth::max_norm_cpp(&centre_moire_vectors(&p, &scene.screen, period))
+}
+
 /// Fronto-parallel moiré frequency at the image centre, cycles/px: the chroma lattice's
 /// fundamental `|(n, m)|·s_z/(T·f_x)` ([`moire_model::Screen::lattice_pitch_um`] `T`, and
 /// `|(n, m)| = √2` for PenTile's diagonal fundamentals) against the colour lattice point of the
