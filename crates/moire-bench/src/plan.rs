@@ -248,6 +248,22 @@ pub fn draw_pose(seed: u64, key: u64, max_tilt_deg: f64, max_roll_deg: f64) -> (
     )
 }
 
+/// The content sweep's levels after the JPEG sweep (so the jobs before them keep their
+/// indices): grey, the two-primary colours (magenta lights red and blue; cyan and yellow leave
+/// one of them dark), and checkerboards and stripes finer and coarser than the first levels'
+/// (2 to 128 screen pixels), where the content's own spectrum overlaps the moiré band
+/// differently.
+pub const LATER_CONTENTS: [&str; 8] = [
+    "gray",
+    "magenta",
+    "cyan",
+    "yellow",
+    "checkerboard:16",
+    "checkerboard:128",
+    "stripes_h:2",
+    "stripes_v:32",
+];
+
 /// Most poses a factor-sweep photo draws before it settles for a fronto-parallel roll
 /// ([`jobs`]).
 const FACTOR_POSE_DRAWS: u64 = 64;
@@ -435,6 +451,9 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, BenchError> {
             let q = format!("isp.jpeg_quality={quality}");
             let keys = ["isp.jpeg=true", "isp.chroma_subsampling=\"420\"", &q];
             level(&mut out, Sweep::Jpeg, d, "white", 1.0, &keys)?;
+        }
+        for content in LATER_CONTENTS {
+            level(&mut out, Sweep::Content, d, content, 1.0, &[])?;
         }
     }
     Ok(out)

@@ -296,9 +296,9 @@ fn a_phone_plan_adds_the_realism_preset_to_every_job() {
     assert_eq!(back.realism, moire_model::Realism::Phone);
 }
 
-/// The JPEG sweep and the `game` content follow every other factor job (earlier jobs keep
-/// their indices, so their poses and seeds), at the factor sweeps' distance, and the JPEG jobs
-/// ask for a 4:2:0 JPEG at qualities 92 and 75.
+/// The `game` content, the JPEG sweep and then the later contents follow every other factor
+/// job (earlier jobs keep their indices, so their poses and seeds), at the factor sweeps'
+/// distance, and the JPEG jobs ask for a 4:2:0 JPEG at qualities 92 and 75.
 #[test]
 fn the_jpeg_and_game_levels_come_last_at_the_factor_distance() {
     let plan = moire_bench::PlanSpec {
@@ -313,14 +313,21 @@ fn the_jpeg_and_game_levels_come_last_at_the_factor_distance() {
         .rposition(|j| j.sweep == moire_bench::plan::Sweep::Baseline)
         .expect("baseline jobs");
     let late: Vec<&moire_bench::plan::Job> = jobs[last_old + 1..].iter().collect();
+    let later = moire_bench::plan::LATER_CONTENTS;
     assert_eq!(
         late.len(),
-        2 + 2 * 2,
-        "game × 2, then JPEG q92 × 2 and q75 × 2"
+        2 + 2 * 2 + 2 * later.len(),
+        "game × 2, then JPEG q92 × 2 and q75 × 2, then the later contents × 2"
     );
     assert!(late[..2].iter().all(|j| j.content == "game"));
     let d = jobs[0].distance_mm;
-    for (j, q) in late[2..].iter().zip(["92", "92", "75", "75"]) {
+    for (j, content) in late[6..].iter().zip(later.iter().flat_map(|c| [c, c])) {
+        assert_eq!(j.sweep, moire_bench::plan::Sweep::Content);
+        assert_eq!(&j.content, content);
+        assert_eq!(j.distance_mm.to_bits(), d.to_bits());
+        assert!(j.overrides.is_empty());
+    }
+    for (j, q) in late[2..6].iter().zip(["92", "92", "75", "75"]) {
         assert_eq!(j.sweep, moire_bench::plan::Sweep::Jpeg);
         assert_eq!(j.content, "white");
         assert_eq!(j.distance_mm.to_bits(), d.to_bits());

@@ -109,13 +109,14 @@ pub enum EstimateError {
         /// Phase a moiré alias of the Y reading would show, degrees.
         expected_y_deg: f64,
     },
-    /// One primary lights the screen (a red or a blue one): the centre part's mean
-    /// blue-to-red ratio is beyond `max_ratio` or below its inverse, so one of the R and B
-    /// planes is the other's copy through crosstalk and the colour matrix. Their relative
-    /// phase is then the same whatever the reading, and neither the side of `d_c` nor which
-    /// peak is which raster can be read from it. Show white (or any mix of the primaries).
+    /// The red or the blue primary is dark (a red, blue, cyan or yellow screen): the centre
+    /// part's mean blue-to-red ratio is beyond `max_ratio` or below its inverse, so the dark
+    /// primary's plane holds only the others' light through crosstalk and the colour matrix.
+    /// The relative phase of the R and B planes is then the same whatever the reading, and
+    /// neither the side of `d_c` nor which peak is which raster can be read from it. Show
+    /// white (or any mix that lights both red and blue).
     #[error(
-        "one primary lights the screen: mean blue-to-red ratio {blue_red_ratio:.3} of the centre part, outside 1/{max_ratio} … {max_ratio}: the colour phase cannot tell the side or the rasters apart"
+        "the red or the blue primary is dark: mean blue-to-red ratio {blue_red_ratio:.3} of the centre part, outside 1/{max_ratio} … {max_ratio}: the colour phase cannot tell the side or the rasters apart"
     )]
     SinglePrimary {
         /// Mean blue-to-red ratio of the centre part (linear).
