@@ -250,10 +250,10 @@ pub fn draw_pose(seed: u64, key: u64, max_tilt_deg: f64, max_roll_deg: f64) -> (
 
 /// The content sweep's levels after the JPEG sweep (so the jobs before them keep their
 /// indices): grey, the two-primary colours (magenta lights red and blue; cyan and yellow leave
-/// one of them dark), and checkerboards and stripes finer and coarser than the first levels'
-/// (2 to 128 screen pixels), where the content's own spectrum overlaps the moiré band
-/// differently.
-pub const LATER_CONTENTS: [&str; 8] = [
+/// one of them dark), checkerboards and stripes finer and coarser than the first levels' (2 to
+/// 128 screen pixels), where the content's own spectrum overlaps the moiré band differently,
+/// and a picture with a photograph's 1/f spectrum (`natural`, the last).
+pub const LATER_CONTENTS: [&str; 9] = [
     "gray",
     "magenta",
     "cyan",
@@ -262,6 +262,7 @@ pub const LATER_CONTENTS: [&str; 8] = [
     "checkerboard:128",
     "stripes_h:2",
     "stripes_v:32",
+    "natural",
 ];
 
 /// Most poses a factor-sweep photo draws before it settles for a fronto-parallel roll

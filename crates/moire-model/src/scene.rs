@@ -40,6 +40,11 @@ pub enum Pattern {
     /// A procedurally generated game-like picture (sky, sun, hills, platforms, coins, a
     /// character): the paper's "GM" content of Fig. 10(d). Deterministic; no files.
     Game,
+    /// Procedural picture number `n` with a photograph's statistics: a 1/f amplitude spectrum
+    /// from a quarter of the screen down to 2 pixels, in correlated colour (a luminance
+    /// field and two weaker chroma fields). The stand-in for an image on the screen that
+    /// needs no file; deterministic.
+    Natural(u32),
     /// A 4×4 ArUco marker (`DICT_4X4_50`, see [`crate::targets`]) of `module_px` screen pixels
     /// per module, centred on a white screen.
     Aruco {
@@ -122,6 +127,15 @@ impl Content {
         }
         match name {
             "game" if arg.is_none() => return Ok(Content::Pattern(Pattern::Game)),
+            "natural" => {
+                let n = match arg {
+                    None => 0,
+                    Some(a) => a.parse::<u32>().map_err(|_| {
+                        format!("`{a}` in `{t}` is not a picture number (a whole number ≥ 0)")
+                    })?,
+                };
+                return Ok(Content::Pattern(Pattern::Natural(n)));
+            }
             "checkerboard" => return Ok(Content::Pattern(Pattern::Checkerboard(size(64)?))),
             "stripes_h" => return Ok(Content::Pattern(Pattern::StripesH(size(8)?))),
             "stripes_v" => return Ok(Content::Pattern(Pattern::StripesV(size(8)?))),
@@ -142,7 +156,7 @@ impl Content {
         }
         let names: Vec<&str> = COLOURS.iter().map(|(n, _)| *n).collect();
         Err(format!(
-            "`{t}` is not a colour ({}, #rrggbb), a pattern (checkerboard[:N], stripes_h[:N], stripes_v[:N], gradient, game, aruco[:ID[:M]]) or an image file (.png, .jpg, .bmp, .tif)",
+            "`{t}` is not a colour ({}, #rrggbb), a pattern (checkerboard[:N], stripes_h[:N], stripes_v[:N], gradient, game, natural[:N], aruco[:ID[:M]]) or an image file (.png, .jpg, .bmp, .tif)",
             names.join(", ")
         ))
     }

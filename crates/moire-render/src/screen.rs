@@ -47,41 +47,40 @@ impl ScreenRadiance {
         let (drive, uniform) = match &scene.content {
             Content::Solid(c) => (None, lin(*c)),
             Content::Pattern(p) => {
-                let mut v = Vec::with_capacity(w as usize * h as usize);
-                for j in 0..h {
-                    for i in 0..w {
-                        let on = match *p {
-                            Pattern::Game => {
-                                v.push(lin(game_pixel(i, j, w, h)));
-                                continue;
+                let pixel = |i: u32, j: u32| -> [f32; 3] {
+                    let on = match *p {
+                        Pattern::Game => return lin(game_pixel(i, j, w, h)),
+                        Pattern::Natural(n) => return lin(natural_pixel(i, j, [w, h], n)),
+                        Pattern::Aruco { id, module_px } => {
+                            let (i0, j0) = moire_model::targets::aruco_origin_px([w, h], module_px);
+                            let side = (moire_model::targets::ARUCO_MODULES * module_px) as i64;
+                            let (di, dj) = (i as i64 - i0, j as i64 - j0);
+                            if di < 0 || dj < 0 || di >= side || dj >= side {
+                                true
+                            } else {
+                                moire_model::targets::aruco_module_white(
+                                    id,
+                                    (di / module_px as i64) as u32,
+                                    (dj / module_px as i64) as u32,
+                                )
                             }
-                            Pattern::Aruco { id, module_px } => {
-                                let (i0, j0) =
-                                    moire_model::targets::aruco_origin_px([w, h], module_px);
-                                let side = (moire_model::targets::ARUCO_MODULES * module_px) as i64;
-                                let (di, dj) = (i as i64 - i0, j as i64 - j0);
-                                if di < 0 || dj < 0 || di >= side || dj >= side {
-                                    true
-                                } else {
-                                    moire_model::targets::aruco_module_white(
-                                        id,
-                                        (di / module_px as i64) as u32,
-                                        (dj / module_px as i64) as u32,
-                                    )
-                                }
-                            }
-                            Pattern::Checkerboard(n) => ((i / n) + (j / n)) % 2 == 0,
-                            Pattern::StripesH(n) => (j / n) % 2 == 0,
-                            Pattern::StripesV(n) => (i / n) % 2 == 0,
-                            Pattern::Gradient => {
-                                let g = i as f64 / (w.max(2) - 1) as f64;
-                                v.push(lin([g, g, g]));
-                                continue;
-                            }
-                        };
-                        v.push(if on { [1.0; 3] } else { [0.0; 3] });
-                    }
-                }
+                        }
+                        Pattern::Checkerboard(n) => ((i / n) + (j / n)).is_multiple_of(2),
+                        Pattern::StripesH(n) => (j / n).is_multiple_of(2),
+                        Pattern::StripesV(n) => (i / n).is_multiple_of(2),
+                        Pattern::Gradient => {
+                            let g = i as f64 / (w.max(2) - 1) as f64;
+                            return lin([g, g, g]);
+                        }
+                    };
+                    if on { [1.0; 3] } else { [0.0; 3] }
+                };
+                // Rows in parallel: the game and natural pictures cost tens of operations a pixel.
+                use rayon::prelude::*;
+                let v: Vec<[f32; 3]> = (0..h)
+                    .into_par_iter()
+                    .flat_map_iter(|j| (0..w).map(move |i| pixel(i, j)))
+                    .collect();
                 (Some(v), [0.0; 3])
             }
             Content::Image(path) => (Some(load_image(path, w, h, &lin)?), [0.0; 3]),
@@ -193,6 +192,70 @@ impl ScreenRadiance {
             h as f64 / 2.0 - y_mm / self.pitch_mm,
         ]
     }
+}
+
+/// sRGB code values of pixel `(i, j)` of procedural picture `n` with a photograph's
+/// statistics on a screen of `size_px` pixels ([`moire_model::Pattern::Natural`]).
+///
+/// Octaves of smooth value noise (a random value per lattice node, interpolated with a
+/// smoothstep) whose lattice cell halves from a quarter of the screen's longer side down to 2
+/// pixels, all of the same variance: with as much power in every octave the amplitude
+/// spectrum falls as 1/f, as photographs' do, and the picture is as rough at every scale. Three fields: luminance, and two
+/// chroma fields at a third of its amplitude (a photograph's colours are mostly its
+/// luminance). The octaves are rotated against each other so that no lattice axis dominates.
+pub fn natural_pixel(i: u32, j: u32, size_px: [u32; 2], n: u32) -> [f64; 3] {
+    let (x, y) = (i as f64 + 0.5, j as f64 + 0.5);
+    let mut field = [0.0f64; 3];
+    let mut weight = 0.0f64;
+    let mut cell = f64::from(size_px[0].max(size_px[1])) / 4.0;
+    let mut octave = 0u64;
+    while cell >= 2.0 {
+        // Rotate each octave by an irrational multiple of a turn about the screen's origin.
+        let (s, c) = (octave as f64 * 2.399_963).sin_cos();
+        let (u, v) = ((c * x - s * y) / cell, (s * x + c * y) / cell);
+        let (u0, v0) = (u.floor(), v.floor());
+        let smooth = |t: f64| t * t * (3.0 - 2.0 * t);
+        let (fu, fv) = (smooth(u - u0), smooth(v - v0));
+        for (k, f) in field.iter_mut().enumerate() {
+            let node = |du: i64, dv: i64| {
+                let key = [
+                    u64::from(n),
+                    octave,
+                    k as u64,
+                    (u0 as i64 + du) as u64,
+                    (v0 as i64 + dv) as u64,
+                ];
+                lattice_value(key)
+            };
+            let top = node(0, 0) * (1.0 - fu) + node(1, 0) * fu;
+            let bottom = node(0, 1) * (1.0 - fu) + node(1, 1) * fu;
+            *f += top * (1.0 - fv) + bottom * fv;
+        }
+        weight += 1.0;
+        cell /= 2.0;
+        octave += 1;
+    }
+    let [l, a, b] = field.map(|f| f / weight.max(1e-12));
+    // Each octave's interpolated value noise has a standard deviation of about 0.4, their
+    // mean over the 8–9 octaves about 0.14: the luminance spans the code values around mid
+    // grey (σ ≈ 0.22), a few per cent of it clipped.
+    let lum = 0.5 + 1.6 * l;
+    let (ca, cb) = (0.45 * a, 0.45 * b);
+    [lum + ca, lum - 0.5 * (ca + cb), lum + cb].map(|v| v.clamp(0.0, 1.0))
+}
+
+/// A value in [−1, 1) determined by `key` (splitmix64 over its words).
+fn lattice_value(key: [u64; 5]) -> f64 {
+    let mut h = 0x9E37_79B9_7F4A_7C15u64;
+    for w in key {
+        h ^= w;
+        h = h.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = h;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        h = z ^ (z >> 31);
+    }
+    (h >> 11) as f64 / (1u64 << 52) as f64 - 1.0
 }
 
 /// sRGB code values of pixel `(i, j)` of the procedural game picture on a `w × h` screen: a sky
@@ -418,6 +481,36 @@ impl DriveChanges {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The natural picture is as rough at every scale as a 1/f amplitude spectrum makes it:
+    /// each octave adds the same variance, so its luminance's mean squared difference at lag
+    /// `d` grows as `log d` — from lag 4 to 32 px about 2.3× (every octave up to the lag
+    /// saturates: 2 of them at 4 px, 5 at 32 px, plus the next ones' tails). White noise gives
+    /// 1×, a picture smooth at these scales 64× (amplitude falling as 1/f²: 44× measured
+    /// here). Its pictures are deterministic and differ by number.
+    #[test]
+    fn the_natural_picture_has_a_one_over_f_spectrum() {
+        let size = [1920, 1080];
+        let lum = |i: u32, j: u32, n: u32| natural_pixel(i, j, size, n).iter().sum::<f64>() / 3.0;
+        let structure = |d: u32| {
+            let (mut sum, mut count) = (0.0, 0.0);
+            for j in (300..812).step_by(4) {
+                for i in (700..1212).step_by(2) {
+                    sum += (lum(i + d, j, 0) - lum(i, j, 0)).powi(2);
+                    count += 1.0;
+                }
+            }
+            sum / count
+        };
+        let ratio = structure(32) / structure(4);
+        assert!((1.6..3.5).contains(&ratio), "D(32)/D(4) = {ratio:.2}");
+        assert_eq!(
+            natural_pixel(901, 433, size, 3),
+            natural_pixel(901, 433, size, 3)
+        );
+        let differ = (0..64).filter(|&k| lum(600 + 7 * k, 500, 0) != lum(600 + 7 * k, 500, 1));
+        assert!(differ.count() > 60);
+    }
 
     /// The tables answer as a scan of the rectangle does, for every primary and axis: content
     /// whose primaries change together, and content where a change may leave a primary as it

@@ -293,6 +293,15 @@ fn device_matrix_matches_cpu() {
             ],
         },
         Case {
+            // Every screen pixel's drive differs: the drive tables hold no uniform block.
+            name: "S1 / C1 natural picture",
+            text: inline("S1", "C1", 370.0, "content = \"natural\""),
+            overrides: vec![
+                "pose.roll_deg=9.0",
+                "render.window_px=[1900, 1400, 256, 256]",
+            ],
+        },
+        Case {
             name: "S2 / C1 psf none (exact box)",
             text: inline("S2", "C1", 330.0, "content = \"checkerboard:8\""),
             overrides: vec![
