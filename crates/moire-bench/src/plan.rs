@@ -265,7 +265,7 @@ pub const LATER_CONTENTS: [&str; 9] = [
     "natural",
 ];
 
-/// Most poses a factor-sweep photo draws before it settles for a fronto-parallel roll
+/// Most poses a factor-sweep photo draws before it takes the last one with its roll set to 0
 /// ([`jobs`]).
 const FACTOR_POSE_DRAWS: u64 = 64;
 
