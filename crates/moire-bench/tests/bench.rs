@@ -411,6 +411,39 @@ fn factor_photos_lie_inside_the_band() {
     }
 }
 
+/// Patterned and photograph-like content, from the factor sweeps' later contents (seed 2028):
+/// neither mode may return a wrong pose where the content hides the moiré (S1 × C1 at 370.9 mm,
+/// `checkerboard:16`, roll −6.6°: `paper` refuses by `side_undecided`, `full` by
+/// `field_misfit`), and where the moiré shows through
+/// the picture the full mode reads it as on a white screen (S4 × C7 at 5233.9 mm, `natural`:
+/// 2.2 mm and 0.02° off on the simd photo, against 0.23 mm on white at other poses).
+#[test]
+fn patterned_and_natural_content_give_no_wrong_pose() {
+    let plan = |s: &str, c: &str| moire_bench::PlanSpec {
+        pairs: vec![(s.into(), c.into())],
+        distances_per_side: 0,
+        photos_per_factor: 4,
+        seed: 2028,
+        ..moire_bench::PlanSpec::full()
+    };
+    let job = |s: &str, c: &str, index: usize, content: &str| {
+        let j = moire_bench::plan::jobs(&plan(s, c)).expect("jobs")[index].clone();
+        assert_eq!(j.content, content, "the plan's job {index}");
+        j
+    };
+    assert_no_wrong_pose(&job("S1", "C1", 131, "checkerboard:16"));
+    let natural = job("S4", "C7", 145, "natural");
+    let rows = mode_rows(&natural);
+    for r in &rows {
+        assert_not_wrong(&natural, r);
+    }
+    let full = rows
+        .iter()
+        .find(|r| r.estimator == "full")
+        .expect("full row");
+    assert_answered_within(&natural, full, 0.001, 0.1);
+}
+
 /// A photo where the POIs overruled the colour phase into a wrong pose (seed 4545's S2 × C5 at
 /// 155 mm, roll 18°, truth moiré 0.223 cycles/px): the colour phase chose the true reading
 /// (its side phases fit by 25°), the POIs misfitted it (3.7e-3 cycles/px) and replaced it with
