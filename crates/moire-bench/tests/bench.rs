@@ -412,9 +412,12 @@ fn factor_photos_lie_inside_the_band() {
 }
 
 /// Patterned and photograph-like content, from the factor sweeps' later contents (seed 2028):
-/// neither mode may return a wrong pose where the content hides the moiré (S1 × C1 at 370.9 mm,
-/// `checkerboard:16`, roll −6.6°: `paper` refuses by `side_undecided`, `full` by
-/// `field_misfit`), and where the moiré shows through
+/// neither mode may return a wrong pose where the content hides the moiré (S1 × C1 at 370.9 mm:
+/// `checkerboard:16` at roll −6.6°, which `paper` refuses by `side_undecided` and `full` by
+/// `field_misfit`; two `stripes_h:2` photos, whose strongest peaks are the content's, and
+/// whose readings of them fit their CFA-only phases on the sensor's mosaic by 55° and 85°, so
+/// that reading those phases there returned them 58 and 97 mm off), and where the moiré shows
+/// through
 /// the picture the full mode reads it as on a white screen (S4 × C7 at 5233.9 mm, `natural`:
 /// 2.2 mm and 0.02° off on the simd photo, against 0.23 mm on white at other poses).
 #[test]
@@ -432,6 +435,9 @@ fn patterned_and_natural_content_give_no_wrong_pose() {
         j
     };
     assert_no_wrong_pose(&job("S1", "C1", 131, "checkerboard:16"));
+    for index in [138, 139] {
+        assert_no_wrong_pose(&job("S1", "C1", index, "stripes_h:2"));
+    }
     let natural = job("S4", "C7", 145, "natural");
     let rows = mode_rows(&natural);
     for r in &rows {
