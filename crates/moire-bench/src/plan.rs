@@ -373,13 +373,11 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, BenchError> {
     if let Some((s, c)) = spec.pairs.first() {
         let screen = cat.screen(s).map_err(BenchError::Device)?;
         let camera = cat.camera(c).map_err(BenchError::Device)?;
-        let band_top_cpp = SWEEP_BAND_CPP.1 * 2.0 / camera.cfa_period_px() as f64;
-        let d = distance_for_moire_mm(
-            &screen,
-            &camera,
-            0.08 * 2.0 / camera.cfa_period_px() as f64,
-            1.0,
-        );
+        let period = camera.cfa_period_px() as f64;
+        let band_top_cpp = SWEEP_BAND_CPP.1 * 2.0 / period;
+        // The sweeps' moiré frequency: 0.08 cycles/px on a Bayer camera.
+        let fm = 0.08 * 2.0 / period;
+        let d = distance_for_moire_mm(&screen, &camera, fm, 1.0);
         // One factor level: `photos_per_factor` photos of the first pair.
         let level = |out: &mut Vec<Job>,
                      sweep,
@@ -428,12 +426,7 @@ pub fn jobs(spec: &PlanSpec) -> Result<Vec<Job>, BenchError> {
         // run on both).
         let first = out.len();
         for side in [-1.0, 1.0] {
-            let d = distance_for_moire_mm(
-                &screen,
-                &camera,
-                0.08 * 2.0 / camera.cfa_period_px() as f64,
-                side,
-            );
+            let d = distance_for_moire_mm(&screen, &camera, fm, side);
             level(&mut out, Sweep::Baseline, d, "checkerboard:64", 1.0, &[])?;
         }
         for k in first..out.len() {

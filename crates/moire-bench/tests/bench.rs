@@ -417,9 +417,8 @@ fn factor_photos_lie_inside_the_band() {
 /// `field_misfit`; two `stripes_h:2` photos, whose strongest peaks are the content's, and
 /// whose readings of them fit their CFA-only phases on the sensor's mosaic by 55° and 85°, so
 /// that reading those phases there returned them 58 and 97 mm off), and where the moiré shows
-/// through
-/// the picture the full mode reads it as on a white screen (S4 × C7 at 5233.9 mm, `natural`:
-/// 2.2 mm and 0.02° off on the simd photo, against 0.23 mm on white at other poses).
+/// through the picture the full mode reads it as on a white screen (S4 × C7 at 5233.9 mm,
+/// `natural`: 2.2 mm and 0.02° off on the simd photo, against 0.23 mm on white at other poses).
 #[test]
 fn patterned_and_natural_content_give_no_wrong_pose() {
     let plan = |s: &str, c: &str| moire_bench::PlanSpec {

@@ -6,6 +6,7 @@
 //! `(i, j)` is `[i, i+1] × [j, j+1]`.
 
 use moire_model::{Content, Pattern, Scene, SubpixelRect};
+use rayon::prelude::*;
 
 use crate::errors::RenderError;
 
@@ -76,7 +77,6 @@ impl ScreenRadiance {
                     if on { [1.0; 3] } else { [0.0; 3] }
                 };
                 // Rows in parallel: the game and natural pictures cost tens of operations a pixel.
-                use rayon::prelude::*;
                 let v: Vec<[f32; 3]> = (0..h)
                     .into_par_iter()
                     .flat_map_iter(|j| (0..w).map(move |i| pixel(i, j)))
@@ -200,9 +200,10 @@ impl ScreenRadiance {
 /// Octaves of smooth value noise (a random value per lattice node, interpolated with a
 /// smoothstep) whose lattice cell halves from a quarter of the screen's longer side down to 2
 /// pixels, all of the same variance: with as much power in every octave the amplitude
-/// spectrum falls as 1/f, as photographs' do, and the picture is as rough at every scale. Three fields: luminance, and two
-/// chroma fields at a third of its amplitude (a photograph's colours are mostly its
-/// luminance). The octaves are rotated against each other so that no lattice axis dominates.
+/// spectrum falls as 1/f, as photographs' do, and the picture is as rough at every scale.
+/// Three fields: luminance, and two chroma fields at a third of its amplitude (a photograph's
+/// colours are mostly its luminance). The octaves are rotated against each other so that no
+/// lattice axis dominates.
 pub fn natural_pixel(i: u32, j: u32, size_px: [u32; 2], n: u32) -> [f64; 3] {
     let (x, y) = (i as f64 + 0.5, j as f64 + 0.5);
     let mut field = [0.0f64; 3];
@@ -409,7 +410,6 @@ struct DriveChanges {
 
 impl DriveChanges {
     fn new(drive: &[[f32; 3]], w: usize, h: usize) -> DriveChanges {
-        use rayon::prelude::*;
         let stride = w + 1;
         // Whether two cells differ, and whether in some primaries only.
         let change = |a: &[f32; 3], b: &[f32; 3]| -> (u32, bool) {
